@@ -1,0 +1,8 @@
+"""rl_vs_aqc: DDPG against the Adaptive Quantized Controller on a quantized, lossy, switching plant.
+
+The math core (:mod:`plant`, :mod:`quantizer`, :mod:`design`, :mod:`verdicts`,
+:mod:`random_streams`) is plain batched-tensor functions; ``envs``, ``controllers`` and
+``evaluation`` are thin TorchRL shells around it; :mod:`rl_vs_aqc.app` composes a run.
+"""
+
+__version__ = "0.1.0"

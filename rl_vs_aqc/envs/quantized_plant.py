@@ -1,0 +1,193 @@
+"""``QuantizedPlantEnv``: a batch of N plants behind the logarithmic quantizer (eq:plant).
+
+Per step k, for every plant: the action u(k) (zero before ``k_on``), the sector level M2(k)
+(the controller's ``"m2_cmd"``, with its ``"m2_violation"`` flag, if it gives one, else the env's
+rule: the trajectory rule of Alg. 2 or a fixed level), ``v = q(u)`` (eq:log_quantizer), ``applied = η v`` and
+``x(k+1) = A x + B applied``. η comes from the ``"eta"`` entry a :class:`PacketLoss` transform
+puts into the step's input (1 without one), A and B from ``"plant_A"``/``"plant_B"`` that a
+:class:`DynamicsSwitch` puts there (the env's own otherwise).
+
+A plant whose state leaves ``x_div`` or turns non-finite is *diverged*: it is terminated, its state
+is held at the last value reached (the last finite one if the new one is not), and it takes no
+further step, so no NaN spreads into the rest of the batch or into a learner.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torch import Tensor
+from torchrl.data import Binary, Bounded, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from rl_vs_aqc.plant import plant_step
+from rl_vs_aqc.quantizer import SectorLevels, choose_level_trajectory, log_quantize, quantizer_residual
+
+
+class QuantizedPlantEnv(EnvBase):
+    """Batched quantized plant. Observation ``"observation"`` = x(k); see the module docstring.
+
+    Args:
+        A, B: (N, n, n) and (N, n, m) plant matrices (the nominal ones when a switch follows).
+        x0: (N, n) initial states, or ``None`` to draw them uniformly in ``x0_box`` at each reset.
+        levels: the admissible sector levels, or ``None`` for no quantizer (v = u).
+        level_rule: ``"trajectory"`` (Alg. 2's rule, needs ``P``, ``R``, ``gamma``) or ``"fixed"``
+            (``fixed_m2`` throughout); a controller's ``"m2_cmd"`` overrides either.
+        k_on: first step with the controller on (u(k) = 0 before).
+        mode: ``"train"`` terminates when ‖x(k+1)‖ > ``T_h`` with reward −100 (eq:reward);
+            ``"eval"`` terminates only on divergence (‖x‖ ≥ ``x_div`` or non-finite).
+        action_bound: if set, the action spec is Bounded(±bound) (for learners); otherwise Unbounded.
+    """
+
+    batch_locked = True
+
+    def __init__(self, A: Tensor, B: Tensor, x0: Tensor | None = None, *,
+                 x0_box: tuple[float, float] = (-2.0, 2.0), levels: SectorLevels | None = None,
+                 level_rule: str = "trajectory", fixed_m2: float | None = None,
+                 P: Tensor | None = None, R: Tensor | None = None, gamma: float = 0.5,
+                 k_on: int = 1, mode: str = "eval", T_h: float = 50.0, psi: float = 0.1,
+                 x_div: float = 1e6, action_bound: float | None = None, seed: int = 0):
+        N, n, m = A.shape[0], A.shape[-1], B.shape[-1]
+        dtype = A.dtype
+        super().__init__(batch_size=torch.Size([N]), device=torch.device("cpu"))
+        if mode not in ("train", "eval"):
+            raise ValueError(f"mode must be 'train' or 'eval'; got {mode!r}")
+        if level_rule not in ("trajectory", "fixed"):
+            raise ValueError(f"level_rule must be 'trajectory' or 'fixed'; got {level_rule!r}")
+        if levels is not None and level_rule == "trajectory" and P is None:
+            raise ValueError("the trajectory level rule needs P (from the AQC design)")
+        self.A, self.B = A, B
+        self.x0 = None if x0 is None else x0.to(dtype).expand(N, n).clone()
+        self.x0_box = x0_box
+        self.levels, self.level_rule, self.gamma = levels, level_rule, gamma
+        self.P = None if P is None else P.to(dtype).expand(N, n, n)
+        self.R = torch.eye(n, dtype=dtype) if R is None else R.to(dtype)
+        if levels is not None:
+            self._m2_levels = levels.m2.to(dtype)
+            if level_rule == "fixed":
+                if fixed_m2 is None:
+                    raise ValueError("the fixed level rule needs fixed_m2")
+                self._fixed_idx = int(torch.argmin((self._m2_levels - fixed_m2).abs()))
+        self.fixed_m2 = fixed_m2
+        self.k_on, self.mode, self.T_h, self.psi, self.x_div = k_on, mode, T_h, psi, x_div
+        self._x = torch.zeros(N, n, dtype=dtype)
+        self._k = torch.zeros(N, 1, dtype=torch.int64)
+        self._diverged = torch.zeros(N, 1, dtype=torch.bool)
+        self._gen = torch.Generator().manual_seed(seed)
+
+        f = dict(shape=(N, m), dtype=dtype)
+        self.observation_spec = Composite(
+            observation=Unbounded(shape=(N, n), dtype=dtype),
+            k=Unbounded(shape=(N, 1), dtype=torch.int64),
+            ctrl_on=Binary(n=1, shape=(N, 1), dtype=torch.bool),
+            v=Unbounded(**f), applied=Unbounded(**f), q_s=Unbounded(**f),
+            m2=Unbounded(shape=(N, 1), dtype=dtype),
+            level=Unbounded(shape=(N, 1), dtype=torch.int64),
+            sector_violation=Binary(n=1, shape=(N, 1), dtype=torch.bool),
+            diverged=Binary(n=1, shape=(N, 1), dtype=torch.bool),
+            shape=(N,),
+        )
+        if action_bound is None:
+            self.action_spec = Unbounded(shape=(N, m), dtype=dtype)
+        else:
+            self.action_spec = Bounded(low=-action_bound, high=action_bound, shape=(N, m), dtype=dtype)
+        self.reward_spec = Unbounded(shape=(N, 1), dtype=dtype)
+        self.done_spec = Composite(
+            done=Binary(n=1, shape=(N, 1), dtype=torch.bool),
+            terminated=Binary(n=1, shape=(N, 1), dtype=torch.bool),
+            shape=(N,),
+        )
+
+    # ------------------------------------------------------------------ helpers
+    def _draw_x0(self, count: int) -> Tensor:
+        lo, hi = self.x0_box
+        u = torch.rand(count, self._x.shape[-1], generator=self._gen, dtype=self._x.dtype)
+        return lo + (hi - lo) * u
+
+    def _obs(self, **info: Tensor) -> TensorDict:
+        return TensorDict(
+            observation=self._x.clone(), k=self._k.clone(), ctrl_on=self._k >= self.k_on,
+            diverged=self._diverged.clone(), **info, batch_size=self.batch_size)
+
+    def _coarsest_info(self) -> dict[str, Tensor]:
+        N, m = self.B.shape[0], self.B.shape[-1]
+        z = torch.zeros(N, m, dtype=self._x.dtype)
+        if self.levels is None:
+            m2, level = torch.ones(N, 1, dtype=z.dtype), torch.zeros(N, 1, dtype=torch.int64)
+        else:
+            m2 = self._m2_levels[0].expand(N, 1).clone()
+            level = self.levels.j[0].expand(N, 1).clone()
+        return dict(v=z, applied=z.clone(), q_s=z.clone(), m2=m2, level=level,
+                    sector_violation=torch.zeros(N, 1, dtype=torch.bool))
+
+    # ------------------------------------------------------------------ EnvBase API
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        mask = None if tensordict is None else tensordict.get("_reset", None)
+        mask = torch.ones(self.batch_size, dtype=torch.bool) if mask is None else mask.reshape(-1)
+        idx = mask.nonzero().squeeze(-1)
+        x0 = self.x0[idx] if self.x0 is not None else self._draw_x0(len(idx))
+        self._x[idx] = x0
+        self._k[idx] = 0
+        self._diverged[idx] = False
+        out = self._obs(**self._coarsest_info())
+        done = torch.zeros(*self.batch_size, 1, dtype=torch.bool)
+        out.set("done", done)
+        out.set("terminated", done.clone())
+        return out
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        x, k = self._x, self._k
+        A = tensordict.get("plant_A", self.A)
+        B = tensordict.get("plant_B", self.B)
+        eta = tensordict.get("eta", None)
+        on = (k >= self.k_on) & ~self._diverged
+        u = torch.where(on, tensordict.get("action").to(x.dtype), torch.zeros((), dtype=x.dtype))
+        u = torch.where(torch.isnan(u), torch.zeros((), dtype=x.dtype), u)
+        violation = torch.zeros_like(on)
+        if self.levels is None:
+            m2 = torch.ones_like(x[..., :1])
+            level = torch.zeros_like(k)
+            v = u
+        else:
+            m2_cmd = tensordict.get("m2_cmd", None)
+            if m2_cmd is not None:
+                m2 = m2_cmd.to(x.dtype)
+                idx = torch.argmin((m2 - self._m2_levels).abs(), dim=-1, keepdim=True)
+                violation = tensordict.get("m2_violation", violation) & on
+            elif self.level_rule == "fixed":
+                idx = torch.full_like(k, self._fixed_idx)
+            else:
+                idx, viol = choose_level_trajectory(u, x, self.B, self.P, self.R, self.gamma, self.levels)
+                idx, violation = idx.unsqueeze(-1), viol.unsqueeze(-1) & on
+            m2 = self._m2_levels[idx] if m2_cmd is None else m2
+            level = self.levels.j[idx]
+            v = log_quantize(u, m2)
+        q_s = quantizer_residual(v, u, m2)
+        applied = v if eta is None else eta.to(x.dtype) * v
+        x_new = plant_step(A, B, x, applied)
+
+        norm = torch.linalg.vector_norm(x_new, dim=-1, keepdim=True)
+        finite = torch.isfinite(x_new).all(-1, keepdim=True)
+        newly = (~finite | (norm >= self.x_div)) & ~self._diverged
+        hold = self._diverged | ~finite
+        self._x = torch.where(hold, x, x_new)
+        self._diverged = self._diverged | newly
+        self._k = k + 1
+        if self.mode == "train":
+            terminated = ~finite | (norm > self.T_h) | self._diverged
+        else:
+            terminated = self._diverged.clone()
+        safe_norm = torch.where(finite, norm, torch.full_like(norm, math.inf))
+        reward = torch.where(safe_norm > self.T_h, torch.full_like(norm, -100.0),
+                             1.0 / (safe_norm + self.psi))
+        out = self._obs(v=v, applied=applied, q_s=q_s, m2=m2, level=level,
+                        sector_violation=violation)
+        out.set("reward", reward)
+        out.set("terminated", terminated)
+        out.set("done", terminated.clone())
+        return out
+
+    def _set_seed(self, seed: int | None) -> None:
+        self._gen.manual_seed(0 if seed is None else int(seed))

@@ -1,0 +1,121 @@
+"""Transforms that make the channel and the plant switch: :class:`PacketLoss`, :class:`DynamicsSwitch`.
+
+Both work through the step's input (the inverse pass, on TorchRL's copy of the tensordict): they
+put ``"eta"`` and ``"plant_A"``/``"plant_B"`` there for :class:`QuantizedPlantEnv` to read, and then
+record what happened in the step's output (``"ack"``, ``"switched"``).
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from torch import Tensor
+from torchrl.data import Binary, Composite
+from torchrl.envs import Transform
+
+from rl_vs_aqc.random_streams import stream_keys, uniform
+
+
+class PacketLoss(Transform):
+    """η(k) ∈ {0, 1} per plant; writes ``"ack"`` = η(k) into the step's output (the TCP-like
+    acknowledgement the AQC reads; a DDPG actor does not).
+
+    ``model="bernoulli"``: i.i.d. with P(η = 0) = p̄.
+    ``model="gilbert_elliott"``: a two-state Markov chain (good: η = 1, bad: η = 0) with
+    P(bad → good) = 1/L for mean burst length L and P(good → bad) = p̄/(L(1 − p̄)), so the
+    stationary loss rate is p̄; the initial state is drawn from the stationary law. Needs L ≥ p̄/(1−p̄).
+
+    Draws are counter-based (:mod:`rl_vs_aqc.random_streams`): plant i at step k uses
+    ``uniform(key_i, k)`` with ``key_i = stream_keys(seed, stream_index_i)``, so a plant's channel
+    is the same alone or in any batch. ``set_seed`` must be called with the run's seed
+    (``TransformedEnv.set_seed`` seeds only the base env).
+    """
+
+    def __init__(self, p_bar: Tensor, stream_index: Tensor | None = None, *,
+                 model: str = "bernoulli", burst_len: float = 4.0, seed: int = 0):
+        super().__init__(in_keys=[], out_keys=["ack"])
+        if model not in ("bernoulli", "gilbert_elliott"):
+            raise ValueError(f"channel model must be 'bernoulli' or 'gilbert_elliott'; got {model!r}")
+        self.p_bar = torch.as_tensor(p_bar, dtype=torch.float64).reshape(-1, 1)
+        if bool(((self.p_bar < 0) | (self.p_bar >= 1)).any()):
+            raise ValueError(f"p_bar must lie in [0, 1); got {self.p_bar.flatten().tolist()}")
+        N = self.p_bar.shape[0]
+        self.stream_index = (torch.arange(N) if stream_index is None
+                             else torch.as_tensor(stream_index, dtype=torch.int64)).reshape(-1, 1)
+        self.model, self.burst_len = model, float(burst_len)
+        if model == "gilbert_elliott":
+            if burst_len < 1:
+                raise ValueError(f"burst_len must be ≥ 1; got {burst_len}")
+            self.p_gb = self.p_bar / ((1 - self.p_bar) * self.burst_len)
+            if bool((self.p_gb > 1).any()):
+                raise ValueError(f"burst_len={burst_len} is too short for p_bar up to "
+                                 f"{float(self.p_bar.max())}: need burst_len ≥ p̄/(1−p̄)")
+        self.set_seed(seed)
+        self._bad = torch.zeros(N, 1, dtype=torch.bool)
+
+    def set_seed(self, seed: int) -> None:
+        self.seed = int(seed)
+        self._keys = stream_keys(self.seed, self.stream_index)
+
+    def _draw(self, k: Tensor) -> Tensor:
+        return uniform(self._keys, 2 * k + 1)  # odd counters for steps, even ones for resets
+
+    def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
+        u = self._draw(tensordict.get("k"))
+        if self.model == "bernoulli":
+            eta = u >= self.p_bar
+        else:
+            # the state at step k decides η(k); then the chain moves on for step k + 1
+            eta = ~self._bad
+            self._bad = torch.where(self._bad, u >= 1.0 / self.burst_len, u < self.p_gb)
+        tensordict.set("eta", eta)
+        return tensordict
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        next_tensordict.set("ack", tensordict.get("eta"))
+        return next_tensordict
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        mask = tensordict.get("_reset", None) if tensordict is not None else None
+        mask = torch.ones_like(self._bad) if mask is None else mask.reshape(-1, 1)
+        if self.model == "gilbert_elliott":
+            u0 = uniform(self._keys, 2 * tensordict_reset.get("k"))
+            self._bad = torch.where(mask, u0 < self.p_bar, self._bad)
+        tensordict_reset.set("ack", torch.ones_like(self._bad))
+        return tensordict_reset
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        observation_spec["ack"] = Binary(n=1, shape=(*observation_spec.shape, 1), dtype=torch.bool)
+        return observation_spec
+
+
+class DynamicsSwitch(Transform):
+    """σ(k) = nominal for k < t_d, perturbed (A_w, B_w) for k ≥ t_d, per plant.
+
+    Puts the matrices in force into the step's input and writes ``"switched"`` (k ≥ t_d for the
+    step just taken) into its output.
+    """
+
+    def __init__(self, A_w: Tensor, B_w: Tensor, t_d: Tensor, A: Tensor, B: Tensor):
+        super().__init__(in_keys=[], out_keys=["switched"])
+        self.A, self.B, self.A_w, self.B_w = A, B, A_w, B_w
+        self.t_d = torch.as_tensor(t_d, dtype=torch.int64).reshape(-1, 1)
+
+    def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
+        sw = tensordict.get("k") >= self.t_d
+        tensordict.set("switched", sw)
+        tensordict.set("plant_A", torch.where(sw[..., None], self.A_w, self.A))
+        tensordict.set("plant_B", torch.where(sw[..., None], self.B_w, self.B))
+        return tensordict
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        next_tensordict.set("switched", tensordict.get("switched"))
+        return next_tensordict
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        tensordict_reset.set("switched", torch.zeros_like(tensordict_reset.get("k"), dtype=torch.bool))
+        return tensordict_reset
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        observation_spec["switched"] = Binary(n=1, shape=(*observation_spec.shape, 1), dtype=torch.bool)
+        return observation_spec

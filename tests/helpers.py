@@ -1,0 +1,36 @@
+"""Small builders shared by the tests."""
+
+import torch
+from torchrl.envs import Compose, StepCounter, TransformedEnv
+
+from rl_vs_aqc.controllers import AQCPolicy
+from rl_vs_aqc.design import design_aqc
+from rl_vs_aqc.envs import DynamicsSwitch, PacketLoss, QuantizedPlantEnv
+from rl_vs_aqc.plant import second_order
+from rl_vs_aqc.quantizer import sector_levels
+
+F64 = torch.float64
+PAPER_X0 = [[1.0, -1.0], [-1.5, 0.5], [2.0, 1.0]]
+LEVELS = sector_levels(3.0, 1.3, 10.0, -30)
+
+
+def paper_setup(alpha2, t_d, x0, p_bar=0.0, controller="aqc", seeds=None, horizon=300,
+                channel="bernoulli", burst_len=4.0, seed=0):
+    """An env + policy over N plants: nominal α1 = 1.5, perturbed alpha2, one t_d, x0, p̄ each."""
+    alpha2 = torch.as_tensor(alpha2, dtype=F64).reshape(-1)
+    N = alpha2.shape[0]
+    A, B = second_order(torch.full((N,), 1.5), -0.5, 0.4)
+    A_w, B_w = second_order(alpha2, -0.5, 0.4)
+    d = design_aqc(A[:1], B[:1])
+    quantized = controller == "aqc"
+    base = QuantizedPlantEnv(A, B, torch.as_tensor(x0, dtype=F64).expand(N, 2),
+                             levels=LEVELS if controller != "ac" else None, P=d.P)
+    env = TransformedEnv(base, Compose(
+        PacketLoss(torch.as_tensor(p_bar, dtype=F64).expand(N), seeds, model=channel,
+                   burst_len=burst_len, seed=seed),
+        DynamicsSwitch(A_w, B_w, torch.as_tensor(t_d).expand(N), A, B),
+        StepCounter(max_steps=horizon)))
+    policy = AQCPolicy(d.A_s.expand(N, 2, 2), B, d.P.expand(N, 2, 2), d.Q, d.R, 0.5,
+                       levels=LEVELS if quantized else None, quantized=quantized)
+    env.append_transform(policy.make_tensordict_primer())
+    return env, policy, d

@@ -1,0 +1,159 @@
+"""QuantizedPlantEnv and its transforms."""
+
+import math
+
+import pytest
+import torch
+from helpers import F64, LEVELS, PAPER_X0, paper_setup
+from torchrl.collectors import Collector
+from torchrl.envs import Compose, StepCounter, TransformedEnv
+from torchrl.envs.utils import check_env_specs
+
+from rl_vs_aqc.design import design_aqc
+from rl_vs_aqc.envs import DynamicsSwitch, PacketLoss, QuantizedPlantEnv
+from rl_vs_aqc.evaluation.rollout import rollout
+from rl_vs_aqc.plant import second_order
+from rl_vs_aqc.quantizer import log_quantize
+
+
+def _base(N=3, **kw):
+    A, B = second_order(torch.full((N,), 1.5), -0.5, 0.4)
+    d = design_aqc(A[:1], B[:1])
+    kw.setdefault("levels", LEVELS)
+    return A, B, QuantizedPlantEnv(A, B, torch.tensor(PAPER_X0, dtype=F64)[:N], P=d.P, **kw)
+
+
+@pytest.mark.parametrize("levels", [LEVELS, None])
+@pytest.mark.parametrize("rule", ["trajectory", "fixed"])
+@pytest.mark.parametrize("mode", ["train", "eval"])
+@pytest.mark.parametrize("loss", [None, "bernoulli", "gilbert_elliott"])
+@pytest.mark.parametrize("switch", [False, True])
+@pytest.mark.parametrize("bound", [None, 100.0])
+def test_check_env_specs_every_combination(levels, rule, mode, loss, switch, bound):
+    A, B, base = _base(levels=levels, level_rule=rule, fixed_m2=4.0, mode=mode, action_bound=bound,
+                       x0_box=(-2, 2))
+    ts = []
+    if loss:
+        ts.append(PacketLoss(torch.full((3,), 0.3), model=loss, burst_len=3.0))
+    if switch:
+        Aw, Bw = second_order(torch.full((3,), 2.0), -0.5, 0.4)
+        ts.append(DynamicsSwitch(Aw, Bw, torch.tensor([1, 2, 3]), A, B))
+    ts.append(StepCounter(max_steps=20))
+    check_env_specs(TransformedEnv(base, Compose(*ts)), seed=0)
+
+
+def test_step_by_hand():
+    """One step: v = q(u) with the trajectory rule's M2, x1 = A x0 + B v."""
+    A, B, env = _base(N=1, k_on=0)
+    td = env.reset()
+    td["action"] = torch.tensor([[2.0]], dtype=F64)
+    out = env.step(td)["next"]
+    x0 = torch.tensor([1.0, -1.0], dtype=F64)
+    # δ² ≤ (1−γ)|x|²/(2 u² BᵀPB) = 0.5·2/(2·4·0.32) = 0.390625 → δ ≤ 0.625 → M2 ≤ 4.333: j = 0 (M2 = 4)
+    assert float(out["m2"]) == pytest.approx(4.0) and int(out["level"]) == 0
+    v = float(log_quantize(torch.tensor([2.0], dtype=F64), 4.0))
+    assert v == 4.0 and float(out["v"]) == 4.0 and float(out["q_s"]) == pytest.approx(4.0 - 2.5 * 2.0)
+    torch.testing.assert_close(out["observation"][0], A[0] @ x0 + B[0, :, 0] * v)
+
+
+def test_controller_off_before_k_on():
+    A, B, env = _base(N=1, k_on=1)
+    td = env.reset()
+    assert not td["ctrl_on"].item()
+    td["action"] = torch.tensor([[5.0]], dtype=F64)
+    out = env.step(td)["next"]
+    assert float(out["v"]) == 0.0 and out["ctrl_on"].item()
+    torch.testing.assert_close(out["observation"][0], A[0] @ torch.tensor([1.0, -1.0], dtype=F64))
+
+
+def test_divergence_is_masked_and_held():
+    """x past x_div or non-finite: terminated, held at the last finite value; a NaN command sends 0."""
+    A, B, env = _base(N=3, levels=None, x_div=100.0)
+    td = env.reset()
+    x_start = td["observation"].clone()
+    cmd = torch.tensor([[1e3], [math.inf], [math.nan]], dtype=F64)
+    for _ in range(3):
+        td["action"] = cmd
+        td = env.step(td)["next"].clone()
+    assert td["diverged"][:2].all() and td["terminated"][:2].all() and not td["diverged"][2]
+    assert torch.isfinite(td["observation"]).all()
+    torch.testing.assert_close(td["observation"][1], A[1] @ x_start[1])  # the last finite state
+    assert td["observation"][0].norm() >= 100  # the first state past x_div, then held
+    x2 = x_start[2]
+    for _ in range(3):
+        x2 = A[2] @ x2
+    torch.testing.assert_close(td["observation"][2], x2)  # NaN commands applied as 0
+
+
+def test_batched_equals_single_envs():
+    alpha2 = torch.tensor([2.0, 5.0, 10.0])
+    t_d, x0s, pbar = [10, 20, 30], PAPER_X0, [0.0, 0.3, 0.6]
+    env, pol, _ = paper_setup(alpha2, torch.tensor(t_d), torch.tensor(x0s, dtype=F64),
+                              torch.tensor(pbar), seeds=torch.arange(3), horizon=60)
+    batched = rollout(env, pol, 60)
+    for i in range(3):
+        e1, p1, _ = paper_setup(alpha2[i:i + 1], t_d[i], [x0s[i]], pbar[i], seeds=torch.tensor([i]),
+                                horizon=60)
+        single = rollout(e1, p1, 60)
+        for key in ("x", "v", "eta", "K", "m2"):
+            torch.testing.assert_close(single[key][0], batched[key][i], rtol=0, atol=0)
+
+
+def test_loss_rate_in_binomial_interval():
+    N, H, p = 400, 100, 0.3
+    env, pol, _ = paper_setup(torch.full((N,), 1.5), 10**6, PAPER_X0[0], p, controller="ac", horizon=H)
+    eta = rollout(env, pol, H)["eta"]
+    n = eta.numel()
+    lost = int((~eta).sum())
+    # 99.9% normal-approximation interval of Binomial(n, p); n p (1−p) = 8400
+    half = 3.29 * math.sqrt(n * p * (1 - p))
+    assert abs(lost - n * p) < half
+
+
+def test_gilbert_elliott_rate_and_bursts():
+    N, H, p, L = 400, 200, 0.3, 5.0
+    env, pol, _ = paper_setup(torch.full((N,), 1.5), 10**6, PAPER_X0[0], p, controller="ac", horizon=H,
+                              channel="gilbert_elliott", burst_len=L)
+    lost = ~rollout(env, pol, H)["eta"]
+    rate = float(lost.double().mean())
+    assert abs(rate - p) < 0.02
+    # mean run length of consecutive losses ≈ L (geometric with P(end) = 1/L)
+    starts = (lost[:, 1:] & ~lost[:, :-1]).sum() + lost[:, 0].sum()
+    assert abs(float(lost.sum()) / float(starts) - L) < 0.5
+
+
+def test_switch_exactly_at_t_d():
+    """x(k+1) uses A for k < t_d and A_w for k ≥ t_d (checked against the plant equation)."""
+    t_d = 7
+    env, pol, _ = paper_setup([9.0], t_d, PAPER_X0[0], controller="ac", horizon=15)
+    td = env.reset()
+    A, _ = second_order(1.5, -0.5, 0.4)
+    A_w, B = second_order(9.0, -0.5, 0.4)
+    for k in range(15):
+        td = pol(td)
+        td = env.step(td)
+        nxt = td["next"]
+        assert bool(nxt["switched"]) == (k >= t_d)
+        Ak = A_w if k >= t_d else A
+        expect = Ak @ td["observation"][0] + B[:, 0] * nxt["applied"][0, 0]
+        torch.testing.assert_close(nxt["observation"][0], expect)
+        td = td["next"].clone()
+
+
+def test_collector_keeps_recurrent_keys():
+    env, pol, _ = paper_setup(torch.full((3,), 2.0), 10, PAPER_X0, 0.3, seeds=torch.arange(3), horizon=50)
+    coll = Collector(env, pol, frames_per_batch=60, total_frames=60, auto_register_policy_transforms=False)
+    batch = next(iter(coll))
+    for key in ("aqc_K", "aqc_x_prev", "aqc_qs_prev", "aqc_on_prev", "m2_cmd", "ack"):
+        assert key in batch.keys(), key
+    assert ("next", "aqc_K") in batch.keys(True)
+    # the gain has moved off K0 = 0 after the first steps with the controller on
+    assert batch["next", "aqc_K"][:, -1].abs().sum() > 0
+    coll.shutdown()
+
+
+def test_env_rollout_matches_fast_rollout():
+    env, pol, _ = paper_setup(torch.full((3,), 2.0), 10, PAPER_X0, 0.3, seeds=torch.arange(3), horizon=40)
+    td = env.rollout(40, pol, break_when_any_done=False)
+    fast = rollout(env, pol, 40)
+    torch.testing.assert_close(td["next", "observation"], fast["x"][:, 1:])

@@ -1,0 +1,24 @@
+# rl_vs_aqc: one run = one scenario evaluated on the grid alpha2 × p_bar × t_d × x0 × channel seed.
+defaults:
+  - _self_
+  - plant: paper
+  - channel: bernoulli
+  - quantizer: paper
+  - controller: aqc
+  - eval: default
+  - scenario: aqc
+
+seed: 0                         # the run's seed: channel streams, x0 draws, exploration
+p_bar: 0.0                      # packet-loss bound P(eta=0); a number or a list (a grid axis), in [0, 1)
+alpha2: 2.0                     # perturbed plant's alpha (SPEC §1); a number or a list (Table 1 sweeps 1..20)
+t_d: [10, 15, 20, 25, 30]       # switch steps (SPEC §5)
+x0: [[1.0, -1.0], [-1.5, 0.5], [2.0, 1.0]]   # initial states (the paper's are not given; SPEC §5)
+
+hydra:
+  job:
+    chdir: false
+  run:
+    dir: outputs/runs/${scenario.name}/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: outputs/multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}_${hydra.job.override_dirname}

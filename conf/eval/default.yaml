@@ -1,0 +1,6 @@
+horizon: 300         # steps per rollout (SPEC §5)
+n_seeds: 1           # Monte Carlo channel seeds per grid cell
+tol: 0.1             # stable: max |x| <= tol over the last tail_fraction of the horizon (SPEC §6)
+x_div: 1.0e6         # and max |x| < x_div
+tail_fraction: 0.1
+tb_traces: 6         # rollouts per controller traced step by step in TensorBoard

@@ -1,0 +1,294 @@
+"""Validated run configuration: Hydra's composed config → frozen dataclasses.
+
+Every check raises :class:`ConfigError` with one line naming the key, the value and what is
+allowed; the entry point prints that line and exits with code 2 before anything is written.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+
+from rl_vs_aqc.plant import second_order
+from rl_vs_aqc.quantizer import sector_levels
+
+CONTROLLERS = ("aqc", "ac", "ddpg")
+CHANNEL_MODELS = ("bernoulli", "gilbert_elliott")
+LEVEL_RULES = ("auto", "trajectory", "fixed")
+
+
+class ConfigError(ValueError):
+    """A configuration value that is not allowed: ``key=value: what is allowed``."""
+
+    def __init__(self, key: str, value: Any, allowed: str):
+        self.key, self.value, self.allowed = key, value, allowed
+        super().__init__(f"{key}={value!r}: {allowed}")
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """Nominal (α1, β1, b1) and perturbed (α2 from the grid, β2, b2) instances of
+    (eq:simulation_system), or explicit matrices A, B, A_w, B_w (then the α2 axis is unused)."""
+
+    alpha1: float = 1.5
+    beta1: float = -0.5
+    b1: float = 0.4
+    beta2: float = -0.5
+    b2: float = 0.4
+    A: list | None = None
+    B: list | None = None
+    A_w: list | None = None
+    B_w: list | None = None
+
+    @property
+    def explicit(self) -> bool:
+        return self.A is not None
+
+
+@dataclass(frozen=True)
+class ChannelConfig:
+    model: str = "bernoulli"
+    burst_len: float = 4.0
+
+
+@dataclass(frozen=True)
+class QuantizerConfig:
+    a_hat: float = 3.0
+    mu: float = 1.3
+    m_phi: float = 10.0
+    j_min: int = -30
+    rule: str = "auto"
+    fixed_m2: float | None = None
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """The AQC/AC design (Theorem 1): γ, Q (m×m), R (n×n; identity if null), K0 (m×n; zeros)."""
+
+    gamma: float = 0.5
+    Q: list | None = None
+    R: list | None = None
+    K0: list | None = None
+    k_on: int = 1
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    horizon: int = 300
+    n_seeds: int = 1
+    tol: float = 0.1
+    x_div: float = 1e6
+    tail_fraction: float = 0.1
+    tb_traces: int = 6
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    scenario: str
+    controllers: tuple[str, ...]
+    seed: int
+    p_bar: tuple[float, ...]
+    alpha2: tuple[float, ...]
+    t_d: tuple[int, ...]
+    x0: tuple[tuple[float, ...], ...]
+    plant: PlantConfig = field(default_factory=PlantConfig)
+    channel: ChannelConfig = field(default_factory=ChannelConfig)
+    quantizer: QuantizerConfig = field(default_factory=QuantizerConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+
+
+# ---------------------------------------------------------------------- checks
+def _number(key: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ConfigError(key, value, "must be a finite number")
+    return float(value)
+
+
+def _integer(key: str, value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) and not (
+            isinstance(value, float) and value.is_integer()):
+        raise ConfigError(key, value, "must be an integer")
+    return int(value)
+
+
+def _axis(key: str, value: Any) -> list:
+    """A number or a list of numbers (a grid axis)."""
+    items = list(value) if isinstance(value, Sequence) and not isinstance(value, str) else [value]
+    if not items:
+        raise ConfigError(key, value, "must be a number or a non-empty list of numbers")
+    return items
+
+
+def _matrix(key: str, value: Any, shape: tuple[int, int] | None = None) -> torch.Tensor:
+    try:
+        t = torch.tensor(value, dtype=torch.float64)
+    except (TypeError, ValueError) as e:
+        raise ConfigError(key, value, "must be a matrix (a list of equal-length rows)") from e
+    if t.dim() != 2 or (shape is not None and tuple(t.shape) != shape):
+        want = f"a {shape[0]}×{shape[1]} matrix" if shape else "a matrix (list of rows)"
+        raise ConfigError(key, value, f"must be {want}")
+    if not torch.isfinite(t).all():
+        raise ConfigError(key, value, "must have finite entries")
+    return t
+
+
+def _plant_dims(p: PlantConfig) -> tuple[int, int]:
+    if not p.explicit:
+        return 2, 1
+    A = _matrix("plant.A", p.A)
+    n = A.shape[0]
+    if A.shape != (n, n):
+        raise ConfigError("plant.A", p.A, "must be square")
+    if p.B is None:
+        raise ConfigError("plant.B", None, f"must be given (an {n}×m matrix) with plant.A")
+    B = _matrix("plant.B", p.B)
+    m = B.shape[1]
+    _matrix("plant.B", p.B, (n, m))
+    if torch.linalg.matrix_rank(B) < m:
+        raise ConfigError("plant.B", p.B, "must have full column rank")
+    for key, val, shape in (("plant.A_w", p.A_w, (n, n)), ("plant.B_w", p.B_w, (n, m))):
+        if val is not None:
+            _matrix(key, val, shape)
+    return n, m
+
+
+def _stabilizable(A: torch.Tensor, B: torch.Tensor) -> bool:
+    """PBH test: rank [A − λI, B] = n for every eigenvalue with |λ| ≥ 1."""
+    n = A.shape[0]
+    for lam in torch.linalg.eigvals(A):
+        if abs(lam) >= 1 - 1e-12:
+            M = torch.cat([A.to(torch.complex128) - lam * torch.eye(n, dtype=torch.complex128),
+                           B.to(torch.complex128)], dim=1)
+            if torch.linalg.matrix_rank(M) < n:
+                return False
+    return True
+
+
+def validate(cfg: dict) -> RunConfig:
+    """Check a plain-dict config (``OmegaConf.to_container(cfg, resolve=True)``)."""
+    sc = cfg.get("scenario") or {}
+    controllers = tuple(sc.get("controllers", ["aqc"]))
+    for c in controllers:
+        if c not in CONTROLLERS:
+            raise ConfigError("scenario.controllers", c, f"each must be one of {', '.join(CONTROLLERS)}")
+
+    plant = PlantConfig(**(cfg.get("plant") or {}))
+    channel = ChannelConfig(**(cfg.get("channel") or {}))
+    quant = QuantizerConfig(**(cfg.get("quantizer") or {}))
+    ctrl = ControllerConfig(**(cfg.get("controller") or {}))
+    ev = EvalConfig(**(cfg.get("eval") or {}))
+
+    seed = _integer("seed", cfg.get("seed", 0))
+    horizon = _integer("eval.horizon", ev.horizon)
+    if horizon <= 0:
+        raise ConfigError("eval.horizon", ev.horizon, "must be a positive integer")
+    n_seeds = _integer("eval.n_seeds", ev.n_seeds)
+    if n_seeds < 1:
+        raise ConfigError("eval.n_seeds", ev.n_seeds, "must be an integer ≥ 1")
+    if _number("eval.tol", ev.tol) <= 0:
+        raise ConfigError("eval.tol", ev.tol, "must be > 0")
+    if _number("eval.x_div", ev.x_div) <= ev.tol:
+        raise ConfigError("eval.x_div", ev.x_div, "must exceed eval.tol")
+    if not 0 < _number("eval.tail_fraction", ev.tail_fraction) <= 1:
+        raise ConfigError("eval.tail_fraction", ev.tail_fraction, "must lie in (0, 1]")
+    if _integer("eval.tb_traces", ev.tb_traces) < 0:
+        raise ConfigError("eval.tb_traces", ev.tb_traces, "must be an integer ≥ 0")
+
+    p_bar = [_number("p_bar", p) for p in _axis("p_bar", cfg.get("p_bar", 0.0))]
+    for p in p_bar:
+        if not 0.0 <= p < 1.0:
+            raise ConfigError("p_bar", p, "must lie in [0, 1)")
+    t_d = []
+    for t in _axis("t_d", cfg.get("t_d", [10])):
+        ti = _integer("t_d", t)
+        if ti < 0:
+            raise ConfigError("t_d", t, "must be a non-negative integer (a step index)")
+        if ti >= horizon:
+            raise ConfigError("t_d", t, f"must be below eval.horizon={horizon}")
+        t_d.append(ti)
+    alpha2 = [_number("alpha2", a) for a in _axis("alpha2", cfg.get("alpha2", 2.0))]
+
+    n, m = _plant_dims(plant)
+    x0_raw = cfg.get("x0")
+    x0_items = _axis("x0", x0_raw)
+    if x0_items and not isinstance(x0_items[0], Sequence):
+        x0_items = [x0_items]  # a single vector
+    x0 = []
+    for v in x0_items:
+        if not isinstance(v, Sequence) or len(v) != n:
+            raise ConfigError("x0", v, f"each initial state must be a list of {n} numbers")
+        x0.append(tuple(_number("x0", c) for c in v))
+
+    if channel.model not in CHANNEL_MODELS:
+        raise ConfigError("channel.model", channel.model, f"must be one of {', '.join(CHANNEL_MODELS)}")
+    if _number("channel.burst_len", channel.burst_len) < 1:
+        raise ConfigError("channel.burst_len", channel.burst_len, "must be ≥ 1 (steps)")
+    if channel.model == "gilbert_elliott":
+        need = max(p / (1 - p) for p in p_bar)
+        if channel.burst_len < need:
+            raise ConfigError("channel.burst_len", channel.burst_len,
+                              f"must be ≥ p̄/(1−p̄) = {need:.3g} for p_bar up to {max(p_bar)}")
+
+    if _number("quantizer.m_phi", quant.m_phi) <= 1:
+        raise ConfigError("quantizer.m_phi", quant.m_phi, "must be > 1")
+    if _number("quantizer.a_hat", quant.a_hat) <= 0:
+        raise ConfigError("quantizer.a_hat", quant.a_hat, "must be > 0")
+    mu = _number("quantizer.mu", quant.mu)
+    if mu <= 0 or mu == 1:
+        raise ConfigError("quantizer.mu", quant.mu, "must be > 0 and ≠ 1")
+    _integer("quantizer.j_min", quant.j_min)
+    if quant.rule not in LEVEL_RULES:
+        raise ConfigError("quantizer.rule", quant.rule, f"must be one of {', '.join(LEVEL_RULES)}")
+    if quant.rule == "fixed":
+        if quant.fixed_m2 is None or _number("quantizer.fixed_m2", quant.fixed_m2) <= 1:
+            raise ConfigError("quantizer.fixed_m2", quant.fixed_m2, "must be a number > 1 with rule=fixed")
+        if quant.fixed_m2 >= quant.m_phi:
+            raise ConfigError("quantizer.fixed_m2", quant.fixed_m2, f"must be below quantizer.m_phi={quant.m_phi}")
+    try:
+        sector_levels(quant.a_hat, mu, quant.m_phi, int(quant.j_min))
+    except ValueError as e:
+        raise ConfigError("quantizer.j_min", quant.j_min, str(e)) from None
+
+    if not 0 < _number("controller.gamma", ctrl.gamma) < 1:
+        raise ConfigError("controller.gamma", ctrl.gamma, "must lie in (0, 1)")
+    if ctrl.Q is not None:
+        Q = _matrix("controller.Q", ctrl.Q, (m, m))
+        eig = torch.linalg.eigvalsh(0.5 * (Q + Q.T))
+        if not bool(((eig > 0) & (eig < 2)).all()) or not torch.allclose(Q, Q.T):
+            raise ConfigError("controller.Q", ctrl.Q, "must be symmetric with 0 ≺ Q ≺ 2I")
+    if ctrl.R is not None:
+        R = _matrix("controller.R", ctrl.R, (n, n))
+        if not torch.allclose(R, R.T) or torch.linalg.eigvalsh(R).min() <= 0:
+            raise ConfigError("controller.R", ctrl.R, "must be symmetric positive definite")
+    if ctrl.K0 is not None:
+        _matrix("controller.K0", ctrl.K0, (m, n))
+    if _integer("controller.k_on", ctrl.k_on) < 0:
+        raise ConfigError("controller.k_on", ctrl.k_on, "must be a non-negative integer")
+
+    if plant.explicit:
+        A, B = _matrix("plant.A", plant.A), _matrix("plant.B", plant.B)
+        pairs = [("plant.A", A, B)]
+        if plant.A_w is not None:
+            pairs.append(("plant.A_w", _matrix("plant.A_w", plant.A_w),
+                          _matrix("plant.B_w", plant.B_w) if plant.B_w is not None else B))
+    else:
+        for key in ("plant.b1", "plant.b2"):
+            if _number(key, getattr(plant, key.split(".")[1])) == 0:
+                raise ConfigError(key, 0.0, "must be non-zero (B needs full column rank)")
+        pairs = [("plant.alpha1", *second_order(plant.alpha1, plant.beta1, plant.b1))]
+    for key, A, B in pairs:
+        if not _stabilizable(A, B):
+            raise ConfigError(key, A.tolist(), "(A, B) must be stabilizable")
+
+    return RunConfig(
+        scenario=str(sc.get("name", "custom")), controllers=controllers, seed=seed,
+        p_bar=tuple(p_bar), alpha2=tuple(alpha2), t_d=tuple(t_d), x0=tuple(x0),
+        plant=plant, channel=channel, quantizer=quant, controller=ctrl,
+        eval=EvalConfig(horizon=horizon, n_seeds=n_seeds, tol=float(ev.tol), x_div=float(ev.x_div),
+                        tail_fraction=float(ev.tail_fraction), tb_traces=int(ev.tb_traces)),
+    )

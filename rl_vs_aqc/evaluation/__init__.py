@@ -1,0 +1,1 @@
+"""Batched grid rollouts, one path for every controller."""

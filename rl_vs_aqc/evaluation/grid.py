@@ -1,0 +1,39 @@
+"""The evaluation grid: one plant per cell of α2 × p̄ × t_d × x0 × channel seed."""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+
+@dataclass(frozen=True)
+class Grid:
+    """Per-plant values, each (N,) (``x0`` (N, n)); cells ordered α2, p̄, t_d, x0, seed."""
+
+    alpha2: Tensor
+    p_bar: Tensor
+    t_d: Tensor
+    x0_index: Tensor
+    x0: Tensor
+    seed: Tensor
+
+    def __len__(self) -> int:
+        return int(self.t_d.shape[0])
+
+    def subset(self, idx: Tensor) -> Grid:
+        return Grid(**{f: getattr(self, f)[idx] for f in self.__dataclass_fields__})
+
+
+def make_grid(alpha2: list[float], p_bar: list[float], t_d: list[int], x0: list[list[float]],
+              n_seeds: int, dtype: torch.dtype = torch.float64) -> Grid:
+    """Cartesian product of the axes; ``seed`` is the channel-stream index 0..n_seeds−1, shared by
+    every cell with that index (common random numbers across α2, t_d, x0 and controllers)."""
+    cells = list(itertools.product(range(len(alpha2)), range(len(p_bar)), range(len(t_d)),
+                                   range(len(x0)), range(n_seeds)))
+    a, p, t, i, s = (torch.tensor(c) for c in zip(*cells, strict=True))
+    x0_t = torch.tensor(x0, dtype=dtype)
+    return Grid(alpha2=torch.tensor(alpha2, dtype=dtype)[a], p_bar=torch.tensor(p_bar, dtype=dtype)[p],
+                t_d=torch.tensor(t_d, dtype=torch.int64)[t], x0_index=i, x0=x0_t[i], seed=s)

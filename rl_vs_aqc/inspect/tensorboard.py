@@ -1,0 +1,59 @@
+"""TensorBoard output of an evaluation run, through torchrl's ``TensorboardLogger``.
+
+Per-step traces (x1…xn, v, K entries, M2, ack) of a readable subset of rollouts under
+``trace/<controller>/<label>/<signal>``, and the summary scalars under
+``summary/<controller>/<metric>``. Everything is written once, after the rollouts.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict
+from torchrl.record.loggers import TensorboardLogger
+
+
+def trace_indices(n: int, count: int) -> list[int]:
+    """``count`` rollouts spread evenly over ``n`` (all of them when count ≥ n)."""
+    if count <= 0 or n == 0:
+        return []
+    if count >= n:
+        return list(range(n))
+    return sorted({round(i * (n - 1) / (count - 1)) for i in range(count)} if count > 1 else {0})
+
+
+def rollout_label(rec: dict) -> str:
+    x0 = ",".join(f"{c:g}" for c in rec["x0"])
+    a2 = "" if rec["alpha2"] is None else f"a2={rec['alpha2']:g}_"
+    return f"{a2}p={rec['p_bar']:g}_td={rec['t_d']}_x0=[{x0}]_ch={rec['channel_seed']}"
+
+
+def write_tensorboard(log_dir: Path, exp_name: str, records: list[dict], traj: TensorDict,
+                      summary: dict, n_traces: int) -> TensorboardLogger:
+    """Write the traces of ``n_traces`` rollouts per controller and the summary scalars."""
+    logger = TensorboardLogger(exp_name=exp_name, log_dir=str(log_dir))
+    by_ctrl: dict[str, list[int]] = {}
+    for i, r in enumerate(records):
+        by_ctrl.setdefault(r["controller"], []).append(i)
+    for ctrl, rows in by_ctrl.items():
+        for j in trace_indices(len(rows), n_traces):
+            i = rows[j]
+            tag = f"trace/{ctrl}/{rollout_label(records[i])}"
+            series = {f"x{c + 1}": traj["x"][i, :, c] for c in range(traj["x"].shape[-1])}
+            for c in range(traj["v"].shape[-1]):
+                series[f"v{c + 1}"] = traj["v"][i, :, c]
+            if "K" in traj.keys():
+                K = traj["K"][i].flatten(1)
+                series.update({f"K{c + 1}": K[:, c] for c in range(K.shape[1])})
+            series["M2"] = traj["m2"][i]
+            series["ack"] = traj["eta"][i].to(torch.float64)
+            for name, values in series.items():
+                for k, val in enumerate(values.tolist()):
+                    logger.log_scalar(f"{tag}/{name}", val, step=k)
+    for ctrl, stats in summary.items():
+        for name, val in stats.items():
+            if isinstance(val, (int, float)) and val is not None:
+                logger.log_scalar(f"summary/{ctrl}/{name}", float(val), step=0)
+    logger.experiment.flush()
+    return logger

@@ -1,0 +1,132 @@
+"""The Hydra app: every scenario composes and runs; outputs have their schema; bad input is one line."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+from rl_vs_aqc.app import run
+from rl_vs_aqc.config import ConfigError, validate
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIOS = sorted(p.stem for p in (ROOT / "conf" / "scenario").glob("*.yaml"))
+RECORD_KEYS = {"controller", "p_bar", "alpha2", "t_d", "x0", "seed", "stable", "peak_norm", "final_norm",
+               "settling_step", "iae", "effort", "loss_rate", "sector_violations", "mean_level"}
+
+
+def _cfg(*overrides):
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("config", overrides=list(overrides))
+    return OmegaConf.to_container(cfg, resolve=True)
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_every_scenario_runs(scenario, tmp_path):
+    raw = _cfg(f"scenario={scenario}", "eval.horizon=40", "t_d=[10,20]", "eval.tb_traces=2")
+    res = run(validate(raw), tmp_path, raw)
+    assert res["scenario"] == scenario
+    assert len(res["records"]) == 2 * 3
+    expect_p = 0.3 if scenario.endswith("_loss") else 0.0
+    assert {r["p_bar"] for r in res["records"]} == {expect_p}
+    for f in ("metrics.json", "trajectories.pt"):
+        assert (tmp_path / f).is_file()
+    assert any((tmp_path / "tb").rglob("events.out.tfevents*"))
+
+
+def test_outputs_schema_and_tensorboard(tmp_path):
+    raw = _cfg("scenario=aqc_loss", "eval.horizon=50", "t_d=[10]", "p_bar=[0.0,0.3]", "alpha2=[2,4]",
+               "eval.n_seeds=2", "eval.tb_traces=3")
+    run(validate(raw), tmp_path, raw)
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert set(m) >= {"scenario", "config", "records", "summary"}
+    assert m["config"]["p_bar"] == [0.0, 0.3]
+    assert len(m["records"]) == 2 * 2 * 1 * 3 * 2
+    for r in m["records"]:
+        assert RECORD_KEYS <= set(r)
+        assert isinstance(r["stable"], bool) and len(r["x0"]) == 2
+    assert {"stable_fraction", "median_settling_step"} <= set(m["summary"]["aqc"])
+    # the realised loss rate follows p̄
+    lossy = [r["loss_rate"] for r in m["records"] if r["p_bar"] == 0.3]
+    assert 0.15 < sum(lossy) / len(lossy) < 0.45
+    assert all(r["loss_rate"] == 0 for r in m["records"] if r["p_bar"] == 0.0)
+
+    traj = torch.load(tmp_path / "trajectories.pt", weights_only=False)
+    assert traj.batch_size[0] == len(m["records"])
+    for k in ("x", "u", "v", "applied", "eta", "K", "m2"):
+        assert k in traj.keys()
+    assert traj["x"].shape == (len(m["records"]), 51, 2)
+    i = 5
+    final = float(traj["x"][i, -1].norm())
+    assert final == pytest.approx(m["records"][i]["final_norm"])
+
+    (events,) = (tmp_path / "tb").rglob("events.out.tfevents*")
+    acc = EventAccumulator(str(events.parent), size_guidance={"scalars": 0})
+    acc.Reload()
+    tags = acc.Tags()["scalars"]
+    traces = [t for t in tags if t.startswith("trace/aqc/")]
+    for sig in ("x1", "x2", "v1", "K1", "K2", "M2", "ack"):
+        assert sum(t.endswith("/" + sig) for t in traces) == 3, sig
+    assert "summary/aqc/stable_fraction" in tags
+    x1 = next(t for t in traces if t.endswith("/x1"))
+    assert len(acc.Scalars(x1)) == 51
+
+
+@pytest.mark.parametrize("override,key", [
+    ("p_bar=1.5", "p_bar"), ("p_bar=[0.1,-0.2]", "p_bar"), ("t_d=[-1]", "t_d"), ("t_d=[2.5]", "t_d"),
+    ("t_d=[300]", "t_d"), ("eval.horizon=0", "eval.horizon"), ("x0=[[1,2,3]]", "x0"),
+    ("controller.gamma=1.0", "controller.gamma"), ("controller.Q=[[2.0]]", "controller.Q"),
+    ("controller.Q=[[1.0,0.0]]", "controller.Q"), ("quantizer.m_phi=1.0", "quantizer.m_phi"),
+    ("quantizer.a_hat=0", "quantizer.a_hat"), ("quantizer.mu=1.0", "quantizer.mu"),
+    ("quantizer.mu=-1", "quantizer.mu"), ("channel.burst_len=0.5", "channel.burst_len"),
+    ("plant.b1=0", "plant.b1"),
+    ("plant.A=[[2,0],[0,0.5]]", "plant.B"), ("plant.A=[[1,0]]", "plant.A"),
+])
+def test_bad_values_name_the_key(override, key):
+    with pytest.raises(ConfigError) as e:
+        validate(_cfg(override))
+    assert e.value.key == key and str(e.value).startswith(key + "=")
+
+
+def test_explicit_plants(tmp_path):
+    with pytest.raises(ConfigError, match="stabilizable"):
+        validate(_cfg("plant.A=[[2,0],[0,0.5]]", "plant.B=[[0],[1]]"))
+    with pytest.raises(ConfigError, match="full column rank"):
+        validate(_cfg("plant.A=[[2,0],[0,0.5]]", "plant.B=[[1,2],[2,4]]"))
+    ok = validate(_cfg("plant.A=[[0,1],[-1.5,0.5]]", "plant.B=[[0],[0.4]]", "plant.A_w=[[0,1],[-3,0.5]]"))
+    assert ok.plant.explicit
+    res = run(ok, tmp_path)
+    assert all(r["alpha2"] is None and r["stable"] for r in res["records"])
+
+
+def test_gilbert_elliott_channel_runs(tmp_path):
+    raw = _cfg("scenario=aqc_loss", "channel=gilbert_elliott", "p_bar=0.3", "eval.horizon=60", "t_d=[10]")
+    res = run(validate(raw), tmp_path, raw)
+    assert len(res["records"]) == 3 and all(0 < r["loss_rate"] < 0.8 for r in res["records"])
+
+
+def test_cli_bad_value_one_line_exit_2(tmp_path):
+    out = tmp_path / "run"
+    p = subprocess.run([sys.executable, "train.py", "scenario=aqc", "p_bar=1.5", f"hydra.run.dir={out}"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2
+    lines = [ln for ln in p.stderr.strip().splitlines() if ln]
+    assert len(lines) == 1 and "p_bar" in lines[0] and "[0, 1)" in lines[0]
+    assert not (out / "metrics.json").exists()
+
+
+def test_cli_aqc_loss_end_to_end(tmp_path):
+    out = tmp_path / "run"
+    p = subprocess.run([sys.executable, "train.py", "scenario=aqc_loss", "p_bar=0.3", f"hydra.run.dir={out}"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert "aqc/0.3" in p.stdout
+    for f in ("metrics.json", "trajectories.pt", "tb"):
+        assert (out / f).exists()
+    m = json.loads((out / "metrics.json").read_text())
+    assert all(r["stable"] for r in m["records"]) and len(m["records"]) == 15

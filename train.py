@@ -1,0 +1,28 @@
+"""Entry point: ``python train.py scenario=aqc_loss p_bar=0.3`` (Hydra; ``-m`` for sweeps)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import hydra
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf
+
+from rl_vs_aqc.app import run
+from rl_vs_aqc.config import ConfigError, validate
+
+
+@hydra.main(version_base="1.3", config_path="conf", config_name="config")
+def main(cfg: DictConfig) -> None:
+    resolved = OmegaConf.to_container(cfg, resolve=True)
+    try:
+        run_cfg = validate(resolved)
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(2)
+    run(run_cfg, Path(HydraConfig.get().runtime.output_dir), resolved)
+
+
+if __name__ == "__main__":
+    main()

@@ -6,13 +6,16 @@ defaults:
   - quantizer: paper
   - controller: aqc
   - eval: default
-  - scenario: aqc
+  - train: quick
+  - scenario: compare
 
 seed: 0                         # the run's seed: channel streams, x0 draws, exploration
 p_bar: 0.0                      # packet-loss bound P(eta=0); a number or a list (a grid axis), in [0, 1)
 alpha2: 2.0                     # perturbed plant's alpha (SPEC §1); a number or a list (Table 1 sweeps 1..20)
 t_d: [10, 15, 20, 25, 30]       # switch steps (SPEC §5)
 x0: [[1.0, -1.0], [-1.5, 0.5], [2.0, 1.0]]   # initial states (the paper's are not given; SPEC §5)
+policy: null                    # a trained DDPG policy to load (a cache entry dir or its actor.pt)
+policy_cache: outputs/policies  # trained policies, keyed by a hash of their training config
 
 hydra:
   job:

@@ -19,18 +19,18 @@ from tensordict import TensorDict
 
 from rl_vs_aqc.config import RunConfig
 from rl_vs_aqc.controllers.aqc import AQCPolicy
+from rl_vs_aqc.controllers.ddpg import DDPGPolicy
 from rl_vs_aqc.design import AQCDesign, max_guaranteed_loss
 from rl_vs_aqc.envs.build import DTYPE, Plants, make_design, make_env, make_levels, make_plants
 from rl_vs_aqc.evaluation.grid import Grid, make_grid
 from rl_vs_aqc.evaluation.rollout import rollout
 from rl_vs_aqc.inspect.tensorboard import write_tensorboard
+from rl_vs_aqc.training.policy_cache import get_policy
 from rl_vs_aqc.verdicts import rollout_metrics
 
 
-def make_policy(cfg: RunConfig, controller: str, design: AQCDesign, plants: Plants) -> AQCPolicy:
-    """AQC or AC for the grid's plants (DDPG enters with its own factory)."""
-    if controller not in ("aqc", "ac"):
-        raise NotImplementedError(f"controller {controller!r} is not available in this build")
+def make_aqc_policy(cfg: RunConfig, controller: str, design: AQCDesign, plants: Plants) -> AQCPolicy:
+    """AQC or AC for the grid's plants."""
     N = plants.A.shape[0]
     c, q = cfg.controller, cfg.quantizer
     levels = make_levels(cfg)
@@ -132,7 +132,7 @@ def _atomic_write_text(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def run(cfg: RunConfig, out_dir: Path, resolved: dict | None = None) -> dict:
+def run(cfg: RunConfig, out_dir: Path, resolved: dict | None = None, progress_bar: bool = True) -> dict:
     """Evaluate every controller of the scenario on the grid and write the run's outputs."""
     torch.manual_seed(cfg.seed)
     out_dir = Path(out_dir)
@@ -142,10 +142,19 @@ def run(cfg: RunConfig, out_dir: Path, resolved: dict | None = None) -> dict:
     design = make_design(cfg, plants)
     records: list[dict] = []
     trajs: list[TensorDict] = []
+    ddpg_info = None
     for controller in cfg.controllers:
         env = make_env(cfg, grid, plants, design, controller)
-        policy = make_policy(cfg, controller, design, plants)
-        env.append_transform(policy.make_tensordict_primer())
+        if controller == "ddpg":
+            entry = get_policy(cfg, design, log_dir=out_dir / "tb", progress_bar=progress_bar)
+            policy = DDPGPolicy(entry.actor)
+            ddpg_info = {"policy": str(entry.path), "trained": entry.trained, "cache_hit": not entry.trained
+                         and not cfg.policy, "train_seconds": entry.meta["train_seconds"],
+                         "frames": entry.meta["frames"], "best_eval": entry.meta["best"],
+                         "at_origin": entry.meta["origin"], "train": entry.meta["fingerprint"]["train"]}
+        else:
+            policy = make_aqc_policy(cfg, controller, design, plants)
+            env.append_transform(policy.make_tensordict_primer())
         traj = rollout(env, policy, cfg.eval.horizon)
         m = rollout_metrics(traj["x"], traj["v"], traj["eta"], traj["sector_violation"],
                             traj["m2"], traj["ctrl_on"], traj["diverged"], tol=cfg.eval.tol,
@@ -162,6 +171,8 @@ def run(cfg: RunConfig, out_dir: Path, resolved: dict | None = None) -> dict:
         "records": records,
         "summary": summary,
     }
+    if ddpg_info is not None:
+        result["ddpg"] = ddpg_info
     out_dir.mkdir(parents=True, exist_ok=True)
     _atomic_write_text(out_dir / "metrics.json", json.dumps(result, indent=1, allow_nan=False))
     traj_all = torch.cat(trajs, 0) if len(trajs) > 1 else trajs[0]
@@ -170,5 +181,9 @@ def run(cfg: RunConfig, out_dir: Path, resolved: dict | None = None) -> dict:
     write_tensorboard(out_dir / "tb", cfg.scenario, records, traj_all, summary, cfg.eval.tb_traces)
     print(f"scenario {cfg.scenario}: {len(records)} rollouts, horizon {cfg.eval.horizon}, "
           f"seed {cfg.seed}; certified p̄ < {result['design']['max_guaranteed_p_bar']:.4f}")
+    if ddpg_info is not None:
+        how = "trained" if ddpg_info["trained"] else "loaded"
+        print(f"DDPG policy {how}: {ddpg_info['policy']} ({ddpg_info['frames']} frames, "
+              f"{ddpg_info['train_seconds']:.0f} s of training)")
     print(format_table(records))
     return result

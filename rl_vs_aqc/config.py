@@ -87,6 +87,41 @@ class EvalConfig:
 
 
 @dataclass(frozen=True)
+class TrainConfig:
+    """DDPG training (SPEC §4). The paper fixes the networks, the learning rates and the discount;
+    the rest are this project's measured choices (see conf/train/*.yaml)."""
+
+    preset: str = "quick"
+    frames: int = 64_000           # environment steps in all
+    n_envs: int = 8                # training plants stepped together
+    episode_len: int = 200         # T: steps before truncation
+    batch_size: int = 256
+    buffer_size: int = 1_000_000
+    updates_per_frame: float = 0.5
+    update: str = "fast"           # fast: plain-tensor update (same result); stock: DDPGLoss path
+    init_random_frames: int = 0
+    lr_actor: float = 1e-4
+    lr_critic: float = 1e-3
+    gamma: float = 0.9
+    tau: float = 1e-3
+    noise_theta: float = 0.15
+    noise_sigma: float = 0.3
+    noise_decay_frames: int = 0    # 0: constant noise; else linear decay of the scale to noise_end
+    noise_end: float = 1.0
+    u_max: float = 100.0           # action bound |u_r| ≤ 𝒜_φ = 100 (paper)
+    obs_scale: float = 0.1
+    last_init: float = 3e-3
+    T_h: float = 20.0
+    psi: float = 0.1
+    x0_low: float = -2.0
+    x0_high: float = 2.0
+    eval_every: int = 4_000        # frames between noise-free evaluations (the best is kept)
+    checkpoint_every: int = 16_000
+    resume: bool = False
+    threads: int = 1
+
+
+@dataclass(frozen=True)
 class RunConfig:
     scenario: str
     controllers: tuple[str, ...]
@@ -100,6 +135,9 @@ class RunConfig:
     quantizer: QuantizerConfig = field(default_factory=QuantizerConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    policy: str | None = None
+    policy_cache: str = "outputs/policies"
 
 
 # ---------------------------------------------------------------------- checks
@@ -285,10 +323,45 @@ def validate(cfg: dict) -> RunConfig:
         if not _stabilizable(A, B):
             raise ConfigError(key, A.tolist(), "(A, B) must be stabilizable")
 
+    train = validate_train(cfg.get("train") or {})
     return RunConfig(
         scenario=str(sc.get("name", "custom")), controllers=controllers, seed=seed,
+        train=train, policy=cfg.get("policy"), policy_cache=str(cfg.get("policy_cache", "outputs/policies")),
         p_bar=tuple(p_bar), alpha2=tuple(alpha2), t_d=tuple(t_d), x0=tuple(x0),
         plant=plant, channel=channel, quantizer=quant, controller=ctrl,
         eval=EvalConfig(horizon=horizon, n_seeds=n_seeds, tol=float(ev.tol), x_div=float(ev.x_div),
                         tail_fraction=float(ev.tail_fraction), tb_traces=int(ev.tb_traces)),
     )
+
+
+def validate_train(raw: dict) -> TrainConfig:
+    """Check the DDPG training group."""
+    try:
+        t = TrainConfig(**raw)
+    except TypeError as e:
+        raise ConfigError("train", sorted(raw), f"unknown key ({e})") from None
+    for key in ("frames", "n_envs", "episode_len", "batch_size", "buffer_size", "eval_every",
+                "checkpoint_every", "threads"):
+        if _integer(f"train.{key}", getattr(t, key)) < 1:
+            raise ConfigError(f"train.{key}", getattr(t, key), "must be an integer ≥ 1")
+    for key in ("init_random_frames", "noise_decay_frames"):
+        if _integer(f"train.{key}", getattr(t, key)) < 0:
+            raise ConfigError(f"train.{key}", getattr(t, key), "must be an integer ≥ 0")
+    for key in ("lr_actor", "lr_critic", "T_h", "psi", "obs_scale", "updates_per_frame", "u_max"):
+        if _number(f"train.{key}", getattr(t, key)) <= 0:
+            raise ConfigError(f"train.{key}", getattr(t, key), "must be > 0")
+    for key in ("gamma", "tau"):
+        if not 0 < _number(f"train.{key}", getattr(t, key)) < 1:
+            raise ConfigError(f"train.{key}", getattr(t, key), "must lie in (0, 1)")
+    for key in ("noise_theta", "noise_sigma", "last_init"):
+        if _number(f"train.{key}", getattr(t, key)) < 0:
+            raise ConfigError(f"train.{key}", getattr(t, key), "must be ≥ 0")
+    if not 0 <= _number("train.noise_end", t.noise_end) <= 1:
+        raise ConfigError("train.noise_end", t.noise_end, "must lie in [0, 1]")
+    if _number("train.x0_high", t.x0_high) < _number("train.x0_low", t.x0_low):
+        raise ConfigError("train.x0_high", t.x0_high, f"must be ≥ train.x0_low={t.x0_low}")
+    if t.update not in ("fast", "stock"):
+        raise ConfigError("train.update", t.update, "must be one of fast, stock")
+    if t.preset not in ("quick", "paper", "custom"):
+        raise ConfigError("train.preset", t.preset, "must be one of quick, paper, custom")
+    return t

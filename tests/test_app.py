@@ -26,17 +26,27 @@ def _cfg(*overrides):
     return OmegaConf.to_container(cfg, resolve=True)
 
 
+TINY_TRAIN = ["train.frames=400", "train.n_envs=4", "train.episode_len=50", "train.eval_every=400",
+              "train.batch_size=32", "train.buffer_size=2000"]
+
+
 @pytest.mark.parametrize("scenario", SCENARIOS)
 def test_every_scenario_runs(scenario, tmp_path):
-    raw = _cfg(f"scenario={scenario}", "eval.horizon=40", "t_d=[10,20]", "eval.tb_traces=2")
-    res = run(validate(raw), tmp_path, raw)
+    raw = _cfg(f"scenario={scenario}", "eval.horizon=40", "t_d=[10,20]", "eval.tb_traces=2", *TINY_TRAIN,
+               f"policy_cache={tmp_path / 'policies'}")
+    res = run(validate(raw), tmp_path, raw, progress_bar=False)
     assert res["scenario"] == scenario
-    assert len(res["records"]) == 2 * 3
+    n_ctrl = len(raw["scenario"]["controllers"])
+    assert len(res["records"]) == 2 * 3 * n_ctrl
     expect_p = 0.3 if scenario.endswith("_loss") else 0.0
     assert {r["p_bar"] for r in res["records"]} == {expect_p}
     for f in ("metrics.json", "trajectories.pt"):
         assert (tmp_path / f).is_file()
     assert any((tmp_path / "tb").rglob("events.out.tfevents*"))
+
+
+def test_default_scenario_is_compare():
+    assert _cfg()["scenario"]["controllers"] == ["aqc", "ac", "ddpg"]
 
 
 def test_outputs_schema_and_tensorboard(tmp_path):
@@ -98,7 +108,8 @@ def test_explicit_plants(tmp_path):
         validate(_cfg("plant.A=[[2,0],[0,0.5]]", "plant.B=[[0],[1]]"))
     with pytest.raises(ConfigError, match="full column rank"):
         validate(_cfg("plant.A=[[2,0],[0,0.5]]", "plant.B=[[1,2],[2,4]]"))
-    ok = validate(_cfg("plant.A=[[0,1],[-1.5,0.5]]", "plant.B=[[0],[0.4]]", "plant.A_w=[[0,1],[-3,0.5]]"))
+    ok = validate(_cfg("scenario=aqc", "plant.A=[[0,1],[-1.5,0.5]]", "plant.B=[[0],[0.4]]",
+                       "plant.A_w=[[0,1],[-3,0.5]]"))
     assert ok.plant.explicit
     res = run(ok, tmp_path)
     assert all(r["alpha2"] is None and r["stable"] for r in res["records"])

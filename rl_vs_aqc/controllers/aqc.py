@@ -51,7 +51,7 @@ class AQCPolicy(TensorDictModuleBase):
         self.levels, self.quantized, self.fixed_level = levels, quantized, fixed_level
         self.K0 = torch.zeros(self.m, self.n, dtype=B.dtype) if K0 is None else K0.to(B.dtype)
         self.in_keys = ["observation", "ctrl_on", *STATE_KEYS]
-        self.out_keys = ["action", *(("next", k) for k in STATE_KEYS)]
+        self.out_keys = ["action", "gain", *(("next", k) for k in STATE_KEYS)]
         if quantized:
             self.out_keys += ["m2_cmd", "m2_violation"]
 
@@ -93,6 +93,7 @@ class AQCPolicy(TensorDictModuleBase):
             u, q_s = Kx, torch.zeros_like(Kx)
         zero = torch.zeros((), dtype=x.dtype)
         tensordict.set("action", torch.where(on, u, zero))
+        tensordict.set("gain", K)
         tensordict.set(("next", "aqc_K"), K)
         tensordict.set(("next", "aqc_x_prev"), x)
         tensordict.set(("next", "aqc_qs_prev"), torch.where(on, q_s, zero))

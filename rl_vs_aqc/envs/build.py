@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import torch
 from torch import Tensor
-from torchrl.envs import Compose, StepCounter, TransformedEnv
+from torchrl.envs import Compose, InitTracker, StepCounter, TransformedEnv
 
 from rl_vs_aqc.config import RunConfig
 from rl_vs_aqc.design import AQCDesign, design_aqc
@@ -29,15 +29,23 @@ class Plants:
     B_w: Tensor
 
 
+def nominal_plant(cfg: RunConfig, N: int, dtype: torch.dtype = DTYPE) -> tuple[Tensor, Tensor]:
+    """N copies of the nominal (A, B)."""
+    p = cfg.plant
+    if p.explicit:
+        A, B = torch.tensor(p.A, dtype=dtype), torch.tensor(p.B, dtype=dtype)
+    else:
+        A, B = second_order(p.alpha1, p.beta1, p.b1, dtype=dtype)
+    return A.expand(N, *A.shape).clone(), B.expand(N, *B.shape).clone()
+
+
 def make_plants(cfg: RunConfig, grid: Grid) -> Plants:
     N, p = len(grid), cfg.plant
+    A, B = nominal_plant(cfg, N)
     if p.explicit:
-        A = torch.tensor(p.A, dtype=DTYPE)
-        B = torch.tensor(p.B, dtype=DTYPE)
-        A_w = torch.tensor(p.A_w, dtype=DTYPE) if p.A_w is not None else A
-        B_w = torch.tensor(p.B_w, dtype=DTYPE) if p.B_w is not None else B
-        return Plants(*(M.expand(N, *M.shape).clone() for M in (A, B, A_w, B_w)))
-    A, B = second_order(torch.full((N,), p.alpha1), p.beta1, p.b1, dtype=DTYPE)
+        A_w = torch.tensor(p.A_w, dtype=DTYPE).expand_as(A).clone() if p.A_w is not None else A
+        B_w = torch.tensor(p.B_w, dtype=DTYPE).expand_as(B).clone() if p.B_w is not None else B
+        return Plants(A, B, A_w, B_w)
     A_w, B_w = second_order(grid.alpha2, p.beta2, p.b2, dtype=DTYPE)
     return Plants(A, B, A_w, B_w)
 
@@ -51,24 +59,42 @@ def make_design(cfg: RunConfig, plants: Plants) -> AQCDesign:
     return design_aqc(plants.A[:1], plants.B[:1], R=mat(c.R), Q=mat(c.Q), gamma=c.gamma)
 
 
-def make_levels(cfg: RunConfig) -> SectorLevels:
+def make_levels(cfg: RunConfig, dtype: torch.dtype = DTYPE) -> SectorLevels:
     q = cfg.quantizer
-    return sector_levels(q.a_hat, q.mu, q.m_phi, int(q.j_min), dtype=DTYPE)
+    return sector_levels(q.a_hat, q.mu, q.m_phi, int(q.j_min), dtype=dtype)
 
 
 def make_env(cfg: RunConfig, grid: Grid, plants: Plants, design: AQCDesign, controller: str,
-             *, mode: str = "eval", action_bound: float | None = None) -> TransformedEnv:
+             *, mode: str = "eval") -> TransformedEnv:
     """The evaluation env of one controller: quantizer (none for AC), packet loss with per-plant p̄
-    and channel streams, the switch at t_d, and the horizon as truncation."""
+    and channel streams, the switch at t_d, and the horizon as truncation. DDPG's action space is
+    bounded by ``train.u_max``."""
     q = cfg.quantizer
     quantized = controller != "ac"
     rule = "fixed" if q.rule == "fixed" else "trajectory"
     base = QuantizedPlantEnv(
         plants.A, plants.B, grid.x0, levels=make_levels(cfg) if quantized else None,
         level_rule=rule, fixed_m2=q.fixed_m2, P=design.P, R=design.R, gamma=design.gamma,
-        k_on=cfg.controller.k_on, mode=mode, x_div=cfg.eval.x_div, action_bound=action_bound,
-        seed=cfg.seed)
+        k_on=cfg.controller.k_on, mode=mode, x_div=cfg.eval.x_div,
+        action_bound=cfg.train.u_max if controller == "ddpg" else None, seed=cfg.seed)
     loss = PacketLoss(grid.p_bar, grid.seed, model=cfg.channel.model,
                       burst_len=cfg.channel.burst_len, seed=cfg.seed)
     switch = DynamicsSwitch(plants.A_w, plants.B_w, grid.t_d, plants.A, plants.B)
     return TransformedEnv(base, Compose(loss, switch, StepCounter(max_steps=cfg.eval.horizon)))
+
+
+def make_train_env(cfg: RunConfig, design: AQCDesign) -> TransformedEnv:
+    """DDPG's training env (SPEC §4): ``train.n_envs`` nominal plants in float32, the quantizer with
+    the trajectory rule, no loss, no switch, no acknowledgement, x0 uniform in
+    [x0_low, x0_high]ⁿ at each reset; termination when ‖x‖ > T_h (eq:reward), truncation at
+    ``train.episode_len``. The controller is on from k = 0, so every stored transition is one
+    the commanded action produced."""
+    t, q = cfg.train, cfg.quantizer
+    f32 = torch.float32
+    A, B = nominal_plant(cfg, t.n_envs, f32)
+    base = QuantizedPlantEnv(
+        A, B, None, x0_box=(t.x0_low, t.x0_high), levels=make_levels(cfg, f32),
+        level_rule="fixed" if q.rule == "fixed" else "trajectory", fixed_m2=q.fixed_m2,
+        P=design.P.to(f32), R=design.R.to(f32), gamma=design.gamma, k_on=0, mode="train",
+        T_h=t.T_h, psi=t.psi, x_div=cfg.eval.x_div, action_bound=t.u_max, seed=cfg.seed)
+    return TransformedEnv(base, Compose(StepCounter(max_steps=t.episode_len), InitTracker()))

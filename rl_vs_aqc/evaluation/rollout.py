@@ -16,7 +16,7 @@ def rollout(env: EnvBase, policy: TensorDictModuleBase, horizon: int) -> TensorD
     """Run every plant of ``env`` for ``horizon`` steps; return a TensorDict of batch (N,) with
     ``x`` (N, H+1, n) and, per step, ``u``, ``v``, ``applied`` (N, H, m), ``eta``, ``m2``,
     ``level``, ``sector_violation``, ``ctrl_on`` (N, H), ``diverged`` (N, H+1), and ``K``
-    (N, H, m, n) when the policy keeps a gain."""
+    (N, H, m, n) when the policy writes a ``"gain"`` (the AQC's K(k), DDPG's local gain ∂μ/∂x)."""
     td = env.reset()
     N, n = td["observation"].shape
     dt = td["observation"].dtype
@@ -46,10 +46,11 @@ def rollout(env: EnvBase, policy: TensorDictModuleBase, horizon: int) -> TensorD
         m2[:, k] = nxt["m2"].squeeze(-1)
         level[:, k] = nxt["level"].squeeze(-1)
         viol[:, k] = nxt["sector_violation"].squeeze(-1)
-        if ("next", "aqc_K") in td.keys(True):
+        gain = td.get("gain", None)
+        if gain is not None:
             if K is None:
-                K = torch.empty(N, horizon, *nxt["aqc_K"].shape[1:], dtype=dt)
-            K[:, k] = nxt["aqc_K"]
+                K = torch.empty(N, horizon, *gain.shape[1:], dtype=dt)
+            K[:, k] = gain
         td = step_mdp(td)
     out = TensorDict(x=x, eta=eta, m2=m2, level=level, sector_violation=viol, ctrl_on=ctrl_on,
                      diverged=div,

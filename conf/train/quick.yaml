@@ -1,0 +1,31 @@
+# DDPG quick preset (the default): at most 5 minutes on 2 cores. The paper fixes the networks,
+# the learning rates (1e-4 / 1e-3) and the discount (0.9); the other values are measured choices
+# (README, "DDPG training"), SPEC §4 gives the starting point.
+preset: quick
+frames: 64000            # environment steps in all
+n_envs: 8                # training plants stepped together (one episode each per collector batch)
+episode_len: 200         # T: an episode is truncated after T steps
+batch_size: 256          # SPEC §4: 256 converged where 64 did not
+buffer_size: 1000000
+update: fast             # plain-tensor DDPG update, same numbers as DDPGLoss (stock)
+updates_per_frame: 0.5
+init_random_frames: 0
+lr_actor: 1.0e-4         # paper
+lr_critic: 1.0e-3        # paper
+gamma: 0.9               # paper
+tau: 1.0e-3              # target smoothing (MATLAB default)
+noise_theta: 0.15        # Ornstein–Uhlenbeck, MATLAB rlDDPGAgent defaults, in action units
+noise_sigma: 0.3
+noise_decay_frames: 0    # 0: constant noise
+noise_end: 1.0
+u_max: 100.0             # |u_r| ≤ 100 (paper)
+obs_scale: 0.1           # observations scaled by 0.1 (SPEC §4)
+last_init: 3.0e-3        # actor's last layer initialised in ±3e-3 (SPEC §4)
+T_h: 20.0                # eq:reward threshold (SPEC §4: 20 trained where 50 did not)
+psi: 0.1                 # eq:reward
+x0_low: -2.0             # training x0 uniform in [x0_low, x0_high]^n (SPEC §4 default)
+x0_high: 2.0
+eval_every: 4000         # frames between noise-free evaluations; the best policy is kept
+checkpoint_every: 16000
+resume: false
+threads: 1

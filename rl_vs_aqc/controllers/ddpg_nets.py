@@ -1,0 +1,59 @@
+"""The paper's DDPG networks (section "Deep Deterministic Policy Gradient", SPEC §4).
+
+Actor (eq:actor): ``x → 25 (tanh) → m``, output ``u_max · tanh`` (the paper's "softmax" cannot
+apply to one output; a bounded output is what |u| < 𝒜_φ = 100 needs). Critic (eq:critic):
+state path ``x → 50 (ReLU) → 25``, action path ``u → 25``, summed, ReLU, ``→ 1``.
+
+Inputs are scaled by fixed factors (observations by ``obs_scale``, actions by 1/u_max in the
+critic): a preprocessing, not a layer, so the layer shapes stay the paper's.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+
+class Actor(nn.Module):
+    def __init__(self, n: int = 2, m: int = 1, hidden: int = 25, u_max: float = 100.0,
+                 obs_scale: float = 0.1, last_init: float = 3e-3):
+        super().__init__()
+        self.hidden = nn.Linear(n, hidden)
+        self.out = nn.Linear(hidden, m)
+        self.u_max, self.obs_scale = u_max, obs_scale
+        if last_init is not None:
+            nn.init.uniform_(self.out.weight, -last_init, last_init)
+            nn.init.uniform_(self.out.bias, -last_init, last_init)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.u_max * torch.tanh(self.out(torch.tanh(self.hidden(x * self.obs_scale))))
+
+    def local_gain(self, x: Tensor) -> Tensor:
+        """∂μ/∂x at each x (..., n) → (..., m, n), in closed form:
+        ``u_max (1 − tanh²(o)) W₂ diag(1 − h²) W₁ · obs_scale``."""
+        h = torch.tanh(self.hidden(x * self.obs_scale))
+        o = torch.tanh(self.out(h))
+        inner = (1 - h * h).unsqueeze(-1) * self.hidden.weight  # (..., hidden, n)
+        return self.u_max * (1 - o * o).unsqueeze(-1) * (self.out.weight @ inner) * self.obs_scale
+
+
+class Critic(nn.Module):
+    def __init__(self, n: int = 2, m: int = 1, state_hidden: int = 50, common: int = 25,
+                 u_max: float = 100.0, obs_scale: float = 0.1):
+        super().__init__()
+        self.state1 = nn.Linear(n, state_hidden)
+        self.state2 = nn.Linear(state_hidden, common)
+        self.action1 = nn.Linear(m, common)
+        self.out = nn.Linear(common, 1)
+        self.u_max, self.obs_scale = u_max, obs_scale
+
+    def forward(self, x: Tensor, u: Tensor) -> Tensor:
+        s = self.state2(torch.relu(self.state1(x * self.obs_scale)))
+        return self.out(torch.relu(s + self.action1(u / self.u_max)))
+
+
+def policy_at_origin(actor: Actor) -> tuple[Tensor, Tensor]:
+    """μ(0) (m,) and ∂μ/∂x at 0 (m, n): the learned policy's bias and local gain (compare with K_g)."""
+    x0 = torch.zeros(actor.hidden.in_features, dtype=actor.hidden.weight.dtype)
+    with torch.no_grad():
+        return actor(x0), actor.local_gain(x0)

@@ -1,0 +1,1 @@
+"""DDPG training (collector, buffer, loss, checkpoints) and the policy cache."""

@@ -1,0 +1,130 @@
+"""Trained DDPG policies, cached under ``<policy_cache>/<hash of the training config>/``.
+
+An entry holds ``actor.pt`` (the kept actor's weights), ``meta.json`` (what it was trained from,
+its evaluation, the weights' SHA-256) and ``curve.json`` (the training curve). A run whose training
+config hashes the same reuses the entry. Jobs that need the same entry at once train it once: the
+first holds ``<hash>.lock`` (``filelock``) while it trains; the others wait, then load. An entry is
+written into a temporary directory and renamed into place, so a reader never sees half of one;
+a damaged entry (checksum mismatch, unreadable weights) is refused with a clear message.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from filelock import FileLock
+
+from rl_vs_aqc.config import RunConfig
+from rl_vs_aqc.controllers.ddpg_nets import Actor
+from rl_vs_aqc.design import AQCDesign
+
+CACHE_VERSION = 1
+# training settings that do not change the trained policy
+_NOT_HASHED = ("resume", "threads", "checkpoint_every")
+
+
+class PolicyCacheError(RuntimeError):
+    """A cache entry or policy file that cannot be trusted."""
+
+
+@dataclass
+class PolicyEntry:
+    path: Path
+    actor: Actor
+    meta: dict
+    trained: bool  # True when this call trained it, False when it was loaded
+
+
+def training_fingerprint(cfg: RunConfig) -> dict:
+    """Everything the trained policy depends on, and nothing else."""
+    p = cfg.plant
+    plant = {"A": p.A, "B": p.B} if p.explicit else {"alpha1": p.alpha1, "beta1": p.beta1, "b1": p.b1}
+    ev = cfg.eval
+    return {
+        "version": CACHE_VERSION,
+        "seed": cfg.seed,
+        "train": {k: v for k, v in dataclasses.asdict(cfg.train).items() if k not in _NOT_HASHED},
+        "plant": plant,
+        "quantizer": dataclasses.asdict(cfg.quantizer),
+        "design": {"gamma": cfg.controller.gamma, "R": cfg.controller.R},
+        "selection": {"x0": [list(v) for v in cfg.x0], "horizon": ev.horizon, "tol": ev.tol,
+                      "x_div": ev.x_div, "tail_fraction": ev.tail_fraction},
+    }
+
+
+def fingerprint_hash(fp: dict) -> str:
+    return hashlib.sha256(json.dumps(fp, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def load_policy(path: str | Path) -> tuple[Actor, dict]:
+    """Load a cache entry (its directory, or the ``actor.pt`` inside it)."""
+    path = Path(path)
+    entry = path if path.is_dir() else path.parent
+    meta_file, weights = entry / "meta.json", entry / "actor.pt"
+    if not meta_file.is_file() or not weights.is_file():
+        raise PolicyCacheError(f"{entry}: not a policy entry (needs actor.pt and meta.json)")
+    try:
+        meta = json.loads(meta_file.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise PolicyCacheError(f"{meta_file}: unreadable ({e})") from None
+    if _sha256(weights) != meta.get("actor_sha256"):
+        raise PolicyCacheError(f"{weights}: checksum mismatch; the entry is damaged, delete {entry}")
+    t = meta["fingerprint"]["train"]
+    actor = Actor(meta["n"], meta["m"], u_max=t["u_max"], obs_scale=t["obs_scale"], last_init=None)
+    try:
+        actor.load_state_dict(torch.load(weights, weights_only=True))
+    except Exception as e:  # noqa: BLE001 - any failure to read weights is a damaged entry
+        raise PolicyCacheError(f"{weights}: cannot load weights ({e})") from None
+    return actor, meta
+
+
+def _write_entry(dest: Path, actor: Actor, meta: dict, curve: list) -> None:
+    tmp = dest.parent / f".{dest.name}.tmp-{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    torch.save(actor.state_dict(), tmp / "actor.pt")
+    meta = {**meta, "actor_sha256": _sha256(tmp / "actor.pt")}
+    (tmp / "curve.json").write_text(json.dumps(curve, allow_nan=True))
+    (tmp / "meta.json").write_text(json.dumps(meta, indent=1, allow_nan=False))
+    os.replace(tmp, dest)
+
+
+def get_policy(cfg: RunConfig, design: AQCDesign, log_dir: Path | None = None,
+               progress_bar: bool = True) -> PolicyEntry:
+    """The DDPG policy ``cfg`` asks for: ``cfg.policy`` if set, else the cache entry, trained on a miss."""
+    if cfg.policy:
+        actor, meta = load_policy(cfg.policy)
+        return PolicyEntry(Path(cfg.policy), actor, meta, trained=False)
+    from rl_vs_aqc.training.ddpg import train_ddpg  # noqa: PLC0415 - only needed on a miss
+
+    fp = training_fingerprint(cfg)
+    key = fingerprint_hash(fp)
+    root = Path(cfg.policy_cache)
+    root.mkdir(parents=True, exist_ok=True)
+    dest = root / key
+    with FileLock(str(root / f"{key}.lock")):
+        if dest.is_dir():
+            actor, meta = load_policy(dest)
+            return PolicyEntry(dest, actor, meta, trained=False)
+        work = root / f"{key}.partial"
+        work.mkdir(exist_ok=True)
+        res = train_ddpg(cfg, design, work, log_dir=log_dir, progress_bar=progress_bar)
+        n, m = res.actor.hidden.in_features, res.actor.out.out_features
+        meta = {"fingerprint": fp, "key": key, "n": n, "m": m, "best": res.best, "origin": res.origin,
+                "frames": res.frames, "updates": res.updates, "train_seconds": res.seconds,
+                "versions": {"torch": torch.__version__}}
+        _write_entry(dest, res.actor, meta, res.curve)
+        shutil.rmtree(work, ignore_errors=True)
+    actor, meta = load_policy(dest)
+    return PolicyEntry(dest, actor, meta, trained=True)

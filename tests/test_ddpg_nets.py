@@ -1,0 +1,50 @@
+"""The paper's actor and critic (SPEC §4)."""
+
+import torch
+
+from rl_vs_aqc.controllers.ddpg import DDPGPolicy
+from rl_vs_aqc.controllers.ddpg_nets import Actor, Critic, policy_at_origin
+
+
+def test_actor_shapes_and_bound():
+    torch.manual_seed(0)
+    a = Actor()
+    shapes = [tuple(p.shape) for p in a.parameters()]
+    assert shapes == [(25, 2), (25,), (1, 25), (1,)]
+    assert a.out.weight.abs().max() <= 3e-3 and a.out.bias.abs().max() <= 3e-3
+    x = torch.randn(64, 2) * 1e4
+    with torch.no_grad():
+        a.out.weight.fill_(10.0)
+        u = a(x)
+    assert u.shape == (64, 1) and u.abs().max() <= 100.0
+
+
+def test_critic_shapes():
+    c = Critic()
+    shapes = {n: tuple(p.shape) for n, p in c.named_parameters()}
+    assert shapes == {"state1.weight": (50, 2), "state1.bias": (50,), "state2.weight": (25, 50),
+                      "state2.bias": (25,), "action1.weight": (25, 1), "action1.bias": (25,),
+                      "out.weight": (1, 25), "out.bias": (1,)}
+    assert c(torch.randn(7, 2), torch.randn(7, 1)).shape == (7, 1)
+
+
+def test_local_gain_matches_autograd():
+    torch.manual_seed(1)
+    a = Actor(last_init=None).double()
+    x = torch.randn(5, 2, dtype=torch.float64) * 3
+    J = a.local_gain(x)
+    for i in range(5):
+        ref = torch.autograd.functional.jacobian(a, x[i])
+        torch.testing.assert_close(J[i], ref)
+    mu0, J0 = policy_at_origin(a)
+    torch.testing.assert_close(J0, torch.autograd.functional.jacobian(a, torch.zeros(2, dtype=torch.float64)))
+    assert mu0.shape == (1,)
+
+
+def test_policy_module_casts_and_writes_gain():
+    from tensordict import TensorDict
+    a = Actor()
+    td = TensorDict(observation=torch.randn(4, 2, dtype=torch.float64), batch_size=[4])
+    out = DDPGPolicy(a)(td)
+    assert out["action"].dtype == torch.float64 and out["gain"].shape == (4, 1, 2)
+    torch.testing.assert_close(out["action"].float(), a(td["observation"].float()).detach())

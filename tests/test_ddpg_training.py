@@ -1,0 +1,150 @@
+"""DDPG training, checkpoints and the policy cache, on small budgets."""
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+from tensordict import TensorDict
+
+from rl_vs_aqc.app import run
+from rl_vs_aqc.config import validate
+from rl_vs_aqc.envs.build import make_design, make_plants
+from rl_vs_aqc.evaluation.grid import make_grid
+from rl_vs_aqc.training.ddpg import (
+    NominalEvaluator,
+    make_ddpg_agent,
+    make_loss_module,
+    make_optimizers,
+    make_updater,
+    train_ddpg,
+    untrained_actor,
+)
+from rl_vs_aqc.training.policy_cache import PolicyCacheError, get_policy, load_policy
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ["train.frames=800", "train.n_envs=4", "train.episode_len=50", "train.eval_every=400",
+        "train.checkpoint_every=200", "train.batch_size=32", "train.buffer_size=5000"]
+
+
+def _cfg(tmp_path, *overrides):
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        raw = OmegaConf.to_container(compose("config", overrides=list(overrides)), resolve=True)
+    raw["policy_cache"] = str(tmp_path / "policies")
+    return validate(raw), raw
+
+
+def _design(cfg):
+    return make_design(cfg, make_plants(cfg, make_grid([2.0], [0.0], [10], [[1.0, -1.0]], 1)))
+
+
+def test_resume_continues_exactly(tmp_path):
+    cfg, _ = _cfg(tmp_path, *TINY)
+    design = _design(cfg)
+    full = train_ddpg(cfg, design, tmp_path / "a", progress_bar=False)
+    # interrupted after 2 of 4 batches (a checkpoint is written after every batch here) ...
+    seen = []
+    train_ddpg(cfg, design, tmp_path / "b", progress_bar=False, stop_after_batches=2, on_checkpoint=seen.append)
+    assert seen == [1, 2] and (tmp_path / "b" / "checkpoint").exists()
+    # ... then resumed: the same final weights and curve as the uninterrupted run
+    resumed_cfg, _ = _cfg(tmp_path, *TINY, "train.resume=true")
+    res = train_ddpg(resumed_cfg, design, tmp_path / "b", progress_bar=False)
+    assert res.frames == full.frames == 800 and res.updates == full.updates
+    for k, v in full.actor.state_dict().items():
+        assert torch.equal(v, res.actor.state_dict()[k]), k
+    assert [r["episode_return"] for r in res.curve] == [r["episode_return"] for r in full.curve]
+
+
+def test_cache_hit_and_explicit_policy(tmp_path):
+    cfg, raw = _cfg(tmp_path, *TINY, "scenario=ddpg", "eval.horizon=30", "t_d=[10]")
+    first = run(cfg, tmp_path / "run1", raw, progress_bar=False)
+    assert first["ddpg"]["trained"] and not first["ddpg"]["cache_hit"]
+    second = run(cfg, tmp_path / "run2", raw, progress_bar=False)
+    assert not second["ddpg"]["trained"] and second["ddpg"]["cache_hit"]
+    assert first["ddpg"]["policy"] == second["ddpg"]["policy"]
+    assert [r["iae"] for r in first["records"]] == [r["iae"] for r in second["records"]]
+    entry = Path(first["ddpg"]["policy"])
+    assert {"actor.pt", "meta.json", "curve.json"} <= {p.name for p in entry.iterdir()}
+    assert json.loads((entry / "meta.json").read_text())["fingerprint"]["seed"] == 0
+    # another training config is another entry; an explicit policy is loaded as it is
+    other, _ = _cfg(tmp_path, *TINY, "train.tau=0.002")
+    assert get_policy(other, _design(other), progress_bar=False).path != entry
+    explicit, raw3 = _cfg(tmp_path, *TINY, "scenario=ddpg", "eval.horizon=30", "t_d=[10]", f"policy={entry}")
+    third = run(explicit, tmp_path / "run3", raw3, progress_bar=False)
+    assert not third["ddpg"]["trained"] and [r["iae"] for r in third["records"]] == [
+        r["iae"] for r in first["records"]]
+
+
+def test_damaged_entry_is_refused(tmp_path):
+    cfg, _ = _cfg(tmp_path, *TINY)
+    entry = get_policy(cfg, _design(cfg), progress_bar=False).path
+    data = bytearray((entry / "actor.pt").read_bytes())
+    data[-10] ^= 0xFF
+    (entry / "actor.pt").write_bytes(bytes(data))
+    with pytest.raises(PolicyCacheError, match="checksum"):
+        load_policy(entry)
+
+
+@pytest.mark.parametrize("scenario", ["ddpg_loss", "compare"])
+def test_ddpg_scenarios_end_to_end(tmp_path, scenario):
+    cfg, raw = _cfg(tmp_path, *TINY, f"scenario={scenario}", "eval.horizon=40", "t_d=[10,20]")
+    res = run(cfg, tmp_path / "run", raw, progress_bar=False)
+    ctrls = {r["controller"] for r in res["records"]}
+    assert ctrls == ({"ddpg"} if scenario == "ddpg_loss" else {"aqc", "ac", "ddpg"})
+    assert all(r["p_bar"] == (0.3 if scenario == "ddpg_loss" else 0.0) for r in res["records"])
+    ddpg = [r for r in res["records"] if r["controller"] == "ddpg"]
+    assert len(ddpg) == 6 and all(r["effort"] is not None for r in ddpg)
+    traj = torch.load(tmp_path / "run" / "trajectories.pt", weights_only=False)
+    assert traj["K"].shape[0] == len(res["records"])  # DDPG's K is its local gain ∂μ/∂x
+    assert math.isfinite(res["ddpg"]["train_seconds"])
+
+
+def test_short_training_stabilizes_from_one_x0(tmp_path):
+    """A fixed-seed training of well under a minute stabilizes the nominal plant from [1, −1]
+    and beats the untrained actor on IAE."""
+    cfg, _ = _cfg(tmp_path, "x0=[[1.0,-1.0]]", "train.frames=12800", "train.updates_per_frame=1",
+                  "train.eval_every=1600", "seed=0")
+    design = _design(cfg)
+    res = train_ddpg(cfg, design, tmp_path / "w", progress_bar=False)
+    ev = NominalEvaluator(cfg, design)
+    trained, untrained = ev(res.actor), ev(untrained_actor(cfg))
+    assert trained["n_stable"] == 1, trained
+    assert trained["iae"] < untrained["iae"]
+
+
+def test_fast_update_equals_stock_loop(tmp_path):
+    """Same init, same batches: the plain-tensor update gives the stock DDPGLoss loop's parameters."""
+    cfg, _ = _cfg(tmp_path)
+    g = torch.Generator().manual_seed(1)
+    N = 64
+
+    def batch():
+        td = TensorDict({"observation": torch.randn(N, 2, generator=g) * 5,
+                         "action": torch.randn(N, 1, generator=g) * 30,
+                         ("next", "observation"): torch.randn(N, 2, generator=g) * 5,
+                         ("next", "reward"): torch.rand(N, 1, generator=g) * 10,
+                         ("next", "terminated"): torch.rand(N, 1, generator=g) < 0.1}, batch_size=[N])
+        td["next", "done"] = td["next", "terminated"].clone()
+        return td
+
+    batches = [batch() for _ in range(300)]
+    params, initial = {}, None
+    for path in ("stock", "fast"):
+        t = dataclasses.replace(cfg.train, update=path)
+        torch.manual_seed(0)
+        actor, critic = make_ddpg_agent(t, 2, 1)
+        loss, target = make_loss_module(t, actor, critic)
+        initial = {k: v.clone() for k, v in loss.state_dict().items()}
+        update = make_updater(t, loss, target, *make_optimizers(t, loss))
+        for b in batches:
+            update(b.clone())
+        params[path] = loss.state_dict()
+    assert params["stock"].keys() == params["fast"].keys()
+    for k, v in params["stock"].items():
+        torch.testing.assert_close(params["fast"][k], v, atol=1e-6, rtol=0, msg=k)
+        if "network_params" in k:
+            assert not torch.equal(v, initial[k]), k  # every online and target weight moved

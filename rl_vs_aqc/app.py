@@ -7,7 +7,6 @@ rollout, a summary per controller), ``trajectories.pt`` (a TensorDict indexed li
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import statistics
@@ -25,6 +24,7 @@ from rl_vs_aqc.envs.build import DTYPE, Plants, make_design, make_env, make_leve
 from rl_vs_aqc.evaluation.grid import Grid, make_grid
 from rl_vs_aqc.evaluation.rollout import rollout
 from rl_vs_aqc.inspect.tensorboard import write_tensorboard
+from rl_vs_aqc.io import write_json
 from rl_vs_aqc.training.policy_cache import get_policy
 from rl_vs_aqc.verdicts import rollout_metrics
 
@@ -126,12 +126,6 @@ def format_table(records: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def run(cfg: RunConfig, out_dir: Path, resolved: dict | None = None, progress_bar: bool = True) -> dict:
     """Evaluate every controller of the scenario on the grid and write the run's outputs."""
     torch.manual_seed(cfg.seed)
@@ -174,7 +168,7 @@ def run(cfg: RunConfig, out_dir: Path, resolved: dict | None = None, progress_ba
     if ddpg_info is not None:
         result["ddpg"] = ddpg_info
     out_dir.mkdir(parents=True, exist_ok=True)
-    _atomic_write_text(out_dir / "metrics.json", json.dumps(result, indent=1, allow_nan=False))
+    write_json(out_dir / "metrics.json", result)
     traj_all = torch.cat(trajs, 0) if len(trajs) > 1 else trajs[0]
     torch.save(traj_all, out_dir / "trajectories.pt.tmp")
     os.replace(out_dir / "trajectories.pt.tmp", out_dir / "trajectories.pt")

@@ -92,12 +92,12 @@ class TrainConfig:
     the rest are this project's measured choices (see conf/train/*.yaml)."""
 
     preset: str = "quick"
-    frames: int = 64_000           # environment steps in all
+    frames: int = 80_000           # environment steps in all
     n_envs: int = 8                # training plants stepped together
     episode_len: int = 200         # T: steps before truncation
     batch_size: int = 256
     buffer_size: int = 1_000_000
-    updates_per_frame: float = 0.5
+    updates_per_frame: float = 1.0
     update: str = "fast"           # fast: plain-tensor update (same result); stock: DDPGLoss path
     init_random_frames: int = 0
     lr_actor: float = 1e-4
@@ -115,7 +115,8 @@ class TrainConfig:
     psi: float = 0.1
     x0_low: float = -2.0
     x0_high: float = 2.0
-    eval_every: int = 4_000        # frames between noise-free evaluations (the best is kept)
+    mirror: bool = True            # also store each transition reflected through the origin
+    eval_every: int = 2_000        # frames between noise-free evaluations (the best is kept)
     checkpoint_every: int = 16_000
     resume: bool = False
     threads: int = 1

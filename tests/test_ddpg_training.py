@@ -9,6 +9,7 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 from tensordict import TensorDict
 
 from rl_vs_aqc.app import run
@@ -69,6 +70,14 @@ def test_cache_hit_and_explicit_policy(tmp_path):
     assert [r["iae"] for r in first["records"]] == [r["iae"] for r in second["records"]]
     entry = Path(first["ddpg"]["policy"])
     assert {"actor.pt", "meta.json", "curve.json"} <= {p.name for p in entry.iterdir()}
+    # the training run logged its curve to TensorBoard
+    (events,) = (tmp_path / "run1" / "tb" / "train").glob("events.out.tfevents*")
+    acc = EventAccumulator(str(events.parent))
+    acc.Reload()
+    tags = set(acc.Tags()["scalars"])
+    assert {"train/episode_return", "train/episode_length", "train/loss_value", "train/loss_actor",
+            "train/noise_scale", "train/fps", "eval/stable_fraction", "eval/iae", "policy/J0_1",
+            "policy/K_g_1"} <= tags
     assert json.loads((entry / "meta.json").read_text())["fingerprint"]["seed"] == 0
     # another training config is another entry; an explicit policy is loaded as it is
     other, _ = _cfg(tmp_path, *TINY, "train.tau=0.002")
@@ -104,10 +113,9 @@ def test_ddpg_scenarios_end_to_end(tmp_path, scenario):
 
 
 def test_short_training_stabilizes_from_one_x0(tmp_path):
-    """A fixed-seed training of well under a minute stabilizes the nominal plant from [1, −1]
-    and beats the untrained actor on IAE."""
-    cfg, _ = _cfg(tmp_path, "x0=[[1.0,-1.0]]", "train.frames=12800", "train.updates_per_frame=1",
-                  "train.eval_every=1600", "seed=0")
+    """A fixed-seed training of well under a minute (the quick preset cut at 19,200 frames, every
+    batch evaluated) stabilizes the nominal plant from [1, −1] and beats the untrained actor on IAE."""
+    cfg, _ = _cfg(tmp_path, "x0=[[1.0,-1.0]]", "train.frames=19200", "train.eval_every=1600", "seed=0")
     design = _design(cfg)
     res = train_ddpg(cfg, design, tmp_path / "w", progress_bar=False)
     ev = NominalEvaluator(cfg, design)
@@ -148,3 +156,58 @@ def test_fast_update_equals_stock_loop(tmp_path):
         torch.testing.assert_close(params["fast"][k], v, atol=1e-6, rtol=0, msg=k)
         if "network_params" in k:
             assert not torch.equal(v, initial[k]), k  # every online and target weight moved
+
+
+CONCURRENT = """
+import json, sys
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+from rl_vs_aqc.config import validate
+from rl_vs_aqc.envs.build import make_design, make_plants
+from rl_vs_aqc.evaluation.grid import make_grid
+from rl_vs_aqc.training.policy_cache import get_policy
+with initialize_config_dir(config_dir=sys.argv[1], version_base="1.3"):
+    raw = OmegaConf.to_container(compose("config", overrides=sys.argv[3:]), resolve=True)
+raw["policy_cache"] = sys.argv[2]
+cfg = validate(raw)
+design = make_design(cfg, make_plants(cfg, make_grid([2.0], [0.0], [10], [[1.0, -1.0]], 1)))
+e = get_policy(cfg, design, progress_bar=False)
+print(json.dumps({"trained": e.trained, "path": str(e.path), "sha": e.meta["actor_sha256"]}))
+"""
+
+
+def test_concurrent_jobs_train_once(tmp_path):
+    """Two processes asking for the same entry at once: one trains, the other waits and loads it."""
+    import subprocess
+    import sys
+    cache = tmp_path / "policies"
+    cmd = [sys.executable, "-c", CONCURRENT, str(ROOT / "conf"), str(cache), *TINY]
+    procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    outs = [json.loads(p.communicate(timeout=300)[0].strip().splitlines()[-1]) for p in procs]
+    assert sorted(o["trained"] for o in outs) == [False, True]
+    assert outs[0]["path"] == outs[1]["path"] and outs[0]["sha"] == outs[1]["sha"]
+    entries = [p for p in cache.iterdir() if p.is_dir()]
+    assert len(entries) == 1 and not list(cache.glob("*.partial")) and not list(cache.glob(".*tmp*"))
+
+
+def test_mirrored_transitions_are_transitions_of_the_plant(tmp_path):
+    """Stepping the training env from −x with −u gives −x′ and the same reward and termination."""
+    from rl_vs_aqc.envs.build import make_train_env
+    from rl_vs_aqc.training.ddpg import mirrored
+    cfg, _ = _cfg(tmp_path, "train.n_envs=64")
+    design = _design(cfg)
+    env = make_train_env(cfg, design)
+    td = env.reset()
+    x = td["observation"].clone()
+    td["action"] = torch.randn(64, 1) * 20
+    fwd = env.step(td.clone())
+    mir = mirrored(fwd.select("observation", "action", ("next", "observation"), ("next", "reward"),
+                              ("next", "terminated")))
+    env.base_env._x = -x  # put every plant at −x
+    td2 = td.clone()
+    td2["observation"], td2["action"] = -x, -td["action"]
+    back = env.step(td2)
+    torch.testing.assert_close(back["next", "observation"], mir["next", "observation"])
+    torch.testing.assert_close(back["next", "reward"], mir["next", "reward"])
+    assert torch.equal(back["next", "terminated"], mir["next", "terminated"])
+    assert torch.equal(back["next", "m2"], fwd["next", "m2"])

@@ -1,9 +1,9 @@
 # DDPG paper preset: E = 1000 episodes of at most T = 750 steps (paper), one training plant.
-# Everything else as the quick preset. Run on demand: `python train.py scenario=ddpg train=paper`.
+# Other values as the quick preset, but no mirroring. Run on demand: `python train.py scenario=ddpg train=paper`
 preset: paper
 frames: 750000           # E × T = 1000 × 750
 n_envs: 1                # one plant, as in the paper
-episode_len: 750        # T (paper)
+episode_len: 750         # T (paper)
 batch_size: 256          # SPEC §4: 256 converged where 64 did not
 buffer_size: 1000000
 update: fast             # plain-tensor DDPG update, same numbers as DDPGLoss (stock)
@@ -22,9 +22,10 @@ obs_scale: 0.1           # observations scaled by 0.1 (SPEC §4)
 last_init: 3.0e-3        # actor's last layer initialised in ±3e-3 (SPEC §4)
 T_h: 20.0                # eq:reward threshold (SPEC §4: 20 trained where 50 did not)
 psi: 0.1                 # eq:reward
-x0_low: -2.0             # training x0 uniform in [x0_low, x0_high]^n (SPEC §4 default)
+x0_low: -2.0             # training x0 uniform in [x0_low, x0_high]^n; the paper's x0 = [0, 0] is x0_low=x0_high=0
 x0_high: 2.0
-eval_every: 15000         # every 20 episodes
+mirror: false            # plain DDPG, as in the paper (the quick preset mirrors transitions)
+eval_every: 15000        # every 20 episodes
 checkpoint_every: 75000
 resume: false
 threads: 1

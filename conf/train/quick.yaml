@@ -2,13 +2,13 @@
 # the learning rates (1e-4 / 1e-3) and the discount (0.9); the other values are measured choices
 # (README, "DDPG training"), SPEC §4 gives the starting point.
 preset: quick
-frames: 64000            # environment steps in all
+frames: 80000            # environment steps in all (about 3.5 min on one core)
 n_envs: 8                # training plants stepped together (one episode each per collector batch)
 episode_len: 200         # T: an episode is truncated after T steps
 batch_size: 256          # SPEC §4: 256 converged where 64 did not
 buffer_size: 1000000
 update: fast             # plain-tensor DDPG update, same numbers as DDPGLoss (stock)
-updates_per_frame: 0.5
+updates_per_frame: 1.0
 init_random_frames: 0
 lr_actor: 1.0e-4         # paper
 lr_critic: 1.0e-3        # paper
@@ -25,7 +25,8 @@ T_h: 20.0                # eq:reward threshold (SPEC §4: 20 trained where 50 di
 psi: 0.1                 # eq:reward
 x0_low: -2.0             # training x0 uniform in [x0_low, x0_high]^n (SPEC §4 default)
 x0_high: 2.0
-eval_every: 4000         # frames between noise-free evaluations; the best policy is kept
+mirror: true             # store (x,u,r,x') and (-x,-u,r,-x'): the plant, q and reward are odd/even
+eval_every: 2000         # frames between noise-free evaluations (10 episodes); the best policy is kept
 checkpoint_every: 16000
 resume: false
 threads: 1

@@ -170,6 +170,16 @@ class TrainResult:
     origin: dict
 
 
+def mirrored(data: TensorDictBase) -> TensorDictBase:
+    """The transitions reflected through the origin, (−x, −u, r, −x′, d): exact samples of the same
+    MDP, since the plant is linear, q is odd (q(−u) = −q(u)), the level rules depend on x and u only
+    through quadratic forms, and the reward depends on ‖x′‖ only."""
+    out = data.clone()
+    for key in ("observation", "action", ("next", "observation")):
+        out.set(key, -data.get(key))
+    return out
+
+
 def _episode_stats(batch: TensorDictBase) -> tuple[float, float, int]:
     """Mean return and length of the trajectories in a batch, and how many diverged (T_h)."""
     ids = batch["collector", "traj_ids"].reshape(-1)
@@ -228,7 +238,8 @@ def train_ddpg(cfg: RunConfig, design: AQCDesign, work_dir: Path, log_dir: Path 
             prog.batches += 1
             if t.noise_decay_frames:
                 exploration[-1].step(batch.numel())
-            buffer.extend(batch.reshape(-1).select(*BUFFER_KEYS))
+            data = batch.reshape(-1).select(*BUFFER_KEYS)
+            buffer.extend(torch.cat([data, mirrored(data)]) if t.mirror else data)
             n_upd = 0
             if prog.frames > t.init_random_frames and len(buffer) >= t.batch_size:
                 n_upd = int(round(batch.numel() * t.updates_per_frame))

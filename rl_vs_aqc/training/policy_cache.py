@@ -24,6 +24,7 @@ from filelock import FileLock
 from rl_vs_aqc.config import RunConfig
 from rl_vs_aqc.controllers.ddpg_nets import Actor
 from rl_vs_aqc.design import AQCDesign
+from rl_vs_aqc.io import write_json
 
 CACHE_VERSION = 1
 # training settings that do not change the trained policy
@@ -95,8 +96,8 @@ def _write_entry(dest: Path, actor: Actor, meta: dict, curve: list) -> None:
     tmp.mkdir(parents=True)
     torch.save(actor.state_dict(), tmp / "actor.pt")
     meta = {**meta, "actor_sha256": _sha256(tmp / "actor.pt")}
-    (tmp / "curve.json").write_text(json.dumps(curve, allow_nan=True))
-    (tmp / "meta.json").write_text(json.dumps(meta, indent=1, allow_nan=False))
+    write_json(tmp / "curve.json", curve, indent=None)
+    write_json(tmp / "meta.json", meta)
     os.replace(tmp, dest)
 
 

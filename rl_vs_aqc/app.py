@@ -110,19 +110,31 @@ def summarize(records: list[dict], keys: tuple[str, ...] = ("controller",)) -> d
     return out
 
 
+def _fmt(v: float | None, spec: str) -> str:
+    return "-" if v is None else format(v, spec)
+
+
 def format_table(records: list[dict]) -> str:
-    """One line per controller × p̄ (× α2 when several): the console summary."""
+    """Side by side per p̄ (× α2 when several): for each controller the stable fraction, the median
+    settling step of the stable rollouts, the largest peak ‖x‖ and the median IAE."""
     many_alpha = len({r["alpha2"] for r in records}) > 1
-    keys = ("controller", "p_bar", "alpha2") if many_alpha else ("controller", "p_bar")
-    rows = summarize(records, keys)
-    head = f"{'group':<28} {'n':>6} {'stable':>7} {'settle':>7} {'peak':>10} {'IAE':>10}"
-    lines = [head, "-" * len(head)]
-    def fmt(v, f):
-        return ("-" if v is None else format(v, f))
-    for name, s in rows.items():
-        lines.append(f"{name:<28} {s['n']:>6} {s['stable_fraction']:>7.2f} "
-                     f"{fmt(s['median_settling_step'], '>7.0f')} {fmt(s['max_peak_norm'], '>10.3g')} "
-                     f"{fmt(s['median_iae'], '>10.3g')}")
+    cell_keys = ("p_bar", "alpha2") if many_alpha else ("p_bar",)
+    controllers = list(dict.fromkeys(r["controller"] for r in records))
+    stats = summarize(records, ("controller", *cell_keys))
+    cells = list(dict.fromkeys("/".join(str(r[k]) for k in cell_keys) for r in records))
+    label = "p̄/α2" if many_alpha else "p̄"
+    width = 33
+    head = f"{label:<12}" + "".join(f" | {c.upper():^{width}}" for c in controllers)
+    sub = f"{'':<12}" + f" | {'stable':>6} {'settle':>6} {'peak':>9} {'IAE':>9}" * len(controllers)
+    lines = [head, sub, "-" * len(sub)]
+    for cell in cells:
+        row = f"{cell:<12}"
+        for c in controllers:
+            s = stats.get(f"{c}/{cell}")
+            row += (" | " + " " * width if s is None else
+                    f" | {s['stable_fraction']:>6.2f} {_fmt(s['median_settling_step'], '>6.0f')} "
+                    f"{_fmt(s['max_peak_norm'], '>9.3g')} {_fmt(s['median_iae'], '>9.3g')}")
+        lines.append(row)
     return "\n".join(lines)
 
 

@@ -6,12 +6,14 @@ allowed; the entry point prints that line and exits with code 2 before anything 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import torch
+from hydra.core.config_store import ConfigStore
 
 from rl_vs_aqc.plant import second_order
 from rl_vs_aqc.quantizer import sector_levels
@@ -139,6 +141,29 @@ class RunConfig:
     train: TrainConfig = field(default_factory=TrainConfig)
     policy: str | None = None
     policy_cache: str = "outputs/policies"
+
+
+# ---------------------------------------------------------------------- schemas
+SCHEMAS = {"plant": PlantConfig, "channel": ChannelConfig, "quantizer": QuantizerConfig,
+           "controller": ControllerConfig, "eval": EvalConfig, "train": TrainConfig}
+
+
+def _mutable(cls: type) -> type:
+    """The same fields and defaults in a non-frozen dataclass (Hydra composes into its schema)."""
+    return dataclasses.make_dataclass(
+        f"{cls.__name__}Schema", [(f.name, f.type, dataclasses.field(default=f.default))
+                                  for f in dataclasses.fields(cls)])
+
+
+def register_schemas() -> None:
+    """Store each group's dataclass in Hydra's ConfigStore as ``<group>/schema``; every yaml of the
+    group lists it first in its defaults, so Hydra rejects unknown keys and wrong types."""
+    cs = ConfigStore.instance()
+    for group, node in SCHEMAS.items():
+        cs.store(group=group, name="schema", node=_mutable(node))
+
+
+register_schemas()
 
 
 # ---------------------------------------------------------------------- checks

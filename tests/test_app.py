@@ -136,8 +136,21 @@ def test_cli_aqc_loss_end_to_end(tmp_path):
     p = subprocess.run([sys.executable, "train.py", "scenario=aqc_loss", "p_bar=0.3", f"hydra.run.dir={out}"],
                        cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stderr
-    assert "aqc/0.3" in p.stdout
+    assert "AQC" in p.stdout and any(line.startswith("0.3 ") for line in p.stdout.splitlines())
     for f in ("metrics.json", "trajectories.pt", "tb"):
         assert (out / f).exists()
     m = json.loads((out / "metrics.json").read_text())
     assert all(r["stable"] for r in m["records"]) and len(m["records"]) == 15
+
+
+def test_side_by_side_table():
+    from rl_vs_aqc.app import format_table
+    recs = [{"controller": c, "p_bar": p, "alpha2": 2.0, "stable": st, "settling_step": 12 if st else None,
+             "peak_norm": pk, "iae": 3.0, "loss_rate": 0.0, "sector_violations": 0}
+            for c, p, st, pk in (("aqc", 0.0, True, 2.0), ("aqc", 0.3, True, 5.0), ("ddpg", 0.0, True, 1.5),
+                                 ("ddpg", 0.3, False, 1e6))]
+    lines = format_table(recs).splitlines()
+    assert "AQC" in lines[0] and "DDPG" in lines[0] and lines[0].index("AQC") < lines[0].index("DDPG")
+    row = lines[-1].split("|")
+    assert row[0].strip() == "0.3"
+    assert row[1].split() == ["1.00", "12", "5", "3"] and row[2].split() == ["0.00", "-", "1e+06", "3"]

@@ -17,6 +17,7 @@ from rl_vs_aqc.config import validate
 from rl_vs_aqc.envs.build import make_design, make_plants
 from rl_vs_aqc.evaluation.grid import make_grid
 from rl_vs_aqc.training.ddpg import (
+    CheckpointDamaged,
     NominalEvaluator,
     make_ddpg_agent,
     make_loss_module,
@@ -50,7 +51,7 @@ def test_resume_continues_exactly(tmp_path):
     # interrupted after 2 of 4 batches (a checkpoint is written after every batch here) ...
     seen = []
     train_ddpg(cfg, design, tmp_path / "b", progress_bar=False, stop_after_batches=2, on_checkpoint=seen.append)
-    assert seen == [1, 2] and (tmp_path / "b" / "checkpoint").exists()
+    assert seen == [1, 2] and (tmp_path / "b" / "checkpoint.zip").is_file()
     # ... then resumed: the same final weights and curve as the uninterrupted run
     resumed_cfg, _ = _cfg(tmp_path, *TINY, "train.resume=true")
     res = train_ddpg(resumed_cfg, design, tmp_path / "b", progress_bar=False)
@@ -58,6 +59,23 @@ def test_resume_continues_exactly(tmp_path):
     for k, v in full.actor.state_dict().items():
         assert torch.equal(v, res.actor.state_dict()[k]), k
     assert [r["episode_return"] for r in res.curve] == [r["episode_return"] for r in full.curve]
+
+
+@pytest.mark.parametrize("damage", ["flip", "truncate"])
+def test_damaged_checkpoint_is_refused(tmp_path, damage):
+    cfg, _ = _cfg(tmp_path, *TINY)
+    design = _design(cfg)
+    train_ddpg(cfg, design, tmp_path / "w", progress_bar=False, stop_after_batches=2)
+    path = tmp_path / "w" / "checkpoint.zip"
+    data = bytearray(path.read_bytes())
+    if damage == "flip":
+        data[len(data) // 2] ^= 0xFF
+    else:
+        data = data[: len(data) // 2]
+    path.write_bytes(bytes(data))
+    resumed, _ = _cfg(tmp_path, *TINY, "train.resume=true")
+    with pytest.raises(CheckpointDamaged, match="damaged"):
+        train_ddpg(resumed, design, tmp_path / "w", progress_bar=False)
 
 
 def test_cache_hit_and_explicit_policy(tmp_path):

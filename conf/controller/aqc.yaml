@@ -1,4 +1,8 @@
 # AQC / AC design (SPEC §3, Theorem 1).
+defaults:
+  - schema
+  - _self_
+
 gamma: 0.5     # the AQC's gamma in (0, 1)
 Q: null        # m×m, 0 < Q < 2I; identity if null
 R: null        # n×n, positive definite; identity if null

@@ -1,3 +1,7 @@
+defaults:
+  - schema
+  - _self_
+
 horizon: 300         # steps per rollout (SPEC §5)
 n_seeds: 1           # Monte Carlo channel seeds per grid cell
 tol: 0.1             # stable: max |x| <= tol over the last tail_fraction of the horizon (SPEC §6)

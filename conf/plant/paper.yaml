@@ -1,4 +1,8 @@
 # The paper's instance (eq:simulation_system): z(k+2) + beta z(k+1) + alpha z(k) = eta b v(k).
+defaults:
+  - schema
+  - _self_
+
 alpha1: 1.5     # nominal alpha (spectral radius sqrt(1.5))
 beta1: -0.5
 b1: 0.4

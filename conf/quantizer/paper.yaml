@@ -1,4 +1,8 @@
 # Time-varying logarithmic quantizer (SPEC §2): M1 = 1, M2 in {1 + a_hat mu^j : j_min <= j <= j_max}.
+defaults:
+  - schema
+  - _self_
+
 a_hat: 3.0
 mu: 1.3
 m_phi: 10.0      # M2 < M_phi, so j_max = 4

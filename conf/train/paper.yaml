@@ -1,5 +1,9 @@
 # DDPG paper preset: E = 1000 episodes of at most T = 750 steps (paper), one training plant.
 # Other values as the quick preset, but no mirroring. Run on demand: `python train.py scenario=ddpg train=paper`
+defaults:
+  - schema
+  - _self_
+
 preset: paper
 frames: 750000           # E × T = 1000 × 750
 n_envs: 1                # one plant, as in the paper

@@ -1,6 +1,10 @@
 # DDPG quick preset (the default): at most 5 minutes on 2 cores. The paper fixes the networks,
 # the learning rates (1e-4 / 1e-3) and the discount (0.9); the other values are measured choices
 # (README, "DDPG training"), SPEC §4 gives the starting point.
+defaults:
+  - schema
+  - _self_
+
 preset: quick
 frames: 80000            # environment steps in all (about 3.5 min on one core)
 n_envs: 8                # training plants stepped together (one episode each per collector batch)

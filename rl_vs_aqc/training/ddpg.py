@@ -17,6 +17,7 @@ import copy
 import dataclasses
 import math
 import time
+import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,7 +25,7 @@ from pathlib import Path
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential
-from torchrl.checkpoint import Checkpoint, GlobalRNGState
+from torchrl.checkpoint import Checkpoint, CheckpointError, GlobalRNGState
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers import RandomSampler
@@ -44,8 +45,13 @@ from rl_vs_aqc.evaluation.rollout import rollout
 from rl_vs_aqc.training.fast_update import FastDDPGUpdate
 from rl_vs_aqc.verdicts import rollout_metrics, tail_length
 
+CHECKPOINT_NAME = "checkpoint.zip"
 BUFFER_KEYS = ("observation", "action", ("next", "observation"), ("next", "reward"),
                ("next", "done"), ("next", "terminated"))
+
+
+class CheckpointDamaged(RuntimeError):
+    """A training checkpoint that fails its integrity checks; it is never loaded."""
 
 
 # ------------------------------------------------------------------ factories
@@ -194,8 +200,9 @@ def _episode_stats(batch: TensorDictBase) -> tuple[float, float, int]:
 def train_ddpg(cfg: RunConfig, design: AQCDesign, work_dir: Path, log_dir: Path | None = None,
                progress_bar: bool = True, stop_after_batches: int | None = None,
                on_checkpoint: Callable[[int], None] | None = None) -> TrainResult:
-    """Train DDPG per ``cfg.train``; checkpoints go to ``work_dir/checkpoint`` (resumed when
-    ``train.resume``). ``stop_after_batches`` ends early (as an interruption would)."""
+    """Train DDPG per ``cfg.train``; checkpoints go to ``work_dir/checkpoint.zip`` (resumed when
+    ``train.resume``; a damaged one raises :class:`CheckpointDamaged`). ``stop_after_batches``
+    ends early (as an interruption would)."""
     t = cfg.train
     torch.set_num_threads(t.threads)
     torch.manual_seed(cfg.seed)
@@ -209,12 +216,18 @@ def train_ddpg(cfg: RunConfig, design: AQCDesign, work_dir: Path, log_dir: Path 
     update = make_updater(t, loss, target, actor_opt, critic_opt)
     prog = Progress()
     evaluator = NominalEvaluator(cfg, design)
-    ckpt = Checkpoint(loss=loss, exploration=exploration, actor_opt=actor_opt, critic_opt=critic_opt,
-                      buffer=buffer, rng=GlobalRNGState(), progress=prog)
-    ckpt_path = Path(work_dir) / "checkpoint"
+    # one ZIP archive, written to a temporary name and renamed: a reader sees a whole checkpoint or
+    # none, and the archive's CRC-32s catch a damaged one
+    ckpt = Checkpoint(format="archive", loss=loss, exploration=exploration, actor_opt=actor_opt,
+                      critic_opt=critic_opt, buffer=buffer, rng=GlobalRNGState(), progress=prog)
+    ckpt_path = Path(work_dir) / CHECKPOINT_NAME
     resumed_rng = None
     if t.resume and ckpt_path.exists():
-        ckpt.load(ckpt_path)
+        try:
+            ckpt.load(ckpt_path)
+        except (CheckpointError, zipfile.BadZipFile, OSError, RuntimeError, ValueError, KeyError) as e:
+            raise CheckpointDamaged(f"checkpoint {ckpt_path} is damaged and was not loaded ({e}); "
+                                    "delete it to train from the start") from None
         resumed_rng = GlobalRNGState().state_dict()  # as restored from the checkpoint
     frames_per_batch = t.n_envs * t.episode_len
     remaining = max(t.frames - prog.frames, 0)

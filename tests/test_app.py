@@ -121,14 +121,25 @@ def test_gilbert_elliott_channel_runs(tmp_path):
     assert len(res["records"]) == 3 and all(0 < r["loss_rate"] < 0.8 for r in res["records"])
 
 
-def test_cli_bad_value_one_line_exit_2(tmp_path):
+@pytest.mark.parametrize("override,key,allowed", [
+    ("p_bar=1.5", "p_bar", "[0, 1)"), ("t_d=[2.5]", "t_d", "integer"),
+    ("controller.Q=[[2.5]]", "controller.Q", "0 ≺ Q ≺ 2I"), ("x0=[[1.0]]", "x0", "2 numbers"),
+])
+def test_cli_bad_value_one_line_exit_2(tmp_path, override, key, allowed):
     out = tmp_path / "run"
-    p = subprocess.run([sys.executable, "train.py", "scenario=aqc", "p_bar=1.5", f"hydra.run.dir={out}"],
+    p = subprocess.run([sys.executable, "train.py", "scenario=aqc", override, f"hydra.run.dir={out}"],
                        cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert p.returncode == 2
     lines = [ln for ln in p.stderr.strip().splitlines() if ln]
-    assert len(lines) == 1 and "p_bar" in lines[0] and "[0, 1)" in lines[0]
-    assert not (out / "metrics.json").exists()
+    assert len(lines) == 1 and lines[0].startswith(f"error: {key}=") and allowed in lines[0]
+    assert "Traceback" not in p.stderr + p.stdout
+    assert {f.name for f in out.iterdir()} <= {".hydra", "train.log"}  # nothing but Hydra's own
+
+
+def test_cli_unknown_scenario(tmp_path):
+    p = subprocess.run([sys.executable, "train.py", "scenario=nope", f"hydra.run.dir={tmp_path / 'run'}"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert p.returncode != 0 and "nope" in p.stderr and "Traceback" not in p.stderr
 
 
 def test_cli_aqc_loss_end_to_end(tmp_path):

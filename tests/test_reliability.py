@@ -1,0 +1,215 @@
+"""Reliability (issue 5): divergence-safe numerics, property tests, crash safety, determinism."""
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from omegaconf import OmegaConf
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+from rl_vs_aqc.app import run
+from rl_vs_aqc.config import validate
+from rl_vs_aqc.design import gain_update
+from rl_vs_aqc.envs import QuantizedPlantEnv
+from rl_vs_aqc.quantizer import choose_level_gain, choose_level_trajectory, sector_delta, sector_levels
+
+ROOT = Path(__file__).resolve().parents[1]
+F64 = torch.float64
+LEVELS = sector_levels(3.0, 1.3, 10.0, -30)
+TINY = ["train.frames=800", "train.n_envs=4", "train.episode_len=50", "train.eval_every=400",
+        "train.batch_size=32", "train.buffer_size=5000"]
+finite = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False)
+
+
+def _cfg(tmp_path, *overrides):
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        raw = OmegaConf.to_container(compose("config", overrides=list(overrides)), resolve=True)
+    raw["policy_cache"] = str(tmp_path / "policies")
+    return validate(raw), raw
+
+
+# ------------------------------------------------------------------ numerics
+def test_divergence_is_a_verdict_not_a_nan(tmp_path):
+    """A plant far past the AQC's reach (α2 = 200) and AC: recorded unstable at a step, with
+    finite gains, trajectories, metrics (strict JSON) and TensorBoard values."""
+    cfg, raw = _cfg(tmp_path, "scenario=ac", "alpha2=[2,200]", "t_d=[10]", "eval.horizon=120", "eval.tb_traces=6")
+    res = run(cfg, tmp_path / "run", raw, progress_bar=False)
+    bad = [r for r in res["records"] if r["alpha2"] == 200]
+    assert bad and all(not r["stable"] and r["diverged_step"] is not None and r["diverged_step"] > 10
+                       for r in bad)
+    assert all(r["stable"] and r["diverged_step"] is None for r in res["records"] if r["alpha2"] == 2)
+    json.loads((tmp_path / "run" / "metrics.json").read_text(),
+               parse_constant=lambda c: pytest.fail(f"non-finite {c} in metrics.json"))
+    traj = torch.load(tmp_path / "run" / "trajectories.pt", weights_only=False)
+    for key in ("x", "u", "v", "applied", "K", "m2"):
+        assert torch.isfinite(traj[key]).all(), key
+    (events,) = (tmp_path / "run" / "tb").rglob("events.out.tfevents*")
+    acc = EventAccumulator(str(events.parent), size_guidance={"scalars": 0})
+    acc.Reload()
+    for tag in acc.Tags()["scalars"]:
+        assert all(math.isfinite(e.value) for e in acc.Scalars(tag)), tag
+
+
+def test_training_buffer_and_losses_stay_finite(tmp_path):
+    from rl_vs_aqc.envs.build import make_design, make_plants
+    from rl_vs_aqc.evaluation.grid import make_grid
+    from rl_vs_aqc.training.ddpg import train_ddpg
+    cfg, _ = _cfg(tmp_path, *TINY, "train.x0_low=-15", "train.x0_high=15")  # many terminations
+    design = make_design(cfg, make_plants(cfg, make_grid([2.0], [0.0], [10], [[1.0, -1.0]], 1)))
+    res = train_ddpg(cfg, design, tmp_path / "w", progress_bar=False)
+    assert sum(r["diverged"] for r in res.curve) > 0
+    for r in res.curve[1:]:
+        assert math.isfinite(r["loss_value"]) and math.isfinite(r["loss_actor"])
+    assert all(torch.isfinite(p).all() for p in res.actor.parameters())
+
+
+@settings(max_examples=150, deadline=None)
+@given(k=st.lists(finite, min_size=2, max_size=2), gamma=st.floats(0.05, 0.95))
+def test_gain_rule_property(k, gamma):
+    """The chosen level satisfies (eq:sector_condition) unless flagged, and the next coarser fails."""
+    K = torch.tensor([k], dtype=F64)
+    B = torch.tensor([[0.0], [0.4]], dtype=F64)
+    P = torch.diag(torch.tensor([1.0, 2.0], dtype=F64))
+    R = torch.eye(2, dtype=F64)
+    idx, viol = choose_level_gain(K, B, P, R, gamma, LEVELS)
+    d = sector_delta(LEVELS.m2)
+    lhs = 2 * d**2 * float(K @ K.T) * 0.32  # λmax of 2δ²KᵀBᵀPBK for m = 1
+    ok = lhs <= (1 - gamma) * (1 + 1e-9)
+    if bool(viol):
+        assert not ok.any()
+    else:
+        assert ok[idx] and (idx == 0 or not ok[idx - 1])
+
+
+@settings(max_examples=150, deadline=None)
+@given(u=finite, x=st.lists(finite, min_size=2, max_size=2))
+def test_trajectory_rule_property(u, x):
+    B = torch.tensor([[0.0], [0.4]], dtype=F64)
+    P = torch.diag(torch.tensor([1.0, 2.0], dtype=F64))
+    idx, viol = choose_level_trajectory(torch.tensor([u], dtype=F64), torch.tensor(x, dtype=F64), B, P,
+                                        torch.eye(2, dtype=F64), 0.5, LEVELS)
+    assert 0 <= int(idx) < len(LEVELS.m2)
+    d = float(sector_delta(LEVELS.m2[idx]))
+    if not bool(viol):
+        assert 2 * d * d * 0.32 * u * u <= 0.5 * (x[0] ** 2 + x[1] ** 2) * (1 + 1e-9) + 1e-300
+
+
+@settings(max_examples=150, deadline=None)
+@given(K=st.lists(finite, min_size=2, max_size=2), xp=st.lists(finite, min_size=2, max_size=2),
+       x=st.lists(finite, min_size=2, max_size=2), qs=finite, eta=st.booleans())
+def test_gain_update_property(K, xp, x, qs, eta):
+    """Finite in, finite out; η = 0 holds the gain."""
+    def t(v):
+        return torch.tensor(v, dtype=F64)
+
+    P = torch.diag(t([1.0, 2.0]))
+    B = t([[0.0], [0.4]])
+    A_s = t([[0.0, 1.0], [0.0, 0.0]])
+    K1 = gain_update(t([K]), t(xp), t(x), t([qs]), torch.tensor(eta), A_s, B, P, torch.eye(1, dtype=F64))
+    assert torch.isfinite(K1).all()
+    if not eta:
+        assert torch.equal(K1, t([K]))
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(x=st.lists(finite, min_size=2, max_size=2), u=st.one_of(finite, st.just(math.inf), st.just(math.nan)),
+       alpha=st.floats(-50, 50), mode=st.sampled_from(["train", "eval"]))
+def test_env_step_property(x, u, alpha, mode):
+    """Any state and command: the next state is finite; a divergence is flagged and terminates."""
+    from rl_vs_aqc.plant import second_order
+    A, B = second_order(torch.tensor([alpha]), -0.5, 0.4)
+    env = QuantizedPlantEnv(A, B, torch.tensor([x], dtype=F64), levels=LEVELS,
+                            P=torch.diag(torch.tensor([1.0, 2.0], dtype=F64)).expand(1, 2, 2), k_on=0,
+                            mode=mode, x_div=1e6)
+    td = env.reset()
+    td["action"] = torch.tensor([[u]], dtype=F64)
+    nxt = env.step(td)["next"]
+    assert torch.isfinite(nxt["observation"]).all() and torch.isfinite(nxt["reward"]).all()
+    norm = float(nxt["observation"].norm())
+    if bool(nxt["diverged"]):
+        assert bool(nxt["terminated"])
+    else:
+        assert norm < 1e6
+
+
+# ------------------------------------------------------------------ crash safety
+KILL_ARGS = ["train.frames=6400", "train.n_envs=4", "train.episode_len=50", "train.eval_every=800",
+             "train.checkpoint_every=200", "train.batch_size=32", "train.buffer_size=10000", "scenario=ddpg",
+             "eval.horizon=20", "t_d=[5]", "x0=[[1.0,-1.0]]"]
+
+
+def _train_cmd(cache: Path, out: Path, *extra: str) -> list[str]:
+    return [sys.executable, "train.py", *KILL_ARGS, f"policy_cache={cache}", f"hydra.run.dir={out}", *extra]
+
+
+@pytest.mark.slow
+def test_sigkill_then_resume_gives_the_uninterrupted_weights(tmp_path):
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    ref = subprocess.run(_train_cmd(tmp_path / "ref", tmp_path / "r0"), cwd=ROOT, capture_output=True,
+                         text=True, timeout=300, env=env)
+    assert ref.returncode == 0, ref.stderr[-2000:]
+    # the same training, killed with SIGKILL once a few checkpoints exist
+    proc = subprocess.Popen(_train_cmd(tmp_path / "kill", tmp_path / "r1"), cwd=ROOT, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    ckpt = None
+    deadline = time.time() + 240
+    while time.time() < deadline and proc.poll() is None:
+        found = list((tmp_path / "kill").glob("*.partial/checkpoint.zip"))
+        if found and ckpt is None:
+            ckpt, first_seen = found[0], time.time()
+        if ckpt is not None and time.time() - first_seen > 2.0:
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, "the training finished before it could be killed"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert ckpt is not None and ckpt.is_file()
+    assert not [p for p in (tmp_path / "kill").iterdir() if p.is_dir() and not p.name.endswith(".partial")]
+    res = subprocess.run(_train_cmd(tmp_path / "kill", tmp_path / "r2", "train.resume=true"), cwd=ROOT,
+                         capture_output=True, text=True, timeout=300, env=env)
+    assert res.returncode == 0, res.stderr[-2000:]
+    (a,) = [p for p in (tmp_path / "ref").iterdir() if p.is_dir()]
+    (b,) = [p for p in (tmp_path / "kill").iterdir() if p.is_dir()]
+    wa, wb = torch.load(a / "actor.pt"), torch.load(b / "actor.pt")
+    for k in wa:
+        assert torch.equal(wa[k], wb[k]), k
+
+
+# ------------------------------------------------------------------ determinism
+def test_same_seed_same_records_all_controllers(tmp_path):
+    recs = []
+    for i in range(2):
+        cfg, raw = _cfg(tmp_path / str(i), *TINY, "scenario=compare", "p_bar=[0.0,0.3]", "eval.n_seeds=2",
+                        "eval.horizon=60", "t_d=[10]")
+        recs.append(run(cfg, tmp_path / f"run{i}", raw, progress_bar=False)["records"])
+    assert recs[0] == recs[1]
+    cfg, raw = _cfg(tmp_path / "other", *TINY, "scenario=compare", "p_bar=[0.0,0.3]", "eval.n_seeds=2",
+                    "eval.horizon=60", "t_d=[10]", "seed=1")
+    other = run(cfg, tmp_path / "run_other", raw, progress_bar=False)["records"]
+    lossy = [(a["loss_rate"], b["loss_rate"]) for a, b in zip(recs[0], other, strict=True) if a["p_bar"] > 0]
+    assert any(x != y for x, y in lossy)  # another seed, other channel draws
+
+
+@pytest.mark.parametrize("scenario", ["aqc_loss", "ac_loss"])
+def test_a_cell_alone_equals_the_cell_in_the_grid(tmp_path, scenario):
+    cfg, raw = _cfg(tmp_path, f"scenario={scenario}", "p_bar=[0.15,0.6]", "alpha2=[2,9]", "eval.n_seeds=3",
+                    "eval.horizon=80")
+    full = run(cfg, tmp_path / "full", raw, progress_bar=False)["records"]
+    pick = next(r for r in full if r["p_bar"] == 0.6 and r["alpha2"] == 9 and r["t_d"] == 20
+                and r["x0"] == [-1.5, 0.5] and r["channel_seed"] == 2)
+    # the same cell alone: channel stream 2 is the third seed, so ask for 3 seeds of one cell
+    cfg1, raw1 = _cfg(tmp_path, f"scenario={scenario}", "p_bar=0.6", "alpha2=9", "t_d=[20]",
+                      "x0=[[-1.5,0.5]]", "eval.n_seeds=3", "eval.horizon=80")
+    alone = next(r for r in run(cfg1, tmp_path / "alone", raw1, progress_bar=False)["records"]
+                 if r["channel_seed"] == 2)
+    assert alone == pick

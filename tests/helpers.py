@@ -1,15 +1,25 @@
 """Small builders shared by the tests."""
 
+from pathlib import Path
+
 import torch
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
 from torchrl.envs import Compose, StepCounter, TransformedEnv
 
+from rl_vs_aqc.config import RunConfig, validate
 from rl_vs_aqc.controllers import AQCPolicy
 from rl_vs_aqc.design import design_aqc
 from rl_vs_aqc.envs import DynamicsSwitch, PacketLoss, QuantizedPlantEnv
 from rl_vs_aqc.plant import second_order
 from rl_vs_aqc.quantizer import sector_levels
 
+ROOT = Path(__file__).resolve().parents[1]
 F64 = torch.float64
+# a DDPG training of a few seconds, for tests that need a policy rather than a good one
+TINY_TRAIN = ["train.frames=800", "train.n_envs=4", "train.episode_len=50", "train.eval_every=400",
+              "train.checkpoint_every=200",
+              "train.batch_size=32", "train.buffer_size=5000"]
 PAPER_X0 = [[1.0, -1.0], [-1.5, 0.5], [2.0, 1.0]]
 LEVELS = sector_levels(3.0, 1.3, 10.0, -30)
 
@@ -34,3 +44,16 @@ def paper_setup(alpha2, t_d, x0, p_bar=0.0, controller="aqc", seeds=None, horizo
                        levels=LEVELS if quantized else None, quantized=quantized)
     env.append_transform(policy.make_tensordict_primer())
     return env, policy, d
+
+
+def compose_raw(*overrides: str) -> dict:
+    """The composed config (``conf/``, with Hydra overrides) as a plain dict."""
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        return OmegaConf.to_container(compose("config", overrides=list(overrides)), resolve=True)
+
+
+def compose_cfg(tmp_path: Path, *overrides: str) -> tuple[RunConfig, dict]:
+    """Validated config and its dict, with the policy cache under ``tmp_path``."""
+    raw = compose_raw(*overrides)
+    raw["policy_cache"] = str(tmp_path / "policies")
+    return validate(raw), raw

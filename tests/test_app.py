@@ -3,36 +3,25 @@
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
-from omegaconf import OmegaConf
+from helpers import ROOT, TINY_TRAIN, compose_raw
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from rl_vs_aqc.app import run
 from rl_vs_aqc.config import ConfigError, validate
 
-ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = sorted(p.stem for p in (ROOT / "conf" / "scenario").glob("*.yaml"))
 RECORD_KEYS = {"controller", "p_bar", "alpha2", "t_d", "x0", "seed", "stable", "peak_norm", "final_norm",
                "settling_step", "iae", "effort", "loss_rate", "sector_violations", "mean_level"}
 
 
-def _cfg(*overrides):
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        cfg = compose("config", overrides=list(overrides))
-    return OmegaConf.to_container(cfg, resolve=True)
-
-
-TINY_TRAIN = ["train.frames=400", "train.n_envs=4", "train.episode_len=50", "train.eval_every=400",
-              "train.batch_size=32", "train.buffer_size=2000"]
 
 
 @pytest.mark.parametrize("scenario", SCENARIOS)
 def test_every_scenario_runs(scenario, tmp_path):
-    raw = _cfg(f"scenario={scenario}", "eval.horizon=40", "t_d=[10,20]", "eval.tb_traces=2", *TINY_TRAIN,
+    raw = compose_raw(f"scenario={scenario}", "eval.horizon=40", "t_d=[10,20]", "eval.tb_traces=2", *TINY_TRAIN,
                f"policy_cache={tmp_path / 'policies'}")
     res = run(validate(raw), tmp_path, raw, progress_bar=False)
     assert res["scenario"] == scenario
@@ -46,11 +35,11 @@ def test_every_scenario_runs(scenario, tmp_path):
 
 
 def test_default_scenario_is_compare():
-    assert _cfg()["scenario"]["controllers"] == ["aqc", "ac", "ddpg"]
+    assert compose_raw()["scenario"]["controllers"] == ["aqc", "ac", "ddpg"]
 
 
 def test_outputs_schema_and_tensorboard(tmp_path):
-    raw = _cfg("scenario=aqc_loss", "eval.horizon=50", "t_d=[10]", "p_bar=[0.0,0.3]", "alpha2=[2,4]",
+    raw = compose_raw("scenario=aqc_loss", "eval.horizon=50", "t_d=[10]", "p_bar=[0.0,0.3]", "alpha2=[2,4]",
                "eval.n_seeds=2", "eval.tb_traces=3")
     run(validate(raw), tmp_path, raw)
     m = json.loads((tmp_path / "metrics.json").read_text())
@@ -99,16 +88,16 @@ def test_outputs_schema_and_tensorboard(tmp_path):
 ])
 def test_bad_values_name_the_key(override, key):
     with pytest.raises(ConfigError) as e:
-        validate(_cfg(override))
+        validate(compose_raw(override))
     assert e.value.key == key and str(e.value).startswith(key + "=")
 
 
 def test_explicit_plants(tmp_path):
     with pytest.raises(ConfigError, match="stabilizable"):
-        validate(_cfg("plant.A=[[2,0],[0,0.5]]", "plant.B=[[0],[1]]"))
+        validate(compose_raw("plant.A=[[2,0],[0,0.5]]", "plant.B=[[0],[1]]"))
     with pytest.raises(ConfigError, match="full column rank"):
-        validate(_cfg("plant.A=[[2,0],[0,0.5]]", "plant.B=[[1,2],[2,4]]"))
-    ok = validate(_cfg("scenario=aqc", "plant.A=[[0,1],[-1.5,0.5]]", "plant.B=[[0],[0.4]]",
+        validate(compose_raw("plant.A=[[2,0],[0,0.5]]", "plant.B=[[1,2],[2,4]]"))
+    ok = validate(compose_raw("scenario=aqc", "plant.A=[[0,1],[-1.5,0.5]]", "plant.B=[[0],[0.4]]",
                        "plant.A_w=[[0,1],[-3,0.5]]"))
     assert ok.plant.explicit
     res = run(ok, tmp_path)
@@ -116,7 +105,7 @@ def test_explicit_plants(tmp_path):
 
 
 def test_gilbert_elliott_channel_runs(tmp_path):
-    raw = _cfg("scenario=aqc_loss", "channel=gilbert_elliott", "p_bar=0.3", "eval.horizon=60", "t_d=[10]")
+    raw = compose_raw("scenario=aqc_loss", "channel=gilbert_elliott", "p_bar=0.3", "eval.horizon=60", "t_d=[10]")
     res = run(validate(raw), tmp_path, raw)
     assert len(res["records"]) == 3 and all(0 < r["loss_rate"] < 0.8 for r in res["records"])
 

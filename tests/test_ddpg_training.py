@@ -7,13 +7,11 @@ from pathlib import Path
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
-from omegaconf import OmegaConf
+from helpers import ROOT, TINY_TRAIN, compose_cfg
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 from tensordict import TensorDict
 
 from rl_vs_aqc.app import run
-from rl_vs_aqc.config import validate
 from rl_vs_aqc.envs.build import make_design, make_plants
 from rl_vs_aqc.evaluation.grid import make_grid
 from rl_vs_aqc.training.ddpg import (
@@ -28,24 +26,13 @@ from rl_vs_aqc.training.ddpg import (
 )
 from rl_vs_aqc.training.policy_cache import PolicyCacheError, get_policy, load_policy
 
-ROOT = Path(__file__).resolve().parents[1]
-TINY = ["train.frames=800", "train.n_envs=4", "train.episode_len=50", "train.eval_every=400",
-        "train.checkpoint_every=200", "train.batch_size=32", "train.buffer_size=5000"]
-
-
-def _cfg(tmp_path, *overrides):
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        raw = OmegaConf.to_container(compose("config", overrides=list(overrides)), resolve=True)
-    raw["policy_cache"] = str(tmp_path / "policies")
-    return validate(raw), raw
-
 
 def _design(cfg):
     return make_design(cfg, make_plants(cfg, make_grid([2.0], [0.0], [10], [[1.0, -1.0]], 1)))
 
 
 def test_resume_continues_exactly(tmp_path):
-    cfg, _ = _cfg(tmp_path, *TINY)
+    cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN)
     design = _design(cfg)
     full = train_ddpg(cfg, design, tmp_path / "a", progress_bar=False)
     # interrupted after 2 of 4 batches (a checkpoint is written after every batch here) ...
@@ -53,7 +40,7 @@ def test_resume_continues_exactly(tmp_path):
     train_ddpg(cfg, design, tmp_path / "b", progress_bar=False, stop_after_batches=2, on_checkpoint=seen.append)
     assert seen == [1, 2] and (tmp_path / "b" / "checkpoint.zip").is_file()
     # ... then resumed: the same final weights and curve as the uninterrupted run
-    resumed_cfg, _ = _cfg(tmp_path, *TINY, "train.resume=true")
+    resumed_cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN, "train.resume=true")
     res = train_ddpg(resumed_cfg, design, tmp_path / "b", progress_bar=False)
     assert res.frames == full.frames == 800 and res.updates == full.updates
     for k, v in full.actor.state_dict().items():
@@ -63,7 +50,7 @@ def test_resume_continues_exactly(tmp_path):
 
 @pytest.mark.parametrize("damage", ["flip", "truncate"])
 def test_damaged_checkpoint_is_refused(tmp_path, damage):
-    cfg, _ = _cfg(tmp_path, *TINY)
+    cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN)
     design = _design(cfg)
     train_ddpg(cfg, design, tmp_path / "w", progress_bar=False, stop_after_batches=2)
     path = tmp_path / "w" / "checkpoint.zip"
@@ -73,13 +60,13 @@ def test_damaged_checkpoint_is_refused(tmp_path, damage):
     else:
         data = data[: len(data) // 2]
     path.write_bytes(bytes(data))
-    resumed, _ = _cfg(tmp_path, *TINY, "train.resume=true")
+    resumed, _ = compose_cfg(tmp_path, *TINY_TRAIN, "train.resume=true")
     with pytest.raises(CheckpointDamaged, match="damaged"):
         train_ddpg(resumed, design, tmp_path / "w", progress_bar=False)
 
 
 def test_cache_hit_and_explicit_policy(tmp_path):
-    cfg, raw = _cfg(tmp_path, *TINY, "scenario=ddpg", "eval.horizon=30", "t_d=[10]")
+    cfg, raw = compose_cfg(tmp_path, *TINY_TRAIN, "scenario=ddpg", "eval.horizon=30", "t_d=[10]")
     first = run(cfg, tmp_path / "run1", raw, progress_bar=False)
     assert first["ddpg"]["trained"] and not first["ddpg"]["cache_hit"]
     second = run(cfg, tmp_path / "run2", raw, progress_bar=False)
@@ -98,16 +85,17 @@ def test_cache_hit_and_explicit_policy(tmp_path):
             "policy/K_g_1"} <= tags
     assert json.loads((entry / "meta.json").read_text())["fingerprint"]["seed"] == 0
     # another training config is another entry; an explicit policy is loaded as it is
-    other, _ = _cfg(tmp_path, *TINY, "train.tau=0.002")
+    other, _ = compose_cfg(tmp_path, *TINY_TRAIN, "train.tau=0.002")
     assert get_policy(other, _design(other), progress_bar=False).path != entry
-    explicit, raw3 = _cfg(tmp_path, *TINY, "scenario=ddpg", "eval.horizon=30", "t_d=[10]", f"policy={entry}")
+    explicit, raw3 = compose_cfg(tmp_path, *TINY_TRAIN, "scenario=ddpg", "eval.horizon=30", "t_d=[10]",
+                                 f"policy={entry}")
     third = run(explicit, tmp_path / "run3", raw3, progress_bar=False)
     assert not third["ddpg"]["trained"] and [r["iae"] for r in third["records"]] == [
         r["iae"] for r in first["records"]]
 
 
 def test_damaged_entry_is_refused(tmp_path):
-    cfg, _ = _cfg(tmp_path, *TINY)
+    cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN)
     entry = get_policy(cfg, _design(cfg), progress_bar=False).path
     data = bytearray((entry / "actor.pt").read_bytes())
     data[-10] ^= 0xFF
@@ -118,7 +106,7 @@ def test_damaged_entry_is_refused(tmp_path):
 
 @pytest.mark.parametrize("scenario", ["ddpg_loss", "compare"])
 def test_ddpg_scenarios_end_to_end(tmp_path, scenario):
-    cfg, raw = _cfg(tmp_path, *TINY, f"scenario={scenario}", "eval.horizon=40", "t_d=[10,20]")
+    cfg, raw = compose_cfg(tmp_path, *TINY_TRAIN, f"scenario={scenario}", "eval.horizon=40", "t_d=[10,20]")
     res = run(cfg, tmp_path / "run", raw, progress_bar=False)
     ctrls = {r["controller"] for r in res["records"]}
     assert ctrls == ({"ddpg"} if scenario == "ddpg_loss" else {"aqc", "ac", "ddpg"})
@@ -133,7 +121,7 @@ def test_ddpg_scenarios_end_to_end(tmp_path, scenario):
 def test_short_training_stabilizes_from_one_x0(tmp_path):
     """A fixed-seed training of well under a minute (the quick preset cut at 19,200 frames, every
     batch evaluated) stabilizes the nominal plant from [1, −1] and beats the untrained actor on IAE."""
-    cfg, _ = _cfg(tmp_path, "x0=[[1.0,-1.0]]", "train.frames=19200", "train.eval_every=1600", "seed=0")
+    cfg, _ = compose_cfg(tmp_path, "x0=[[1.0,-1.0]]", "train.frames=19200", "train.eval_every=1600", "seed=0")
     design = _design(cfg)
     res = train_ddpg(cfg, design, tmp_path / "w", progress_bar=False)
     ev = NominalEvaluator(cfg, design)
@@ -144,7 +132,7 @@ def test_short_training_stabilizes_from_one_x0(tmp_path):
 
 def test_fast_update_equals_stock_loop(tmp_path):
     """Same init, same batches: the plain-tensor update gives the stock DDPGLoss loop's parameters."""
-    cfg, _ = _cfg(tmp_path)
+    cfg, _ = compose_cfg(tmp_path)
     g = torch.Generator().manual_seed(1)
     N = 64
 
@@ -199,7 +187,7 @@ def test_concurrent_jobs_train_once(tmp_path):
     import subprocess
     import sys
     cache = tmp_path / "policies"
-    cmd = [sys.executable, "-c", CONCURRENT, str(ROOT / "conf"), str(cache), *TINY]
+    cmd = [sys.executable, "-c", CONCURRENT, str(ROOT / "conf"), str(cache), *TINY_TRAIN]
     procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(2)]
     outs = [json.loads(p.communicate(timeout=300)[0].strip().splitlines()[-1]) for p in procs]
     assert sorted(o["trained"] for o in outs) == [False, True]
@@ -212,7 +200,7 @@ def test_mirrored_transitions_are_transitions_of_the_plant(tmp_path):
     """Stepping the training env from −x with −u gives −x′ and the same reward and termination."""
     from rl_vs_aqc.envs.build import make_train_env
     from rl_vs_aqc.training.ddpg import mirrored
-    cfg, _ = _cfg(tmp_path, "train.n_envs=64")
+    cfg, _ = compose_cfg(tmp_path, "train.n_envs=64")
     design = _design(cfg)
     env = make_train_env(cfg, design)
     td = env.reset()

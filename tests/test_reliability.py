@@ -11,38 +11,27 @@ from pathlib import Path
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
+from helpers import ROOT, TINY_TRAIN, compose_cfg
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from omegaconf import OmegaConf
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from rl_vs_aqc.app import run
-from rl_vs_aqc.config import validate
 from rl_vs_aqc.design import gain_update
 from rl_vs_aqc.envs import QuantizedPlantEnv
 from rl_vs_aqc.quantizer import choose_level_gain, choose_level_trajectory, sector_delta, sector_levels
 
-ROOT = Path(__file__).resolve().parents[1]
 F64 = torch.float64
 LEVELS = sector_levels(3.0, 1.3, 10.0, -30)
-TINY = ["train.frames=800", "train.n_envs=4", "train.episode_len=50", "train.eval_every=400",
-        "train.batch_size=32", "train.buffer_size=5000"]
 finite = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False)
-
-
-def _cfg(tmp_path, *overrides):
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        raw = OmegaConf.to_container(compose("config", overrides=list(overrides)), resolve=True)
-    raw["policy_cache"] = str(tmp_path / "policies")
-    return validate(raw), raw
 
 
 # ------------------------------------------------------------------ numerics
 def test_divergence_is_a_verdict_not_a_nan(tmp_path):
     """A plant far past the AQC's reach (α2 = 200) and AC: recorded unstable at a step, with
     finite gains, trajectories, metrics (strict JSON) and TensorBoard values."""
-    cfg, raw = _cfg(tmp_path, "scenario=ac", "alpha2=[2,200]", "t_d=[10]", "eval.horizon=120", "eval.tb_traces=6")
+    cfg, raw = compose_cfg(tmp_path, "scenario=ac", "alpha2=[2,200]", "t_d=[10]", "eval.horizon=120",
+                           "eval.tb_traces=6")
     res = run(cfg, tmp_path / "run", raw, progress_bar=False)
     bad = [r for r in res["records"] if r["alpha2"] == 200]
     assert bad and all(not r["stable"] and r["diverged_step"] is not None and r["diverged_step"] > 10
@@ -64,7 +53,7 @@ def test_training_buffer_and_losses_stay_finite(tmp_path):
     from rl_vs_aqc.envs.build import make_design, make_plants
     from rl_vs_aqc.evaluation.grid import make_grid
     from rl_vs_aqc.training.ddpg import train_ddpg
-    cfg, _ = _cfg(tmp_path, *TINY, "train.x0_low=-15", "train.x0_high=15")  # many terminations
+    cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN, "train.x0_low=-15", "train.x0_high=15")  # many terminations
     design = make_design(cfg, make_plants(cfg, make_grid([2.0], [0.0], [10], [[1.0, -1.0]], 1)))
     res = train_ddpg(cfg, design, tmp_path / "w", progress_bar=False)
     assert sum(r["diverged"] for r in res.curve) > 0
@@ -189,11 +178,11 @@ def test_sigkill_then_resume_gives_the_uninterrupted_weights(tmp_path):
 def test_same_seed_same_records_all_controllers(tmp_path):
     recs = []
     for i in range(2):
-        cfg, raw = _cfg(tmp_path / str(i), *TINY, "scenario=compare", "p_bar=[0.0,0.3]", "eval.n_seeds=2",
+        cfg, raw = compose_cfg(tmp_path / str(i), *TINY_TRAIN, "scenario=compare", "p_bar=[0.0,0.3]", "eval.n_seeds=2",
                         "eval.horizon=60", "t_d=[10]")
         recs.append(run(cfg, tmp_path / f"run{i}", raw, progress_bar=False)["records"])
     assert recs[0] == recs[1]
-    cfg, raw = _cfg(tmp_path / "other", *TINY, "scenario=compare", "p_bar=[0.0,0.3]", "eval.n_seeds=2",
+    cfg, raw = compose_cfg(tmp_path / "other", *TINY_TRAIN, "scenario=compare", "p_bar=[0.0,0.3]", "eval.n_seeds=2",
                     "eval.horizon=60", "t_d=[10]", "seed=1")
     other = run(cfg, tmp_path / "run_other", raw, progress_bar=False)["records"]
     lossy = [(a["loss_rate"], b["loss_rate"]) for a, b in zip(recs[0], other, strict=True) if a["p_bar"] > 0]
@@ -202,13 +191,13 @@ def test_same_seed_same_records_all_controllers(tmp_path):
 
 @pytest.mark.parametrize("scenario", ["aqc_loss", "ac_loss"])
 def test_a_cell_alone_equals_the_cell_in_the_grid(tmp_path, scenario):
-    cfg, raw = _cfg(tmp_path, f"scenario={scenario}", "p_bar=[0.15,0.6]", "alpha2=[2,9]", "eval.n_seeds=3",
+    cfg, raw = compose_cfg(tmp_path, f"scenario={scenario}", "p_bar=[0.15,0.6]", "alpha2=[2,9]", "eval.n_seeds=3",
                     "eval.horizon=80")
     full = run(cfg, tmp_path / "full", raw, progress_bar=False)["records"]
     pick = next(r for r in full if r["p_bar"] == 0.6 and r["alpha2"] == 9 and r["t_d"] == 20
                 and r["x0"] == [-1.5, 0.5] and r["channel_seed"] == 2)
     # the same cell alone: channel stream 2 is the third seed, so ask for 3 seeds of one cell
-    cfg1, raw1 = _cfg(tmp_path, f"scenario={scenario}", "p_bar=0.6", "alpha2=9", "t_d=[20]",
+    cfg1, raw1 = compose_cfg(tmp_path, f"scenario={scenario}", "p_bar=0.6", "alpha2=9", "t_d=[20]",
                       "x0=[[-1.5,0.5]]", "eval.n_seeds=3", "eval.horizon=80")
     alone = next(r for r in run(cfg1, tmp_path / "alone", raw1, progress_bar=False)["records"]
                  if r["channel_seed"] == 2)

@@ -101,7 +101,7 @@ class TrainConfig:
     buffer_size: int = 1_000_000
     updates_per_frame: float = 1.0
     update: str = "fast"           # fast: plain-tensor update (same result); stock: DDPGLoss path
-    init_random_frames: int = 0
+    learning_starts: int = 0       # frames collected before the first update
     lr_actor: float = 1e-4
     lr_critic: float = 1e-3
     gamma: float = 0.9
@@ -370,7 +370,7 @@ def validate_train(raw: dict) -> TrainConfig:
                 "checkpoint_every", "threads"):
         if _integer(f"train.{key}", getattr(t, key)) < 1:
             raise ConfigError(f"train.{key}", getattr(t, key), "must be an integer ≥ 1")
-    for key in ("init_random_frames", "noise_decay_frames"):
+    for key in ("learning_starts", "noise_decay_frames"):
         if _integer(f"train.{key}", getattr(t, key)) < 0:
             raise ConfigError(f"train.{key}", getattr(t, key), "must be an integer ≥ 0")
     for key in ("lr_actor", "lr_critic", "T_h", "psi", "obs_scale", "updates_per_frame", "u_max"):

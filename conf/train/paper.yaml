@@ -12,7 +12,7 @@ batch_size: 256          # SPEC §4: 256 converged where 64 did not
 buffer_size: 1000000
 update: fast             # plain-tensor DDPG update, same numbers as DDPGLoss (stock)
 updates_per_frame: 1.0
-init_random_frames: 0
+learning_starts: 0       # frames collected before the first update
 lr_actor: 1.0e-4         # paper
 lr_critic: 1.0e-3        # paper
 gamma: 0.9               # paper

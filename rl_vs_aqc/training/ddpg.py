@@ -29,7 +29,6 @@ from torchrl.checkpoint import Checkpoint, CheckpointError, GlobalRNGState
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers import RandomSampler
-from torchrl.envs import ExplorationType, set_exploration_type
 from torchrl.modules import OrnsteinUhlenbeckProcessModule, ValueOperator
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 from torchrl.record.loggers import TensorboardLogger
@@ -254,7 +253,7 @@ def train_ddpg(cfg: RunConfig, design: AQCDesign, work_dir: Path, log_dir: Path 
             data = batch.reshape(-1).select(*BUFFER_KEYS)
             buffer.extend(torch.cat([data, mirrored(data)]) if t.mirror else data)
             n_upd = 0
-            if prog.frames > t.init_random_frames and len(buffer) >= t.batch_size:
+            if prog.frames > t.learning_starts and len(buffer) >= t.batch_size:
                 n_upd = int(round(batch.numel() * t.updates_per_frame))
             lv = la = math.nan
             for _ in range(n_upd):
@@ -317,7 +316,6 @@ def _log_row(logger: TensorboardLogger, row: dict, K_g: list[float]) -> None:
             logger.log_scalar(f"policy/K_g_{i + 1}", k, step=step)
 
 
-@set_exploration_type(ExplorationType.DETERMINISTIC)
 def untrained_actor(cfg: RunConfig, n: int = 2, m: int = 1) -> Actor:
     """The actor as initialised from ``cfg.seed`` (the baseline a trained one must beat)."""
     torch.manual_seed(cfg.seed)

@@ -25,6 +25,7 @@ from rl_vs_aqc.config import RunConfig
 from rl_vs_aqc.controllers.ddpg_nets import Actor
 from rl_vs_aqc.design import AQCDesign
 from rl_vs_aqc.io import write_json
+from rl_vs_aqc.training.ddpg import train_ddpg
 
 CACHE_VERSION = 1
 # training settings that do not change the trained policy
@@ -107,8 +108,6 @@ def get_policy(cfg: RunConfig, design: AQCDesign, log_dir: Path | None = None,
     if cfg.policy:
         actor, meta = load_policy(cfg.policy)
         return PolicyEntry(Path(cfg.policy), actor, meta, trained=False)
-    from rl_vs_aqc.training.ddpg import train_ddpg  # noqa: PLC0415 - only needed on a miss
-
     fp = training_fingerprint(cfg)
     key = fingerprint_hash(fp)
     root = Path(cfg.policy_cache)

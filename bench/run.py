@@ -1,0 +1,171 @@
+"""Benchmarks: `python bench/run.py` prints one table, each row against a baseline measured in the
+same run. Rows: plant-steps/s of the evaluation path (env + AQC policy + rollout loop) against a
+hand-written pure-torch loop of the same arithmetic and against stepping one unbatched env per
+rollout; the wall time of the Table-1-with-loss grid (AQC and AC); DDPG updates/s, the plain-tensor
+update against the stock TorchRL loop (DDPGLoss, two Adams, SoftUpdate, batch 64); peak memory.
+One torch thread; numbers are for the machine it runs on (it prints which)."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import resource
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from hydra import compose, initialize_config_dir  # noqa: E402
+from omegaconf import OmegaConf  # noqa: E402
+from tensordict import TensorDict  # noqa: E402
+
+from rl_vs_aqc.app import make_aqc_policy  # noqa: E402
+from rl_vs_aqc.config import validate  # noqa: E402
+from rl_vs_aqc.design import gain_update  # noqa: E402
+from rl_vs_aqc.envs.build import DTYPE, make_design, make_env, make_levels, make_plants  # noqa: E402
+from rl_vs_aqc.evaluation.grid import make_grid  # noqa: E402
+from rl_vs_aqc.evaluation.rollout import rollout  # noqa: E402
+from rl_vs_aqc.plant import plant_step  # noqa: E402
+from rl_vs_aqc.quantizer import choose_level_gain, log_quantize  # noqa: E402
+from rl_vs_aqc.random_streams import stream_keys, uniform  # noqa: E402
+from rl_vs_aqc.training.ddpg import make_ddpg_agent, make_loss_module, make_optimizers, make_updater  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _cfg(*overrides):
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        return validate(OmegaConf.to_container(compose("config", overrides=list(overrides)), resolve=True))
+
+
+def _grid(N: int):
+    """N plants of the Table-1-with-loss grid (cycled), α2 × p̄ × t_d × x0 × seed."""
+    n_seeds = max(1, -(-N // (20 * 4 * 5 * 3)))
+    g = make_grid(list(range(1, 21)), [0.0, 0.15, 0.3, 0.6], [10, 15, 20, 25, 30],
+                  [[1.0, -1.0], [-1.5, 0.5], [2.0, 1.0]], n_seeds, dtype=DTYPE)
+    return g.subset(torch.arange(N))
+
+
+def ours(cfg, N: int, H: int, controller: str = "aqc") -> float:
+    grid = _grid(N)
+    plants = make_plants(cfg, grid)
+    design = make_design(cfg, plants)
+    env = make_env(cfg, grid, plants, design, controller)
+    pol = make_aqc_policy(cfg, controller, design, plants)
+    env.append_transform(pol.make_tensordict_primer())
+    t = time.perf_counter()
+    rollout(env, pol, H)
+    return time.perf_counter() - t
+
+
+@torch.no_grad()
+def raw(cfg, N: int, H: int) -> float:
+    """The same arithmetic as env + AQCPolicy, written as one plain loop over steps."""
+    grid = _grid(N)
+    pl = make_plants(cfg, grid)
+    d = make_design(cfg, pl)
+    L = make_levels(cfg)
+    A_s, P = d.A_s.expand(N, 2, 2), d.P.expand(N, 2, 2)
+    keys = stream_keys(cfg.seed, grid.seed).unsqueeze(-1)
+    p_bar, t_d = grid.p_bar.unsqueeze(-1), grid.t_d.unsqueeze(-1)
+    x = grid.x0.clone()
+    K = torch.zeros(N, 1, 2, dtype=DTYPE)
+    x_prev, qs_prev = torch.zeros_like(x), torch.zeros(N, 1, dtype=DTYPE)
+    eta_prev = torch.ones(N, 1, dtype=torch.bool)
+    X = torch.empty(N, H + 1, 2, dtype=DTYPE)
+    X[:, 0] = x
+    t = time.perf_counter()
+    for k in range(H):
+        if k >= 2:
+            K = gain_update(K, x_prev, x, qs_prev, eta_prev, A_s, pl.B, P, d.Q)
+        idx, _ = choose_level_gain(K, pl.B, P, d.R, d.gamma, L)
+        m2 = L.m2[idx].unsqueeze(-1)
+        Kx = (K @ x.unsqueeze(-1)).squeeze(-1)
+        u = 2.0 / (1.0 + m2) * Kx if k >= 1 else torch.zeros_like(Kx)
+        v = log_quantize(u, m2)
+        eta = uniform(keys, torch.tensor(2 * k + 1)) >= p_bar
+        sw = (k >= t_d).unsqueeze(-1)
+        A = torch.where(sw, pl.A_w, pl.A)
+        x_prev, qs_prev, eta_prev = x, v - Kx, eta
+        x = plant_step(A, pl.B, x, eta * v)
+        X[:, k + 1] = x
+    return time.perf_counter() - t
+
+
+def single_envs(cfg, n_rollouts: int, H: int) -> float:
+    """Time per rollout stepping one unbatched env (N = 1) per rollout."""
+    t = 0.0
+    for _ in range(n_rollouts):
+        t += ours(cfg, 1, H)
+    return t / n_rollouts
+
+
+def updates_per_s(path: str, n: int = 1000, batch: int = 64) -> float:
+    cfg = _cfg(f"train.update={path}", f"train.batch_size={batch}")
+    t = cfg.train
+    torch.manual_seed(0)
+    actor, critic = make_ddpg_agent(t, 2, 1)
+    loss, target = make_loss_module(t, actor, critic)
+    update = make_updater(t, loss, target, *make_optimizers(t, loss))
+    g = torch.Generator().manual_seed(1)
+    bs = []
+    for _ in range(50):
+        td = TensorDict({"observation": torch.randn(batch, 2, generator=g),
+                         "action": torch.randn(batch, 1, generator=g),
+                         ("next", "observation"): torch.randn(batch, 2, generator=g),
+                         ("next", "reward"): torch.rand(batch, 1, generator=g),
+                         ("next", "terminated"): torch.rand(batch, 1, generator=g) < 0.05}, batch_size=[batch])
+        td["next", "done"] = td["next", "terminated"].clone()
+        bs.append(td)
+    for b in bs[:20]:
+        update(b)
+    t0 = time.perf_counter()
+    for i in range(n):
+        update(bs[i % 50])
+    return n / (time.perf_counter() - t0)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--horizon", type=int, default=300)
+    ap.add_argument("--quick", action="store_true", help="smaller sizes, for a smoke run")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    H = args.horizon if not args.quick else 50
+    cfg = _cfg("scenario=aqc_loss")
+    rows = []
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
+          f"1 thread; horizon {H}")
+    t1 = single_envs(cfg, 3 if not args.quick else 1, H)
+    for N in ((1, 64, 1024, 16384) if not args.quick else (1, 64, 1024)):
+        to, tr = ours(cfg, N, H), raw(cfg, N, H)
+        so, sr = N * H / to, N * H / tr
+        rows.append((f"AQC env path, N={N}", f"{so:,.0f} plant-steps/s",
+                     f"raw loop {sr:,.0f}/s", f"{so / sr:.2f}×"))
+        rows.append((f"AQC env path, N={N}", f"{so:,.0f} plant-steps/s",
+                     f"one unbatched env per rollout {H / t1:,.0f}/s", f"{so / (H / t1):.1f}×"))
+    if not args.quick:
+        n_grid = 20 * 5 * 3 * 4 * 100
+        wall = {c: ours(cfg, n_grid, H, c) for c in ("aqc", "ac")}
+        rows.append((f"Table-1 grid with loss, {n_grid:,} AQC + {n_grid:,} AC rollouts",
+                     f"{sum(wall.values()):.1f} s wall", "target 20 s",
+                     f"{20 / sum(wall.values()):.2f}× of target"))
+    stock, fast = updates_per_s("stock"), updates_per_s("fast")
+    rows.append(("DDPG updates (batch 64)", f"fast {fast:,.0f}/s", f"stock TorchRL {stock:,.0f}/s",
+                 f"{fast / stock:.2f}×"))
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    rows.append(("peak resident memory", f"{peak:,.0f} MiB", "", ""))
+    w = [max(len(r[i]) for r in rows) for i in range(4)]
+    head = ("what", "ours", "baseline", "ratio")
+    print(" | ".join(h.ljust(w[i]) for i, h in enumerate(head)))
+    print("-+-".join("-" * x for x in w))
+    for r in rows:
+        print(" | ".join(c.ljust(w[i]) for i, c in enumerate(r)))
+
+
+if __name__ == "__main__":
+    main()

@@ -84,26 +84,35 @@ def quantizer_residual(v: Tensor, u: Tensor, m2: Tensor, m1: float = 1.0) -> Ten
 
 
 def _choose(delta_max: Tensor, levels: SectorLevels) -> tuple[Tensor, Tensor]:
-    """Index of the coarsest level with δ ≤ δ_max (δ grows with M2), and whether one exists."""
-    admissible = levels.delta.to(delta_max.dtype) <= delta_max.unsqueeze(-1)  # (..., L)
-    any_ok = admissible.any(-1)
-    first = torch.argmax(admissible.to(torch.int8), dim=-1)  # first True = coarsest admissible
-    idx = torch.where(any_ok, first, torch.full_like(first, len(levels.m2) - 1))
-    return idx, ~any_ok
+    """Index of the coarsest level with δ ≤ δ_max (δ grows with M2), and whether none qualifies.
+
+    ``levels.delta`` is decreasing, so the number of admissible levels is a binary search in the
+    reversed (increasing) array; the coarsest admissible is the last of them."""
+    delta_up = levels.delta.to(delta_max.dtype).flip(0).contiguous()
+    count = torch.searchsorted(delta_up, delta_max.contiguous(), right=True)  # levels with δ ≤ δ_max
+    n = len(levels.m2)
+    return torch.where(count > 0, n - count, n - 1), count == 0
+
+
+def gain_rule_factors(B: Tensor, P: Tensor, R: Tensor) -> tuple[Tensor, Tensor]:
+    """What :func:`choose_level_gain` needs of B, P, R, computed once: L with BᵀPB = L Lᵀ, and R⁻¹."""
+    return torch.linalg.cholesky(B.mT @ P @ B), torch.linalg.inv(R)
 
 
 def choose_level_gain(K: Tensor, B: Tensor, P: Tensor, R: Tensor, gamma: float,
-                      levels: SectorLevels) -> tuple[Tensor, Tensor]:
+                      levels: SectorLevels, factors: tuple[Tensor, Tensor] | None = None
+                      ) -> tuple[Tensor, Tensor]:
     """AQC rule: the coarsest M2 with ``R − 2 Kᵀ Δ BᵀPB Δ K ⪰ γ R``   (eq:sector_condition).
 
     One common level for all m channels, so Δ = δ I and the inequality reads
     ``2 δ² λmax(R^{-½} Kᵀ BᵀPB K R^{-½}) ≤ 1 − γ``: the matrix inequality solved exactly for δ.
     ``K`` (..., m, n). Returns the level index (...) into ``levels`` and a sector-violation flag
     (True where even the finest level fails; that level is then used). K = 0 gives the coarsest.
+    ``factors`` = :func:`gain_rule_factors` (B, P, R), when the caller keeps them.
     """
     # λmax(R^{-½} Kᵀ W K R^{-½}) = λmax(Lᵀ K R⁻¹ Kᵀ L), W = BᵀPB = L Lᵀ: an m × m problem.
-    L = torch.linalg.cholesky(B.mT @ P @ B)
-    G = L.mT @ K @ torch.linalg.solve(R, K.mT) @ L
+    L, R_inv = gain_rule_factors(B, P, R) if factors is None else factors
+    G = L.mT @ K @ R_inv @ K.mT @ L
     lam = G[..., 0, 0] if G.shape[-1] == 1 else torch.linalg.eigvalsh(G).amax(-1)
     lam = lam.clamp_min(0.0)
     delta_max = torch.sqrt((1.0 - gamma) / (2.0 * lam))  # inf where lam = 0

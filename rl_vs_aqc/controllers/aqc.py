@@ -23,7 +23,7 @@ from torchrl.data import Binary, Composite, Unbounded
 from torchrl.envs import TensorDictPrimer
 
 from rl_vs_aqc.design import gain_update, pseudo_inverse
-from rl_vs_aqc.quantizer import SectorLevels, choose_level_gain, log_quantize
+from rl_vs_aqc.quantizer import SectorLevels, choose_level_gain, gain_rule_factors, log_quantize
 
 STATE_KEYS = ("aqc_K", "aqc_x_prev", "aqc_qs_prev", "aqc_on_prev")
 
@@ -48,12 +48,13 @@ class AQCPolicy(TensorDictModuleBase):
         self.n, self.m = B.shape[-2], B.shape[-1]
         self.A_s, self.B, self.P, self.Q, self.R, self.gamma = A_s, B, P, Q, R, gamma
         self.B_pinv = pseudo_inverse(B)
+        self.rule_factors = gain_rule_factors(B, P, R)
         self.levels, self.quantized, self.fixed_level = levels, quantized, fixed_level
         self.K0 = torch.zeros(self.m, self.n, dtype=B.dtype) if K0 is None else K0.to(B.dtype)
         self.in_keys = ["observation", "ctrl_on", *STATE_KEYS]
         self.out_keys = ["action", "gain", *(("next", k) for k in STATE_KEYS)]
         if quantized:
-            self.out_keys += ["m2_cmd", "m2_violation"]
+            self.out_keys += ["m2_cmd", "m2_index_cmd", "m2_violation"]
 
     def make_tensordict_primer(self) -> TensorDictPrimer:
         dt = self.B.dtype
@@ -80,7 +81,8 @@ class AQCPolicy(TensorDictModuleBase):
         on = tensordict.get("ctrl_on")
         Kx = (K @ x.unsqueeze(-1)).squeeze(-1)
         if self.quantized:
-            idx, violation = choose_level_gain(K, self.B, self.P, self.R, self.gamma, self.levels)
+            idx, violation = choose_level_gain(K, self.B, self.P, self.R, self.gamma, self.levels,
+                                               self.rule_factors)
             if self.fixed_level is not None:
                 violation = violation | (idx > self.fixed_level)
                 idx = torch.full_like(idx, self.fixed_level)
@@ -88,6 +90,7 @@ class AQCPolicy(TensorDictModuleBase):
             u = 2.0 / (1.0 + m2) * Kx
             q_s = log_quantize(u, m2) - Kx
             tensordict.set("m2_cmd", m2)
+            tensordict.set("m2_index_cmd", idx.unsqueeze(-1))
             tensordict.set("m2_violation", violation.unsqueeze(-1) & on)
         else:
             u, q_s = Kx, torch.zeros_like(Kx)

@@ -1,8 +1,9 @@
 """``QuantizedPlantEnv``: a batch of N plants behind the logarithmic quantizer (eq:plant).
 
 Per step k, for every plant: the action u(k) (zero before ``k_on``), the sector level M2(k)
-(the controller's ``"m2_cmd"``, with its ``"m2_violation"`` flag, if it gives one, else the env's
-rule: the trajectory rule of Alg. 2 or a fixed level), ``v = q(u)`` (eq:log_quantizer), ``applied = η v`` and
+(the controller's ``"m2_cmd"``, with its ``"m2_violation"`` flag and optionally its index in the
+level set ``"m2_index_cmd"``, if it gives one, else the env's rule: the trajectory rule of Alg. 2
+or a fixed level), ``v = q(u)`` (eq:log_quantizer), ``applied = η v`` and
 ``x(k+1) = A x + B applied``. η comes from the ``"eta"`` entry a :class:`PacketLoss` transform
 puts into the step's input (1 without one), A and B from ``"plant_A"``/``"plant_B"`` that a
 :class:`DynamicsSwitch` puts there (the env's own otherwise).
@@ -154,7 +155,9 @@ class QuantizedPlantEnv(EnvBase):
             m2_cmd = tensordict.get("m2_cmd", None)
             if m2_cmd is not None:
                 m2 = m2_cmd.to(x.dtype)
-                idx = torch.argmin((m2 - self._m2_levels).abs(), dim=-1, keepdim=True)
+                idx = tensordict.get("m2_index_cmd", None)
+                if idx is None:
+                    idx = torch.argmin((m2 - self._m2_levels).abs(), dim=-1, keepdim=True)
                 violation = tensordict.get("m2_violation", violation) & on
             elif self.level_rule == "fixed":
                 idx = torch.full_like(k, self._fixed_idx)

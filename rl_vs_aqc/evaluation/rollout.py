@@ -21,40 +21,40 @@ def rollout(env: EnvBase, policy: TensorDictModuleBase, horizon: int) -> TensorD
     N, n = td["observation"].shape
     dt = td["observation"].dtype
     m = env.action_spec.shape[-1]
-    x = torch.empty(N, horizon + 1, n, dtype=dt)
-    rec = {k: torch.empty(N, horizon, m, dtype=dt) for k in ("u", "v", "applied")}
-    eta = torch.ones(N, horizon, dtype=torch.bool)
-    m2 = torch.empty(N, horizon, dtype=dt)
-    level = torch.empty(N, horizon, dtype=torch.int64)
-    viol = torch.empty(N, horizon, dtype=torch.bool)
-    ctrl_on = torch.empty(N, horizon, dtype=torch.bool)
-    div = torch.empty(N, horizon + 1, dtype=torch.bool)
+    H = horizon
+    # time-major buffers: each step writes one contiguous slab; transposed to (N, H, ...) at the end
+    x = torch.empty(H + 1, N, n, dtype=dt)
+    rec = {k: torch.empty(H, N, m, dtype=dt) for k in ("u", "v", "applied")}
+    flags = {k: torch.empty(H, N, dtype=torch.bool) for k in ("sector_violation", "ctrl_on")}
+    eta = torch.ones(H, N, dtype=torch.bool)
+    m2 = torch.empty(H, N, dtype=dt)
+    level = torch.empty(H, N, dtype=torch.int64)
+    div = torch.empty(H + 1, N, dtype=torch.bool)
     K = None
-    x[:, 0], div[:, 0] = td["observation"], td["diverged"].squeeze(-1)
-    for k in range(horizon):
-        ctrl_on[:, k] = td["ctrl_on"].squeeze(-1)
+    x[0], div[0] = td["observation"], td["diverged"].squeeze(-1)
+    for k in range(H):
+        flags["ctrl_on"][k] = td["ctrl_on"].squeeze(-1)
         td = policy(td)
         td = env.step(td)
         nxt = td["next"]
-        x[:, k + 1] = nxt["observation"]
-        div[:, k + 1] = nxt["diverged"].squeeze(-1)
-        rec["u"][:, k] = td["action"]
-        rec["v"][:, k] = nxt["v"]
-        rec["applied"][:, k] = nxt["applied"]
-        if "ack" in nxt.keys():
-            eta[:, k] = nxt["ack"].squeeze(-1)
-        m2[:, k] = nxt["m2"].squeeze(-1)
-        level[:, k] = nxt["level"].squeeze(-1)
-        viol[:, k] = nxt["sector_violation"].squeeze(-1)
+        x[k + 1] = nxt["observation"]
+        div[k + 1] = nxt["diverged"].squeeze(-1)
+        rec["u"][k] = td["action"]
+        rec["v"][k] = nxt["v"]
+        rec["applied"][k] = nxt["applied"]
+        ack = nxt.get("ack", None)
+        if ack is not None:
+            eta[k] = ack.squeeze(-1)
+        m2[k] = nxt["m2"].squeeze(-1)
+        level[k] = nxt["level"].squeeze(-1)
+        flags["sector_violation"][k] = nxt["sector_violation"].squeeze(-1)
         gain = td.get("gain", None)
         if gain is not None:
             if K is None:
-                K = torch.empty(N, horizon, *gain.shape[1:], dtype=dt)
-            K[:, k] = gain
+                K = torch.empty(H, N, *gain.shape[1:], dtype=dt)
+            K[k] = gain
         td = step_mdp(td)
-    out = TensorDict(x=x, eta=eta, m2=m2, level=level, sector_violation=viol, ctrl_on=ctrl_on,
-                     diverged=div,
-                     **rec, batch_size=[N])
+    cols = {"x": x, "eta": eta, "m2": m2, "level": level, "diverged": div, **flags, **rec}
     if K is not None:
-        out["K"] = K
-    return out
+        cols["K"] = K
+    return TensorDict({k: v.transpose(0, 1).contiguous() for k, v in cols.items()}, batch_size=[N])

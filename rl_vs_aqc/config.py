@@ -10,6 +10,7 @@ import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -350,9 +351,14 @@ def validate(cfg: dict) -> RunConfig:
             raise ConfigError(key, A.tolist(), "(A, B) must be stabilizable")
 
     train = validate_train(cfg.get("train") or {})
+    policy = cfg.get("policy")
+    if policy is not None and not (Path(policy) / "actor.pt").is_file() and not (
+            Path(policy).name == "actor.pt" and Path(policy).is_file()):
+        raise ConfigError("policy", policy, "must be a policy entry (a directory with actor.pt and meta.json) "
+                          "or its actor.pt")
     return RunConfig(
         scenario=str(sc.get("name", "custom")), controllers=controllers, seed=seed,
-        train=train, policy=cfg.get("policy"), policy_cache=str(cfg.get("policy_cache", "outputs/policies")),
+        train=train, policy=policy, policy_cache=str(cfg.get("policy_cache", "outputs/policies")),
         p_bar=tuple(p_bar), alpha2=tuple(alpha2), t_d=tuple(t_d), x0=tuple(x0),
         plant=plant, channel=channel, quantizer=quant, controller=ctrl,
         eval=EvalConfig(horizon=horizon, n_seeds=n_seeds, tol=float(ev.tol), x_div=float(ev.x_div),

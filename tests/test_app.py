@@ -83,7 +83,7 @@ def test_outputs_schema_and_tensorboard(tmp_path):
     ("controller.Q=[[1.0,0.0]]", "controller.Q"), ("quantizer.m_phi=1.0", "quantizer.m_phi"),
     ("quantizer.a_hat=0", "quantizer.a_hat"), ("quantizer.mu=1.0", "quantizer.mu"),
     ("quantizer.mu=-1", "quantizer.mu"), ("channel.burst_len=0.5", "channel.burst_len"),
-    ("plant.b1=0", "plant.b1"),
+    ("plant.b1=0", "plant.b1"), ("policy=/nonexistent/entry", "policy"),
     ("plant.A=[[2,0],[0,0.5]]", "plant.B"), ("plant.A=[[1,0]]", "plant.A"),
 ])
 def test_bad_values_name_the_key(override, key):

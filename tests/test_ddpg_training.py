@@ -48,6 +48,22 @@ def test_resume_continues_exactly(tmp_path):
     assert [r["episode_return"] for r in res.curve] == [r["episode_return"] for r in full.curve]
 
 
+def test_resume_from_a_checkpoint_caught_mid_publish(tmp_path):
+    """Killed between torchrl moving the old checkpoint aside and renaming the new one in: the
+    moved-aside file is the last complete checkpoint, and resuming from it ends like no crash."""
+    cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN)
+    design = _design(cfg)
+    full = train_ddpg(cfg, design, tmp_path / "a", progress_bar=False)
+    train_ddpg(cfg, design, tmp_path / "b", progress_bar=False, stop_after_batches=2)
+    ckpt = tmp_path / "b" / "checkpoint.zip"
+    ckpt.rename(tmp_path / "b" / ".checkpoint.zip.backup-0123")
+    resumed, _ = compose_cfg(tmp_path, *TINY_TRAIN, "train.resume=true")
+    res = train_ddpg(resumed, design, tmp_path / "b", progress_bar=False)
+    assert res.updates == full.updates
+    for k, v in full.actor.state_dict().items():
+        assert torch.equal(v, res.actor.state_dict()[k]), k
+
+
 @pytest.mark.parametrize("damage", ["flip", "truncate"])
 def test_damaged_checkpoint_is_refused(tmp_path, damage):
     cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN)

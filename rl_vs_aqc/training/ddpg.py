@@ -221,11 +221,16 @@ def train_ddpg(cfg: RunConfig, design: AQCDesign, work_dir: Path, log_dir: Path 
                       critic_opt=critic_opt, buffer=buffer, rng=GlobalRNGState(), progress=prog)
     ckpt_path = Path(work_dir) / CHECKPOINT_NAME
     resumed_rng = None
-    if t.resume and ckpt_path.exists():
+    source = ckpt_path
+    if t.resume and not ckpt_path.exists():
+        # killed inside torchrl's publish (old file moved aside, new one not yet renamed in)
+        backups = sorted(Path(work_dir).glob(f".{CHECKPOINT_NAME}.backup-*"), key=lambda p: p.stat().st_mtime)
+        source = backups[-1] if backups else ckpt_path
+    if t.resume and source.exists():
         try:
-            ckpt.load(ckpt_path)
+            ckpt.load(source)
         except (CheckpointError, zipfile.BadZipFile, OSError, RuntimeError, ValueError, KeyError) as e:
-            raise CheckpointDamaged(f"checkpoint {ckpt_path} is damaged and was not loaded ({e}); "
+            raise CheckpointDamaged(f"checkpoint {source} is damaged and was not loaded ({e}); "
                                     "delete it to train from the start") from None
         resumed_rng = GlobalRNGState().state_dict()  # as restored from the checkpoint
     frames_per_batch = t.n_envs * t.episode_len

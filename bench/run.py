@@ -28,7 +28,7 @@ from rl_vs_aqc.config import validate  # noqa: E402
 from rl_vs_aqc.design import gain_update  # noqa: E402
 from rl_vs_aqc.envs.build import DTYPE, make_design, make_env, make_levels, make_plants  # noqa: E402
 from rl_vs_aqc.evaluation.grid import make_grid  # noqa: E402
-from rl_vs_aqc.evaluation.rollout import rollout  # noqa: E402
+from rl_vs_aqc.evaluation.rollout import METRIC_KEYS, rollout  # noqa: E402
 from rl_vs_aqc.plant import plant_step  # noqa: E402
 from rl_vs_aqc.quantizer import choose_level_gain, log_quantize  # noqa: E402
 from rl_vs_aqc.random_streams import stream_keys, uniform  # noqa: E402
@@ -50,7 +50,7 @@ def _grid(N: int):
     return g.subset(torch.arange(N))
 
 
-def ours(cfg, N: int, H: int, controller: str = "aqc") -> float:
+def ours(cfg, N: int, H: int, controller: str = "aqc", keep=None) -> float:
     grid = _grid(N)
     plants = make_plants(cfg, grid)
     design = make_design(cfg, plants)
@@ -58,7 +58,7 @@ def ours(cfg, N: int, H: int, controller: str = "aqc") -> float:
     pol = make_aqc_policy(cfg, controller, design, plants)
     env.append_transform(pol.make_tensordict_primer())
     t = time.perf_counter()
-    rollout(env, pol, H)
+    rollout(env, pol, H, keep=keep)
     return time.perf_counter() - t
 
 
@@ -150,8 +150,8 @@ def main() -> None:
                      f"one unbatched env per rollout {H / t1:,.0f}/s", f"{so / (H / t1):.1f}×"))
     if not args.quick:
         n_grid = 20 * 5 * 3 * 4 * 100
-        wall = {c: ours(cfg, n_grid, H, c) for c in ("aqc", "ac")}
-        rows.append((f"Table-1 grid with loss, {n_grid:,} AQC + {n_grid:,} AC rollouts",
+        wall = {c: ours(cfg, n_grid, H, c, keep=METRIC_KEYS) for c in ("aqc", "ac")}
+        rows.append((f"Table-1 grid with loss, {n_grid:,} AQC + {n_grid:,} AC rollouts (metrics' entries)",
                      f"{sum(wall.values()):.1f} s wall", "target 20 s",
                      f"{20 / sum(wall.values()):.2f}× of target"))
     stock, fast = updates_per_s("stock"), updates_per_s("fast")

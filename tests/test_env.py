@@ -157,3 +157,18 @@ def test_env_rollout_matches_fast_rollout():
     td = env.rollout(40, pol, break_when_any_done=False)
     fast = rollout(env, pol, 40)
     torch.testing.assert_close(td["next", "observation"], fast["x"][:, 1:])
+
+
+def test_metric_keys_rollout_gives_the_same_metrics():
+    from rl_vs_aqc.evaluation.rollout import METRIC_KEYS
+    from rl_vs_aqc.verdicts import rollout_metrics
+    env, pol, _ = paper_setup(torch.full((3,), 2.0), 10, PAPER_X0, 0.3, seeds=torch.arange(3), horizon=60)
+    full = rollout(env, pol, 60)
+    lean = rollout(env, pol, 60, keep=METRIC_KEYS)
+    assert set(lean.keys()) == {"x", "diverged", *METRIC_KEYS}
+
+    def metrics(t):
+        return rollout_metrics(t["x"], t["v"], t["eta"], t["sector_violation"], t["m2"], t["ctrl_on"], t["diverged"])
+    a, b = metrics(full), metrics(lean)
+    for k in a:
+        assert torch.equal(a[k], b[k]), k

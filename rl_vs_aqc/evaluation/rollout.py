@@ -4,57 +4,71 @@ of every step's whole tensordict at large batch)."""
 
 from __future__ import annotations
 
+from collections.abc import Collection
+
 import torch
-from tensordict import TensorDict
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import step_mdp
 
+# recorded per step: name → (where it is read, its key, squeeze the trailing 1)
+PER_STEP = {
+    "u": ("after_step", "action", False),
+    "v": ("next", "v", False),
+    "applied": ("next", "applied", False),
+    "eta": ("next", "ack", True),
+    "m2": ("next", "m2", True),
+    "level": ("next", "level", True),
+    "sector_violation": ("next", "sector_violation", True),
+    "K": ("after_policy", "gain", False),
+}
+METRIC_KEYS = ("v", "eta", "m2", "sector_violation", "ctrl_on")  # what rollout_metrics reads
+
 
 @torch.no_grad()
-def rollout(env: EnvBase, policy: TensorDictModuleBase, horizon: int) -> TensorDict:
+def rollout(env: EnvBase, policy: TensorDictModuleBase, horizon: int,
+            keep: Collection[str] | None = None) -> TensorDict:
     """Run every plant of ``env`` for ``horizon`` steps; return a TensorDict of batch (N,) with
-    ``x`` (N, H+1, n) and, per step, ``u``, ``v``, ``applied`` (N, H, m), ``eta``, ``m2``,
-    ``level``, ``sector_violation``, ``ctrl_on`` (N, H), ``diverged`` (N, H+1), and ``K``
-    (N, H, m, n) when the policy writes a ``"gain"`` (the AQC's K(k), DDPG's local gain ∂μ/∂x)."""
+    ``x`` (N, H+1, n), ``diverged`` (N, H+1) and, per step, ``u``, ``v``, ``applied`` (N, H, m),
+    ``eta``, ``m2``, ``level``, ``sector_violation``, ``ctrl_on`` (N, H) and ``K`` (N, H, m, n) when
+    the policy writes a ``"gain"`` (the AQC's K(k), DDPG's local gain ∂μ/∂x). ``keep`` limits the
+    per-step entries (``METRIC_KEYS`` is what the metrics need), which saves memory on large grids."""
+    keep = set(PER_STEP) | {"ctrl_on"} if keep is None else set(keep)
     td = env.reset()
-    N, n = td["observation"].shape
-    dt = td["observation"].dtype
-    m = env.action_spec.shape[-1]
+    N = td.batch_size[0]
     H = horizon
     # time-major buffers: each step writes one contiguous slab; transposed to (N, H, ...) at the end
-    x = torch.empty(H + 1, N, n, dtype=dt)
-    rec = {k: torch.empty(H, N, m, dtype=dt) for k in ("u", "v", "applied")}
-    flags = {k: torch.empty(H, N, dtype=torch.bool) for k in ("sector_violation", "ctrl_on")}
-    eta = torch.ones(H, N, dtype=torch.bool)
-    m2 = torch.empty(H, N, dtype=dt)
-    level = torch.empty(H, N, dtype=torch.int64)
-    div = torch.empty(H + 1, N, dtype=torch.bool)
-    K = None
-    x[0], div[0] = td["observation"], td["diverged"].squeeze(-1)
+    bufs: dict[str, torch.Tensor] = {}
+
+    def put(name: str, k: int, value: torch.Tensor | None, squeeze: bool = False, steps: int = H) -> None:
+        if value is None:
+            return
+        value = value.squeeze(-1) if squeeze else value
+        if name not in bufs:
+            bufs[name] = torch.empty(steps, *value.shape, dtype=value.dtype)
+        bufs[name][k] = value
+
+    def read(src: TensorDictBase, key: str) -> torch.Tensor | None:
+        return src.get(key, None)
+
+    put("x", 0, td["observation"], steps=H + 1)
+    put("diverged", 0, td["diverged"], squeeze=True, steps=H + 1)
     for k in range(H):
-        flags["ctrl_on"][k] = td["ctrl_on"].squeeze(-1)
+        if "ctrl_on" in keep:
+            put("ctrl_on", k, td["ctrl_on"], squeeze=True)
         td = policy(td)
+        for name, (where, key, sq) in PER_STEP.items():
+            if name in keep and where == "after_policy":
+                put(name, k, read(td, key), sq)
         td = env.step(td)
         nxt = td["next"]
-        x[k + 1] = nxt["observation"]
-        div[k + 1] = nxt["diverged"].squeeze(-1)
-        rec["u"][k] = td["action"]
-        rec["v"][k] = nxt["v"]
-        rec["applied"][k] = nxt["applied"]
-        ack = nxt.get("ack", None)
-        if ack is not None:
-            eta[k] = ack.squeeze(-1)
-        m2[k] = nxt["m2"].squeeze(-1)
-        level[k] = nxt["level"].squeeze(-1)
-        flags["sector_violation"][k] = nxt["sector_violation"].squeeze(-1)
-        gain = td.get("gain", None)
-        if gain is not None:
-            if K is None:
-                K = torch.empty(H, N, *gain.shape[1:], dtype=dt)
-            K[k] = gain
+        put("x", k + 1, nxt["observation"], steps=H + 1)
+        put("diverged", k + 1, nxt["diverged"], squeeze=True, steps=H + 1)
+        for name, (where, key, sq) in PER_STEP.items():
+            if name in keep and where != "after_policy":
+                put(name, k, read(nxt if where == "next" else td, key), sq)
         td = step_mdp(td)
-    cols = {"x": x, "eta": eta, "m2": m2, "level": level, "diverged": div, **flags, **rec}
-    if K is not None:
-        cols["K"] = K
-    return TensorDict({k: v.transpose(0, 1).contiguous() for k, v in cols.items()}, batch_size=[N])
+    if "eta" in keep and "eta" not in bufs:  # no PacketLoss: every packet arrives
+        bufs["eta"] = torch.ones(H, N, dtype=torch.bool)
+    return TensorDict({k: v.transpose(0, 1).contiguous() for k, v in bufs.items()}, batch_size=[N])

@@ -40,7 +40,7 @@ from rl_vs_aqc.controllers.ddpg_nets import Actor, Critic, policy_at_origin
 from rl_vs_aqc.design import AQCDesign
 from rl_vs_aqc.envs.build import make_env, make_plants, make_train_env
 from rl_vs_aqc.evaluation.grid import make_grid
-from rl_vs_aqc.evaluation.rollout import rollout
+from rl_vs_aqc.evaluation.rollout import METRIC_KEYS, rollout
 from rl_vs_aqc.training.fast_update import FastDDPGUpdate
 from rl_vs_aqc.verdicts import rollout_metrics, tail_length
 
@@ -127,7 +127,7 @@ class NominalEvaluator:
 
     def __call__(self, actor: Actor) -> dict[str, float]:
         env = make_env(self.cfg, self.grid, self.plants, self.design, "ddpg")
-        traj = rollout(env, DDPGPolicy(copy.deepcopy(actor).float()), self.cfg.eval.horizon)
+        traj = rollout(env, DDPGPolicy(copy.deepcopy(actor).float()), self.cfg.eval.horizon, keep=METRIC_KEYS)
         ev = self.cfg.eval
         m = rollout_metrics(traj["x"], traj["v"], traj["eta"], traj["sector_violation"], traj["m2"],
                             traj["ctrl_on"], traj["diverged"], tol=ev.tol, x_div=ev.x_div,

@@ -24,7 +24,7 @@ from rl_vs_aqc.envs.build import DTYPE, Plants, make_design, make_env, make_leve
 from rl_vs_aqc.evaluation.grid import Grid, make_grid
 from rl_vs_aqc.evaluation.rollout import rollout
 from rl_vs_aqc.inspect.tensorboard import write_tensorboard
-from rl_vs_aqc.io import write_json
+from rl_vs_aqc.io import json_safe, write_json
 from rl_vs_aqc.training.policy_cache import get_policy
 from rl_vs_aqc.verdicts import rollout_metrics
 
@@ -55,10 +55,6 @@ def certificate(cfg: RunConfig, design: AQCDesign, plants: Plants) -> dict[str, 
             "p_bar_certified": {str(p): p < p_star for p in cfg.p_bar}}
 
 
-def _finite(v: float) -> float | None:
-    return v if math.isfinite(v) else None
-
-
 def make_records(controller: str, cfg: RunConfig, grid: Grid, m: dict[str, torch.Tensor]) -> list[dict]:
     """One tidy record per rollout; non-finite numbers become null."""
     cols = {k: t.tolist() for k, t in m.items()}
@@ -67,18 +63,18 @@ def make_records(controller: str, cfg: RunConfig, grid: Grid, m: dict[str, torch
     for i in range(len(grid)):
         settle = cols["settling_step"][i]
         div = cols["diverged_step"][i]
-        recs.append({
+        recs.append(json_safe({
             "controller": controller, "p_bar": grid.p_bar[i].item(),
             "alpha2": None if cfg.plant.explicit else alpha2[i], "t_d": int(grid.t_d[i]),
             "x0": grid.x0[i].tolist(), "seed": cfg.seed, "channel_seed": int(grid.seed[i]),
             "stable": bool(cols["stable"][i]),
-            "peak_norm": _finite(cols["peak_norm"][i]), "final_norm": _finite(cols["final_norm"][i]),
+            "peak_norm": cols["peak_norm"][i], "final_norm": cols["final_norm"][i],
             "settling_step": None if settle < 0 else int(settle),
-            "iae": _finite(cols["iae"][i]), "effort": _finite(cols["effort"][i]),
+            "iae": cols["iae"][i], "effort": cols["effort"][i],
             "loss_rate": cols["loss_rate"][i], "sector_violations": int(cols["sector_violations"][i]),
-            "mean_level": None if controller == "ac" else _finite(cols["mean_level"][i]),
+            "mean_level": None if controller == "ac" else cols["mean_level"][i],
             "diverged_step": None if div < 0 else int(div),
-        })
+        }))
     return recs
 
 

@@ -4,8 +4,9 @@ VENV    := .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 ARGS    ?=
+TRAIN   ?= quick
 
-.PHONY: run test test-all lint install clean
+.PHONY: run report test test-all lint install clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -19,6 +20,10 @@ install: $(STAMP)
 
 run: $(STAMP)
 	$(BIN)/python train.py $(ARGS)
+
+# the paper's figures and tables into outputs/report/ (TRAIN=paper: the paper's DDPG protocol)
+report: $(STAMP)
+	$(BIN)/python report.py train=$(TRAIN) $(ARGS)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest

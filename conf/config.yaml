@@ -8,6 +8,7 @@ defaults:
   - eval: default
   - train: quick
   - scenario: compare
+  - experiment: null            # fig5 | fig6 | table1 (conf/experiment/): a paper figure or table
 
 seed: 0                         # the run's seed: channel streams, x0 draws, exploration
 p_bar: 0.0                      # packet-loss bound P(eta=0); a number or a list (a grid axis), in [0, 1)
@@ -16,12 +17,14 @@ t_d: [10, 15, 20, 25, 30]       # switch steps (SPEC §5)
 x0: [[1.0, -1.0], [-1.5, 0.5], [2.0, 1.0]]   # initial states (the paper's are not given; SPEC §5)
 policy: null                    # a trained DDPG policy to load (a cache entry dir or its actor.pt)
 policy_cache: outputs/policies  # trained policies, keyed by a hash of their training config
+ddpg_seeds: null                # DDPG training seeds evaluated (a list; null: the run's seed)
+experiment: null                # set by experiment=...: the report artefacts this run also writes
 
 hydra:
   job:
     chdir: false
   run:
-    dir: outputs/runs/${scenario.name}/${now:%Y-%m-%d_%H-%M-%S}
+    dir: outputs/runs/${run_name:${scenario.name},${p_bar},${seed}}/${now:%Y-%m-%d_%H-%M-%S}
   sweep:
     dir: outputs/multirun/${now:%Y-%m-%d_%H-%M-%S}
-    subdir: ${hydra.job.num}_${hydra.job.override_dirname}
+    subdir: ${hydra.job.num}_${run_name:${scenario.name},${p_bar},${seed}}

@@ -9,16 +9,14 @@ controller × p̄ × α2 over all jobs.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import sys
 from pathlib import Path
 
 from rl_vs_aqc.app import summarize
+from rl_vs_aqc.io import RECORD_COLUMNS, read_records, write_records_csv
 
-COLUMNS = ("job", "scenario", "controller", "p_bar", "alpha2", "t_d", "x0", "seed", "channel_seed",
-           "stable", "peak_norm", "final_norm", "settling_step", "iae", "effort", "loss_rate",
-           "sector_violations", "mean_level", "diverged_step")
+COLUMNS = ("job", "scenario", *RECORD_COLUMNS)
 
 
 def collect(multirun_dir: Path) -> list[dict]:
@@ -27,17 +25,13 @@ def collect(multirun_dir: Path) -> list[dict]:
     for path in sorted(Path(multirun_dir).rglob("metrics.json")):
         m = json.loads(path.read_text())
         job = str(path.parent.relative_to(multirun_dir))
-        for r in m["records"]:
+        for r in read_records(path.parent):
             rows.append({"job": job, "scenario": m["scenario"], **r})
     return rows
 
 
 def write_csv(rows: list[dict], out: Path) -> None:
-    with open(out, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=COLUMNS, extrasaction="ignore")
-        w.writeheader()
-        for r in rows:
-            w.writerow({**r, "x0": " ".join(f"{c:g}" for c in r["x0"])})
+    write_records_csv(out, rows, COLUMNS)
 
 
 def format_summary(rows: list[dict]) -> str:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import os
 import statistics
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -22,11 +23,13 @@ from rl_vs_aqc.controllers.ddpg import DDPGPolicy
 from rl_vs_aqc.design import AQCDesign, max_guaranteed_loss
 from rl_vs_aqc.envs.build import DTYPE, Plants, make_design, make_env, make_levels, make_plants
 from rl_vs_aqc.evaluation.grid import Grid, make_grid
-from rl_vs_aqc.evaluation.rollout import rollout
-from rl_vs_aqc.inspect.tensorboard import write_tensorboard
-from rl_vs_aqc.io import json_safe, write_json
-from rl_vs_aqc.training.policy_cache import get_policy
+from rl_vs_aqc.evaluation.rollout import METRIC_KEYS, rollout
+from rl_vs_aqc.inspect.tensorboard import trace_indices, write_tensorboard
+from rl_vs_aqc.io import RECORDS_FILE, write_json, write_records_csv
+from rl_vs_aqc.training.policy_cache import PolicyEntry, get_policies
 from rl_vs_aqc.verdicts import rollout_metrics
+
+RECORDS_IN_JSON = 20_000  # larger runs keep their records in records.csv.gz, not metrics.json
 
 
 def make_aqc_policy(cfg: RunConfig, controller: str, design: AQCDesign, plants: Plants) -> AQCPolicy:
@@ -55,27 +58,26 @@ def certificate(cfg: RunConfig, design: AQCDesign, plants: Plants) -> dict[str, 
             "p_bar_certified": {str(p): p < p_star for p in cfg.p_bar}}
 
 
-def make_records(controller: str, cfg: RunConfig, grid: Grid, m: dict[str, torch.Tensor]) -> list[dict]:
-    """One tidy record per rollout; non-finite numbers become null."""
-    cols = {k: t.tolist() for k, t in m.items()}
-    alpha2 = grid.alpha2.tolist()
-    recs = []
-    for i in range(len(grid)):
-        settle = cols["settling_step"][i]
-        div = cols["diverged_step"][i]
-        recs.append(json_safe({
-            "controller": controller, "p_bar": grid.p_bar[i].item(),
-            "alpha2": None if cfg.plant.explicit else alpha2[i], "t_d": int(grid.t_d[i]),
-            "x0": grid.x0[i].tolist(), "seed": cfg.seed, "channel_seed": int(grid.seed[i]),
-            "stable": bool(cols["stable"][i]),
-            "peak_norm": cols["peak_norm"][i], "final_norm": cols["final_norm"][i],
-            "settling_step": None if settle < 0 else int(settle),
-            "iae": cols["iae"][i], "effort": cols["effort"][i],
-            "loss_rate": cols["loss_rate"][i], "sector_violations": int(cols["sector_violations"][i]),
-            "mean_level": None if controller == "ac" else cols["mean_level"][i],
-            "diverged_step": None if div < 0 else int(div),
-        }))
-    return recs
+def make_records(controller: str, cfg: RunConfig, grid: Grid, m: dict[str, torch.Tensor],
+                 train_seed: int | None = None) -> list[dict]:
+    """One tidy record per rollout; non-finite numbers become null. ``train_seed``: DDPG's."""
+    def col(name: str, missing: int | None = None) -> list:
+        vals = m[name].tolist()
+        if missing is not None:  # an integer column with a "none" marker
+            return [None if v == missing else int(v) for v in vals]
+        return [v if math.isfinite(v) else None for v in vals] if m[name].is_floating_point() else vals
+
+    alpha2 = [None] * len(grid) if cfg.plant.explicit else grid.alpha2.tolist()
+    level = [None] * len(grid) if controller == "ac" else col("mean_level")
+    names = ("p_bar", "alpha2", "t_d", "x0", "channel_seed", "stable", "peak_norm", "final_norm",
+             "settling_step", "iae", "effort", "loss_rate", "sector_violations", "mean_level", "diverged_step")
+    columns = (grid.p_bar.tolist(), alpha2, grid.t_d.tolist(), grid.x0.tolist(), grid.seed.tolist(),
+               [bool(v) for v in m["stable"].tolist()], col("peak_norm"), col("final_norm"),
+               col("settling_step", -1), col("iae"), col("effort"), col("loss_rate"),
+               [int(v) for v in m["sector_violations"].tolist()], level, col("diverged_step", -1))
+    head = {"controller": controller}
+    tail = {"seed": cfg.seed, "train_seed": train_seed}
+    return [{**head, **dict(zip(names, row, strict=True)), **tail} for row in zip(*columns, strict=True)]
 
 
 def _median(vals: list) -> float | None:
@@ -134,58 +136,111 @@ def format_table(records: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def run(cfg: RunConfig, out_dir: Path, resolved: dict | None = None, progress_bar: bool = True) -> dict:
-    """Evaluate every controller of the scenario on the grid and write the run's outputs."""
+@dataclass
+class Evaluation:
+    """What :func:`evaluate` computed: the grid, its plants and AQC design, one record per rollout,
+    the trajectories indexed like the records (None with ``eval.trajectories=false``), the traced
+    subset (``trace_rows`` into the records, ``traces`` their trajectories) and the DDPG policies used."""
+
+    grid: Grid
+    plants: Plants
+    design: AQCDesign
+    records: list[dict]
+    traj: TensorDict | None
+    trace_rows: list[int]
+    traces: TensorDict | None
+    policies: list[dict]
+
+
+def _policy_info(entry: PolicyEntry, cfg: RunConfig, seed: int) -> dict:
+    return {"train_seed": seed, "policy": str(entry.path), "trained": entry.trained,
+            "cache_hit": not entry.trained and not cfg.policy, "train_seconds": entry.meta["train_seconds"],
+            "frames": entry.meta["frames"], "best_eval": entry.meta["best"],
+            "at_origin": entry.meta["origin"], "train": entry.meta["fingerprint"]["train"]}
+
+
+def evaluate(cfg: RunConfig, tb_dir: Path | None = None, progress_bar: bool = True) -> Evaluation:
+    """Every controller of ``cfg`` (DDPG once per training seed) on the grid α2 × p̄ × t_d × x0 ×
+    channel seed; the trained policies' curves go to ``tb_dir/train``."""
     torch.manual_seed(cfg.seed)
-    out_dir = Path(out_dir)
     grid = make_grid(list(cfg.alpha2) if not cfg.plant.explicit else [math.nan], list(cfg.p_bar),
                      list(cfg.t_d), [list(v) for v in cfg.x0], cfg.eval.n_seeds, dtype=DTYPE)
     plants = make_plants(cfg, grid)
     design = make_design(cfg, plants)
+    keep = None if cfg.eval.trajectories else METRIC_KEYS
     records: list[dict] = []
     trajs: list[TensorDict] = []
-    ddpg_info = None
+    trace_rows: list[int] = []
+    traces: list[TensorDict] = []
+    infos: list[dict] = []
     for controller in cfg.controllers:
-        env = make_env(cfg, grid, plants, design, controller)
         if controller == "ddpg":
-            entry = get_policy(cfg, design, log_dir=out_dir / "tb", progress_bar=progress_bar)
-            policy = DDPGPolicy(entry.actor)
-            ddpg_info = {"policy": str(entry.path), "trained": entry.trained, "cache_hit": not entry.trained
-                         and not cfg.policy, "train_seconds": entry.meta["train_seconds"],
-                         "frames": entry.meta["frames"], "best_eval": entry.meta["best"],
-                         "at_origin": entry.meta["origin"], "train": entry.meta["fingerprint"]["train"]}
+            entries = get_policies(cfg, design, cfg.train_seeds, log_dir=tb_dir, progress_bar=progress_bar)
+            infos = [_policy_info(e, cfg, s) for e, s in zip(entries, cfg.train_seeds, strict=True)]
+            runs = [(DDPGPolicy(e.actor, gain=cfg.eval.trajectories), s)
+                    for e, s in zip(entries, cfg.train_seeds, strict=True)]
         else:
-            policy = make_aqc_policy(cfg, controller, design, plants)
-            env.append_transform(policy.make_tensordict_primer())
-        traj = rollout(env, policy, cfg.eval.horizon)
-        m = rollout_metrics(traj["x"], traj["v"], traj["eta"], traj["sector_violation"],
-                            traj["m2"], traj["ctrl_on"], traj["diverged"], tol=cfg.eval.tol,
-                            x_div=cfg.eval.x_div, tail_fraction=cfg.eval.tail_fraction)
-        records += make_records(controller, cfg, grid, m)
-        trajs.append(traj.exclude("ctrl_on", "diverged", "level", "sector_violation"))
+            runs = [(make_aqc_policy(cfg, controller, design, plants), None)]
+        for policy, seed in runs:
+            env = make_env(cfg, grid, plants, design, controller)
+            if controller != "ddpg":
+                env.append_transform(policy.make_tensordict_primer())
+            traj = rollout(env, policy, cfg.eval.horizon, keep=keep)
+            m = rollout_metrics(traj["x"], traj["v"], traj["eta"], traj["sector_violation"],
+                                traj["m2"], traj["ctrl_on"], traj["diverged"], tol=cfg.eval.tol,
+                                x_div=cfg.eval.x_div, tail_fraction=cfg.eval.tail_fraction)
+            rows = trace_indices(len(grid), cfg.eval.tb_traces)
+            trace_rows += [len(records) + i for i in rows]
+            traj = traj.exclude("ctrl_on", "diverged", "level", "sector_violation")
+            traces.append(traj[torch.tensor(rows, dtype=torch.long)])
+            records += make_records(controller, cfg, grid, m, train_seed=seed)
+            if cfg.eval.trajectories:
+                trajs.append(traj)
+            del traj, env
+    return Evaluation(grid, plants, design, records,
+                      (torch.cat(trajs, 0) if len(trajs) > 1 else trajs[0]) if trajs else None,
+                      trace_rows, torch.cat(traces, 0) if traces else None, infos)
+
+
+def run(cfg: RunConfig, out_dir: Path, resolved: dict | None = None, progress_bar: bool = True) -> dict:
+    """Evaluate every controller of the scenario on the grid and write the run's outputs; with
+    ``cfg.experiment`` also that experiment's figure or tables (:mod:`rl_vs_aqc.report`)."""
+    out_dir = Path(out_dir)
+    ev = evaluate(cfg, out_dir / "tb", progress_bar=progress_bar)
+    records = ev.records
     summary = summarize(records)
     result = {
         "scenario": cfg.scenario,
         "config": resolved if resolved is not None else {},
-        "design": {"P": design.P[0].tolist(), "K_g": design.K_g[0].tolist(),
-                   "A_s": design.A_s[0].tolist(), "eps": float(design.eps[0]),
-                   **certificate(cfg, design, plants)},
+        "design": {"P": ev.design.P[0].tolist(), "K_g": ev.design.K_g[0].tolist(),
+                   "A_s": ev.design.A_s[0].tolist(), "eps": float(ev.design.eps[0]),
+                   **certificate(cfg, ev.design, ev.plants)},
         "records": records,
         "summary": summary,
     }
-    if ddpg_info is not None:
-        result["ddpg"] = ddpg_info
+    if ev.policies:
+        result["ddpg"] = ev.policies[0]
+        result["ddpg_policies"] = ev.policies
     out_dir.mkdir(parents=True, exist_ok=True)
-    write_json(out_dir / "metrics.json", result)
-    traj_all = torch.cat(trajs, 0) if len(trajs) > 1 else trajs[0]
-    torch.save(traj_all, out_dir / "trajectories.pt.tmp")
-    os.replace(out_dir / "trajectories.pt.tmp", out_dir / "trajectories.pt")
-    write_tensorboard(out_dir / "tb", cfg.scenario, records, traj_all, summary, cfg.eval.tb_traces)
+    if len(records) > RECORDS_IN_JSON:
+        write_records_csv(out_dir / RECORDS_FILE, records)
+        write_json(out_dir / "metrics.json", {**result, "records": None, "records_file": RECORDS_FILE})
+    else:
+        write_json(out_dir / "metrics.json", result)
+    if ev.traj is not None:
+        torch.save(ev.traj, out_dir / "trajectories.pt.tmp")
+        os.replace(out_dir / "trajectories.pt.tmp", out_dir / "trajectories.pt")
+    logger = write_tensorboard(out_dir / "tb", cfg.scenario, [records[i] for i in ev.trace_rows],
+                               ev.traces, summary, cfg.eval.tb_traces)
     print(f"scenario {cfg.scenario}: {len(records)} rollouts, horizon {cfg.eval.horizon}, "
           f"seed {cfg.seed}; certified p̄ < {result['design']['max_guaranteed_p_bar']:.4f}")
-    if ddpg_info is not None:
-        how = "trained" if ddpg_info["trained"] else "loaded"
-        print(f"DDPG policy {how}: {ddpg_info['policy']} ({ddpg_info['frames']} frames, "
-              f"{ddpg_info['train_seconds']:.0f} s of training)")
+    for info in ev.policies:
+        how = "trained" if info["trained"] else "loaded"
+        print(f"DDPG policy (seed {info['train_seed']}) {how}: {info['policy']} ({info['frames']} frames, "
+              f"{info['train_seconds']:.0f} s of training)")
     print(format_table(records))
+    if cfg.experiment is not None:
+        from rl_vs_aqc.report.experiments import write_experiment
+
+        write_experiment(cfg, ev, out_dir, logger)
     return result

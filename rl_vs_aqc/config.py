@@ -15,6 +15,7 @@ from typing import Any
 
 import torch
 from hydra.core.config_store import ConfigStore
+from omegaconf import OmegaConf
 
 from rl_vs_aqc.plant import second_order
 from rl_vs_aqc.quantizer import sector_levels
@@ -22,6 +23,7 @@ from rl_vs_aqc.quantizer import sector_levels
 CONTROLLERS = ("aqc", "ac", "ddpg")
 CHANNEL_MODELS = ("bernoulli", "gilbert_elliott")
 LEVEL_RULES = ("auto", "trajectory", "fixed")
+EXPERIMENTS = ("fig5", "fig6", "table1")
 
 
 class ConfigError(ValueError):
@@ -87,6 +89,7 @@ class EvalConfig:
     x_div: float = 1e6
     tail_fraction: float = 0.1
     tb_traces: int = 6
+    trajectories: bool = True   # save trajectories.pt (every rollout); false: only what the metrics need
 
 
 @dataclass(frozen=True)
@@ -123,6 +126,7 @@ class TrainConfig:
     checkpoint_every: int = 16_000
     resume: bool = False
     threads: int = 1
+    jobs: int = 0                  # processes that train missing seeds at once (0: one per usable core)
 
 
 @dataclass(frozen=True)
@@ -142,6 +146,13 @@ class RunConfig:
     train: TrainConfig = field(default_factory=TrainConfig)
     policy: str | None = None
     policy_cache: str = "outputs/policies"
+    ddpg_seeds: tuple[int, ...] = ()   # DDPG training seeds evaluated (empty: the run's seed)
+    experiment: str | None = None      # fig5 | fig6 | table1: the report artefacts the run also writes
+
+    @property
+    def train_seeds(self) -> tuple[int, ...]:
+        """The DDPG training seeds this run evaluates."""
+        return self.ddpg_seeds or (self.seed,)
 
 
 # ---------------------------------------------------------------------- schemas
@@ -165,6 +176,16 @@ def register_schemas() -> None:
 
 
 register_schemas()
+
+
+def run_name(scenario: str, p_bar: Any, seed: Any) -> str:
+    """A run's readable directory name: ``<scenario>_p<p̄>_s<seed>`` (p̄ list joined by '-')."""
+    items = list(p_bar) if isinstance(p_bar, Sequence) and not isinstance(p_bar, str) else [p_bar]
+    return f"{scenario}_p{'-'.join(f'{p:g}' if isinstance(p, (int, float)) else str(p) for p in items)}_s{seed}"
+
+
+if not OmegaConf.has_resolver("run_name"):
+    OmegaConf.register_new_resolver("run_name", run_name)
 
 
 # ---------------------------------------------------------------------- checks
@@ -263,6 +284,13 @@ def validate(cfg: dict) -> RunConfig:
         raise ConfigError("eval.tail_fraction", ev.tail_fraction, "must lie in (0, 1]")
     if _integer("eval.tb_traces", ev.tb_traces) < 0:
         raise ConfigError("eval.tb_traces", ev.tb_traces, "must be an integer ≥ 0")
+    ddpg_seeds = cfg.get("ddpg_seeds")
+    ddpg_seeds = () if ddpg_seeds is None else tuple(_integer("ddpg_seeds", s) for s in _axis("ddpg_seeds", ddpg_seeds))
+    if len(set(ddpg_seeds)) != len(ddpg_seeds):
+        raise ConfigError("ddpg_seeds", list(ddpg_seeds), "must not repeat a seed")
+    experiment = cfg.get("experiment")
+    if experiment is not None and experiment not in EXPERIMENTS:
+        raise ConfigError("experiment", experiment, f"must be one of {', '.join(EXPERIMENTS)} (or null)")
 
     p_bar = [_number("p_bar", p) for p in _axis("p_bar", cfg.get("p_bar", 0.0))]
     for p in p_bar:
@@ -350,6 +378,13 @@ def validate(cfg: dict) -> RunConfig:
         if not _stabilizable(A, B):
             raise ConfigError(key, A.tolist(), "(A, B) must be stabilizable")
 
+    if experiment in ("fig5", "fig6") and not ev.trajectories:
+        raise ConfigError("eval.trajectories", ev.trajectories, f"must be true for experiment={experiment} "
+                          "(the figure draws the trajectories)")
+    if experiment == "fig6" and not any(p > 0 for p in p_bar):
+        raise ConfigError("p_bar", p_bar, "must hold a loss level > 0 for experiment=fig6")
+    if experiment == "table1" and plant.explicit:
+        raise ConfigError("plant.A", plant.A, "must be unset for experiment=table1 (its columns are the α2 axis)")
     train = validate_train(cfg.get("train") or {})
     policy = cfg.get("policy")
     if policy is not None and not (Path(policy) / "actor.pt").is_file() and not (
@@ -360,9 +395,11 @@ def validate(cfg: dict) -> RunConfig:
         scenario=str(sc.get("name", "custom")), controllers=controllers, seed=seed,
         train=train, policy=policy, policy_cache=str(cfg.get("policy_cache", "outputs/policies")),
         p_bar=tuple(p_bar), alpha2=tuple(alpha2), t_d=tuple(t_d), x0=tuple(x0),
-        plant=plant, channel=channel, quantizer=quant, controller=ctrl,
+        plant=plant, channel=channel, quantizer=quant, controller=ctrl, ddpg_seeds=ddpg_seeds,
+        experiment=experiment,
         eval=EvalConfig(horizon=horizon, n_seeds=n_seeds, tol=float(ev.tol), x_div=float(ev.x_div),
-                        tail_fraction=float(ev.tail_fraction), tb_traces=int(ev.tb_traces)),
+                        tail_fraction=float(ev.tail_fraction), tb_traces=int(ev.tb_traces),
+                        trajectories=bool(ev.trajectories)),
     )
 
 
@@ -376,7 +413,7 @@ def validate_train(raw: dict) -> TrainConfig:
                 "checkpoint_every", "threads"):
         if _integer(f"train.{key}", getattr(t, key)) < 1:
             raise ConfigError(f"train.{key}", getattr(t, key), "must be an integer ≥ 1")
-    for key in ("learning_starts", "noise_decay_frames"):
+    for key in ("learning_starts", "noise_decay_frames", "jobs"):
         if _integer(f"train.{key}", getattr(t, key)) < 0:
             raise ConfigError(f"train.{key}", getattr(t, key), "must be an integer ≥ 0")
     for key in ("lr_actor", "lr_critic", "T_h", "psi", "obs_scale", "updates_per_frame", "u_max"):

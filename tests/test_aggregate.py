@@ -20,7 +20,7 @@ def test_joblib_multirun_aggregates_both_jobs(tmp_path):
         rows = list(csv.DictReader(f))
     assert len(rows) == 2 * 2 * 3
     assert {r["p_bar"] for r in rows} == {"0.15", "0.6"} and len({r["job"] for r in rows}) == 2
-    assert all(r["controller"] == "aqc" and r["stable"] in ("True", "False") for r in rows)
+    assert all(r["controller"] == "aqc" and r["stable"] in ("true", "false") for r in rows)
 
 
 def test_aggregate_refuses_an_empty_dir(tmp_path, capsys):

@@ -45,7 +45,7 @@ def test_outputs_schema_and_tensorboard(tmp_path):
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert set(m) >= {"scenario", "config", "records", "summary"}
     assert m["config"]["p_bar"] == [0.0, 0.3]
-    assert len(m["records"]) == 2 * 2 * 1 * 3 * 2
+    assert len(m["records"]) == 2 * (1 + 2) * 1 * 3  # p̄ = 0 keeps one channel seed, p̄ = 0.3 two
     for r in m["records"]:
         assert RECORD_KEYS <= set(r)
         assert isinstance(r["stable"], bool) and len(r["x0"]) == 2

@@ -8,3 +8,4 @@ tol: 0.1             # stable: max |x| <= tol over the last tail_fraction of the
 x_div: 1.0e6         # and max |x| < x_div
 tail_fraction: 0.1
 tb_traces: 6         # rollouts per controller traced step by step in TensorBoard
+trajectories: true   # save trajectories.pt with every rollout (false: record only what the metrics need)

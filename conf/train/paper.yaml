@@ -33,3 +33,4 @@ eval_every: 15000        # every 20 episodes
 checkpoint_every: 75000
 resume: false
 threads: 1
+jobs: 0                  # processes training missing DDPG seeds at once (0: one per usable core)

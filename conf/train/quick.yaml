@@ -34,3 +34,4 @@ eval_every: 2000         # frames between noise-free evaluations (10 episodes); 
 checkpoint_every: 16000
 resume: false
 threads: 1
+jobs: 0                  # processes training missing DDPG seeds at once (0: one per usable core)

@@ -1,7 +1,8 @@
 """``DDPGPolicy``: a trained actor, frozen and noise-free, as a policy module of the evaluation path.
 
-Writes ``"action"`` = μ(x) and ``"gain"`` = ∂μ/∂x at x(k) (the policy's local feedback gain, the
-counterpart of the AQC's K(k)). The actor runs in its own precision (float32); the env's state may
+Writes ``"action"`` = μ(x) and, unless ``gain=False``, ``"gain"`` = ∂μ/∂x at x(k) (the policy's
+local feedback gain, the counterpart of the AQC's K(k); large grids that record only the metrics
+skip it). The actor runs in its own precision (float32); the env's state may
 be float64.
 """
 
@@ -15,16 +16,21 @@ from rl_vs_aqc.controllers.ddpg_nets import Actor
 
 
 class DDPGPolicy(TensorDictModuleBase):
-    def __init__(self, actor: Actor):
+    def __init__(self, actor: Actor, gain: bool = True):
         super().__init__()
         self.actor = actor.eval()
+        self.gain = gain
         self.in_keys = ["observation"]
-        self.out_keys = ["action", "gain"]
+        self.out_keys = ["action", "gain"] if gain else ["action"]
 
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         obs = tensordict.get("observation")
         x = obs.to(self.actor.hidden.weight.dtype)
-        tensordict.set("action", self.actor(x).to(obs.dtype))
-        tensordict.set("gain", self.actor.local_gain(x).to(obs.dtype))
+        if self.gain:
+            u, K = self.actor.action_and_gain(x)
+            tensordict.set("gain", K.to(obs.dtype))
+        else:
+            u = self.actor(x)
+        tensordict.set("action", u.to(obs.dtype))
         return tensordict

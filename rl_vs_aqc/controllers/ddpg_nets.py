@@ -31,10 +31,15 @@ class Actor(nn.Module):
     def local_gain(self, x: Tensor) -> Tensor:
         """∂μ/∂x at each x (..., n) → (..., m, n), in closed form:
         ``u_max (1 − tanh²(o)) W₂ diag(1 − h²) W₁ · obs_scale``."""
+        return self.action_and_gain(x)[1]
+
+    def action_and_gain(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """μ(x) and ∂μ/∂x from one forward pass."""
         h = torch.tanh(self.hidden(x * self.obs_scale))
         o = torch.tanh(self.out(h))
         inner = (1 - h * h).unsqueeze(-1) * self.hidden.weight  # (..., hidden, n)
-        return self.u_max * (1 - o * o).unsqueeze(-1) * (self.out.weight @ inner) * self.obs_scale
+        gain = self.u_max * (1 - o * o).unsqueeze(-1) * (self.out.weight @ inner) * self.obs_scale
+        return self.u_max * o, gain
 
 
 class Critic(nn.Module):

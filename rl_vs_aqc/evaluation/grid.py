@@ -30,9 +30,12 @@ class Grid:
 def make_grid(alpha2: list[float], p_bar: list[float], t_d: list[int], x0: list[list[float]],
               n_seeds: int, dtype: torch.dtype = torch.float64) -> Grid:
     """Cartesian product of the axes; ``seed`` is the channel-stream index 0..n_seeds−1, shared by
-    every cell with that index (common random numbers across α2, t_d, x0 and controllers)."""
-    cells = list(itertools.product(range(len(alpha2)), range(len(p_bar)), range(len(t_d)),
-                                   range(len(x0)), range(n_seeds)))
+    every cell with that index (common random numbers across α2, t_d, x0 and controllers).
+    A cell with p̄ = 0 loses no packet whatever its stream, so it keeps seed 0 only (its other
+    seeds would repeat the same rollout)."""
+    cells = [(a, p, t, i, s) for a, p, t, i in itertools.product(
+                 range(len(alpha2)), range(len(p_bar)), range(len(t_d)), range(len(x0)))
+             for s in range(n_seeds if p_bar[p] > 0 else 1)]
     a, p, t, i, s = (torch.tensor(c) for c in zip(*cells, strict=True))
     x0_t = torch.tensor(x0, dtype=dtype)
     return Grid(alpha2=torch.tensor(alpha2, dtype=dtype)[a], p_bar=torch.tensor(p_bar, dtype=dtype)[p],

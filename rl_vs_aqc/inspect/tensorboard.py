@@ -26,18 +26,27 @@ def trace_indices(n: int, count: int) -> list[int]:
 def rollout_label(rec: dict) -> str:
     x0 = ",".join(f"{c:g}" for c in rec["x0"])
     a2 = "" if rec["alpha2"] is None else f"a2={rec['alpha2']:g}_"
-    return f"{a2}p={rec['p_bar']:g}_td={rec['t_d']}_x0=[{x0}]_ch={rec['channel_seed']}"
+    ts = "" if rec.get("train_seed") is None else f"_ts={rec['train_seed']}"
+    return f"{a2}p={rec['p_bar']:g}_td={rec['t_d']}_x0=[{x0}]_ch={rec['channel_seed']}{ts}"
 
 
-def write_tensorboard(log_dir: Path, exp_name: str, records: list[dict], traj: TensorDict,
+def log_figures(logger: TensorboardLogger, figures: dict, step: int = 0) -> None:
+    """matplotlib figures as TensorBoard images under ``figures/<name>``."""
+    for name, fig in figures.items():
+        logger.experiment.add_figure(f"figures/{name}", fig, global_step=step, close=False)
+    logger.experiment.flush()
+
+
+def write_tensorboard(log_dir: Path, exp_name: str, records: list[dict], traj: TensorDict | None,
                       summary: dict, n_traces: int) -> TensorboardLogger:
-    """Write the traces of ``n_traces`` rollouts per controller and the summary scalars."""
+    """Write the traces of ``n_traces`` rollouts per controller (``traj`` indexed like ``records``)
+    and the summary scalars."""
     logger = TensorboardLogger(exp_name=exp_name, log_dir=str(log_dir))
     by_ctrl: dict[str, list[int]] = {}
     for i, r in enumerate(records):
         by_ctrl.setdefault(r["controller"], []).append(i)
     for ctrl, rows in by_ctrl.items():
-        for j in trace_indices(len(rows), n_traces):
+        for j in trace_indices(len(rows), n_traces if traj is not None else 0):
             i = rows[j]
             tag = f"trace/{ctrl}/{rollout_label(records[i])}"
             series = {f"x{c + 1}": traj["x"][i, :, c] for c in range(traj["x"].shape[-1])}

@@ -29,7 +29,7 @@ from rl_vs_aqc.training.ddpg import train_ddpg
 
 CACHE_VERSION = 1
 # training settings that do not change the trained policy
-_NOT_HASHED = ("resume", "threads", "checkpoint_every")
+_NOT_HASHED = ("resume", "threads", "checkpoint_every", "jobs")
 
 
 class PolicyCacheError(RuntimeError):
@@ -128,3 +128,41 @@ def get_policy(cfg: RunConfig, design: AQCDesign, log_dir: Path | None = None,
         shutil.rmtree(work, ignore_errors=True)
     actor, meta = load_policy(dest)
     return PolicyEntry(dest, actor, meta, trained=True)
+
+
+def usable_cores() -> int:
+    """CPU cores this process may run on (a Slurm or cgroup allotment, not the node's count)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def _train_in_child(cfg: RunConfig, design: AQCDesign, log_dir: Path | None) -> str:
+    entry = get_policy(cfg, design, log_dir=log_dir, progress_bar=False)
+    return str(entry.path)
+
+
+def get_policies(cfg: RunConfig, design: AQCDesign, seeds: tuple[int, ...], log_dir: Path | None = None,
+                 progress_bar: bool = True) -> list[PolicyEntry]:
+    """The policies of several training seeds. Missing entries are trained ``train.jobs`` at a time
+    (0: one per usable core) in joblib's worker processes, each single-threaded, then all are loaded."""
+    cfgs = [dataclasses.replace(cfg, seed=s) for s in seeds]
+    if cfg.policy:
+        return [get_policy(c, design) for c in cfgs]
+    missing = [c for c in cfgs if not (Path(cfg.policy_cache) / fingerprint_hash(training_fingerprint(c))).is_dir()]
+    jobs = min(len(missing), cfg.train.jobs or usable_cores())
+    if jobs > 1:
+        from joblib import Parallel, delayed
+
+        print(f"training {len(missing)} DDPG seeds ({', '.join(str(c.seed) for c in missing)}), {jobs} at a time")
+        logs = [None if log_dir is None else Path(log_dir) / f"seed{c.seed}" for c in missing]
+        Parallel(n_jobs=jobs, backend="loky")(
+            delayed(_train_in_child)(c, design, lg) for c, lg in zip(missing, logs, strict=True))
+    entries = []
+    for c in cfgs:
+        lg = log_dir if log_dir is None or len(cfgs) == 1 else Path(log_dir) / f"seed{c.seed}"
+        e = get_policy(c, design, log_dir=lg, progress_bar=progress_bar)
+        e.trained = e.trained or c in missing
+        entries.append(e)
+    return entries

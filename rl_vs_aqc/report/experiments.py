@@ -1,0 +1,83 @@
+"""What ``experiment=fig5|fig6|table1`` writes beside a run's metrics: the figure or the tables,
+also logged to the run's TensorBoard as images.
+
+- fig5: ``fig5.png``; and the same controllers on the nominal plant (no switch) in ``nominal/``,
+  the run the summary's settling-time and overshoot comparison reads.
+- fig6: ``fig6.png``.
+- table1: ``table1.md``/``.csv`` (η ≡ 1), ``table1_loss.md``/``.csv`` (p̄ > 0), ``robustness.png``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+from torchrl.record.loggers import TensorboardLogger
+
+from rl_vs_aqc.config import RunConfig
+from rl_vs_aqc.inspect.tensorboard import log_figures
+from rl_vs_aqc.report import figures, stats, tables
+
+
+def nominal_config(cfg: RunConfig) -> RunConfig:
+    """``cfg`` on the nominal plant throughout: the perturbed plant equals the nominal one."""
+    p = cfg.plant
+    plant = (dataclasses.replace(p, A_w=None, B_w=None) if p.explicit
+             else dataclasses.replace(p, beta2=p.beta1, b2=p.b1))
+    return dataclasses.replace(cfg, experiment=None, scenario=f"{cfg.scenario}_nominal", plant=plant,
+                               alpha2=(p.alpha1,), t_d=cfg.t_d[:1], p_bar=(0.0,))
+
+
+def _save(figs: dict, out_dir: Path, logger: TensorboardLogger | None) -> dict[str, Path]:
+    paths = {}
+    for name, fig in figs.items():
+        paths[name] = out_dir / f"{name}.png"
+        fig.savefig(paths[name], dpi=130)
+    if logger is not None:
+        log_figures(logger, figs)
+    for fig in figs.values():
+        plt.close(fig)
+    return paths
+
+
+def write_table1(records: list[dict], out_dir: Path, logger: TensorboardLogger | None = None) -> dict[str, Path]:
+    grid = stats.cells(records)
+    out: dict[str, Path] = {}
+    p_bars = sorted({k[2] for k in grid})
+    if 0.0 in p_bars:
+        rows = tables.table1_rows(grid, 0.0)
+        tables.write_table1_csv(out_dir / "table1.csv", rows)
+        (out_dir / "table1.md").write_text(
+            "# Table 1: stable for every t_d and x0 with η ≡ 1 (✓/✗), fraction of stable rollouts beside\n\n"
+            "RL's ✓ asks it of every DDPG training seed; the row `RL seeds ✓` counts the seeds that alone "
+            "would earn it (the paper trained one agent).\n\n" + tables.table1_markdown(grid, 0.0) + "\n")
+        out.update(table1_md=out_dir / "table1.md", table1_csv=out_dir / "table1.csv")
+    lossy = [p for p in p_bars if p > 0]
+    if lossy:
+        (out_dir / "table1_loss.md").write_text(
+            "# Table 1 under packet loss: P(✓) = P(stable for every t_d and x0) over channel seeds × DDPG "
+            "training seeds, 95 % Wilson interval\n\n" + tables.loss_markdown(grid, lossy))
+        tables.write_loss_csv(out_dir / "table1_loss.csv", grid)
+        out.update(table1_loss_md=out_dir / "table1_loss.md", table1_loss_csv=out_dir / "table1_loss.csv")
+    out.update(_save({"robustness": figures.robustness(grid)}, out_dir, logger))
+    return out
+
+
+def write_experiment(cfg: RunConfig, ev, out_dir: Path, logger: TensorboardLogger | None = None,
+                     progress_bar: bool = True) -> dict[str, Path]:
+    """The artefacts of ``cfg.experiment`` from the evaluation ``ev`` (:func:`rl_vs_aqc.app.evaluate`)."""
+    out_dir = Path(out_dir)
+    ctrls = tuple(c for c in ("aqc", "ddpg", "ac") if c in cfg.controllers)
+    if cfg.experiment == "fig5":
+        from rl_vs_aqc.app import run
+
+        paths = _save({"fig5": figures.fig5(ev.records, ev.traj["x"], ctrls)}, out_dir, logger)
+        run(nominal_config(cfg), out_dir / "nominal", progress_bar=progress_bar)
+        return paths
+    if cfg.experiment == "fig6":
+        return _save({"fig6": figures.fig6(ev.records, ev.traj["x"], ctrls, tol=cfg.eval.tol,
+                                           x_div=cfg.eval.x_div)}, out_dir, logger)
+    if cfg.experiment == "table1":
+        return write_table1(ev.records, out_dir, logger)
+    raise ValueError(f"unknown experiment {cfg.experiment!r}")

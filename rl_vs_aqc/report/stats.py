@@ -1,0 +1,82 @@
+"""P(stable) over Monte Carlo trials with Wilson intervals, and Table 1's ✓/✗ cells.
+
+A *trial* is one channel realisation (channel seed) for one DDPG training seed (AQC and AC have
+one "training seed"); it succeeds when the controller is stable for every t_d and every x0 of
+the grid, the criterion of the paper's Table 1 ✓.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import dataclass
+
+from scipy.stats import binomtest
+
+
+def wilson_interval(successes: int, trials: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Wilson score interval for a binomial proportion (``scipy.stats.binomtest``)."""
+    ci = binomtest(successes, trials).proportion_ci(confidence_level=confidence, method="wilson")
+    return float(ci.low), float(ci.high)
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One controller at one (α2, p̄): trials (seed pairs), successes (stable for every t_d and x0),
+    the stable fraction of all its rollouts, and the Wilson interval of successes / trials."""
+
+    controller: str
+    alpha2: float | None
+    p_bar: float
+    trials: int
+    successes: int
+    rollouts: int
+    stable_rollouts: int
+    low: float
+    high: float
+
+    @property
+    def p(self) -> float:
+        return self.successes / self.trials
+
+    @property
+    def rollout_fraction(self) -> float:
+        return self.stable_rollouts / self.rollouts
+
+    @property
+    def check(self) -> bool:
+        """The paper's ✓: every trial stable for every t_d and x0."""
+        return self.successes == self.trials
+
+
+def cells(records: list[dict], confidence: float = 0.95) -> dict[tuple[str, float | None, float], Cell]:
+    """Every (controller, α2, p̄) of ``records`` as a :class:`Cell`."""
+    trial_ok: dict[tuple, bool] = {}
+    counts: dict[tuple, list[int]] = defaultdict(lambda: [0, 0])
+    for r in records:
+        key = (r["controller"], r["alpha2"], r["p_bar"])
+        t = (*key, r.get("train_seed"), r["channel_seed"])
+        trial_ok[t] = trial_ok.get(t, True) and bool(r["stable"])
+        c = counts[key]
+        c[0] += 1
+        c[1] += bool(r["stable"])
+    per_key: dict[tuple, list[int]] = defaultdict(lambda: [0, 0])
+    for t, ok in trial_ok.items():
+        pk = per_key[t[:3]]
+        pk[0] += 1
+        pk[1] += ok
+    out = {}
+    for key, (n, k) in per_key.items():
+        lo, hi = wilson_interval(k, n, confidence)
+        out[key] = Cell(*key, trials=n, successes=k, rollouts=counts[key][0], stable_rollouts=counts[key][1],
+                        low=lo, high=hi)
+    return out
+
+
+def edge(checks: dict[float, bool]) -> float | None:
+    """The α2 edge: the largest α2 up to which every α2 of the grid is ✓ (None if the first is ✗)."""
+    last = None
+    for a in sorted(checks):
+        if not checks[a]:
+            break
+        last = a
+    return last

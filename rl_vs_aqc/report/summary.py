@@ -1,0 +1,235 @@
+"""The paper's claims (SPEC §7) beside our evidence, computed from the report's run directories
+(their ``metrics.json`` and records) into ``summary.json`` and rendered as ``summary.md``."""
+
+from __future__ import annotations
+
+import json
+import math
+import statistics
+from pathlib import Path
+
+from rl_vs_aqc.io import read_records
+from rl_vs_aqc.report import stats
+from rl_vs_aqc.report.tables import LABELS
+
+PAPER_EDGES = {"ddpg": 2, "aqc": 18, "ac": 20}
+
+
+def _median(vals: list) -> float | None:
+    vals = [v for v in vals if v is not None]
+    return float(statistics.median(vals)) if vals else None
+
+
+def _primary(records: list[dict]) -> list[dict]:
+    """AQC/AC records and DDPG's first training seed."""
+    seeds = [r["train_seed"] for r in records if r["controller"] == "ddpg"]
+    return [r for r in records if r["controller"] != "ddpg" or r["train_seed"] == (seeds[0] if seeds else None)]
+
+
+def switch_evidence(records: list[dict]) -> dict:
+    """Fig. 5 data: per controller and t_d the stable count and the largest peak ‖x‖ over x0."""
+    out = {}
+    for c in dict.fromkeys(r["controller"] for r in records):
+        rs = [r for r in _primary(records) if r["controller"] == c]
+        by_td = {}
+        for t in sorted({r["t_d"] for r in rs}):
+            sel = [r for r in rs if r["t_d"] == t]
+            by_td[str(t)] = {"stable": sum(r["stable"] for r in sel), "n": len(sel),
+                             "max_peak_norm": max(r["peak_norm"] if r["peak_norm"] is not None else math.inf
+                                                  for r in sel)}
+        peaks = [v["max_peak_norm"] for v in by_td.values()]
+        out[c] = {"by_t_d": by_td, "stable": sum(v["stable"] for v in by_td.values()),
+                  "n": sum(v["n"] for v in by_td.values()),
+                  "peak_non_increasing_in_t_d": all(a >= b for a, b in zip(peaks, peaks[1:]))}
+    return out
+
+
+def nominal_evidence(records: list[dict]) -> dict:
+    """On the nominal plant: per controller the median settling step, the median overshoot
+    (peak ‖x‖ / ‖x0‖) and the median IAE, and the same per x0."""
+    out = {}
+    for c in dict.fromkeys(r["controller"] for r in records):
+        rs = [r for r in _primary(records) if r["controller"] == c]
+        def over(r):
+            n0 = math.hypot(*r["x0"])
+            return None if r["peak_norm"] is None else r["peak_norm"] / n0
+        out[c] = {"stable": sum(r["stable"] for r in rs), "n": len(rs),
+                  "median_settling_step": _median([r["settling_step"] for r in rs]),
+                  "median_overshoot": _median([over(r) for r in rs]),
+                  "median_iae": _median([r["iae"] for r in rs]),
+                  "per_x0": [{"x0": r["x0"], "settling_step": r["settling_step"], "overshoot": over(r),
+                              "iae": r["iae"]} for r in rs]}
+    return out
+
+
+def table1_evidence(records: list[dict]) -> dict:
+    """Per controller the ✓ set over α2 with η ≡ 1, its edge beside the paper's, and the order
+    RL ⊆ AQC ⊆ AC."""
+    grid = {k: v for k, v in stats.cells(records).items() if k[2] == 0.0}
+    ctrls = [c for c in ("ddpg", "aqc", "ac") if any(k[0] == c for k in grid)]
+    checks = {c: {a: cell.check for (cc, a, _), cell in grid.items() if cc == c} for c in ctrls}
+    out = {c: {"edge": stats.edge(checks[c]), "paper_edge": PAPER_EDGES[c],
+               "stable_alpha2": sorted(a for a, ok in checks[c].items() if ok)} for c in ctrls}
+    for c in ctrls:
+        # how the unstable rollouts failed: crossed x_div (diverged) or stayed bounded off the tolerance
+        bad = [r for r in records if r["controller"] == c and r["p_bar"] == 0.0 and not r["stable"]]
+        out[c]["unstable_rollouts"] = len(bad)
+        out[c]["unstable_diverged"] = sum(r["diverged_step"] is not None for r in bad)
+        if c == "ddpg":
+            seeds = sorted({r["train_seed"] for r in records if r["controller"] == c})
+            per_seed = {}
+            for s in seeds:
+                ok = {a: all(r["stable"] for r in records if r["controller"] == c and r["train_seed"] == s
+                             and r["alpha2"] == a and r["p_bar"] == 0.0) for a in checks[c]}
+                per_seed[str(s)] = stats.edge(ok)
+            out[c]["edge_per_seed"] = per_seed
+    sets = [set(out[c]["stable_alpha2"]) for c in ("ddpg", "aqc", "ac") if c in out]
+    out["order_holds"] = all(a <= b for a, b in zip(sets, sets[1:]))
+    return out
+
+
+def loss_evidence(records: list[dict], alpha2: float) -> dict:
+    """Per p̄ > 0 and controller: P(✓) with its Wilson interval at ``alpha2`` (Fig. 6's plant) and
+    P(✓) averaged over the α2 grid."""
+    grid = stats.cells(records)
+    out: dict = {}
+    for p in sorted({k[2] for k in grid if k[2] > 0}):
+        row = {}
+        for c in ("ddpg", "aqc", "ac"):
+            cs = [cell for k, cell in grid.items() if k[0] == c and k[2] == p]
+            if not cs:
+                continue
+            at = grid.get((c, alpha2, p))
+            row[c] = {"trials": at.trials, "p": at.p, "low": at.low, "high": at.high,
+                      "mean_p_over_alpha2": sum(x.p for x in cs) / len(cs)} if at else None
+        out[f"{p:g}"] = row
+    holds = [v["aqc"]["p"] >= v["ddpg"]["p"] for v in out.values() if v.get("aqc") and v.get("ddpg")]
+    return {"alpha2": alpha2, "by_p_bar": out, "aqc_at_least_ddpg_everywhere": all(holds) if holds else None}
+
+
+def build(report_dir: Path, meta: dict) -> dict:
+    """Every number of the summary, read from the report's run directories."""
+    runs = Path(report_dir) / "runs"
+    m = {name: json.loads((runs / name / "metrics.json").read_text()) for name in ("fig5", "fig6", "table1")}
+    fig5 = read_records(runs / "fig5")
+    t1 = read_records(runs / "table1")
+    design = m["fig6"]["design"]  # Fig. 6's plant (α2 of the figures); table1's σ̄_A spans every α2
+    p_fig6 = m["fig6"]["config"]["p_bar"]
+    tested = sorted({p for p in (p_fig6 if isinstance(p_fig6, list) else [p_fig6]) if p > 0})
+    alpha_fig = m["fig5"]["config"]["alpha2"]
+    alpha_fig = alpha_fig[0] if isinstance(alpha_fig, list) else alpha_fig
+    return {
+        "switch": switch_evidence(fig5),
+        "nominal": nominal_evidence(read_records(runs / "fig5" / "nominal")),
+        "fig6": switch_evidence(read_records(runs / "fig6")),
+        "table1": table1_evidence(t1),
+        "loss": loss_evidence(t1, float(alpha_fig)),
+        "certificate": {"max_guaranteed_p_bar": design["max_guaranteed_p_bar"], "sigma_A": design["sigma_A"],
+                        "tested_p_bar": tested,
+                        "certified": {f"{p:g}": p < design["max_guaranteed_p_bar"] for p in tested}},
+        "design": {k: design[k] for k in ("K_g", "P", "eps")},
+        "policies": m["table1"].get("ddpg_policies", []),
+        "configs": {name: mm["config"] for name, mm in m.items()},
+        "meta": meta,
+    }
+
+
+def _f(v: float | None, spec: str = ".3g") -> str:
+    return "–" if v is None else format(v, spec)
+
+
+def _yes(b: bool | None) -> str:
+    return "–" if b is None else ("yes" if b else "no")
+
+
+def render(s: dict) -> str:
+    """summary.md from :func:`build`'s numbers (every number printed comes from there)."""
+    L: list[str] = ["# rl_vs_aqc report: the paper's claims beside our evidence", ""]
+    meta = s["meta"]
+    L += [f"Command: `{meta['command']}`; commit {meta['commit']}; {meta['machine']}; torch {meta['torch']}; "
+          f"written {meta['date']}; wall {meta['wall_seconds']:.0f} s "
+          f"(DDPG training {meta['train_seconds']:.0f} s, {meta['trained']} seeds trained, "
+          f"{meta['cached']} loaded from the cache).", ""]
+    sw = s["switch"]
+    L += ["## 1. AQC stabilizes every switch time with η ≡ 1; earlier switches give larger transients",
+          "", f"Fig. 5 (α2 = {s['loss']['alpha2']:g}). Stable rollouts and the largest peak ‖x‖ over x0, per t_d:", "",
+          "| controller | " + " | ".join(f"t_d = {t}" for t in next(iter(sw.values()))["by_t_d"]) + " | all |",
+          "|---|" + "---|" * (len(next(iter(sw.values()))["by_t_d"]) + 1)]
+    for c, v in sw.items():
+        L.append(f"| {LABELS[c]} | " + " | ".join(f"{d['stable']}/{d['n']}, peak {_f(d['max_peak_norm'])}"
+                                                 for d in v["by_t_d"].values()) + f" | {v['stable']}/{v['n']} |")
+    a = sw.get("aqc")
+    if a:
+        L += ["", f"Evidence: AQC stable in {a['stable']}/{a['n']} rollouts; its peak is non-increasing in t_d: "
+              f"{_yes(a['peak_non_increasing_in_t_d'])}.", ""]
+    nm = s["nominal"]
+    L += ["## 2. DDPG has faster transients and better damping on the nominal plant", "",
+          "Nominal plant throughout (no switch), η ≡ 1; overshoot = peak ‖x‖ / ‖x0‖:", "",
+          "| controller | stable | median settling step | median overshoot | median IAE |", "|---|---|---|---|---|"]
+    for c, v in nm.items():
+        L.append(f"| {LABELS[c]} | {v['stable']}/{v['n']} | {_f(v['median_settling_step'], '.0f')} | "
+                 f"{_f(v['median_overshoot'])} | {_f(v['median_iae'])} |")
+    if "aqc" in nm and "ddpg" in nm:
+        L += ["", "Per x0 (settling step / overshoot), AQC vs DDPG:", "", "| x0 | AQC | DDPG |", "|---|---|---|"]
+        for pa, pd in zip(nm["aqc"]["per_x0"], nm["ddpg"]["per_x0"], strict=True):
+            L.append(f"| {pa['x0']} | {_f(pa['settling_step'], '.0f')} / {_f(pa['overshoot'])} | "
+                     f"{_f(pd['settling_step'], '.0f')} / {_f(pd['overshoot'])} |")
+        ds, as_ = nm["ddpg"]["median_settling_step"], nm["aqc"]["median_settling_step"]
+        faster = None if ds is None or as_ is None else ds < as_
+        damped = nm["ddpg"]["median_overshoot"] <= nm["aqc"]["median_overshoot"]
+        L += ["", f"Evidence: DDPG settles faster: {_yes(faster)}; DDPG overshoots less: {_yes(damped)}.", ""]
+    t1 = s["table1"]
+    L += ["## 3. DDPG stays stable only near its training plant (Table 1: RL ✓ for α2 ≤ 2, AQC up to 18, AC up to 20)",
+          "", "| controller | our α2 edge | paper's edge | α2 with ✓ |", "|---|---|---|---|"]
+    for c in ("ddpg", "aqc", "ac"):
+        if c in t1:
+            L.append(f"| {LABELS[c]} | {_f(t1[c]['edge'], 'g')} | {t1[c]['paper_edge']} | "
+                     f"{', '.join(f'{x:g}' for x in t1[c]['stable_alpha2']) or 'none'} |")
+    L += ["", f"Evidence: the order RL ⊆ AQC ⊆ AC holds: {_yes(t1['order_holds'])}. Edges are the largest α2 "
+          "up to which every α2 is ✓ (stable for every t_d, x0 and, for RL, every training seed).", ""]
+    if "ddpg" in t1 and "edge_per_seed" in t1["ddpg"]:
+        L += ["RL's edge per training seed: " + ", ".join(f"seed {s}: {_f(e, 'g')}"
+                                                        for s, e in t1["ddpg"]["edge_per_seed"].items()) + ".", ""]
+    L += ["Unstable rollouts with η ≡ 1 over the α2 grid, and how many of them crossed x_div (a transient "
+          "peak, not a bounded miss of the tolerance): " + "; ".join(
+              f"{LABELS[c]} {t1[c]['unstable_diverged']}/{t1[c]['unstable_rollouts']}"
+              for c in ("ddpg", "aqc", "ac") if c in t1) + ".", ""]
+    lo = s["loss"]
+    L += ["## 4. Under packet loss AQC is more robust than DDPG", "",
+          f"P(✓) at α2 = {lo['alpha2']:g} with its 95 % Wilson interval, and P(✓) averaged over the α2 grid:", "",
+          "| p̄ | RL | AQC | AC | RL mean over α2 | AQC mean over α2 | AC mean over α2 |",
+          "|---|---|---|---|---|---|---|"]
+    for p, row in lo["by_p_bar"].items():
+        def ci(c, row=row):
+            v = row.get(c)
+            return "–" if not v else f"{v['p']:.2f} [{v['low']:.2f}, {v['high']:.2f}] (n = {v['trials']})"
+        def mean(c, row=row):
+            v = row.get(c)
+            return "–" if not v else f"{v['mean_p_over_alpha2']:.2f}"
+        L.append(f"| {p} | {ci('ddpg')} | {ci('aqc')} | {ci('ac')} | {mean('ddpg')} | {mean('aqc')} | {mean('ac')} |")
+    L += ["", f"Evidence: AQC's P(✓) ≥ DDPG's at every p̄: {_yes(lo['aqc_at_least_ddpg_everywhere'])}.", ""]
+    f6 = s["fig6"]
+    L += ["Fig. 6 (channel seed 0): " + "; ".join(f"{LABELS[c]} {v['stable']}/{v['n']} stable" for c, v in f6.items())
+          + ".", ""]
+    ce = s["certificate"]
+    L += ["## 5. The packet-loss certificate (eq:packet_bound)", "",
+          f"Largest guaranteed p̄ = {ce['max_guaranteed_p_bar']:.4f} (σ̄_A = {ce['sigma_A']:.4f}, Fig. 6's plant); "
+          "tested "
+          + ", ".join(f"p̄ = {p} ({'certified' if ok else 'not certified'})" for p, ok in ce["certified"].items())
+          + ". AQC's stability at the uncertified levels is measured, not guaranteed.", ""]
+    def mat(M):
+        return "[" + "; ".join(" ".join(f"{v:.4g}" for v in row) for row in M) + "]"
+    L += ["## Values used", "",
+          f"AQC design (nominal plant): K_g = {mat(s['design']['K_g'])}, ε = {s['design']['eps']:.4g}, "
+          f"P = {mat(s['design']['P'])}.", ""]
+    if s["policies"]:
+        L += ["DDPG policies (Table 1):", "", "| training seed | policy | frames | training s | best worst-x0 tail |",
+              "|---|---|---|---|---|"]
+        for pol in s["policies"]:
+            L.append(f"| {pol['train_seed']} | `{pol['policy']}` | {pol['frames']} | {pol['train_seconds']:.0f} | "
+                     f"{_f(pol['best_eval'].get('worst_tail'), '.3g')} |")
+        L.append("")
+    for name, cfg in s["configs"].items():
+        L += [f"<details><summary>experiment={name}: resolved config</summary>", "", "```json",
+              json.dumps(cfg, indent=1), "```", "", "</details>", ""]
+    return "\n".join(L)

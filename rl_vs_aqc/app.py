@@ -69,10 +69,12 @@ def make_records(controller: str, cfg: RunConfig, grid: Grid, m: dict[str, torch
 
     alpha2 = [None] * len(grid) if cfg.plant.explicit else grid.alpha2.tolist()
     level = [None] * len(grid) if controller == "ac" else col("mean_level")
-    names = ("p_bar", "alpha2", "t_d", "x0", "channel_seed", "stable", "peak_norm", "final_norm",
-             "settling_step", "iae", "effort", "loss_rate", "sector_violations", "mean_level", "diverged_step")
+    names = ("p_bar", "alpha2", "t_d", "x0", "channel_seed", "stable", "peak_norm", "peak_after_switch",
+             "final_norm", "settling_step", "iae", "effort", "loss_rate", "sector_violations", "mean_level",
+             "diverged_step")
+    after = col("peak_after_switch") if "peak_after_switch" in m else [None] * len(grid)
     columns = (grid.p_bar.tolist(), alpha2, grid.t_d.tolist(), grid.x0.tolist(), grid.seed.tolist(),
-               [bool(v) for v in m["stable"].tolist()], col("peak_norm"), col("final_norm"),
+               [bool(v) for v in m["stable"].tolist()], col("peak_norm"), after, col("final_norm"),
                col("settling_step", -1), col("iae"), col("effort"), col("loss_rate"),
                [int(v) for v in m["sector_violations"].tolist()], level, col("diverged_step", -1))
     head = {"controller": controller}
@@ -188,7 +190,7 @@ def evaluate(cfg: RunConfig, tb_dir: Path | None = None, progress_bar: bool = Tr
             traj = rollout(env, policy, cfg.eval.horizon, keep=keep)
             m = rollout_metrics(traj["x"], traj["v"], traj["eta"], traj["sector_violation"],
                                 traj["m2"], traj["ctrl_on"], traj["diverged"], tol=cfg.eval.tol,
-                                x_div=cfg.eval.x_div, tail_fraction=cfg.eval.tail_fraction)
+                                x_div=cfg.eval.x_div, tail_fraction=cfg.eval.tail_fraction, t_d=grid.t_d)
             rows = trace_indices(len(grid), cfg.eval.tb_traces)
             trace_rows += [len(records) + i for i in rows]
             traj = traj.exclude("ctrl_on", "diverged", "level", "sector_violation")

@@ -15,10 +15,10 @@ from typing import Any
 RECORDS_FILE = "records.csv.gz"
 # one rollout's record, in CSV column order (x0 as space-separated numbers, null as an empty cell)
 RECORD_COLUMNS = ("controller", "p_bar", "alpha2", "t_d", "x0", "seed", "train_seed", "channel_seed",
-                  "stable", "peak_norm", "final_norm", "settling_step", "iae", "effort", "loss_rate",
-                  "sector_violations", "mean_level", "diverged_step")
+                  "stable", "peak_norm", "peak_after_switch", "final_norm", "settling_step", "iae", "effort",
+                  "loss_rate", "sector_violations", "mean_level", "diverged_step")
 _INT = {"t_d", "seed", "train_seed", "channel_seed", "settling_step", "sector_violations", "diverged_step"}
-_FLOAT = {"p_bar", "alpha2", "peak_norm", "final_norm", "iae", "effort", "loss_rate", "mean_level"}
+_FLOAT = {"p_bar", "alpha2", "peak_norm", "peak_after_switch", "final_norm", "iae", "effort", "loss_rate", "mean_level"}
 
 
 def json_safe(obj: Any) -> Any:

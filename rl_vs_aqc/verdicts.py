@@ -19,7 +19,7 @@ def tail_length(horizon: int, tail_fraction: float) -> int:
 
 def rollout_metrics(x: Tensor, v: Tensor, eta: Tensor, violation: Tensor, m2: Tensor,
                     ctrl_on: Tensor, diverged: Tensor, *, tol: float = 0.1, x_div: float = 1e6,
-                    tail_fraction: float = 0.1) -> dict[str, Tensor]:
+                    tail_fraction: float = 0.1, t_d: Tensor | None = None) -> dict[str, Tensor]:
     """Metrics of N rollouts of H steps.
 
     Args:
@@ -47,7 +47,12 @@ def rollout_metrics(x: Tensor, v: Tensor, eta: Tensor, violation: Tensor, m2: Te
     first_div = torch.where(diverged, steps, torch.full_like(steps, x.shape[1])).amin(1)
     n_on = ctrl_on.sum(1)
     level_mean = (m2 * ctrl_on).sum(1) / n_on.clamp_min(1)
+    extra = {}
+    if t_d is not None:
+        after = steps.unsqueeze(0) >= t_d.unsqueeze(-1)
+        extra["peak_after_switch"] = torch.where(after, clean, torch.zeros_like(clean)).amax(1)
     return dict(
+        **extra,
         stable=stable,
         peak_norm=peak,
         final_norm=clean[:, -1],

@@ -32,6 +32,9 @@ def test_metrics_by_hand():
     assert m["sector_violations"].tolist() == [0, 1, 0]
     assert math.isclose(m["mean_level"][0].item(), (2.0 + 4.0 * 8) / 9)
     assert m["diverged_step"].tolist() == [-1, -1, 3]
+    assert "peak_after_switch" not in m
+    m = rollout_metrics(x, v, eta, viol, m2, on, div, t_d=torch.tensor([2, 0, 1]))
+    assert m["peak_after_switch"].tolist() == [0.5, 0.5, 2e6]  # max over k ≥ t_d of the norms above
 
 
 def test_tail_length():

@@ -106,7 +106,7 @@ def fig6(records: list[dict], x: torch.Tensor, controllers: tuple[str, ...] = ("
                 ax.set_xlabel("k")
     _legend(fig, t_ds, x0s, colors)
     fig.suptitle(f"Fig. 6: packet loss, α2 = {records[0]['alpha2']:g}, channel seed {channel_seed}; "
-                 f"red dashed: tol = {tol:g}")
+                 f"red dashed: tol = {tol:g}; ‖x‖ drawn in [1e-6, x_div]")
     fig.tight_layout(rect=(0, 0.06, 1, 1))
     return fig
 

@@ -26,8 +26,13 @@ def _primary(records: list[dict]) -> list[dict]:
     return [r for r in records if r["controller"] != "ddpg" or r["train_seed"] == (seeds[0] if seeds else None)]
 
 
+def _peak(r: dict, key: str) -> float:
+    return r[key] if r[key] is not None else math.inf
+
+
 def switch_evidence(records: list[dict]) -> dict:
-    """Fig. 5 data: per controller and t_d the stable count and the largest peak ‖x‖ over x0."""
+    """Fig. 5 data: per controller and t_d the stable count, the largest peak ‖x‖ and the largest
+    peak after the switch (max_{k ≥ t_d} ‖x(k)‖) over x0."""
     out = {}
     for c in dict.fromkeys(r["controller"] for r in records):
         rs = [r for r in _primary(records) if r["controller"] == c]
@@ -35,9 +40,9 @@ def switch_evidence(records: list[dict]) -> dict:
         for t in sorted({r["t_d"] for r in rs}):
             sel = [r for r in rs if r["t_d"] == t]
             by_td[str(t)] = {"stable": sum(r["stable"] for r in sel), "n": len(sel),
-                             "max_peak_norm": max(r["peak_norm"] if r["peak_norm"] is not None else math.inf
-                                                  for r in sel)}
-        peaks = [v["max_peak_norm"] for v in by_td.values()]
+                             "max_peak_norm": max(_peak(r, "peak_norm") for r in sel),
+                             "max_peak_after_switch": max(_peak(r, "peak_after_switch") for r in sel)}
+        peaks = [v["max_peak_after_switch"] for v in by_td.values()]
         out[c] = {"by_t_d": by_td, "stable": sum(v["stable"] for v in by_td.values()),
                   "n": sum(v["n"] for v in by_td.values()),
                   "peak_non_increasing_in_t_d": all(a >= b for a, b in zip(peaks, peaks[1:]))}
@@ -152,15 +157,18 @@ def render(s: dict) -> str:
           f"{meta['cached']} loaded from the cache).", ""]
     sw = s["switch"]
     L += ["## 1. AQC stabilizes every switch time with η ≡ 1; earlier switches give larger transients",
-          "", f"Fig. 5 (α2 = {s['loss']['alpha2']:g}). Stable rollouts and the largest peak ‖x‖ over x0, per t_d:", "",
+          "", f"Fig. 5 (α2 = {s['loss']['alpha2']:g}). Per t_d: stable rollouts, and over x0 the largest peak "
+          "‖x‖ after the switch (max over k ≥ t_d) and over the whole rollout:", "",
           "| controller | " + " | ".join(f"t_d = {t}" for t in next(iter(sw.values()))["by_t_d"]) + " | all |",
           "|---|" + "---|" * (len(next(iter(sw.values()))["by_t_d"]) + 1)]
     for c, v in sw.items():
-        L.append(f"| {LABELS[c]} | " + " | ".join(f"{d['stable']}/{d['n']}, peak {_f(d['max_peak_norm'])}"
-                                                 for d in v["by_t_d"].values()) + f" | {v['stable']}/{v['n']} |")
+        L.append(f"| {LABELS[c]} | " + " | ".join(
+            f"{d['stable']}/{d['n']}, after {_f(d['max_peak_after_switch'])}, peak {_f(d['max_peak_norm'])}"
+            for d in v["by_t_d"].values()) + f" | {v['stable']}/{v['n']} |")
     a = sw.get("aqc")
     if a:
-        L += ["", f"Evidence: AQC stable in {a['stable']}/{a['n']} rollouts; its peak is non-increasing in t_d: "
+        L += ["", f"Evidence: AQC stable in {a['stable']}/{a['n']} rollouts; its peak after the switch is "
+              "non-increasing in t_d: "
               f"{_yes(a['peak_non_increasing_in_t_d'])}.", ""]
     nm = s["nominal"]
     L += ["## 2. DDPG has faster transients and better damping on the nominal plant", "",

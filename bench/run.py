@@ -3,7 +3,8 @@ same run. Rows: plant-steps/s of the evaluation path (env + AQC policy + rollout
 hand-written pure-torch loop of the same arithmetic and against stepping one unbatched env per
 rollout; the wall time of the Table-1-with-loss grid (AQC and AC); DDPG updates/s, the plain-tensor
 update against the stock TorchRL loop (DDPGLoss, two Adams, SoftUpdate, batch 64); peak memory.
-One torch thread; numbers are for the machine it runs on (it prints which)."""
+``--threads`` torch threads (default: every usable core, as issue 4's targets are for the machine's
+2 cores); numbers are for the machine it runs on (it prints which)."""
 
 from __future__ import annotations
 
@@ -27,7 +28,7 @@ from rl_vs_aqc.app import make_aqc_policy  # noqa: E402
 from rl_vs_aqc.config import validate  # noqa: E402
 from rl_vs_aqc.design import gain_update  # noqa: E402
 from rl_vs_aqc.envs.build import DTYPE, make_design, make_env, make_levels, make_plants  # noqa: E402
-from rl_vs_aqc.evaluation.grid import make_grid  # noqa: E402
+from rl_vs_aqc.evaluation.grid import Grid, make_grid  # noqa: E402
 from rl_vs_aqc.evaluation.rollout import METRIC_KEYS, rollout  # noqa: E402
 from rl_vs_aqc.plant import plant_step  # noqa: E402
 from rl_vs_aqc.quantizer import choose_level_gain, log_quantize  # noqa: E402
@@ -43,10 +44,15 @@ def _cfg(*overrides):
 
 
 def _grid(N: int):
-    """N plants of the Table-1-with-loss grid (cycled), α2 × p̄ × t_d × x0 × seed."""
+    """N plants of the Table-1-with-loss grid α2 × p̄ × t_d × x0 × seed as issue 4 counts it: every
+    p̄ (0 included) with every channel seed (``make_grid`` would keep one seed at p̄ = 0)."""
     n_seeds = max(1, -(-N // (20 * 4 * 5 * 3)))
-    g = make_grid(list(range(1, 21)), [0.0, 0.15, 0.3, 0.6], [10, 15, 20, 25, 30],
-                  [[1.0, -1.0], [-1.5, 0.5], [2.0, 1.0]], n_seeds, dtype=DTYPE)
+    axes = (list(range(1, 21)), [10, 15, 20, 25, 30], [[1.0, -1.0], [-1.5, 0.5], [2.0, 1.0]])
+    lossy = make_grid(axes[0], [0.15, 0.3, 0.6], *axes[1:], n_seeds, dtype=DTYPE)
+    zero = make_grid(axes[0], [1e-300], *axes[1:], n_seeds, dtype=DTYPE)  # p̄ > 0 keeps the seeds …
+    zero = Grid(**{**{f: getattr(zero, f) for f in zero.__dataclass_fields__},
+                   "p_bar": torch.zeros_like(zero.p_bar)})  # … and is then set to exactly 0
+    g = Grid(**{f: torch.cat([getattr(zero, f), getattr(lossy, f)]) for f in lossy.__dataclass_fields__})
     return g.subset(torch.arange(N))
 
 
@@ -133,13 +139,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--horizon", type=int, default=300)
     ap.add_argument("--quick", action="store_true", help="smaller sizes, for a smoke run")
+    ap.add_argument("--threads", type=int, default=len(os.sched_getaffinity(0)),
+                    help="torch threads (default: the usable cores)")
     args = ap.parse_args()
-    torch.set_num_threads(1)
+    torch.set_num_threads(args.threads)
     H = args.horizon if not args.quick else 50
     cfg = _cfg("scenario=aqc_loss")
     rows = []
-    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
-          f"1 thread; horizon {H}")
+    print(f"machine: {platform.machine()}, {len(os.sched_getaffinity(0))} usable cores, torch {torch.__version__}, "
+          f"{torch.get_num_threads()} torch threads; horizon {H}")
     t1 = single_envs(cfg, 3 if not args.quick else 1, H)
     for N in ((1, 64, 1024, 16384) if not args.quick else (1, 64, 1024)):
         to, tr = ours(cfg, N, H), raw(cfg, N, H)

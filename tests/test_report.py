@@ -195,3 +195,14 @@ def test_report_writes_everything_and_its_numbers_are_the_metrics(tmp_path):
     # every value used: each experiment's resolved config
     s = json.loads((out / "summary.json").read_text())
     assert s["configs"]["table1"]["ddpg_seeds"] == [0, 1] and "experiment=table1" in md
+
+
+def test_report_composes_the_paper_training_protocol():
+    sys.path.insert(0, str(ROOT))
+    from report import compose_experiments
+
+    exps = compose_experiments(["train=paper"])
+    assert set(exps) == {"fig5", "fig6", "table1"}
+    for cfg, _ in exps.values():
+        assert cfg.train.preset == "paper" and cfg.train.frames == 750_000 and cfg.train.n_envs == 1
+    assert exps["table1"][0].train_seeds == (0, 1, 2, 3, 4) and exps["table1"][0].eval.n_seeds == 100

@@ -81,8 +81,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     out: Path = args.out
     runs = out / "runs"
-    for name in EXPERIMENTS:
+    for name in EXPERIMENTS:  # a report is written whole: nothing of an earlier one survives
         shutil.rmtree(runs / name, ignore_errors=True)
+        for f in ARTEFACTS[name]:
+            (out / f).unlink(missing_ok=True)
+    for f in ("summary.md", "summary.json"):
+        (out / f).unlink(missing_ok=True)
     entries = train_all([c for c, _ in exps.values()])
     t_train = time.perf_counter() - t0
     for name, (cfg, raw) in exps.items():

@@ -288,6 +288,9 @@ def validate(cfg: dict) -> RunConfig:
     ddpg_seeds = () if ddpg_seeds is None else tuple(_integer("ddpg_seeds", s) for s in _axis("ddpg_seeds", ddpg_seeds))
     if len(set(ddpg_seeds)) != len(ddpg_seeds):
         raise ConfigError("ddpg_seeds", list(ddpg_seeds), "must not repeat a seed")
+    if cfg.get("policy") is not None and len(ddpg_seeds) > 1:
+        raise ConfigError("ddpg_seeds", list(ddpg_seeds), "must hold at most one seed when policy= names "
+                          "the policy (set ddpg_seeds=null)")
     experiment = cfg.get("experiment")
     if experiment is not None and experiment not in EXPERIMENTS:
         raise ConfigError("experiment", experiment, f"must be one of {', '.join(EXPERIMENTS)} (or null)")

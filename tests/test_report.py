@@ -127,6 +127,8 @@ def test_experiment_bad_values_are_one_line():
         validate(compose_raw("experiment=fig5", "eval.trajectories=false"))
     with pytest.raises(ConfigError, match="ddpg_seeds"):
         validate(compose_raw("ddpg_seeds=[1,1]"))
+    with pytest.raises(ConfigError, match="ddpg_seeds"):
+        validate(compose_raw("experiment=table1", f"policy={ROOT}"))
     p = subprocess.run([sys.executable, "report.py", "p_bar=2"], cwd=ROOT, capture_output=True, text=True,
                        timeout=120)
     assert p.returncode == 2 and p.stderr.strip().splitlines() == ["error: p_bar=2.0: must lie in [0, 1)"]

@@ -22,7 +22,9 @@ from pathlib import Path
 
 import torch
 from hydra import compose, initialize_config_dir
+from hydra.errors import HydraException
 from omegaconf import OmegaConf
+from omegaconf.errors import OmegaConfBaseException
 
 from rl_vs_aqc.app import run
 from rl_vs_aqc.config import ConfigError, RunConfig, validate
@@ -69,7 +71,9 @@ def _commit() -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python report.py", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python report.py", description="The paper's Figures 5-6 and Table 1 "
+                                 "(with Monte Carlo stability under packet loss) and a claims-vs-evidence "
+                                 "summary, into outputs/report/.")
     ap.add_argument("--out", type=Path, default=Path("outputs/report"))
     ap.add_argument("overrides", nargs="*", help="Hydra overrides applied to every experiment")
     args = ap.parse_args(argv)
@@ -78,6 +82,9 @@ def main(argv: list[str] | None = None) -> int:
         exps = compose_experiments(args.overrides)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
+        return 2
+    except (HydraException, OmegaConfBaseException) as e:  # unknown key, group or option: Hydra's message
+        print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
         return 2
     out: Path = args.out
     runs = out / "runs"

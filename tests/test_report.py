@@ -132,6 +132,9 @@ def test_experiment_bad_values_are_one_line():
     p = subprocess.run([sys.executable, "report.py", "p_bar=2"], cwd=ROOT, capture_output=True, text=True,
                        timeout=120)
     assert p.returncode == 2 and p.stderr.strip().splitlines() == ["error: p_bar=2.0: must lie in [0, 1)"]
+    p = subprocess.run([sys.executable, "report.py", "eval.nope=1"], cwd=ROOT, capture_output=True, text=True,
+                       timeout=120)
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "eval.nope" in p.stderr
 
 
 def test_run_dirs_have_readable_names(tmp_path):

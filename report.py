@@ -51,15 +51,17 @@ def compose_experiments(overrides: list[str]) -> dict[str, tuple[RunConfig, dict
     return out
 
 
-def train_all(cfgs: list[RunConfig]) -> list:
-    """Every DDPG seed any experiment needs, the missing ones trained in parallel."""
+def train_all(cfgs: list[RunConfig], log_dir: Path | None = None) -> list:
+    """Every DDPG seed any experiment needs, the missing ones trained in parallel (their curves in
+    ``log_dir/seed<S>/train``)."""
     base = cfgs[-1]
     seeds = tuple(dict.fromkeys(s for c in cfgs if "ddpg" in c.controllers for s in c.train_seeds))
     if not seeds:
         return []
     grid = make_grid([base.alpha2[0]], [0.0], [base.t_d[0]], [list(base.x0[0])], 1)
     design = make_design(base, make_plants(base, grid))
-    return get_policies(dataclasses.replace(base, ddpg_seeds=seeds), design, seeds, progress_bar=False)
+    return get_policies(dataclasses.replace(base, ddpg_seeds=seeds), design, seeds, log_dir=log_dir,
+                        progress_bar=False)
 
 
 def _commit() -> str:
@@ -94,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
             (out / f).unlink(missing_ok=True)
     for f in ("summary.md", "summary.json"):
         (out / f).unlink(missing_ok=True)
-    entries = train_all([c for c, _ in exps.values()])
+    entries = train_all([c for c, _ in exps.values()], log_dir=runs / "ddpg_training")
     t_train = time.perf_counter() - t0
     for name, (cfg, raw) in exps.items():
         print(f"== experiment={name}")

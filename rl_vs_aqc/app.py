@@ -17,7 +17,7 @@ from typing import Any
 import torch
 from tensordict import TensorDict
 
-from rl_vs_aqc.config import RunConfig
+from rl_vs_aqc.config import RunConfig, run_name
 from rl_vs_aqc.controllers.aqc import AQCPolicy
 from rl_vs_aqc.controllers.ddpg import DDPGPolicy
 from rl_vs_aqc.design import AQCDesign, max_guaranteed_loss
@@ -232,7 +232,8 @@ def run(cfg: RunConfig, out_dir: Path, resolved: dict | None = None, progress_ba
     if ev.traj is not None:
         torch.save(ev.traj, out_dir / "trajectories.pt.tmp")
         os.replace(out_dir / "trajectories.pt.tmp", out_dir / "trajectories.pt")
-    logger = write_tensorboard(out_dir / "tb", cfg.scenario, [records[i] for i in ev.trace_rows],
+    logger = write_tensorboard(out_dir / "tb", run_name(cfg.scenario, cfg.p_bar, cfg.seed),
+                               [records[i] for i in ev.trace_rows],
                                ev.traces, summary, cfg.eval.tb_traces)
     print(f"scenario {cfg.scenario}: {len(records)} rollouts, horizon {cfg.eval.horizon}, "
           f"seed {cfg.seed}; certified p̄ < {result['design']['max_guaranteed_p_bar']:.4f}")

@@ -100,7 +100,8 @@ def test_each_experiment_runs_on_a_reduced_grid(name, tmp_path):
                 assert float(row[f"{col}_fraction"]) == pytest.approx(sum(sel) / len(sel), abs=1e-4)
         text = (out / "table1_loss.md").read_text()
         assert "n = 6" in text and "n = 3" in text  # 3 channel seeds × 2 DDPG seeds; 3 for AQC and AC
-    ea = EventAccumulator(str(next((out / "tb").rglob("events.out.tfevents*")).parent))
+    (tb_run,) = (out / "tb").glob(f"{name}_p*_s0")  # the run's readable name: scenario, p̄, seed
+    ea = EventAccumulator(str(tb_run))
     ea.Reload()
     assert any(t.startswith("figures/") for t in ea.Tags()["images"])
 
@@ -142,7 +143,8 @@ def test_run_dirs_have_readable_names(tmp_path):
                         "eval.horizon=30", "t_d=[10]"], cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stderr[-2000:]
     (run_dir,) = (tmp_path / "outputs" / "runs" / "aqc_loss_p0.3_s1").iterdir()
-    assert (run_dir / "tb").is_dir() and (run_dir / "metrics.json").is_file()
+    assert (run_dir / "metrics.json").is_file()
+    assert [d.name for d in (run_dir / "tb").iterdir()] == ["aqc_loss_p0.3_s1"]  # TensorBoard's run name
 
 
 def _number_after(text: str, label: str) -> str:

@@ -1,8 +1,10 @@
 """Benchmarks: `python bench/run.py` prints one table, each row against a baseline measured in the
-same run. Rows: plant-steps/s of the evaluation path (env + AQC policy + rollout loop) against a
-hand-written pure-torch loop of the same arithmetic and against stepping one unbatched env per
-rollout; the wall time of the Table-1-with-loss grid (AQC and AC); DDPG updates/s, the plain-tensor
-update against the stock TorchRL loop (DDPGLoss, two Adams, SoftUpdate, batch 64); peak memory.
+same run. Rows: plant-steps/s of the evaluation path (env + AQC policy + rollout loop, recording the
+states) against a hand-written pure-torch loop of the same arithmetic (recording the states) and
+against stepping one unbatched env per rollout; the wall time of the Table-1-with-loss grid (AQC and
+AC); DDPG updates/s, the plain-tensor update against the stock TorchRL loop (DDPGLoss, two Adams,
+SoftUpdate, batch 64); DDPG seed ensembles (S = 1, 8, 32 members in one process) against one seed
+trained alone; peak memory.
 ``--threads`` torch threads (default: every usable core, as issue 4's targets are for the machine's
 2 cores); numbers are for the machine it runs on (it prints which)."""
 
@@ -106,7 +108,7 @@ def single_envs(cfg, n_rollouts: int, H: int) -> float:
     """Time per rollout stepping one unbatched env (N = 1) per rollout."""
     t = 0.0
     for _ in range(n_rollouts):
-        t += ours(cfg, 1, H)
+        t += ours(cfg, 1, H, keep=())
     return t / n_rollouts
 
 
@@ -135,6 +137,25 @@ def updates_per_s(path: str, n: int = 1000, batch: int = 64) -> float:
     return n / (time.perf_counter() - t0)
 
 
+def training_wall(seeds: int | None, frames: int) -> float:
+    """Wall time of DDPG training at ``frames`` per seed: one seed alone (``train_ddpg``, seeds=None)
+    or an ensemble of ``seeds`` members in one process (``train_ensemble``)."""
+    import tempfile
+
+    from rl_vs_aqc.training.ddpg import train_ddpg
+    from rl_vs_aqc.training.ensemble import train_ensemble
+
+    cfg = _cfg(f"train.frames={frames}", f"train.threads={torch.get_num_threads()}")
+    design = make_design(cfg, make_plants(cfg, _grid(1)))
+    t = time.perf_counter()
+    if seeds is None:
+        with tempfile.TemporaryDirectory() as work:
+            train_ddpg(cfg, design, Path(work), progress_bar=False)
+    else:
+        train_ensemble(cfg, design, tuple(range(seeds)))
+    return time.perf_counter() - t
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--horizon", type=int, default=300)
@@ -150,7 +171,7 @@ def main() -> None:
           f"{torch.get_num_threads()} torch threads; horizon {H}")
     t1 = single_envs(cfg, 3 if not args.quick else 1, H)
     for N in ((1, 64, 1024, 16384) if not args.quick else (1, 64, 1024)):
-        to, tr = ours(cfg, N, H), raw(cfg, N, H)
+        to, tr = ours(cfg, N, H, keep=()), raw(cfg, N, H)  # both record the states x only
         so, sr = N * H / to, N * H / tr
         rows.append((f"AQC env path, N={N}", f"{so:,.0f} plant-steps/s",
                      f"raw loop {sr:,.0f}/s", f"{so / sr:.2f}×"))
@@ -165,6 +186,12 @@ def main() -> None:
     stock, fast = updates_per_s("stock"), updates_per_s("fast")
     rows.append(("DDPG updates (batch 64)", f"fast {fast:,.0f}/s", f"stock TorchRL {stock:,.0f}/s",
                  f"{fast / stock:.2f}×"))
+    frames = 3200 if not args.quick else 1600
+    alone = training_wall(None, frames)
+    for S in ((1, 8, 32) if not args.quick else (1, 2)):
+        wall = training_wall(S, frames)
+        rows.append((f"DDPG seed ensemble S={S}, {frames:,} frames per seed", f"{wall:.1f} s wall",
+                     f"one seed alone {alone:.1f} s", f"{wall / alone:.2f}× ({wall / alone / S:.2f}× per seed)"))
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     rows.append(("peak resident memory", f"{peak:,.0f} MiB", "", ""))
     w = [max(len(r[i]) for r in rows) for i in range(4)]

@@ -127,6 +127,7 @@ class TrainConfig:
     resume: bool = False
     threads: int = 1
     jobs: int = 0                  # processes that train missing seeds at once (0: one per usable core)
+    ensemble: bool = False         # train missing seeds together in one process (stacked networks)
 
 
 @dataclass(frozen=True)
@@ -432,6 +433,9 @@ def validate_train(raw: dict) -> TrainConfig:
         raise ConfigError("train.noise_end", t.noise_end, "must lie in [0, 1]")
     if _number("train.x0_high", t.x0_high) < _number("train.x0_low", t.x0_low):
         raise ConfigError("train.x0_high", t.x0_high, f"must be ≥ train.x0_low={t.x0_low}")
+    if t.ensemble and t.resume:
+        raise ConfigError("train.resume", t.resume, "must be false with train.ensemble=true "
+                          "(ensembles keep no checkpoints)")
     if t.update not in ("fast", "stock"):
         raise ConfigError("train.update", t.update, "must be one of fast, stock")
     if t.preset not in ("quick", "paper", "custom"):

@@ -34,3 +34,4 @@ checkpoint_every: 75000
 resume: false
 threads: 1
 jobs: 0                  # processes training missing DDPG seeds at once (0: one per usable core)
+ensemble: false          # true: train missing seeds as one ensemble in this process (fused updates)

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModule, TensorDictSequential
+from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
 from torchrl.checkpoint import Checkpoint, CheckpointError, GlobalRNGState
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
@@ -126,16 +126,30 @@ class NominalEvaluator:
         self.design = design
 
     def __call__(self, actor: Actor) -> dict[str, float]:
-        env = make_env(self.cfg, self.grid, self.plants, self.design, "ddpg")
-        traj = rollout(env, DDPGPolicy(copy.deepcopy(actor).float()), self.cfg.eval.horizon, keep=METRIC_KEYS)
+        return self.many(DDPGPolicy(copy.deepcopy(actor).float()), 1)[0]
+
+    def many(self, policy: TensorDictModuleBase, members: int) -> list[dict[str, float]]:
+        """``policy`` acting on ``members`` copies of the test plants at once (member-major: member s
+        holds plants s·n_x0 … (s+1)·n_x0 − 1); one evaluation per member."""
+        grid, plants = self.grid, self.plants
+        if members > 1:
+            grid = grid.subset(torch.arange(len(grid)).repeat(members))
+            plants = make_plants(self.cfg, grid)
+        env = make_env(self.cfg, grid, plants, self.design, "ddpg")
+        traj = rollout(env, policy, self.cfg.eval.horizon, keep=METRIC_KEYS)
         ev = self.cfg.eval
         m = rollout_metrics(traj["x"], traj["v"], traj["eta"], traj["sector_violation"], traj["m2"],
                             traj["ctrl_on"], traj["diverged"], tol=ev.tol, x_div=ev.x_div,
                             tail_fraction=ev.tail_fraction)
         norms = traj["x"].norm(dim=-1).nan_to_num(math.inf)
         tails = norms[:, -tail_length(ev.horizon, ev.tail_fraction):].amax(1)
-        return {"n_stable": int(m["stable"].sum()), "stable_fraction": float(m["stable"].double().mean()),
-                "worst_tail": float(tails.max()), "iae": float(m["iae"].sum())}
+        n0, out = len(self.grid), []
+        for s in range(members):
+            sl = slice(s * n0, (s + 1) * n0)
+            stable = m["stable"][sl]
+            out.append({"n_stable": int(stable.sum()), "stable_fraction": float(stable.double().mean()),
+                        "worst_tail": float(tails[sl].max()), "iae": float(m["iae"][sl].sum())})
+        return out
 
 
 def eval_score(ev: dict[str, float]) -> tuple[float, float, float]:
@@ -198,10 +212,11 @@ def _episode_stats(batch: TensorDictBase) -> tuple[float, float, int]:
 
 def train_ddpg(cfg: RunConfig, design: AQCDesign, work_dir: Path, log_dir: Path | None = None,
                progress_bar: bool = True, stop_after_batches: int | None = None,
-               on_checkpoint: Callable[[int], None] | None = None) -> TrainResult:
+               on_checkpoint: Callable[[int], None] | None = None,
+               on_batch: Callable[[Progress, DDPGLoss], None] | None = None) -> TrainResult:
     """Train DDPG per ``cfg.train``; checkpoints go to ``work_dir/checkpoint.zip`` (resumed when
     ``train.resume``; a damaged one raises :class:`CheckpointDamaged`). ``stop_after_batches``
-    ends early (as an interruption would)."""
+    ends early (as an interruption would); ``on_batch(progress, loss)`` sees each batch's result."""
     t = cfg.train
     torch.set_num_threads(t.threads)
     torch.manual_seed(cfg.seed)
@@ -266,6 +281,8 @@ def train_ddpg(cfg: RunConfig, design: AQCDesign, work_dir: Path, log_dir: Path 
             if n_upd:
                 lv, la = float(lv), float(la)
             prog.updates += n_upd
+            if on_batch is not None:
+                on_batch(prog, loss)
             prog.seconds = t0 + time.perf_counter() - start
             ret, length, diverged = _episode_stats(batch)
             row = {"frames": prog.frames, "updates": prog.updates, "seconds": prog.seconds,

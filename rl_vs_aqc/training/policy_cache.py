@@ -28,8 +28,10 @@ from rl_vs_aqc.io import write_json
 from rl_vs_aqc.training.ddpg import train_ddpg
 
 CACHE_VERSION = 1
-# training settings that do not change the trained policy
-_NOT_HASHED = ("resume", "threads", "checkpoint_every", "jobs")
+# training settings left out of the hashed train group: those that do not change the trained policy,
+# and ``threads``/``ensemble``, which enter the fingerprint only when not at their defaults (so the
+# keys of default trainings stay what they were)
+_NOT_HASHED = ("resume", "threads", "checkpoint_every", "jobs", "ensemble")
 
 
 class PolicyCacheError(RuntimeError):
@@ -49,7 +51,13 @@ def training_fingerprint(cfg: RunConfig) -> dict:
     p = cfg.plant
     plant = {"A": p.A, "B": p.B} if p.explicit else {"alpha1": p.alpha1, "beta1": p.beta1, "b1": p.b1}
     ev = cfg.eval
+    # an ensemble member equals its seed trained alone only up to rounding, and so does a training
+    # with another torch thread count (reductions split differently): each is its own entry
+    extra = {"ensemble": True} if cfg.train.ensemble else {}
+    if cfg.train.threads != 1:
+        extra["threads"] = cfg.train.threads
     return {
+        **extra,
         "version": CACHE_VERSION,
         "seed": cfg.seed,
         "train": {k: v for k, v in dataclasses.asdict(cfg.train).items() if k not in _NOT_HASHED},
@@ -102,6 +110,36 @@ def _write_entry(dest: Path, actor: Actor, meta: dict, curve: list) -> None:
     os.replace(tmp, dest)
 
 
+def _store(dest: Path, fp: dict, res) -> None:
+    """A training result as the cache entry ``dest``."""
+    n, m = res.actor.hidden.in_features, res.actor.out.out_features
+    meta = {"fingerprint": fp, "key": dest.name, "n": n, "m": m, "best": res.best, "origin": res.origin,
+            "frames": res.frames, "updates": res.updates, "train_seconds": res.seconds,
+            "versions": {"torch": torch.__version__}}
+    _write_entry(dest, res.actor, meta, res.curve)
+
+
+def _train_ensemble_entries(cfgs: list[RunConfig], design: AQCDesign) -> None:
+    """Train the seeds of ``cfgs`` as one ensemble and store each member's entry (each under its lock)."""
+    from rl_vs_aqc.training.ensemble import train_ensemble
+
+    root = Path(cfgs[0].policy_cache)
+    root.mkdir(parents=True, exist_ok=True)
+    fps = [training_fingerprint(c) for c in cfgs]
+    locks = [FileLock(str(root / f"{fingerprint_hash(fp)}.lock")) for fp in fps]
+    for lock in locks:
+        lock.acquire()
+    try:
+        todo = [(c, fp) for c, fp in zip(cfgs, fps, strict=True) if not (root / fingerprint_hash(fp)).is_dir()]
+        if todo:
+            results = train_ensemble(todo[0][0], design, tuple(c.seed for c, _ in todo))
+            for (_, fp), res in zip(todo, results, strict=True):
+                _store(root / fingerprint_hash(fp), fp, res)
+    finally:
+        for lock in locks:
+            lock.release()
+
+
 def get_policy(cfg: RunConfig, design: AQCDesign, log_dir: Path | None = None,
                progress_bar: bool = True) -> PolicyEntry:
     """The DDPG policy ``cfg`` asks for: ``cfg.policy`` if set, else the cache entry, trained on a miss."""
@@ -120,11 +158,7 @@ def get_policy(cfg: RunConfig, design: AQCDesign, log_dir: Path | None = None,
         work = root / f"{key}.partial"
         work.mkdir(exist_ok=True)
         res = train_ddpg(cfg, design, work, log_dir=log_dir, progress_bar=progress_bar)
-        n, m = res.actor.hidden.in_features, res.actor.out.out_features
-        meta = {"fingerprint": fp, "key": key, "n": n, "m": m, "best": res.best, "origin": res.origin,
-                "frames": res.frames, "updates": res.updates, "train_seconds": res.seconds,
-                "versions": {"torch": torch.__version__}}
-        _write_entry(dest, res.actor, meta, res.curve)
+        _store(dest, fp, res)
         shutil.rmtree(work, ignore_errors=True)
     actor, meta = load_policy(dest)
     return PolicyEntry(dest, actor, meta, trained=True)
@@ -146,13 +180,18 @@ def _train_in_child(cfg: RunConfig, design: AQCDesign, log_dir: Path | None) -> 
 def get_policies(cfg: RunConfig, design: AQCDesign, seeds: tuple[int, ...], log_dir: Path | None = None,
                  progress_bar: bool = True) -> list[PolicyEntry]:
     """The policies of several training seeds. Missing entries are trained ``train.jobs`` at a time
-    (0: one per usable core) in joblib's worker processes, each single-threaded, then all are loaded."""
+    (0: one per usable core) in joblib's worker processes, each single-threaded, or, with
+    ``train.ensemble``, together in this process (:mod:`rl_vs_aqc.training.ensemble`); then all are
+    loaded."""
     cfgs = [dataclasses.replace(cfg, seed=s) for s in seeds]
     if cfg.policy:
         return [get_policy(c, design) for c in cfgs]
     missing = [c for c in cfgs if not (Path(cfg.policy_cache) / fingerprint_hash(training_fingerprint(c))).is_dir()]
     jobs = min(len(missing), cfg.train.jobs or usable_cores())
-    if jobs > 1:
+    if cfg.train.ensemble and missing:
+        print(f"training {len(missing)} DDPG seeds ({', '.join(str(c.seed) for c in missing)}) as one ensemble")
+        _train_ensemble_entries(missing, design)
+    elif jobs > 1:
         from joblib import Parallel, delayed
 
         print(f"training {len(missing)} DDPG seeds ({', '.join(str(c.seed) for c in missing)}), {jobs} at a time")

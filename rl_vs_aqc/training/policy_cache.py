@@ -126,7 +126,8 @@ def _train_ensemble_entries(cfgs: list[RunConfig], design: AQCDesign) -> None:
     root = Path(cfgs[0].policy_cache)
     root.mkdir(parents=True, exist_ok=True)
     fps = [training_fingerprint(c) for c in cfgs]
-    locks = [FileLock(str(root / f"{fingerprint_hash(fp)}.lock")) for fp in fps]
+    # taken in key order, so two jobs with overlapping seed sets cannot wait on each other
+    locks = [FileLock(str(root / f"{key}.lock")) for key in sorted({fingerprint_hash(fp) for fp in fps})]
     for lock in locks:
         lock.acquire()
     try:

@@ -11,7 +11,6 @@ trained alone; peak memory.
 from __future__ import annotations
 
 import argparse
-import os
 import platform
 import resource
 import sys
@@ -36,6 +35,7 @@ from rl_vs_aqc.plant import plant_step  # noqa: E402
 from rl_vs_aqc.quantizer import choose_level_gain, log_quantize  # noqa: E402
 from rl_vs_aqc.random_streams import stream_keys, uniform  # noqa: E402
 from rl_vs_aqc.training.ddpg import make_ddpg_agent, make_loss_module, make_optimizers, make_updater  # noqa: E402
+from rl_vs_aqc.training.policy_cache import usable_cores  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -160,14 +160,14 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--horizon", type=int, default=300)
     ap.add_argument("--quick", action="store_true", help="smaller sizes, for a smoke run")
-    ap.add_argument("--threads", type=int, default=len(os.sched_getaffinity(0)),
+    ap.add_argument("--threads", type=int, default=usable_cores(),
                     help="torch threads (default: the usable cores)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     H = args.horizon if not args.quick else 50
     cfg = _cfg("scenario=aqc_loss")
     rows = []
-    print(f"machine: {platform.machine()}, {len(os.sched_getaffinity(0))} usable cores, torch {torch.__version__}, "
+    print(f"machine: {platform.machine()}, {usable_cores()} usable cores, torch {torch.__version__}, "
           f"{torch.get_num_threads()} torch threads; horizon {H}")
     t1 = single_envs(cfg, 3 if not args.quick else 1, H)
     for N in ((1, 64, 1024, 16384) if not args.quick else (1, 64, 1024)):

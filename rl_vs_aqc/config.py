@@ -53,6 +53,12 @@ class PlantConfig:
     def explicit(self) -> bool:
         return self.A is not None
 
+    def without_switch(self) -> PlantConfig:
+        """The perturbed plant made the nominal one (explicit: no A_w, B_w; else β2 = β1, b2 = b1,
+        and the grid's α2 must be α1)."""
+        return (dataclasses.replace(self, A_w=None, B_w=None) if self.explicit
+                else dataclasses.replace(self, beta2=self.beta1, b2=self.b1))
+
 
 @dataclass(frozen=True)
 class ChannelConfig:

@@ -23,9 +23,7 @@ from rl_vs_aqc.report import figures, stats, tables
 def nominal_config(cfg: RunConfig) -> RunConfig:
     """``cfg`` on the nominal plant throughout: the perturbed plant equals the nominal one."""
     p = cfg.plant
-    plant = (dataclasses.replace(p, A_w=None, B_w=None) if p.explicit
-             else dataclasses.replace(p, beta2=p.beta1, b2=p.b1))
-    return dataclasses.replace(cfg, experiment=None, scenario=f"{cfg.scenario}_nominal", plant=plant,
+    return dataclasses.replace(cfg, experiment=None, scenario=f"{cfg.scenario}_nominal", plant=p.without_switch(),
                                alpha2=(p.alpha1,), t_d=cfg.t_d[:1], p_bar=(0.0,))
 
 

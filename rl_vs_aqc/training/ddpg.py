@@ -116,9 +116,7 @@ class NominalEvaluator:
 
     def __init__(self, cfg: RunConfig, design: AQCDesign):
         p = cfg.plant
-        nominal = (dataclasses.replace(p, A_w=None, B_w=None) if p.explicit
-                   else dataclasses.replace(p, beta2=p.beta1, b2=p.b1))
-        self.cfg = dataclasses.replace(cfg, plant=nominal)
+        self.cfg = dataclasses.replace(cfg, plant=p.without_switch())
         H = cfg.eval.horizon
         self.grid = make_grid([math.nan if p.explicit else p.alpha1], [0.0], [H + 1],
                               [list(v) for v in cfg.x0], 1)

@@ -48,19 +48,25 @@ class Cell:
         return self.successes == self.trials
 
 
+def trials(records: list[dict]) -> dict[tuple, bool]:
+    """Each trial's outcome, keyed (controller, α2, p̄, train seed, channel seed): stable for every
+    t_d and x0 of the grid."""
+    ok: dict[tuple, bool] = {}
+    for r in records:
+        t = (r["controller"], r["alpha2"], r["p_bar"], r.get("train_seed"), r["channel_seed"])
+        ok[t] = ok.get(t, True) and bool(r["stable"])
+    return ok
+
+
 def cells(records: list[dict], confidence: float = 0.95) -> dict[tuple[str, float | None, float], Cell]:
     """Every (controller, α2, p̄) of ``records`` as a :class:`Cell`."""
-    trial_ok: dict[tuple, bool] = {}
     counts: dict[tuple, list[int]] = defaultdict(lambda: [0, 0])
     for r in records:
-        key = (r["controller"], r["alpha2"], r["p_bar"])
-        t = (*key, r.get("train_seed"), r["channel_seed"])
-        trial_ok[t] = trial_ok.get(t, True) and bool(r["stable"])
-        c = counts[key]
+        c = counts[(r["controller"], r["alpha2"], r["p_bar"])]
         c[0] += 1
         c[1] += bool(r["stable"])
     per_key: dict[tuple, list[int]] = defaultdict(lambda: [0, 0])
-    for t, ok in trial_ok.items():
+    for t, ok in trials(records).items():
         pk = per_key[t[:3]]
         pk[0] += 1
         pk[1] += ok

@@ -67,10 +67,10 @@ def nominal_evidence(records: list[dict]) -> dict:
     return out
 
 
-def table1_evidence(records: list[dict]) -> dict:
+def table1_evidence(records: list[dict], cells: dict[tuple, stats.Cell]) -> dict:
     """Per controller the ✓ set over α2 with η ≡ 1, its edge beside the paper's, and the order
-    RL ⊆ AQC ⊆ AC."""
-    grid = {k: v for k, v in stats.cells(records).items() if k[2] == 0.0}
+    RL ⊆ AQC ⊆ AC; ``cells`` is :func:`stats.cells` of ``records``."""
+    grid = {k: v for k, v in cells.items() if k[2] == 0.0}
     ctrls = [c for c in ("ddpg", "aqc", "ac") if any(k[0] == c for k in grid)]
     checks = {c: {a: cell.check for (cc, a, _), cell in grid.items() if cc == c} for c in ctrls}
     out = {c: {"edge": stats.edge(checks[c]), "paper_edge": PAPER_EDGES[c],
@@ -80,23 +80,20 @@ def table1_evidence(records: list[dict]) -> dict:
         bad = [r for r in records if r["controller"] == c and r["p_bar"] == 0.0 and not r["stable"]]
         out[c]["unstable_rollouts"] = len(bad)
         out[c]["unstable_diverged"] = sum(r["diverged_step"] is not None for r in bad)
-        if c == "ddpg":
-            seeds = sorted({r["train_seed"] for r in records if r["controller"] == c})
-            per_seed = {}
-            for s in seeds:
-                ok = {a: all(r["stable"] for r in records if r["controller"] == c and r["train_seed"] == s
-                             and r["alpha2"] == a and r["p_bar"] == 0.0) for a in checks[c]}
-                per_seed[str(s)] = stats.edge(ok)
-            out[c]["edge_per_seed"] = per_seed
+        if c == "ddpg":  # each training seed's own ✓ over α2, as if it were the only agent
+            per_seed: dict[int, dict[float, bool]] = {}
+            for (cc, a, p, s, _), ok in stats.trials(records).items():
+                if cc == c and p == 0.0:
+                    per_seed.setdefault(s, {})[a] = per_seed.get(s, {}).get(a, True) and ok
+            out[c]["edge_per_seed"] = {str(s): stats.edge(per_seed[s]) for s in sorted(per_seed)}
     sets = [set(out[c]["stable_alpha2"]) for c in ("ddpg", "aqc", "ac") if c in out]
     out["order_holds"] = all(a <= b for a, b in zip(sets, sets[1:]))
     return out
 
 
-def loss_evidence(records: list[dict], alpha2: float) -> dict:
+def loss_evidence(grid: dict[tuple, stats.Cell], alpha2: float) -> dict:
     """Per p̄ > 0 and controller: P(✓) with its Wilson interval at ``alpha2`` (Fig. 6's plant) and
-    P(✓) averaged over the α2 grid."""
-    grid = stats.cells(records)
+    P(✓) averaged over the α2 grid; ``grid`` is :func:`stats.cells` of Table 1's records."""
     out: dict = {}
     for p in sorted({k[2] for k in grid if k[2] > 0}):
         row = {}
@@ -118,6 +115,7 @@ def build(report_dir: Path, meta: dict) -> dict:
     m = {name: json.loads((runs / name / "metrics.json").read_text()) for name in ("fig5", "fig6", "table1")}
     fig5 = read_records(runs / "fig5")
     t1 = read_records(runs / "table1")
+    t1_cells = stats.cells(t1)
     design = m["fig6"]["design"]  # Fig. 6's plant (α2 of the figures); table1's σ̄_A spans every α2
     p_fig6 = m["fig6"]["config"]["p_bar"]
     tested = sorted({p for p in (p_fig6 if isinstance(p_fig6, list) else [p_fig6]) if p > 0})
@@ -127,8 +125,8 @@ def build(report_dir: Path, meta: dict) -> dict:
         "switch": switch_evidence(fig5),
         "nominal": nominal_evidence(read_records(runs / "fig5" / "nominal")),
         "fig6": switch_evidence(read_records(runs / "fig6")),
-        "table1": table1_evidence(t1),
-        "loss": loss_evidence(t1, float(alpha_fig)),
+        "table1": table1_evidence(t1, t1_cells),
+        "loss": loss_evidence(t1_cells, float(alpha_fig)),
         "certificate": {"max_guaranteed_p_bar": design["max_guaranteed_p_bar"], "sigma_A": design["sigma_A"],
                         "tested_p_bar": tested,
                         "certified": {f"{p:g}": p < design["max_guaranteed_p_bar"] for p in tested}},

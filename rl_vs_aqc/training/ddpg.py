@@ -175,6 +175,41 @@ class Progress:
     def load_state_dict(self, state: dict) -> None:
         self.__dict__.update(state)
 
+    def take_batch(self, t: TrainConfig, batch: TensorDictBase, buffer: TensorDictReplayBuffer,
+                   exploration: TensorDictSequential) -> tuple[int, int]:
+        """Count a collected batch, step the noise schedule and store its transitions (mirrored too
+        with ``train.mirror``); returns the frames before it and the updates it earns."""
+        f0 = self.frames
+        self.frames += batch.numel()
+        self.batches += 1
+        if t.noise_decay_frames:
+            exploration[-1].step(batch.numel())
+        data = batch.reshape(-1).select(*BUFFER_KEYS)
+        buffer.extend(torch.cat([data, mirrored(data)]) if t.mirror else data)
+        if self.frames > t.learning_starts and len(buffer) >= t.batch_size:
+            return f0, int(round(batch.numel() * t.updates_per_frame))
+        return f0, 0
+
+    def evaluate(self, ev: dict[str, float], actor: Actor) -> dict:
+        """Keep ``actor`` if its evaluation ``ev`` is the best so far; returns the curve's fields
+        (the evaluation, μ(0) and ∂μ/∂x(0))."""
+        mu0, J0 = policy_at_origin(actor)
+        if not self.best or eval_score(ev) > eval_score(self.best):
+            self.best = {**ev, "frames": self.frames}
+            self.best_actor = copy.deepcopy(actor.state_dict())
+        return {**{f"eval_{k}": v for k, v in ev.items()}, "mu0": mu0.flatten().tolist(),
+                "J0": J0.flatten().tolist()}
+
+    def result(self, t: TrainConfig, actor: Actor, K_g: list[float]) -> TrainResult:
+        """The kept actor (the current one if none was evaluated) as the training's result."""
+        n, m = actor.hidden.in_features, actor.out.out_features
+        best = Actor(n, m, u_max=t.u_max, obs_scale=t.obs_scale, last_init=None)
+        best.load_state_dict(self.best_actor or actor.state_dict())
+        mu0, J0 = policy_at_origin(best)
+        return TrainResult(actor=best, best=self.best, curve=self.curve, frames=self.frames, updates=self.updates,
+                           seconds=self.seconds,
+                           origin={"mu0": mu0.flatten().tolist(), "J0": J0.flatten().tolist(), "K_g": K_g})
+
 
 @dataclass
 class TrainResult:
@@ -263,16 +298,7 @@ def train_ddpg(cfg: RunConfig, design: AQCDesign, work_dir: Path, log_dir: Path 
         start = time.perf_counter()
         t0 = prog.seconds
         for batch in collector:
-            f0 = prog.frames
-            prog.frames += batch.numel()
-            prog.batches += 1
-            if t.noise_decay_frames:
-                exploration[-1].step(batch.numel())
-            data = batch.reshape(-1).select(*BUFFER_KEYS)
-            buffer.extend(torch.cat([data, mirrored(data)]) if t.mirror else data)
-            n_upd = 0
-            if prog.frames > t.learning_starts and len(buffer) >= t.batch_size:
-                n_upd = int(round(batch.numel() * t.updates_per_frame))
+            f0, n_upd = prog.take_batch(t, batch, buffer, exploration)
             lv = la = math.nan
             for _ in range(n_upd):
                 lv, la = update(buffer.sample())
@@ -288,13 +314,7 @@ def train_ddpg(cfg: RunConfig, design: AQCDesign, work_dir: Path, log_dir: Path 
                    "loss_value": lv, "loss_actor": la,
                    "noise_scale": float(exploration[-1].eps) * t.noise_sigma}
             if prog.frames // t.eval_every > f0 // t.eval_every or prog.frames >= t.frames:
-                ev = evaluator(actor.module)
-                row.update({f"eval_{k}": v for k, v in ev.items()})
-                mu0, J0 = policy_at_origin(actor.module)
-                row.update({"mu0": mu0.flatten().tolist(), "J0": J0.flatten().tolist()})
-                if not prog.best or eval_score(ev) > eval_score(prog.best):
-                    prog.best = {**ev, "frames": prog.frames}
-                    prog.best_actor = copy.deepcopy(actor.module.state_dict())
+                row.update(prog.evaluate(evaluator(actor.module), actor.module))
             prog.curve.append(row)
             if logger:
                 _log_row(logger, row, K_g)
@@ -309,14 +329,9 @@ def train_ddpg(cfg: RunConfig, design: AQCDesign, work_dir: Path, log_dir: Path 
                 break
         collector.shutdown()
     bar.close()
-    best_actor = Actor(n, m, u_max=t.u_max, obs_scale=t.obs_scale, last_init=None)
-    best_actor.load_state_dict(prog.best_actor or actor.module.state_dict())
-    mu0, J0 = policy_at_origin(best_actor)
     if logger:
         logger.experiment.flush()
-    return TrainResult(actor=best_actor, best=prog.best, curve=prog.curve, frames=prog.frames,
-                       updates=prog.updates, seconds=prog.seconds,
-                       origin={"mu0": mu0.flatten().tolist(), "J0": J0.flatten().tolist(), "K_g": K_g})
+    return prog.result(t, actor.module, K_g)
 
 
 def _log_row(logger: TensorboardLogger, row: dict, K_g: list[float]) -> None:

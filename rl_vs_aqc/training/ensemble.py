@@ -16,7 +16,6 @@ Not provided for ensembles: checkpoints and resume (train a single seed for thos
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import math
 import time
@@ -29,20 +28,16 @@ from torch import Tensor
 from torchrl.collectors import Collector
 
 from rl_vs_aqc.config import RunConfig
-from rl_vs_aqc.controllers.ddpg_nets import Actor, policy_at_origin
 from rl_vs_aqc.design import AQCDesign
 from rl_vs_aqc.envs.build import make_train_env
 from rl_vs_aqc.training.ddpg import (
-    BUFFER_KEYS,
     NominalEvaluator,
     Progress,
     TrainResult,
-    eval_score,
     make_ddpg_agent,
     make_exploration,
     make_loss_module,
     make_replay_buffer,
-    mirrored,
 )
 from rl_vs_aqc.training.fast_update import _named
 
@@ -96,7 +91,6 @@ class _Member:
         torch.manual_seed(cfg.seed)
         self.env = make_train_env(cfg, design)
         n, m = self.env.observation_spec["observation"].shape[-1], self.env.action_spec.shape[-1]
-        self.n, self.m = n, m
         self.actor, self.critic = make_ddpg_agent(t, n, m)
         self.exploration = make_exploration(t, self.actor, self.env.action_spec)
         self.loss, _ = make_loss_module(t, self.actor, self.critic)
@@ -202,50 +196,27 @@ def train_ensemble(cfg: RunConfig, design: AQCDesign, seeds: tuple[int, ...],
     n_batches = 0
     while members[0].prog.frames < t.frames:
         n_upd = 0
-        for mb in members:
+        for mb in members:  # every member runs the same schedule, so they earn the same updates
             batch = mb.run(lambda mb=mb: next(mb.batches))
-            f0 = mb.prog.frames
-            mb.prog.frames += batch.numel()
-            mb.prog.batches += 1
-            mb._f0 = f0
-            if t.noise_decay_frames:
-                mb.exploration[-1].step(batch.numel())
-            data = batch.reshape(-1).select(*BUFFER_KEYS)
-            mb.buffer.extend(torch.cat([data, mirrored(data)]) if t.mirror else data)
-            if mb.prog.frames > t.learning_starts and len(mb.buffer) >= t.batch_size:
-                n_upd = int(round(batch.numel() * t.updates_per_frame))
+            f0, n_upd = mb.prog.take_batch(t, batch, mb.buffer, mb.exploration)
         for _ in range(n_upd):
             upd.update([mb.sample() for mb in members])
         lead = members[0]
         evs = None
-        if lead.prog.frames // t.eval_every > lead._f0 // t.eval_every or lead.prog.frames >= t.frames:
+        if lead.prog.frames // t.eval_every > f0 // t.eval_every or lead.prog.frames >= t.frames:
             # every member's evaluation in one batched rollout
             evs = lead.evaluator.many(policy, len(members))
         for s, mb in enumerate(members):
             mb.prog.updates += n_upd
             mb.prog.seconds = time.perf_counter() - start
             if evs is not None:
-                ev = evs[s]
-                mu0, J0 = policy_at_origin(mb.actor.module)
                 mb.prog.curve.append({"frames": mb.prog.frames, "updates": mb.prog.updates,
-                                      "seconds": mb.prog.seconds, **{f"eval_{k}": v for k, v in ev.items()},
-                                      "mu0": mu0.flatten().tolist(), "J0": J0.flatten().tolist()})
-                if not mb.prog.best or eval_score(ev) > eval_score(mb.prog.best):
-                    mb.prog.best = {**ev, "frames": mb.prog.frames}
-                    mb.prog.best_actor = copy.deepcopy(mb.actor.module.state_dict())
+                                      "seconds": mb.prog.seconds, **mb.prog.evaluate(evs[s], mb.actor.module)})
             if on_batch is not None:
                 on_batch(s, mb)
         n_batches += 1
         if stop_after_batches is not None and n_batches >= stop_after_batches:
             break
-    results = []
     for mb in members:
         mb.collector.shutdown()
-        best = Actor(mb.n, mb.m, u_max=t.u_max, obs_scale=t.obs_scale, last_init=None)
-        best.load_state_dict(mb.prog.best_actor or mb.actor.module.state_dict())
-        mu0, J0 = policy_at_origin(best)
-        results.append(TrainResult(actor=best, best=mb.prog.best, curve=mb.prog.curve, frames=mb.prog.frames,
-                                   updates=mb.prog.updates, seconds=mb.prog.seconds,
-                                   origin={"mu0": mu0.flatten().tolist(), "J0": J0.flatten().tolist(),
-                                           "K_g": K_g}))
-    return results
+    return [mb.prog.result(t, mb.actor.module, K_g) for mb in members]

@@ -25,7 +25,7 @@ def collect(multirun_dir: Path) -> list[dict]:
     for path in sorted(Path(multirun_dir).rglob("metrics.json")):
         m = json.loads(path.read_text())
         job = str(path.parent.relative_to(multirun_dir))
-        for r in read_records(path.parent):
+        for r in read_records(path.parent, m):
             rows.append({"job": job, "scenario": m["scenario"], **r})
     return rows
 

@@ -87,7 +87,8 @@ def read_records_csv(path: Path) -> list[dict]:
         return [{k: _parse(k, v) for k, v in row.items()} for row in csv.DictReader(f)]
 
 
-def read_records(run_dir: Path) -> list[dict]:
-    """A run's records: from ``metrics.json``, or from the CSV it names for large runs."""
-    m = json.loads((Path(run_dir) / "metrics.json").read_text())
+def read_records(run_dir: Path, metrics: dict | None = None) -> list[dict]:
+    """A run's records: from ``metrics.json`` (or its already loaded ``metrics``), or from the CSV it
+    names for large runs."""
+    m = metrics if metrics is not None else json.loads((Path(run_dir) / "metrics.json").read_text())
     return m["records"] if m.get("records") is not None else read_records_csv(Path(run_dir) / m["records_file"])

@@ -18,8 +18,13 @@ NAMES = {"aqc": "AQC", "ddpg": "DDPG", "ac": "AC"}
 STYLES = ("-", "--", ":", "-.")
 
 
-def _rows(records: list[dict], **match) -> list[int]:
-    return [i for i, r in enumerate(records) if all(r.get(k) == v for k, v in match.items())]
+def _rows(records: list[dict], train_seed: int | None = None, **match) -> list[int]:
+    """Indices of the records matching ``match``; DDPG's only for ``train_seed`` (its first if None)."""
+    sel = [i for i, r in enumerate(records) if all(r.get(k) == v for k, v in match.items())]
+    if sel and records[sel[0]]["controller"] == "ddpg":
+        ts = train_seed if train_seed is not None else records[sel[0]]["train_seed"]
+        sel = [i for i in sel if records[i]["train_seed"] == ts]
+    return sel
 
 
 def _legend(fig: Figure, t_ds: list[int], x0s: list[list[float]], colors) -> None:
@@ -48,10 +53,7 @@ def fig5(records: list[dict], x: torch.Tensor, controllers: tuple[str, ...] = ("
     fig, axes = plt.subplots(len(controllers), n, figsize=(5.2 * n, 3.0 * len(controllers) + 0.6),
                              sharex=True, squeeze=False)
     for row, c in enumerate(controllers):
-        sel = _rows(records, controller=c)
-        if c == "ddpg":
-            ts = train_seed if train_seed is not None else records[sel[0]]["train_seed"]
-            sel = [i for i in sel if records[i]["train_seed"] == ts]
+        sel = _rows(records, train_seed, controller=c)
         for col in range(n):
             ax = axes[row, col]
             for i in sel:
@@ -86,10 +88,7 @@ def fig6(records: list[dict], x: torch.Tensor, controllers: tuple[str, ...] = ("
     for row, c in enumerate(controllers):
         for col, p in enumerate(p_bars):
             ax = axes[row, col]
-            sel = _rows(records, controller=c, p_bar=p, channel_seed=channel_seed)
-            if c == "ddpg":
-                ts = train_seed if train_seed is not None else records[sel[0]]["train_seed"]
-                sel = [i for i in sel if records[i]["train_seed"] == ts]
+            sel = _rows(records, train_seed, controller=c, p_bar=p, channel_seed=channel_seed)
             for i in sel:
                 r = records[i]
                 j, s = t_ds.index(r["t_d"]), x0s.index(list(r["x0"]))

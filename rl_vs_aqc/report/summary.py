@@ -113,8 +113,8 @@ def build(report_dir: Path, meta: dict) -> dict:
     """Every number of the summary, read from the report's run directories."""
     runs = Path(report_dir) / "runs"
     m = {name: json.loads((runs / name / "metrics.json").read_text()) for name in ("fig5", "fig6", "table1")}
-    fig5 = read_records(runs / "fig5")
-    t1 = read_records(runs / "table1")
+    fig5 = read_records(runs / "fig5", m["fig5"])
+    t1 = read_records(runs / "table1", m["table1"])
     t1_cells = stats.cells(t1)
     design = m["fig6"]["design"]  # Fig. 6's plant (α2 of the figures); table1's σ̄_A spans every α2
     p_fig6 = m["fig6"]["config"]["p_bar"]
@@ -124,7 +124,7 @@ def build(report_dir: Path, meta: dict) -> dict:
     return {
         "switch": switch_evidence(fig5),
         "nominal": nominal_evidence(read_records(runs / "fig5" / "nominal")),
-        "fig6": switch_evidence(read_records(runs / "fig6")),
+        "fig6": switch_evidence(read_records(runs / "fig6", m["fig6"])),
         "table1": table1_evidence(t1, t1_cells),
         "loss": loss_evidence(t1_cells, float(alpha_fig)),
         "certificate": {"max_guaranteed_p_bar": design["max_guaranteed_p_bar"], "sigma_A": design["sigma_A"],

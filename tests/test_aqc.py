@@ -7,6 +7,7 @@ from helpers import F64, PAPER_X0, paper_setup
 from rl_vs_aqc.design import matched_gain
 from rl_vs_aqc.evaluation.rollout import rollout
 from rl_vs_aqc.plant import second_order
+from rl_vs_aqc.quantizer import log_quantize
 from rl_vs_aqc.verdicts import rollout_metrics
 
 T_D = [10, 15, 20, 25, 30]
@@ -60,9 +61,10 @@ def test_stable_every_switch_time_and_x0(controller):
 
 
 def test_quantized_law_by_hand_first_steps():
-    """k = 0: off. k = 1: K = 0 → coarsest level, u = 0. k = 2: K from (eq:gain_update)."""
-    env, pol, d = paper_setup([2.0], 10, PAPER_X0[0], horizon=3)
-    traj = rollout(env, pol, 3)
+    """k = 0: off. k = 1: K = 0 → coarsest level, u = 0. k = 2: K from (eq:gain_update). k = 3: the
+    update's q_s(2) is the paper's q(u(2)) − K(2) x(2) (the policy reads the env's residual)."""
+    env, pol, d = paper_setup([2.0], 10, PAPER_X0[0], horizon=4)
+    traj = rollout(env, pol, 4)
     A, B = second_order(1.5, -0.5, 0.4)
     x0 = torch.tensor(PAPER_X0[0], dtype=F64)
     x1 = A @ x0
@@ -78,3 +80,11 @@ def test_quantized_law_by_hand_first_steps():
     u2 = float(traj["u"][0, 2])
     m2 = float(traj["m2"][0, 2])
     assert u2 == pytest.approx(2 / (1 + m2) * float(K2 @ x2))
+    v2 = float(traj["v"][0, 2])
+    assert v2 == pytest.approx(float(log_quantize(torch.tensor(u2, dtype=F64), m2)))
+    x3 = A @ x2 + B[:, 0] * v2
+    torch.testing.assert_close(traj["x"][0, 3], x3)
+    qs2 = v2 - float(K2 @ x2)
+    err = x3 - d.A_s[0] @ x2 - B[:, 0] * qs2
+    K3 = K2 - (err[1] / 0.4) / (1 + x2 @ P @ x2) * x2
+    torch.testing.assert_close(traj["K"][0, 3, 0], K3)

@@ -144,7 +144,7 @@ def test_collector_keeps_recurrent_keys():
     env, pol, _ = paper_setup(torch.full((3,), 2.0), 10, PAPER_X0, 0.3, seeds=torch.arange(3), horizon=50)
     coll = Collector(env, pol, frames_per_batch=60, total_frames=60, auto_register_policy_transforms=False)
     batch = next(iter(coll))
-    for key in ("aqc_K", "aqc_x_prev", "aqc_qs_prev", "aqc_on_prev", "m2_cmd", "ack"):
+    for key in ("aqc_K", "aqc_x_prev", "aqc_on_prev", "m2_index_cmd", "ack"):
         assert key in batch.keys(), key
     assert ("next", "aqc_K") in batch.keys(True)
     # the gain has moved off K0 = 0 after the first steps with the controller on
@@ -172,3 +172,58 @@ def test_metric_keys_rollout_gives_the_same_metrics():
     a, b = metrics(full), metrics(lean)
     for k in a:
         assert torch.equal(a[k], b[k]), k
+
+
+def test_max_steps_truncates_at_the_horizon():
+    """With max_steps = 3: truncated (and done) at k = 3 only, never terminated; bad values refused."""
+    _, _, env = _base(N=2, max_steps=3)
+    check_env_specs(env, seed=0)
+    td = env.reset()
+    assert not td["truncated"].any() and not td["done"].any()
+    flags = []
+    for _ in range(3):
+        td["action"] = torch.zeros(2, 1, dtype=F64)
+        nxt = env.step(td)["next"]
+        flags.append((bool(nxt["truncated"].all()), bool(nxt["done"].all()), bool(nxt["terminated"].any())))
+        td = nxt.clone()
+    assert flags == [(False, False, False), (False, False, False), (True, True, False)]
+    with pytest.raises(ValueError, match="max_steps"):
+        _base(N=2, max_steps=0)
+
+
+def test_outputs_keep_their_values_after_later_steps_and_resets():
+    """The env hands out its state tensors without copying them, so it must never write them in
+    place: what a step returned is unchanged by the steps and the (partial) resets after it."""
+    A, B = second_order(torch.full((3,), 1.5), -0.5, 0.4)
+    env = QuantizedPlantEnv(A, B, None, levels=LEVELS, P=design_aqc(A[:1], B[:1]).P, mode="train",
+                            T_h=3.0, seed=1)  # x0 drawn at each reset
+    td = env.reset()
+    kept, copies = [], []
+    for _ in range(6):
+        td["action"] = torch.full((3, 1), 2.0, dtype=F64)
+        nxt = env.step(td)["next"]
+        kept.append(nxt)
+        copies.append(nxt.clone())
+        td = nxt.clone()
+        td["_reset"] = torch.tensor([[True], [False], [True]])
+        td = env.reset(td)
+    for a, b in zip(kept, copies):
+        for key in ("observation", "k", "diverged", "terminated", "done"):
+            assert torch.equal(a[key], b[key]), key
+
+
+def test_switch_of_the_input_matrix():
+    """With B_w ≠ B the switch puts B_w in force from t_d on: x(k+1) = A_w x + B_w applied."""
+    A, B = second_order(torch.full((1,), 1.5), -0.5, 0.4)
+    A_w, B_w = second_order(torch.full((1,), 2.0), -0.5, 0.8)
+    d = design_aqc(A[:1], B[:1])
+    base = QuantizedPlantEnv(A, B, torch.tensor([PAPER_X0[0]], dtype=F64), levels=LEVELS, P=d.P, k_on=0)
+    env = TransformedEnv(base, DynamicsSwitch(A_w, B_w, torch.tensor([2]), A, B))
+    td = env.reset()
+    for k in range(4):
+        td["action"] = torch.tensor([[0.7]], dtype=F64)
+        nxt = env.step(td)["next"]
+        Ak, Bk = (A_w, B_w) if k >= 2 else (A, B)
+        expect = Ak[0] @ td["observation"][0] + Bk[0, :, 0] * nxt["applied"][0, 0]
+        torch.testing.assert_close(nxt["observation"][0], expect, rtol=0, atol=0)
+        td = nxt.clone()

@@ -1,16 +1,22 @@
 """``AQCPolicy``: the Adaptive Quantized Controller (Theorem 1, Alg. 1) and AC as a policy module.
 
-At step k, with x(k) = ``"observation"`` and the acknowledgement η(k−1) = ``"ack"``:
+At step k, with x(k) = ``"observation"``, the acknowledgement η(k−1) = ``"ack"`` and the
+quantizer's residual of the last command q_s(k−1) = ``"q_s"`` (eq:quantizer_decomp, which the env
+reports; with u = 2(M1 + M2)⁻¹K x it is q(u) − K x):
 
 1. if the controller was on at k−1:
    ``K(k) = K(k−1) − η(k−1)/(1 + x(k−1)ᵀPx(k−1)) · Q B⁺ [x(k) − A_s x(k−1) − B q_s(k−1)] x(k−1)ᵀ``
    (eq:gain_update); otherwise K(k) = K_0;
-2. the coarsest M2(k) with ``R − 2KᵀΔBᵀPBΔK ⪰ γR`` (eq:sector_condition),
-   ``u(k) = 2(M1 + M2)⁻¹ K(k) x(k)`` (eq:adaptive_control), ``q_s(k) = q(u(k)) − K(k) x(k)``.
+2. the coarsest M2(k) with ``R − 2KᵀΔBᵀPBΔK ⪰ γR`` (eq:sector_condition), sent to the env as its
+   index ``"m2_index_cmd"``, and ``u(k) = 2(M1 + M2)⁻¹ K(k) x(k)`` (eq:adaptive_control).
 
 AC (``quantized=False``): ``u = v = K x``, ``q_s = 0``. Before ``k_on`` (``"ctrl_on"`` false) u = 0.
-The recurrent state (K, x(k−1), q_s(k−1), on(k−1)) is written under ``"next"`` like TorchRL's LSTM
-modules do, and :meth:`make_tensordict_primer` gives the primer that keeps it across steps.
+The recurrent state (K, x, on) is kept in the tensordict under :data:`STATE_KEYS`, initialised by
+the primer of :meth:`make_tensordict_primer`. The policy reads (K(k−1), x(k−1), on(k−1)) and writes
+(K(k), x(k), on(k)) over them at the root; the primer copies them into the step's ``"next"`` (a
+``TensorDictPrimer`` carries a state key the env did not write) and step_mdp hands them to step
+k + 1. Writing them under ``"next"`` as TorchRL's LSTM modules do would work too, but it makes every
+``env.step`` merge a preset ``"next"`` twice (0.3 ms, a third of a step at small batch).
 """
 
 from __future__ import annotations
@@ -23,9 +29,9 @@ from torchrl.data import Binary, Composite, Unbounded
 from torchrl.envs import TensorDictPrimer
 
 from rl_vs_aqc.design import gain_update, pseudo_inverse
-from rl_vs_aqc.quantizer import SectorLevels, choose_level_gain, gain_rule_factors, log_quantize
+from rl_vs_aqc.quantizer import SectorLevels, choose_level_gain, gain_rule_factors
 
-STATE_KEYS = ("aqc_K", "aqc_x_prev", "aqc_qs_prev", "aqc_on_prev")
+STATE_KEYS = ("aqc_K", "aqc_x_prev", "aqc_on_prev")
 
 
 class AQCPolicy(TensorDictModuleBase):
@@ -50,11 +56,12 @@ class AQCPolicy(TensorDictModuleBase):
         self.B_pinv = pseudo_inverse(B)
         self.rule_factors = gain_rule_factors(B, P, R)
         self.levels, self.quantized, self.fixed_level = levels, quantized, fixed_level
+        self._m2 = None if levels is None else levels.m2.to(B.dtype)
         self.K0 = torch.zeros(self.m, self.n, dtype=B.dtype) if K0 is None else K0.to(B.dtype)
-        self.in_keys = ["observation", "ctrl_on", *STATE_KEYS]
-        self.out_keys = ["action", "gain", *(("next", k) for k in STATE_KEYS)]
+        self.in_keys = ["observation", "ctrl_on", "q_s", *STATE_KEYS]
+        self.out_keys = ["action", "gain", *STATE_KEYS]
         if quantized:
-            self.out_keys += ["m2_cmd", "m2_index_cmd", "m2_violation"]
+            self.out_keys += ["m2_index_cmd", "m2_violation"]
 
     def make_tensordict_primer(self) -> TensorDictPrimer:
         dt = self.B.dtype
@@ -62,7 +69,6 @@ class AQCPolicy(TensorDictModuleBase):
             Composite(
                 aqc_K=Unbounded(shape=(self.m, self.n), dtype=dt),
                 aqc_x_prev=Unbounded(shape=(self.n,), dtype=dt),
-                aqc_qs_prev=Unbounded(shape=(self.m,), dtype=dt),
                 aqc_on_prev=Binary(n=1, shape=(1,), dtype=torch.bool),
             ),
             default_value=0.0,
@@ -73,11 +79,13 @@ class AQCPolicy(TensorDictModuleBase):
         x = tensordict.get("observation").to(self.B.dtype)
         on_prev = tensordict.get("aqc_on_prev")
         ack = tensordict.get("ack", None)
-        eta = torch.ones_like(on_prev) if ack is None else ack
+        eta = on_prev if ack is None else ack & on_prev
+        q_s = tensordict.get("q_s", None)
+        q_s = torch.zeros_like(x[..., : self.m]) if q_s is None else q_s
         K_prev = torch.where(on_prev[..., None], tensordict.get("aqc_K"), self.K0)
-        K_upd = gain_update(K_prev, tensordict.get("aqc_x_prev"), x, tensordict.get("aqc_qs_prev"),
-                            eta & on_prev, self.A_s, self.B, self.P, self.Q, self.B_pinv)
-        K = torch.where(on_prev[..., None], K_upd, K_prev)
+        # with η = 0 (lost, or off at k − 1) the update term is exactly zero: K = K_prev
+        K = gain_update(K_prev, tensordict.get("aqc_x_prev"), x, q_s, eta, self.A_s, self.B, self.P,
+                        self.Q, self.B_pinv)
         on = tensordict.get("ctrl_on")
         Kx = (K @ x.unsqueeze(-1)).squeeze(-1)
         if self.quantized:
@@ -86,19 +94,14 @@ class AQCPolicy(TensorDictModuleBase):
             if self.fixed_level is not None:
                 violation = violation | (idx > self.fixed_level)
                 idx = torch.full_like(idx, self.fixed_level)
-            m2 = self.levels.m2.to(x.dtype)[idx].unsqueeze(-1)
-            u = 2.0 / (1.0 + m2) * Kx
-            q_s = log_quantize(u, m2) - Kx
-            tensordict.set("m2_cmd", m2)
+            u = 2.0 / (1.0 + self._m2[idx].unsqueeze(-1)) * Kx
             tensordict.set("m2_index_cmd", idx.unsqueeze(-1))
             tensordict.set("m2_violation", violation.unsqueeze(-1) & on)
         else:
-            u, q_s = Kx, torch.zeros_like(Kx)
-        zero = torch.zeros((), dtype=x.dtype)
-        tensordict.set("action", torch.where(on, u, zero))
+            u = Kx
+        tensordict.set("action", torch.where(on, u, 0.0))
         tensordict.set("gain", K)
-        tensordict.set(("next", "aqc_K"), K)
-        tensordict.set(("next", "aqc_x_prev"), x)
-        tensordict.set(("next", "aqc_qs_prev"), torch.where(on, q_s, zero))
-        tensordict.set(("next", "aqc_on_prev"), on.clone())
+        tensordict.set("aqc_K", K)  # the state for step k + 1 (see the module docstring)
+        tensordict.set("aqc_x_prev", x)
+        tensordict.set("aqc_on_prev", on)
         return tensordict

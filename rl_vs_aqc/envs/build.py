@@ -67,8 +67,9 @@ def make_levels(cfg: RunConfig, dtype: torch.dtype = DTYPE) -> SectorLevels:
 def make_env(cfg: RunConfig, grid: Grid, plants: Plants, design: AQCDesign, controller: str,
              *, mode: str = "eval") -> TransformedEnv:
     """The evaluation env of one controller: quantizer (none for AC), packet loss with per-plant p̄
-    and channel streams, the switch at t_d, and the horizon as truncation. DDPG's action space is
-    bounded by ``train.u_max``."""
+    and channel streams, the switch at t_d, and the horizon as the env's own truncation (a
+    ``StepCounter`` would cost two more tensordict passes a step). DDPG's action space is bounded
+    by ``train.u_max``."""
     q = cfg.quantizer
     quantized = controller != "ac"
     rule = "fixed" if q.rule == "fixed" else "trajectory"
@@ -76,11 +77,12 @@ def make_env(cfg: RunConfig, grid: Grid, plants: Plants, design: AQCDesign, cont
         plants.A, plants.B, grid.x0, levels=make_levels(cfg) if quantized else None,
         level_rule=rule, fixed_m2=q.fixed_m2, P=design.P, R=design.R, gamma=design.gamma,
         k_on=cfg.controller.k_on, mode=mode, x_div=cfg.eval.x_div,
-        action_bound=cfg.train.u_max if controller == "ddpg" else None, seed=cfg.seed)
+        action_bound=cfg.train.u_max if controller == "ddpg" else None, seed=cfg.seed,
+        max_steps=cfg.eval.horizon)
     loss = PacketLoss(grid.p_bar, grid.seed, model=cfg.channel.model,
                       burst_len=cfg.channel.burst_len, seed=cfg.seed)
     switch = DynamicsSwitch(plants.A_w, plants.B_w, grid.t_d, plants.A, plants.B)
-    return TransformedEnv(base, Compose(loss, switch, StepCounter(max_steps=cfg.eval.horizon)))
+    return TransformedEnv(base, Compose(loss, switch))
 
 
 def make_train_env(cfg: RunConfig, design: AQCDesign) -> TransformedEnv:

@@ -1,21 +1,23 @@
 """``QuantizedPlantEnv``: a batch of N plants behind the logarithmic quantizer (eq:plant).
 
 Per step k, for every plant: the action u(k) (zero before ``k_on``), the sector level M2(k)
-(the controller's ``"m2_cmd"``, with its ``"m2_violation"`` flag and optionally its index in the
-level set ``"m2_index_cmd"``, if it gives one, else the env's rule: the trajectory rule of Alg. 2
-or a fixed level), ``v = q(u)`` (eq:log_quantizer), ``applied = η v`` and
-``x(k+1) = A x + B applied``. η comes from the ``"eta"`` entry a :class:`PacketLoss` transform
-puts into the step's input (1 without one), A and B from ``"plant_A"``/``"plant_B"`` that a
-:class:`DynamicsSwitch` puts there (the env's own otherwise).
+(the controller's index into the level set, ``"m2_index_cmd"``, with its ``"m2_violation"`` flag,
+if it gives one, else the env's rule: the trajectory rule of Alg. 2 or a fixed level),
+``v = q(u)`` (eq:log_quantizer), its residual ``q_s = v − ½(M1 + M2) u`` (eq:quantizer_decomp),
+``applied = η v`` and ``x(k+1) = A x + B applied``. η comes from the ``"eta"`` entry a
+:class:`PacketLoss` transform puts into the step's input (1 without one), A and B from
+``"plant_A"``/``"plant_B"`` that a :class:`DynamicsSwitch` puts there (the env's own otherwise).
 
 A plant whose state leaves ``x_div`` or turns non-finite is *diverged*: it is terminated, its state
 is held at the last value reached (the last finite one if the new one is not), and it takes no
 further step, so no NaN spreads into the rest of the batch or into a learner.
+
+With ``max_steps`` the env truncates at k = ``max_steps`` itself (``"truncated"``), which costs two
+tensor operations a step where a ``StepCounter`` transform costs two tensordict passes.
+The env's state tensors are rebound, never written in place, so its outputs need no copies.
 """
 
 from __future__ import annotations
-
-import math
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -35,11 +37,12 @@ class QuantizedPlantEnv(EnvBase):
         x0: (N, n) initial states, or ``None`` to draw them uniformly in ``x0_box`` at each reset.
         levels: the admissible sector levels, or ``None`` for no quantizer (v = u).
         level_rule: ``"trajectory"`` (Alg. 2's rule, needs ``P``, ``R``, ``gamma``) or ``"fixed"``
-            (``fixed_m2`` throughout); a controller's ``"m2_cmd"`` overrides either.
+            (``fixed_m2`` throughout); a controller's ``"m2_index_cmd"`` overrides either.
         k_on: first step with the controller on (u(k) = 0 before).
         mode: ``"train"`` terminates when ‖x(k+1)‖ > ``T_h`` with reward −100 (eq:reward);
             ``"eval"`` terminates only on divergence (‖x‖ ≥ ``x_div`` or non-finite).
         action_bound: if set, the action spec is Bounded(±bound) (for learners); otherwise Unbounded.
+        max_steps: if set, ``"truncated"`` (and ``"done"``) at k = ``max_steps`` (the horizon).
     """
 
     batch_locked = True
@@ -49,7 +52,8 @@ class QuantizedPlantEnv(EnvBase):
                  level_rule: str = "trajectory", fixed_m2: float | None = None,
                  P: Tensor | None = None, R: Tensor | None = None, gamma: float = 0.5,
                  k_on: int = 1, mode: str = "eval", T_h: float = 50.0, psi: float = 0.1,
-                 x_div: float = 1e6, action_bound: float | None = None, seed: int = 0):
+                 x_div: float = 1e6, action_bound: float | None = None, seed: int = 0,
+                 max_steps: int | None = None):
         N, n, m = A.shape[0], A.shape[-1], B.shape[-1]
         dtype = A.dtype
         super().__init__(batch_size=torch.Size([N]), device=torch.device("cpu"))
@@ -72,7 +76,10 @@ class QuantizedPlantEnv(EnvBase):
                     raise ValueError("the fixed level rule needs fixed_m2")
                 self._fixed_idx = int(torch.argmin((self._m2_levels - fixed_m2).abs()))
         self.fixed_m2 = fixed_m2
+        if max_steps is not None and max_steps < 1:
+            raise ValueError(f"max_steps must be ≥ 1; got {max_steps}")
         self.k_on, self.mode, self.T_h, self.psi, self.x_div = k_on, mode, T_h, psi, x_div
+        self.max_steps = max_steps
         self._x = torch.zeros(N, n, dtype=dtype)
         self._k = torch.zeros(N, 1, dtype=torch.int64)
         self._diverged = torch.zeros(N, 1, dtype=torch.bool)
@@ -95,11 +102,9 @@ class QuantizedPlantEnv(EnvBase):
         else:
             self.action_spec = Bounded(low=-action_bound, high=action_bound, shape=(N, m), dtype=dtype)
         self.reward_spec = Unbounded(shape=(N, 1), dtype=dtype)
+        self._flags = ("done", "terminated") + (("truncated",) if max_steps is not None else ())
         self.done_spec = Composite(
-            done=Binary(n=1, shape=(N, 1), dtype=torch.bool),
-            terminated=Binary(n=1, shape=(N, 1), dtype=torch.bool),
-            shape=(N,),
-        )
+            {name: Binary(n=1, shape=(N, 1), dtype=torch.bool) for name in self._flags}, shape=(N,))
 
     # ------------------------------------------------------------------ helpers
     def _draw_x0(self, count: int) -> Tensor:
@@ -108,9 +113,11 @@ class QuantizedPlantEnv(EnvBase):
         return lo + (hi - lo) * u
 
     def _obs(self, **info: Tensor) -> TensorDict:
+        """The step's output: the current state (the state tensors themselves: they are rebound,
+        never written in place) and ``info``, the step's other entries."""
         return TensorDict(
-            observation=self._x.clone(), k=self._k.clone(), ctrl_on=self._k >= self.k_on,
-            diverged=self._diverged.clone(), **info, batch_size=self.batch_size)
+            observation=self._x, k=self._k, ctrl_on=self._k >= self.k_on,
+            diverged=self._diverged, **info, batch_size=self.batch_size)
 
     def _coarsest_info(self) -> dict[str, Tensor]:
         N, m = self.B.shape[0], self.B.shape[-1]
@@ -129,68 +136,55 @@ class QuantizedPlantEnv(EnvBase):
         mask = torch.ones(self.batch_size, dtype=torch.bool) if mask is None else mask.reshape(-1)
         idx = mask.nonzero().squeeze(-1)
         x0 = self.x0[idx] if self.x0 is not None else self._draw_x0(len(idx))
+        # new tensors, so the observations handed out before the reset keep their values
+        self._x, self._k, self._diverged = self._x.clone(), self._k.clone(), self._diverged.clone()
         self._x[idx] = x0
         self._k[idx] = 0
         self._diverged[idx] = False
-        out = self._obs(**self._coarsest_info())
-        done = torch.zeros(*self.batch_size, 1, dtype=torch.bool)
-        out.set("done", done)
-        out.set("terminated", done.clone())
-        return out
+        flags = {name: torch.zeros(*self.batch_size, 1, dtype=torch.bool) for name in self._flags}
+        return self._obs(**self._coarsest_info(), **flags)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        x, k = self._x, self._k
+        x, k, diverged = self._x, self._k, self._diverged
         A = tensordict.get("plant_A", self.A)
         B = tensordict.get("plant_B", self.B)
         eta = tensordict.get("eta", None)
-        on = (k >= self.k_on) & ~self._diverged
-        u = torch.where(on, tensordict.get("action").to(x.dtype), torch.zeros((), dtype=x.dtype))
-        u = torch.where(torch.isnan(u), torch.zeros((), dtype=x.dtype), u)
-        violation = torch.zeros_like(on)
+        a = tensordict.get("action")
+        a = a if a.dtype == x.dtype else a.to(x.dtype)
+        on = (k >= self.k_on) & ~diverged
+        u = torch.where(on & (a == a), a, 0.0)  # off, diverged or NaN (a ≠ a): no command
         if self.levels is None:
-            m2 = torch.ones_like(x[..., :1])
-            level = torch.zeros_like(k)
-            v = u
+            m2, level, v = torch.ones_like(u[..., :1]), torch.zeros_like(k), u
+            violation = torch.zeros_like(on)
         else:
-            m2_cmd = tensordict.get("m2_cmd", None)
-            if m2_cmd is not None:
-                m2 = m2_cmd.to(x.dtype)
-                idx = tensordict.get("m2_index_cmd", None)
-                if idx is None:
-                    idx = torch.argmin((m2 - self._m2_levels).abs(), dim=-1, keepdim=True)
-                violation = tensordict.get("m2_violation", violation) & on
+            idx = tensordict.get("m2_index_cmd", None)
+            if idx is not None:
+                flag = tensordict.get("m2_violation", None)
+                violation = torch.zeros_like(on) if flag is None else flag & on
             elif self.level_rule == "fixed":
-                idx = torch.full_like(k, self._fixed_idx)
+                idx, violation = torch.full_like(k, self._fixed_idx), torch.zeros_like(on)
             else:
                 idx, viol = choose_level_trajectory(u, x, self.B, self.P, self.R, self.gamma, self.levels)
                 idx, violation = idx.unsqueeze(-1), viol.unsqueeze(-1) & on
-            m2 = self._m2_levels[idx] if m2_cmd is None else m2
-            level = self.levels.j[idx]
+            m2, level = self._m2_levels[idx], self.levels.j[idx]
             v = log_quantize(u, m2)
         q_s = quantizer_residual(v, u, m2)
-        applied = v if eta is None else eta.to(x.dtype) * v
+        applied = v if eta is None else v * eta
         x_new = plant_step(A, B, x, applied)
 
+        # ‖x‖ is NaN or inf when x is not finite: those plants diverge and keep their last state
         norm = torch.linalg.vector_norm(x_new, dim=-1, keepdim=True)
-        finite = torch.isfinite(x_new).all(-1, keepdim=True)
-        newly = (~finite | (norm >= self.x_div)) & ~self._diverged
-        hold = self._diverged | ~finite
-        self._x = torch.where(hold, x, x_new)
-        self._diverged = self._diverged | newly
+        self._x = torch.where(diverged | ~torch.isfinite(norm), x, x_new)
+        self._diverged = diverged | ~(norm < self.x_div)
         self._k = k + 1
-        if self.mode == "train":
-            terminated = ~finite | (norm > self.T_h) | self._diverged
-        else:
-            terminated = self._diverged.clone()
-        safe_norm = torch.where(finite, norm, torch.full_like(norm, math.inf))
-        reward = torch.where(safe_norm > self.T_h, torch.full_like(norm, -100.0),
-                             1.0 / (safe_norm + self.psi))
-        out = self._obs(v=v, applied=applied, q_s=q_s, m2=m2, level=level,
-                        sector_violation=violation)
-        out.set("reward", reward)
-        out.set("terminated", terminated)
-        out.set("done", terminated.clone())
-        return out
+        beyond = ~(norm <= self.T_h)  # ‖x(k+1)‖ > T_h, or not finite
+        terminated = (beyond | self._diverged) if self.mode == "train" else self._diverged.clone()
+        flags = {"terminated": terminated, "done": terminated.clone()}
+        if self.max_steps is not None:
+            flags["truncated"] = self._k >= self.max_steps
+            flags["done"] = terminated | flags["truncated"]
+        return self._obs(v=v, applied=applied, q_s=q_s, m2=m2, level=level, sector_violation=violation,
+                         reward=torch.where(beyond, -100.0, 1.0 / (norm + self.psi)), **flags)
 
     def _set_seed(self, seed: int | None) -> None:
         self._gen.manual_seed(0 if seed is None else int(seed))

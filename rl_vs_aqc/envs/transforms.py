@@ -92,20 +92,22 @@ class PacketLoss(Transform):
 class DynamicsSwitch(Transform):
     """σ(k) = nominal for k < t_d, perturbed (A_w, B_w) for k ≥ t_d, per plant.
 
-    Puts the matrices in force into the step's input and writes ``"switched"`` (k ≥ t_d for the
-    step just taken) into its output.
+    Puts the matrices in force into the step's input (``"plant_B"`` only when B_w differs from B)
+    and writes ``"switched"`` (k ≥ t_d for the step just taken) into its output.
     """
 
     def __init__(self, A_w: Tensor, B_w: Tensor, t_d: Tensor, A: Tensor, B: Tensor):
         super().__init__(in_keys=[], out_keys=["switched"])
         self.A, self.B, self.A_w, self.B_w = A, B, A_w, B_w
         self.t_d = torch.as_tensor(t_d, dtype=torch.int64).reshape(-1, 1)
+        self._B_switches = not (B_w.shape == B.shape and torch.equal(B_w, B))
 
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
         sw = tensordict.get("k") >= self.t_d
         tensordict.set("switched", sw)
         tensordict.set("plant_A", torch.where(sw[..., None], self.A_w, self.A))
-        tensordict.set("plant_B", torch.where(sw[..., None], self.B_w, self.B))
+        if self._B_switches:
+            tensordict.set("plant_B", torch.where(sw[..., None], self.B_w, self.B))
         return tensordict
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:

@@ -1,6 +1,8 @@
-"""One rollout loop for every controller: ``policy(td)``, ``env.step(td)``, ``step_mdp``, writing
+"""One rollout loop for every controller: ``policy(td)``, ``env.step(td)``, step_mdp, writing
 only the kept entries into preallocated tensors (much cheaper than ``env.rollout``'s stacking
-of every step's whole tensordict at large batch)."""
+of every step's whole tensordict at large batch). step_mdp is the env's own precomputed one
+(``env._step_mdp``, what ``env.rollout`` uses: a third of the generic ``step_mdp``'s cost), which
+carries the observations, done flags, action and state keys to the next step."""
 
 from __future__ import annotations
 
@@ -10,7 +12,6 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
-from torchrl.envs.utils import step_mdp
 
 # recorded per step: name → (where it is read, its key, squeeze the trailing 1)
 PER_STEP = {
@@ -36,6 +37,7 @@ def rollout(env: EnvBase, policy: TensorDictModuleBase, horizon: int,
     per-step entries (``METRIC_KEYS`` is what the metrics need), which saves memory on large grids."""
     keep = set(PER_STEP) | {"ctrl_on"} if keep is None else set(keep)
     td = env.reset()
+    step_mdp = env._step_mdp
     N = td.batch_size[0]
     H = horizon
     # time-major buffers: each step writes one contiguous slab; transposed to (N, H, ...) at the end

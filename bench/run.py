@@ -4,7 +4,8 @@ states) against a hand-written pure-torch loop of the same arithmetic (recording
 against stepping one unbatched env per rollout; the wall time of the Table-1-with-loss grid (AQC and
 AC); DDPG updates/s, the plain-tensor update against the stock TorchRL loop (DDPGLoss, two Adams,
 SoftUpdate, batch 64); DDPG seed ensembles (S = 1, 8, 32 members in one process) against one seed
-trained alone; peak memory.
+trained alone; peak memory. On a 2-core machine one run of anything varies by up to ±40 %, so the
+ratios of the targets come from medians of runs that alternate with their baselines.
 ``--threads`` torch threads (default: every usable core, as issue 4's targets are for the machine's
 2 cores); numbers are for the machine it runs on (it prints which)."""
 
@@ -13,6 +14,7 @@ from __future__ import annotations
 import argparse
 import platform
 import resource
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -32,7 +34,7 @@ from rl_vs_aqc.envs.build import DTYPE, make_design, make_env, make_levels, make
 from rl_vs_aqc.evaluation.grid import Grid, make_grid  # noqa: E402
 from rl_vs_aqc.evaluation.rollout import METRIC_KEYS, rollout  # noqa: E402
 from rl_vs_aqc.plant import plant_step  # noqa: E402
-from rl_vs_aqc.quantizer import choose_level_gain, log_quantize  # noqa: E402
+from rl_vs_aqc.quantizer import choose_level_gain, log_quantize, quantizer_residual  # noqa: E402
 from rl_vs_aqc.random_streams import stream_keys, uniform  # noqa: E402
 from rl_vs_aqc.training.ddpg import make_ddpg_agent, make_loss_module, make_optimizers, make_updater  # noqa: E402
 from rl_vs_aqc.training.policy_cache import usable_cores  # noqa: E402
@@ -58,7 +60,9 @@ def _grid(N: int):
     return g.subset(torch.arange(N))
 
 
-def ours(cfg, N: int, H: int, controller: str = "aqc", keep=None) -> float:
+def ours(cfg, N: int, H: int, controller: str = "aqc", keep=None) -> tuple[float, TensorDict]:
+    """Seconds of the evaluation path's rollout (env + policy + ``rollout``) over the first N
+    plants of the grid, and what it recorded."""
     grid = _grid(N)
     plants = make_plants(cfg, grid)
     design = make_design(cfg, plants)
@@ -66,13 +70,15 @@ def ours(cfg, N: int, H: int, controller: str = "aqc", keep=None) -> float:
     pol = make_aqc_policy(cfg, controller, design, plants)
     env.append_transform(pol.make_tensordict_primer())
     t = time.perf_counter()
-    rollout(env, pol, H, keep=keep)
-    return time.perf_counter() - t
+    out = rollout(env, pol, H, keep=keep)
+    return time.perf_counter() - t, out
 
 
 @torch.no_grad()
-def raw(cfg, N: int, H: int) -> float:
-    """The same arithmetic as env + AQCPolicy, written as one plain loop over steps."""
+def raw(cfg, N: int, H: int) -> tuple[float, torch.Tensor]:
+    """The same arithmetic as env + AQCPolicy, written as one plain loop over steps: seconds and the
+    states (N, H+1, n). It does not hold a diverged plant (the env does), so it equals the env path
+    on the plants that stay below x_div (``tests/test_bench.py``)."""
     grid = _grid(N)
     pl = make_plants(cfg, grid)
     d = make_design(cfg, pl)
@@ -98,18 +104,22 @@ def raw(cfg, N: int, H: int) -> float:
         eta = uniform(keys, torch.tensor(2 * k + 1)) >= p_bar
         sw = (k >= t_d).unsqueeze(-1)
         A = torch.where(sw, pl.A_w, pl.A)
-        x_prev, qs_prev, eta_prev = x, v - Kx, eta
+        x_prev, qs_prev, eta_prev = x, quantizer_residual(v, u, m2), eta
         x = plant_step(A, pl.B, x, eta * v)
         X[:, k + 1] = x
-    return time.perf_counter() - t
+    return time.perf_counter() - t, X
 
 
-def single_envs(cfg, n_rollouts: int, H: int) -> float:
-    """Time per rollout stepping one unbatched env (N = 1) per rollout."""
-    t = 0.0
-    for _ in range(n_rollouts):
-        t += ours(cfg, 1, H, keep=())
-    return t / n_rollouts
+def paired(cfg, N: int, H: int, reps: int) -> tuple[float, float, float]:
+    """Median seconds of ours at N, of the raw loop at N and of one unbatched env (ours at N = 1)
+    over ``reps`` runs that alternate the three, so a slow spell of the machine hits every one
+    (a single run varies by up to ±40 % on 2 cores)."""
+    o, r, one = [], [], []
+    for _ in range(reps):
+        o.append(ours(cfg, N, H, keep=())[0])  # all record the states x only
+        r.append(raw(cfg, N, H)[0])
+        one.append(ours(cfg, 1, H, keep=())[0] if N > 1 else o[-1])
+    return statistics.median(o), statistics.median(r), statistics.median(one)
 
 
 def updates_per_s(path: str, n: int = 1000, batch: int = 64) -> float:
@@ -169,9 +179,9 @@ def main() -> None:
     rows = []
     print(f"machine: {platform.machine()}, {usable_cores()} usable cores, torch {torch.__version__}, "
           f"{torch.get_num_threads()} torch threads; horizon {H}")
-    t1 = single_envs(cfg, 3 if not args.quick else 1, H)
+    reps = 5 if not args.quick else 1
     for N in ((1, 64, 1024, 16384) if not args.quick else (1, 64, 1024)):
-        to, tr = ours(cfg, N, H, keep=()), raw(cfg, N, H)  # both record the states x only
+        to, tr, t1 = paired(cfg, N, H, reps if N < 16384 else 3)  # t1: one rollout of N = 1
         so, sr = N * H / to, N * H / tr
         rows.append((f"AQC env path, N={N}", f"{so:,.0f} plant-steps/s",
                      f"raw loop {sr:,.0f}/s", f"{so / sr:.2f}×"))
@@ -179,17 +189,27 @@ def main() -> None:
                      f"one unbatched env per rollout {H / t1:,.0f}/s", f"{so / (H / t1):.1f}×"))
     if not args.quick:
         n_grid = 20 * 5 * 3 * 4 * 100
-        wall = {c: ours(cfg, n_grid, H, c, keep=METRIC_KEYS) for c in ("aqc", "ac")}
+        wall = {c: ours(cfg, n_grid, H, c, keep=METRIC_KEYS)[0] for c in ("aqc", "ac")}
         rows.append((f"Table-1 grid with loss, {n_grid:,} AQC + {n_grid:,} AC rollouts (metrics' entries)",
                      f"{sum(wall.values()):.1f} s wall", "target 20 s",
                      f"{20 / sum(wall.values()):.2f}× of target"))
-    stock, fast = updates_per_s("stock"), updates_per_s("fast")
+    ups = {"stock": [], "fast": []}
+    for _ in range(reps if not args.quick else 1):  # alternating, as for the rollouts
+        for path in ups:
+            ups[path].append(updates_per_s(path))
+    stock, fast = (statistics.median(ups[p]) for p in ("stock", "fast"))
     rows.append(("DDPG updates (batch 64)", f"fast {fast:,.0f}/s", f"stock TorchRL {stock:,.0f}/s",
                  f"{fast / stock:.2f}×"))
     frames = 3200 if not args.quick else 1600
-    alone = training_wall(None, frames)
+    # one seed alone and S = 8 (the target's case) alternate three times, medians; S = 1, 32 once
+    walls: dict = {None: [], 8: []} if not args.quick else {None: []}
+    train_reps = 3 if not args.quick else 1
+    for _ in range(train_reps):
+        for S in walls:
+            walls[S].append(training_wall(S, frames))
+    alone = statistics.median(walls[None])
     for S in ((1, 8, 32) if not args.quick else (1, 2)):
-        wall = training_wall(S, frames)
+        wall = statistics.median(walls[S]) if S in walls else training_wall(S, frames)
         rows.append((f"DDPG seed ensemble S={S}, {frames:,} frames per seed", f"{wall:.1f} s wall",
                      f"one seed alone {alone:.1f} s", f"{wall / alone:.2f}× ({wall / alone / S:.2f}× per seed)"))
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
@@ -200,6 +220,11 @@ def main() -> None:
     print("-+-".join("-" * x for x in w))
     for r in rows:
         print(" | ".join(c.ljust(w[i]) for i, c in enumerate(r)))
+    big = ", 3 at N = 16384" if not args.quick else ""
+    print(f"Medians of alternating runs: env path, raw loop and one unbatched env {reps} each{big}; updates "
+          f"{reps} each; one seed alone{' and S = 8' if not args.quick else ''} {train_reps} each; other S "
+          "one run.\nAgainst one unbatched env the ratio is at most N (a batch step never costs less than "
+          "a one-plant step), so 100× needs N ≥ 100;\nthe grid runs its 120,000 plants as one batch.")
 
 
 if __name__ == "__main__":

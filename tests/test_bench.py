@@ -1,0 +1,27 @@
+"""The benchmark's baseline is the same computation as the evaluation path it is compared with."""
+
+import importlib.util
+
+import torch
+from helpers import ROOT
+
+
+def _bench():
+    spec = importlib.util.spec_from_file_location("bench_run", ROOT / "bench" / "run.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_raw_loop_equals_env_path_on_plants_that_stay_bounded():
+    """bench's hand-written loop and env + AQCPolicy + rollout give the same states on every
+    Table-1 plant (all α2, t_d, x0, p̄ = 0, 0.15, 0.3, 0.6) that does not diverge; the env holds a
+    diverged plant, the raw loop does not."""
+    bench = _bench()
+    cfg = bench._cfg("scenario=aqc_loss")
+    _, ours = bench.ours(cfg, 1200, 120, keep=())
+    _, X = bench.raw(cfg, 1200, 120)
+    bounded = ~ours["diverged"].any(-1)
+    assert 300 < int(bounded.sum()) < 1200  # both kinds are in the batch
+    assert torch.equal(X[bounded], ours["x"][bounded])  # bit for bit
+    assert bool(torch.isfinite(ours["x"]).all())

@@ -64,10 +64,12 @@ def train_all(cfgs: list[RunConfig], log_dir: Path | None = None) -> list:
                         progress_bar=False)
 
 
-def _commit() -> str:
+def _commit(root: Path = ROOT) -> str:
+    """The checkout's commit, with ``-dirty`` when tracked files differ from it (the report then
+    came from code that no commit holds); ``unknown`` outside a git checkout."""
     try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
-                              text=True, timeout=10).stdout.strip() or "unknown"
+        return subprocess.run(["git", "describe", "--always", "--dirty", "--abbrev=7"], cwd=root,
+                              capture_output=True, text=True, timeout=10).stdout.strip() or "unknown"
     except OSError:
         return "unknown"
 

@@ -213,3 +213,25 @@ def test_report_composes_the_paper_training_protocol():
     for cfg, _ in exps.values():
         assert cfg.train.preset == "paper" and cfg.train.frames == 750_000 and cfg.train.n_envs == 1
     assert exps["table1"][0].train_seeds == (0, 1, 2, 3, 4) and exps["table1"][0].eval.n_seeds == 100
+
+
+def test_report_commit_says_when_the_tree_is_dirty(tmp_path):
+    """The summary's commit names the checkout's HEAD, marked -dirty when tracked files changed."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("report_cli", ROOT / "report.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+
+    def git(*args):
+        return subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True, text=True).stdout
+
+    git("init", "-q")
+    (tmp_path / "a.txt").write_text("1\n")
+    git("add", "a.txt")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q", "-m", "one")
+    head = git("rev-parse", "--short=7", "HEAD").strip()
+    assert mod._commit(tmp_path) == head
+    (tmp_path / "a.txt").write_text("2\n")
+    assert mod._commit(tmp_path) == f"{head}-dirty"
+    assert mod._commit(tmp_path / "missing") == "unknown"

@@ -8,7 +8,6 @@ rollout, a summary per controller), ``trajectories.pt`` (a TensorDict indexed li
 from __future__ import annotations
 
 import math
-import os
 import statistics
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,7 +24,7 @@ from rl_vs_aqc.envs.build import DTYPE, Plants, make_design, make_env, make_leve
 from rl_vs_aqc.evaluation.grid import Grid, make_grid
 from rl_vs_aqc.evaluation.rollout import METRIC_KEYS, rollout
 from rl_vs_aqc.inspect.tensorboard import trace_indices, write_tensorboard
-from rl_vs_aqc.io import RECORDS_FILE, write_json, write_records_csv
+from rl_vs_aqc.io import RECORDS_FILE, atomic_write, write_json, write_records_csv
 from rl_vs_aqc.training.policy_cache import PolicyEntry, get_policies
 from rl_vs_aqc.verdicts import rollout_metrics
 
@@ -230,8 +229,8 @@ def run(cfg: RunConfig, out_dir: Path, resolved: dict | None = None, progress_ba
     else:
         write_json(out_dir / "metrics.json", result)
     if ev.traj is not None:
-        torch.save(ev.traj, out_dir / "trajectories.pt.tmp")
-        os.replace(out_dir / "trajectories.pt.tmp", out_dir / "trajectories.pt")
+        with atomic_write(out_dir / "trajectories.pt") as tmp:
+            torch.save(ev.traj, tmp)
     logger = write_tensorboard(out_dir / "tb", run_name(cfg.scenario, cfg.p_bar, cfg.seed),
                                [records[i] for i in ev.trace_rows],
                                ev.traces, summary, cfg.eval.tb_traces)

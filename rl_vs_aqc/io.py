@@ -8,7 +8,8 @@ import gzip
 import json
 import math
 import os
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -32,12 +33,24 @@ def json_safe(obj: Any) -> Any:
     return obj
 
 
-def write_json(path: Path, obj: Any, indent: int | None = 1) -> None:
-    """Write strict JSON to ``path`` through a temporary file and a rename."""
+@contextmanager
+def atomic_write(path: Path) -> Iterator[Path]:
+    """A temporary path beside ``path`` to write to, renamed onto ``path`` when the block ends
+    (removed if it raises), so a reader never sees a half-written file."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(json.dumps(json_safe(obj), indent=indent, allow_nan=False))
+    try:
+        yield tmp
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     os.replace(tmp, path)
+
+
+def write_json(path: Path, obj: Any, indent: int | None = 1) -> None:
+    """Write strict JSON to ``path`` atomically."""
+    with atomic_write(path) as tmp:
+        tmp.write_text(json.dumps(json_safe(obj), indent=indent, allow_nan=False))
 
 
 def csv_row(rec: dict) -> dict:
@@ -55,14 +68,13 @@ def csv_row(rec: dict) -> dict:
 def write_records_csv(path: Path, records: Iterable[dict], columns: tuple[str, ...] = RECORD_COLUMNS) -> None:
     """Records as a CSV (gzip-compressed when the name ends in .gz), written atomically."""
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    opener = gzip.open(tmp, "wt", newline="", compresslevel=3) if path.suffix == ".gz" else open(
-        tmp, "w", newline="")
-    with opener as f:
-        w = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
-        w.writeheader()
-        w.writerows(csv_row(r) for r in records)
-    os.replace(tmp, path)
+    with atomic_write(path) as tmp:
+        opener = gzip.open(tmp, "wt", newline="", compresslevel=3) if path.suffix == ".gz" else open(
+            tmp, "w", newline="")
+        with opener as f:
+            w = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
+            w.writeheader()
+            w.writerows(csv_row(r) for r in records)
 
 
 def _parse(key: str, cell: str) -> Any:

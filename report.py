@@ -27,7 +27,7 @@ from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from rl_vs_aqc.app import run
-from rl_vs_aqc.config import ConfigError, RunConfig, validate
+from rl_vs_aqc.config import EXPERIMENTS, ConfigError, RunConfig, validate
 from rl_vs_aqc.envs.build import make_design, make_plants
 from rl_vs_aqc.evaluation.grid import make_grid
 from rl_vs_aqc.io import write_json
@@ -35,7 +35,6 @@ from rl_vs_aqc.report import summary
 from rl_vs_aqc.training.policy_cache import get_policies, usable_cores
 
 ROOT = Path(__file__).resolve().parent
-EXPERIMENTS = ("fig5", "fig6", "table1")
 ARTEFACTS = {"fig5": ("fig5.png",), "fig6": ("fig6.png",),
              "table1": ("table1.md", "table1.csv", "table1_loss.md", "table1_loss.csv", "robustness.png")}
 

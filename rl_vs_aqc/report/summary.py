@@ -34,8 +34,9 @@ def switch_evidence(records: list[dict]) -> dict:
     """Fig. 5 data: per controller and t_d the stable count, the largest peak ‖x‖ and the largest
     peak after the switch (max_{k ≥ t_d} ‖x(k)‖) over x0."""
     out = {}
+    primary = _primary(records)
     for c in dict.fromkeys(r["controller"] for r in records):
-        rs = [r for r in _primary(records) if r["controller"] == c]
+        rs = [r for r in primary if r["controller"] == c]
         by_td = {}
         for t in sorted({r["t_d"] for r in rs}):
             sel = [r for r in rs if r["t_d"] == t]
@@ -53,8 +54,9 @@ def nominal_evidence(records: list[dict]) -> dict:
     """On the nominal plant: per controller the median settling step, the median overshoot
     (peak ‖x‖ / ‖x0‖) and the median IAE, and the same per x0."""
     out = {}
+    primary = _primary(records)
     for c in dict.fromkeys(r["controller"] for r in records):
-        rs = [r for r in _primary(records) if r["controller"] == c]
+        rs = [r for r in primary if r["controller"] == c]
         def over(r):
             n0 = math.hypot(*r["x0"])
             return None if r["peak_norm"] is None else r["peak_norm"] / n0

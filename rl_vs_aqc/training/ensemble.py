@@ -96,7 +96,6 @@ class _Member:
         self.loss, _ = make_loss_module(t, self.actor, self.critic)
         self.buffer = make_replay_buffer(t)
         self.prog = Progress()
-        self.evaluator = NominalEvaluator(cfg, design)
         per_batch = t.n_envs * t.episode_len
         self.collector = Collector(self.env, self.exploration, frames_per_batch=per_batch,
                                    total_frames=math.ceil(t.frames / per_batch) * per_batch,
@@ -187,7 +186,9 @@ def train_ensemble(cfg: RunConfig, design: AQCDesign, seeds: tuple[int, ...],
     member's result as :func:`~rl_vs_aqc.training.ddpg.train_ddpg` does (the best actor kept)."""
     t = cfg.train
     torch.set_num_threads(t.threads)
-    members = [_Member(dataclasses.replace(cfg, seed=s), design) for s in seeds]
+    cfgs = [dataclasses.replace(cfg, seed=s) for s in seeds]
+    members = [_Member(c, design) for c in cfgs]
+    evaluator = NominalEvaluator(cfgs[0], design)  # one batched rollout evaluates every member
     upd = EnsembleDDPGUpdate(members, t)
     a = members[0].actor.module
     policy = StackedActorPolicy(upd.actor.stacked, a.u_max, a.obs_scale)
@@ -204,8 +205,7 @@ def train_ensemble(cfg: RunConfig, design: AQCDesign, seeds: tuple[int, ...],
         lead = members[0]
         evs = None
         if lead.prog.frames // t.eval_every > f0 // t.eval_every or lead.prog.frames >= t.frames:
-            # every member's evaluation in one batched rollout
-            evs = lead.evaluator.many(policy, len(members))
+            evs = evaluator.many(policy, len(members))
         for s, mb in enumerate(members):
             mb.prog.updates += n_upd
             mb.prog.seconds = time.perf_counter() - start

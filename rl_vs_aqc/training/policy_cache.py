@@ -126,16 +126,17 @@ def _train_ensemble_entries(cfgs: list[RunConfig], design: AQCDesign) -> None:
     root = Path(cfgs[0].policy_cache)
     root.mkdir(parents=True, exist_ok=True)
     fps = [training_fingerprint(c) for c in cfgs]
+    keys = [fingerprint_hash(fp) for fp in fps]
     # taken in key order, so two jobs with overlapping seed sets cannot wait on each other
-    locks = [FileLock(str(root / f"{key}.lock")) for key in sorted({fingerprint_hash(fp) for fp in fps})]
+    locks = [FileLock(str(root / f"{key}.lock")) for key in sorted(set(keys))]
     for lock in locks:
         lock.acquire()
     try:
-        todo = [(c, fp) for c, fp in zip(cfgs, fps, strict=True) if not (root / fingerprint_hash(fp)).is_dir()]
+        todo = [(c, fp, key) for c, fp, key in zip(cfgs, fps, keys, strict=True) if not (root / key).is_dir()]
         if todo:
-            results = train_ensemble(todo[0][0], design, tuple(c.seed for c, _ in todo))
-            for (_, fp), res in zip(todo, results, strict=True):
-                _store(root / fingerprint_hash(fp), fp, res)
+            results = train_ensemble(todo[0][0], design, tuple(c.seed for c, _, _ in todo))
+            for (_, fp, key), res in zip(todo, results, strict=True):
+                _store(root / key, fp, res)
     finally:
         for lock in locks:
             lock.release()

@@ -36,7 +36,7 @@ from rl_vs_aqc.evaluation.rollout import METRIC_KEYS, rollout  # noqa: E402
 from rl_vs_aqc.plant import plant_step  # noqa: E402
 from rl_vs_aqc.quantizer import choose_level_gain, log_quantize, quantizer_residual  # noqa: E402
 from rl_vs_aqc.random_streams import stream_keys, uniform  # noqa: E402
-from rl_vs_aqc.training.ddpg import make_ddpg_agent, make_loss_module, make_optimizers, make_updater  # noqa: E402
+from rl_vs_aqc.training.algorithms.ddpg import make_ddpg_agent, make_loss_module, make_optimizers, make_updater  # noqa: E402
 from rl_vs_aqc.training.policy_cache import usable_cores  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -148,19 +148,19 @@ def updates_per_s(path: str, n: int = 1000, batch: int = 64) -> float:
 
 
 def training_wall(seeds: int | None, frames: int) -> float:
-    """Wall time of DDPG training at ``frames`` per seed: one seed alone (``train_ddpg``, seeds=None)
+    """Wall time of DDPG training at ``frames`` per seed: one seed alone (``train_learner``, seeds=None)
     or an ensemble of ``seeds`` members in one process (``train_ensemble``)."""
     import tempfile
 
-    from rl_vs_aqc.training.ddpg import train_ddpg
     from rl_vs_aqc.training.ensemble import train_ensemble
+    from rl_vs_aqc.training.loop import train_learner
 
     cfg = _cfg(f"train.frames={frames}", f"train.threads={torch.get_num_threads()}")
     design = make_design(cfg, make_plants(cfg, _grid(1)))
     t = time.perf_counter()
     if seeds is None:
         with tempfile.TemporaryDirectory() as work:
-            train_ddpg(cfg, design, Path(work), progress_bar=False)
+            train_learner(cfg, design, Path(work), progress_bar=False)
     else:
         train_ensemble(cfg, design, tuple(range(seeds)))
     return time.perf_counter() - t

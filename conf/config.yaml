@@ -7,6 +7,7 @@ defaults:
   - controller: aqc
   - eval: default
   - train: quick
+  - algo: ddpg                  # ddpg | td3 | sac (conf/algo/): the learner of scenario=rl
   - scenario: compare
   - experiment: null            # fig5 | fig6 | table1 (conf/experiment/): a paper figure or table
 
@@ -17,7 +18,7 @@ t_d: [10, 15, 20, 25, 30]       # switch steps (SPEC §5)
 x0: [[1.0, -1.0], [-1.5, 0.5], [2.0, 1.0]]   # initial states (the paper's are not given; SPEC §5)
 policy: null                    # a trained DDPG policy to load (a cache entry dir or its actor.pt)
 policy_cache: outputs/policies  # trained policies, keyed by a hash of their training config
-ddpg_seeds: null                # DDPG training seeds evaluated (a list; null: the run's seed)
+ddpg_seeds: null                # learners' training seeds evaluated (a list; null: the run's seed)
 experiment: null                # set by experiment=...: the report artefacts this run also writes
 
 hydra:

@@ -16,7 +16,7 @@ from typing import Any
 import torch
 from tensordict import TensorDict
 
-from rl_vs_aqc.config import RunConfig, run_name
+from rl_vs_aqc.config import LEARNERS, RunConfig, run_name
 from rl_vs_aqc.controllers.aqc import AQCPolicy
 from rl_vs_aqc.controllers.ddpg import DDPGPolicy
 from rl_vs_aqc.design import AQCDesign, max_guaranteed_loss
@@ -25,6 +25,7 @@ from rl_vs_aqc.evaluation.grid import Grid, make_grid
 from rl_vs_aqc.evaluation.rollout import METRIC_KEYS, rollout
 from rl_vs_aqc.inspect.tensorboard import trace_indices, write_tensorboard
 from rl_vs_aqc.io import RECORDS_FILE, atomic_write, write_json, write_records_csv
+from rl_vs_aqc.training.algorithms.base import obs_key
 from rl_vs_aqc.training.policy_cache import PolicyEntry, get_policies
 from rl_vs_aqc.verdicts import rollout_metrics
 
@@ -59,7 +60,7 @@ def certificate(cfg: RunConfig, design: AQCDesign, plants: Plants) -> dict[str, 
 
 def make_records(controller: str, cfg: RunConfig, grid: Grid, m: dict[str, torch.Tensor],
                  train_seed: int | None = None) -> list[dict]:
-    """One tidy record per rollout; non-finite numbers become null. ``train_seed``: DDPG's."""
+    """One tidy record per rollout; non-finite numbers become null. ``train_seed``: a learner's."""
     def col(name: str, missing: int | None = None) -> list:
         vals = m[name].tolist()
         if missing is not None:  # an integer column with a "none" marker
@@ -141,7 +142,8 @@ def format_table(records: list[dict]) -> str:
 class Evaluation:
     """What :func:`evaluate` computed: the grid, its plants and AQC design, one record per rollout,
     the trajectories indexed like the records (None with ``eval.trajectories=false``), the traced
-    subset (``trace_rows`` into the records, ``traces`` their trajectories) and the DDPG policies used."""
+    subset (``trace_rows`` into the records, ``traces`` their trajectories) and the learners' policies
+    used (``policies``: every learner's, in controller order)."""
 
     grid: Grid
     plants: Plants
@@ -154,14 +156,14 @@ class Evaluation:
 
 
 def _policy_info(entry: PolicyEntry, cfg: RunConfig, seed: int) -> dict:
-    return {"train_seed": seed, "policy": str(entry.path), "trained": entry.trained,
+    return {"algo": cfg.algo.name, "train_seed": seed, "policy": str(entry.path), "trained": entry.trained,
             "cache_hit": not entry.trained and not cfg.policy, "train_seconds": entry.meta["train_seconds"],
             "frames": entry.meta["frames"], "best_eval": entry.meta["best"],
             "at_origin": entry.meta["origin"], "train": entry.meta["fingerprint"]["train"]}
 
 
 def evaluate(cfg: RunConfig, tb_dir: Path | None = None, progress_bar: bool = True) -> Evaluation:
-    """Every controller of ``cfg`` (DDPG once per training seed) on the grid α2 × p̄ × t_d × x0 ×
+    """Every controller of ``cfg`` (a learner once per training seed) on the grid α2 × p̄ × t_d × x0 ×
     channel seed; the trained policies' curves go to ``tb_dir/train``."""
     torch.manual_seed(cfg.seed)
     grid = make_grid(list(cfg.alpha2) if not cfg.plant.explicit else [math.nan], list(cfg.p_bar),
@@ -175,16 +177,18 @@ def evaluate(cfg: RunConfig, tb_dir: Path | None = None, progress_bar: bool = Tr
     traces: list[TensorDict] = []
     infos: list[dict] = []
     for controller in cfg.controllers:
-        if controller == "ddpg":
-            entries = get_policies(cfg, design, cfg.train_seeds, log_dir=tb_dir, progress_bar=progress_bar)
-            infos = [_policy_info(e, cfg, s) for e, s in zip(entries, cfg.train_seeds, strict=True)]
-            runs = [(DDPGPolicy(e.actor, gain=cfg.eval.trajectories), s)
+        if controller in LEARNERS:
+            lcfg = cfg.for_learner(controller)
+            log = tb_dir if tb_dir is None or controller == "ddpg" else tb_dir / controller  # <tb>/td3/train
+            entries = get_policies(lcfg, design, cfg.train_seeds, log_dir=log, progress_bar=progress_bar)
+            infos += [_policy_info(e, lcfg, s) for e, s in zip(entries, cfg.train_seeds, strict=True)]
+            runs = [(DDPGPolicy(e.actor, gain=cfg.eval.trajectories, key=obs_key(lcfg), n_state=plants.A.shape[-1]), s)
                     for e, s in zip(entries, cfg.train_seeds, strict=True)]
         else:
             runs = [(make_aqc_policy(cfg, controller, design, plants), None)]
         for policy, seed in runs:
             env = make_env(cfg, grid, plants, design, controller)
-            if controller != "ddpg":
+            if controller not in LEARNERS:
                 env.append_transform(policy.make_tensordict_primer())
             traj = rollout(env, policy, cfg.eval.horizon, keep=keep)
             m = rollout_metrics(traj["x"], traj["v"], traj["eta"], traj["sector_violation"],
@@ -219,9 +223,12 @@ def run(cfg: RunConfig, out_dir: Path, resolved: dict | None = None, progress_ba
         "records": records,
         "summary": summary,
     }
+    ddpg = [p for p in ev.policies if p["algo"] == "ddpg"]
+    if ddpg:
+        result["ddpg"] = ddpg[0]
+        result["ddpg_policies"] = ddpg
     if ev.policies:
-        result["ddpg"] = ev.policies[0]
-        result["ddpg_policies"] = ev.policies
+        result["policies"] = ev.policies
     out_dir.mkdir(parents=True, exist_ok=True)
     if len(records) > RECORDS_IN_JSON:
         write_records_csv(out_dir / RECORDS_FILE, records)
@@ -238,7 +245,8 @@ def run(cfg: RunConfig, out_dir: Path, resolved: dict | None = None, progress_ba
           f"seed {cfg.seed}; certified p̄ < {result['design']['max_guaranteed_p_bar']:.4f}")
     for info in ev.policies:
         how = "trained" if info["trained"] else "loaded"
-        print(f"DDPG policy (seed {info['train_seed']}) {how}: {info['policy']} ({info['frames']} frames, "
+        print(f"{info['algo'].upper()} policy (seed {info['train_seed']}) {how}: {info['policy']} "
+              f"({info['frames']} frames, "
               f"{info['train_seconds']:.0f} s of training)")
     print(format_table(records))
     if cfg.experiment is not None:

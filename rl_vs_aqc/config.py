@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -20,7 +20,8 @@ from omegaconf import OmegaConf
 from rl_vs_aqc.plant import second_order
 from rl_vs_aqc.quantizer import sector_levels
 
-CONTROLLERS = ("aqc", "ac", "ddpg")
+LEARNERS = ("ddpg", "td3", "sac")      # trained controllers; each is an algorithm of conf/algo/
+CONTROLLERS = ("aqc", "ac", *LEARNERS)
 CHANNEL_MODELS = ("bernoulli", "gilbert_elliott")
 LEVEL_RULES = ("auto", "trajectory", "fixed")
 EXPERIMENTS = ("fig5", "fig6", "table1")
@@ -134,6 +135,47 @@ class TrainConfig:
     threads: int = 1
     jobs: int = 0                  # processes that train missing seeds at once (0: one per usable core)
     ensemble: bool = False         # train missing seeds together in one process (stacked networks)
+    alpha2: list | None = None     # [lo, hi]: each episode switches to α2 ~ U[lo, hi] at t_d ~ U{10..30}
+    p_bar: list | None = None      # [lo, hi]: packet loss in training, p̄ ~ U[lo, hi] per episode
+    observe_ack: bool = False      # the learner also observes the last ack η(k−1) and applied input
+
+
+@dataclass(frozen=True)
+class DDPGConfig:
+    """DDPG (the paper's learner): OU exploration and the update settings of the ``train`` group."""
+
+    name: str = "ddpg"
+    updates_per_frame: float | None = None   # null: train.updates_per_frame
+
+
+@dataclass(frozen=True)
+class TD3Config:
+    """TD3 (Fujimoto et al. 2018) through TorchRL's ``TD3Loss``: twin critics, target policy
+    smoothing, delayed actor and target updates; Gaussian exploration. Noise in action units."""
+
+    name: str = "td3"
+    updates_per_frame: float | None = None
+    policy_delay: int = 2          # critic updates per actor (and target) update
+    expl_sigma: float = 1.0        # std of the Gaussian exploration noise
+    policy_noise: float = 1.0      # std of the target-policy smoothing noise
+    noise_clip: float = 2.0        # its clip
+
+
+@dataclass(frozen=True)
+class SACConfig:
+    """SAC (Haarnoja et al. 2018) through TorchRL's ``SACLoss`` (v2: twin critics, no V net):
+    a tanh-Gaussian actor on the paper's trunk, temperature α tuned to ``target_entropy``."""
+
+    name: str = "sac"
+    updates_per_frame: float | None = None
+    alpha_init: float = 0.1        # initial temperature
+    lr_alpha: float = 3.0e-4
+    target_entropy: float | None = None   # null: −m (TorchRL's "auto")
+    init_scale: float = 0.05       # the Gaussian's initial std before the tanh (×u_max in action units)
+
+
+ALGORITHMS = {"ddpg": DDPGConfig, "td3": TD3Config, "sac": SACConfig}
+AlgoConfig = DDPGConfig | TD3Config | SACConfig
 
 
 @dataclass(frozen=True)
@@ -151,6 +193,7 @@ class RunConfig:
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
+    algo: AlgoConfig = field(default_factory=DDPGConfig)   # the algorithm of ``algo=`` (conf/algo/)
     policy: str | None = None
     policy_cache: str = "outputs/policies"
     ddpg_seeds: tuple[int, ...] = ()   # DDPG training seeds evaluated (empty: the run's seed)
@@ -158,8 +201,15 @@ class RunConfig:
 
     @property
     def train_seeds(self) -> tuple[int, ...]:
-        """The DDPG training seeds this run evaluates."""
+        """The learners' training seeds this run evaluates."""
         return self.ddpg_seeds or (self.seed,)
+
+    def for_learner(self, name: str) -> RunConfig:
+        """This config with ``algo`` set to learner ``name``: the ``algo=`` group's settings when it
+        names that learner, else the learner's defaults (conf/algo/<name>.yaml equals them)."""
+        if self.algo.name == name:
+            return self
+        return dataclasses.replace(self, algo=ALGORITHMS[name]())
 
 
 # ---------------------------------------------------------------------- schemas
@@ -180,6 +230,8 @@ def register_schemas() -> None:
     cs = ConfigStore.instance()
     for group, node in SCHEMAS.items():
         cs.store(group=group, name="schema", node=_mutable(node))
+    for name, node in ALGORITHMS.items():
+        cs.store(group="algo", name=f"{name}_schema", node=_mutable(node))
 
 
 register_schemas()
@@ -395,15 +447,30 @@ def validate(cfg: dict) -> RunConfig:
         raise ConfigError("p_bar", p_bar, "must hold a loss level > 0 for experiment=fig6")
     if experiment == "table1" and plant.explicit:
         raise ConfigError("plant.A", plant.A, "must be unset for experiment=table1 (its columns are the α2 axis)")
-    train = validate_train(cfg.get("train") or {})
+    train = validate_train(cfg.get("train") or {}, plant)
+    algo = validate_algo(cfg.get("algo") or {"name": "ddpg"})
+    learners = [c for c in controllers if c in LEARNERS]
+    if train.ensemble and any(c != "ddpg" for c in learners):
+        raise ConfigError("train.ensemble", True, f"is provided for DDPG only (controllers: {', '.join(learners)})")
+    if train.ensemble and train.observe_ack:
+        raise ConfigError("train.ensemble", True, "needs train.observe_ack=false (ensembles observe the state only)")
+    if train.p_bar is not None and channel.model == "gilbert_elliott" and channel.burst_len < (
+            need := train.p_bar[1] / (1 - train.p_bar[1])):
+        raise ConfigError("channel.burst_len", channel.burst_len,
+                          f"must be ≥ p̄/(1−p̄) = {need:.3g} for train.p_bar up to {train.p_bar[1]}")
     policy = cfg.get("policy")
+    if policy is not None and len(learners) > 1:
+        raise ConfigError("policy", policy, f"names one policy, but the scenario has {len(learners)} learners "
+                          f"({', '.join(learners)})")
     if policy is not None and not (Path(policy) / "actor.pt").is_file() and not (
             Path(policy).name == "actor.pt" and Path(policy).is_file()):
         raise ConfigError("policy", policy, "must be a policy entry (a directory with actor.pt and meta.json) "
                           "or its actor.pt")
+    if policy is not None:
+        _check_policy_observation(policy, train)
     return RunConfig(
         scenario=str(sc.get("name", "custom")), controllers=controllers, seed=seed,
-        train=train, policy=policy, policy_cache=str(cfg.get("policy_cache", "outputs/policies")),
+        train=train, algo=algo, policy=policy, policy_cache=str(cfg.get("policy_cache", "outputs/policies")),
         p_bar=tuple(p_bar), alpha2=tuple(alpha2), t_d=tuple(t_d), x0=tuple(x0),
         plant=plant, channel=channel, quantizer=quant, controller=ctrl, ddpg_seeds=ddpg_seeds,
         experiment=experiment,
@@ -413,8 +480,62 @@ def validate(cfg: dict) -> RunConfig:
     )
 
 
-def validate_train(raw: dict) -> TrainConfig:
-    """Check the DDPG training group."""
+def _range(key: str, value: Any, inside: Callable[[float], bool], rule: str) -> list[float] | None:
+    """A training distribution's ``[lo, hi]`` (or null), both ends satisfying ``inside``."""
+    if value is None:
+        return None
+    if not isinstance(value, Sequence) or isinstance(value, str) or len(value) != 2:
+        raise ConfigError(key, value, "must be a range [lo, hi] (or null)")
+    lo, hi = (_number(key, v) for v in value)
+    if lo > hi:
+        raise ConfigError(key, [lo, hi], "must have lo ≤ hi")
+    if not (inside(lo) and inside(hi)):
+        raise ConfigError(key, [lo, hi], rule)
+    return [lo, hi]
+
+
+def validate_algo(raw: dict) -> AlgoConfig:
+    """Check the ``algo`` group (one of :data:`ALGORITHMS`)."""
+    name = raw.get("name")
+    if name not in ALGORITHMS:
+        raise ConfigError("algo.name", name, f"must be one of {', '.join(ALGORITHMS)}")
+    try:
+        a = ALGORITHMS[name](**raw)
+    except TypeError as e:
+        raise ConfigError("algo", sorted(raw), f"unknown key for algo={name} ({e})") from None
+    if a.updates_per_frame is not None and _number("algo.updates_per_frame", a.updates_per_frame) <= 0:
+        raise ConfigError("algo.updates_per_frame", a.updates_per_frame, "must be > 0 (or null)")
+    if isinstance(a, TD3Config):
+        if _integer("algo.policy_delay", a.policy_delay) < 1:
+            raise ConfigError("algo.policy_delay", a.policy_delay, "must be an integer ≥ 1")
+        for key in ("expl_sigma", "policy_noise", "noise_clip"):
+            if _number(f"algo.{key}", getattr(a, key)) < 0:
+                raise ConfigError(f"algo.{key}", getattr(a, key), "must be ≥ 0")
+    if isinstance(a, SACConfig):
+        for key in ("alpha_init", "lr_alpha", "init_scale"):
+            if _number(f"algo.{key}", getattr(a, key)) <= 0:
+                raise ConfigError(f"algo.{key}", getattr(a, key), "must be > 0")
+        if a.target_entropy is not None:
+            _number("algo.target_entropy", a.target_entropy)
+    return a
+
+
+def _check_policy_observation(policy: str, train: TrainConfig) -> None:
+    """A loaded policy must see what it was trained on (x, or x with the ack and applied input)."""
+    import json
+
+    entry = Path(policy) if Path(policy).is_dir() else Path(policy).parent
+    try:
+        trained = json.loads((entry / "meta.json").read_text())["fingerprint"]["train"].get("observe_ack", False)
+    except (OSError, ValueError, KeyError):
+        return  # the cache's loader gives the precise message
+    if bool(trained) != train.observe_ack:
+        raise ConfigError("policy", policy, f"was trained with train.observe_ack={str(trained).lower()}; "
+                          "set the same to evaluate it")
+
+
+def validate_train(raw: dict, plant: PlantConfig | None = None) -> TrainConfig:
+    """Check the training group (shared by every learner)."""
     try:
         t = TrainConfig(**raw)
     except TypeError as e:
@@ -446,4 +567,10 @@ def validate_train(raw: dict) -> TrainConfig:
         raise ConfigError("train.update", t.update, "must be one of fast, stock")
     if t.preset not in ("quick", "paper", "custom"):
         raise ConfigError("train.preset", t.preset, "must be one of quick, paper, custom")
-    return t
+    alpha2 = _range("train.alpha2", t.alpha2, lambda a: a > 0, "must have α2 > 0 at both ends")
+    p_bar = _range("train.p_bar", t.p_bar, lambda p: 0 <= p < 1, "must lie in [0, 1) at both ends")
+    if alpha2 is not None and plant is not None and plant.explicit:
+        raise ConfigError("train.alpha2", alpha2, "needs the (α, β, b) plant, not explicit matrices plant.A")
+    if t.episode_len <= 30 and alpha2 is not None:
+        raise ConfigError("train.episode_len", t.episode_len, "must exceed 30 with train.alpha2 (switches at 10…30)")
+    return dataclasses.replace(t, alpha2=alpha2, p_bar=p_bar, observe_ack=bool(t.observe_ack))

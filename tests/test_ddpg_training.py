@@ -14,16 +14,8 @@ from tensordict import TensorDict
 from rl_vs_aqc.app import run
 from rl_vs_aqc.envs.build import make_design, make_plants
 from rl_vs_aqc.evaluation.grid import make_grid
-from rl_vs_aqc.training.ddpg import (
-    CheckpointDamaged,
-    NominalEvaluator,
-    make_ddpg_agent,
-    make_loss_module,
-    make_optimizers,
-    make_updater,
-    train_ddpg,
-    untrained_actor,
-)
+from rl_vs_aqc.training.algorithms.ddpg import make_ddpg_agent, make_loss_module, make_optimizers, make_updater
+from rl_vs_aqc.training.loop import CheckpointDamaged, NominalEvaluator, train_learner, untrained_actor
 from rl_vs_aqc.training.policy_cache import PolicyCacheError, get_policy, load_policy
 
 
@@ -34,14 +26,14 @@ def _design(cfg):
 def test_resume_continues_exactly(tmp_path):
     cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN)
     design = _design(cfg)
-    full = train_ddpg(cfg, design, tmp_path / "a", progress_bar=False)
+    full = train_learner(cfg, design, tmp_path / "a", progress_bar=False)
     # interrupted after 2 of 4 batches (a checkpoint is written after every batch here) ...
     seen = []
-    train_ddpg(cfg, design, tmp_path / "b", progress_bar=False, stop_after_batches=2, on_checkpoint=seen.append)
+    train_learner(cfg, design, tmp_path / "b", progress_bar=False, stop_after_batches=2, on_checkpoint=seen.append)
     assert seen == [1, 2] and (tmp_path / "b" / "checkpoint.zip").is_file()
     # ... then resumed: the same final weights and curve as the uninterrupted run
     resumed_cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN, "train.resume=true")
-    res = train_ddpg(resumed_cfg, design, tmp_path / "b", progress_bar=False)
+    res = train_learner(resumed_cfg, design, tmp_path / "b", progress_bar=False)
     assert res.frames == full.frames == 800 and res.updates == full.updates
     for k, v in full.actor.state_dict().items():
         assert torch.equal(v, res.actor.state_dict()[k]), k
@@ -53,12 +45,12 @@ def test_resume_from_a_checkpoint_caught_mid_publish(tmp_path):
     moved-aside file is the last complete checkpoint, and resuming from it ends like no crash."""
     cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN)
     design = _design(cfg)
-    full = train_ddpg(cfg, design, tmp_path / "a", progress_bar=False)
-    train_ddpg(cfg, design, tmp_path / "b", progress_bar=False, stop_after_batches=2)
+    full = train_learner(cfg, design, tmp_path / "a", progress_bar=False)
+    train_learner(cfg, design, tmp_path / "b", progress_bar=False, stop_after_batches=2)
     ckpt = tmp_path / "b" / "checkpoint.zip"
     ckpt.rename(tmp_path / "b" / ".checkpoint.zip.backup-0123")
     resumed, _ = compose_cfg(tmp_path, *TINY_TRAIN, "train.resume=true")
-    res = train_ddpg(resumed, design, tmp_path / "b", progress_bar=False)
+    res = train_learner(resumed, design, tmp_path / "b", progress_bar=False)
     assert res.updates == full.updates
     for k, v in full.actor.state_dict().items():
         assert torch.equal(v, res.actor.state_dict()[k]), k
@@ -68,7 +60,7 @@ def test_resume_from_a_checkpoint_caught_mid_publish(tmp_path):
 def test_damaged_checkpoint_is_refused(tmp_path, damage):
     cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN)
     design = _design(cfg)
-    train_ddpg(cfg, design, tmp_path / "w", progress_bar=False, stop_after_batches=2)
+    train_learner(cfg, design, tmp_path / "w", progress_bar=False, stop_after_batches=2)
     path = tmp_path / "w" / "checkpoint.zip"
     data = bytearray(path.read_bytes())
     if damage == "flip":
@@ -78,7 +70,7 @@ def test_damaged_checkpoint_is_refused(tmp_path, damage):
     path.write_bytes(bytes(data))
     resumed, _ = compose_cfg(tmp_path, *TINY_TRAIN, "train.resume=true")
     with pytest.raises(CheckpointDamaged, match="damaged"):
-        train_ddpg(resumed, design, tmp_path / "w", progress_bar=False)
+        train_learner(resumed, design, tmp_path / "w", progress_bar=False)
 
 
 def test_cache_hit_and_explicit_policy(tmp_path):
@@ -139,7 +131,7 @@ def test_short_training_stabilizes_from_one_x0(tmp_path):
     batch evaluated) stabilizes the nominal plant from [1, −1] and beats the untrained actor on IAE."""
     cfg, _ = compose_cfg(tmp_path, "x0=[[1.0,-1.0]]", "train.frames=19200", "train.eval_every=1600", "seed=0")
     design = _design(cfg)
-    res = train_ddpg(cfg, design, tmp_path / "w", progress_bar=False)
+    res = train_learner(cfg, design, tmp_path / "w", progress_bar=False)
     ev = NominalEvaluator(cfg, design)
     trained, untrained = ev(res.actor), ev(untrained_actor(cfg))
     assert trained["n_stable"] == 1, trained
@@ -216,7 +208,7 @@ def test_concurrent_jobs_train_once(tmp_path):
 def test_mirrored_transitions_are_transitions_of_the_plant(tmp_path):
     """Stepping the training env from −x with −u gives −x′ and the same reward and termination."""
     from rl_vs_aqc.envs.build import make_train_env
-    from rl_vs_aqc.training.ddpg import mirrored
+    from rl_vs_aqc.training.loop import mirrored
     cfg, _ = compose_cfg(tmp_path, "train.n_envs=64")
     design = _design(cfg)
     env = make_train_env(cfg, design)

@@ -7,9 +7,9 @@ import torch
 from helpers import compose_cfg
 from test_ddpg_training import _design as design_for
 
-from rl_vs_aqc.training.ddpg import train_ddpg
 from rl_vs_aqc.training.ensemble import train_ensemble
 from rl_vs_aqc.training.fast_update import _named
+from rl_vs_aqc.training.loop import train_learner
 
 # 4 plants × 25 steps = 100 frames a batch, one update a frame: batch 1 ends after 100 updates
 SMALL = ["train.frames=800", "train.n_envs=4", "train.episode_len=25", "train.eval_every=400",
@@ -29,7 +29,7 @@ def test_ensemble_members_follow_single_seed_training(tmp_path):
     alone = {}
     for s in (0, 1):
         got = {}
-        train_ddpg(dataclasses.replace(cfg, seed=s), design, tmp_path / f"w{s}", progress_bar=False,
+        train_learner(dataclasses.replace(cfg, seed=s), design, tmp_path / f"w{s}", progress_bar=False,
                    stop_after_batches=1, on_batch=lambda prog, loss, got=got: got.update(
                        updates=prog.updates, **_params(loss)))
         alone[s] = got
@@ -87,8 +87,8 @@ def test_thread_count_and_ensemble_get_their_own_cache_keys(tmp_path):
 
 def test_one_batched_evaluation_equals_each_member_alone(tmp_path):
     from rl_vs_aqc.controllers.ddpg_nets import Actor
-    from rl_vs_aqc.training.ddpg import NominalEvaluator
     from rl_vs_aqc.training.ensemble import StackedActorPolicy
+    from rl_vs_aqc.training.loop import NominalEvaluator
 
     cfg, _ = compose_cfg(tmp_path, "eval.horizon=60")
     ev = NominalEvaluator(cfg, design_for(cfg))

@@ -52,10 +52,10 @@ def test_divergence_is_a_verdict_not_a_nan(tmp_path):
 def test_training_buffer_and_losses_stay_finite(tmp_path):
     from rl_vs_aqc.envs.build import make_design, make_plants
     from rl_vs_aqc.evaluation.grid import make_grid
-    from rl_vs_aqc.training.ddpg import train_ddpg
+    from rl_vs_aqc.training.loop import train_learner
     cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN, "train.x0_low=-15", "train.x0_high=15")  # many terminations
     design = make_design(cfg, make_plants(cfg, make_grid([2.0], [0.0], [10], [[1.0, -1.0]], 1)))
-    res = train_ddpg(cfg, design, tmp_path / "w", progress_bar=False)
+    res = train_learner(cfg, design, tmp_path / "w", progress_bar=False)
     assert sum(r["diverged"] for r in res.curve) > 0
     for r in res.curve[1:]:
         assert math.isfinite(r["loss_value"]) and math.isfinite(r["loss_actor"])

@@ -35,3 +35,6 @@ resume: false
 threads: 1
 jobs: 0                  # processes training missing DDPG seeds at once (0: one per usable core)
 ensemble: false          # true: train missing seeds as one ensemble in this process (fused updates)
+alpha2: null             # [lo, hi]: each episode switches A → A_w(α2), α2 ~ U[lo, hi], at t_d ~ U{10,…,30}
+p_bar: null              # [lo, hi]: packet loss in training, p̄ ~ U[lo, hi] per episode (null: none)
+observe_ack: false       # true: the learner also observes η(k−1) and the applied input η v(k−1)

@@ -1,8 +1,10 @@
-"""``DDPGPolicy``: a trained actor, frozen and noise-free, as a policy module of the evaluation path.
+"""``DDPGPolicy``: a trained actor (DDPG's, or any learner's noise-free policy), frozen, as a policy
+module of the evaluation path.
 
-Writes ``"action"`` = μ(x) and, unless ``gain=False``, ``"gain"`` = ∂μ/∂x at x(k) (the policy's
-local feedback gain, the counterpart of the AQC's K(k); large grids that record only the metrics
-skip it). The actor runs in its own precision (float32); the env's state may
+Reads ``key`` (x(k), or ``"learner_obs"`` = [x, η(k−1), (ηv)(k−1)] for a learner trained with
+``train.observe_ack``). Writes ``"action"`` = μ(·) and, unless ``gain=False``, ``"gain"`` = ∂μ/∂x at
+x(k) (the policy's local feedback gain w.r.t. the state, the counterpart of the AQC's K(k); large
+grids that record only the metrics skip it). The actor runs in its own precision (float32); the env's state may
 be float64.
 """
 
@@ -16,20 +18,21 @@ from rl_vs_aqc.controllers.ddpg_nets import Actor
 
 
 class DDPGPolicy(TensorDictModuleBase):
-    def __init__(self, actor: Actor, gain: bool = True):
+    def __init__(self, actor: Actor, gain: bool = True, key: str = "observation", n_state: int | None = None):
         super().__init__()
         self.actor = actor.eval()
-        self.gain = gain
-        self.in_keys = ["observation"]
+        self.gain, self.key = gain, key
+        self.n_state = actor.hidden.in_features if n_state is None else n_state
+        self.in_keys = [key]
         self.out_keys = ["action", "gain"] if gain else ["action"]
 
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        obs = tensordict.get("observation")
+        obs = tensordict.get(self.key)
         x = obs.to(self.actor.hidden.weight.dtype)
         if self.gain:
             u, K = self.actor.action_and_gain(x)
-            tensordict.set("gain", K.to(obs.dtype))
+            tensordict.set("gain", K[..., : self.n_state].to(obs.dtype))
         else:
             u = self.actor(x)
         tensordict.set("action", u.to(obs.dtype))

@@ -57,8 +57,14 @@ class Critic(nn.Module):
         return self.out(torch.relu(s + self.action1(u / self.u_max)))
 
 
-def policy_at_origin(actor: Actor) -> tuple[Tensor, Tensor]:
-    """μ(0) (m,) and ∂μ/∂x at 0 (m, n): the learned policy's bias and local gain (compare with K_g)."""
-    x0 = torch.zeros(actor.hidden.in_features, dtype=actor.hidden.weight.dtype)
+def policy_at_origin(actor: Actor, n_state: int | None = None) -> tuple[Tensor, Tensor]:
+    """μ(0) (m,) and ∂μ/∂x at 0 (m, n): the learned policy's bias and local gain (compare with K_g).
+    An actor that also observes [η(k−1), (ηv)(k−1)] (``n_state`` < its inputs) is read at x = 0
+    with the last packet delivered (η = 1) and no input."""
+    n_in = actor.hidden.in_features
+    n = n_in if n_state is None else n_state
+    x0 = torch.zeros(n_in, dtype=actor.hidden.weight.dtype)
+    if n < n_in:
+        x0[n] = 1.0
     with torch.no_grad():
-        return actor(x0), actor.local_gain(x0)
+        return actor(x0), actor.local_gain(x0)[..., :n]

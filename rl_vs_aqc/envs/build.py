@@ -8,10 +8,10 @@ import torch
 from torch import Tensor
 from torchrl.envs import Compose, InitTracker, StepCounter, TransformedEnv
 
-from rl_vs_aqc.config import RunConfig
+from rl_vs_aqc.config import LEARNERS, RunConfig
 from rl_vs_aqc.design import AQCDesign, design_aqc
 from rl_vs_aqc.envs.quantized_plant import QuantizedPlantEnv
-from rl_vs_aqc.envs.transforms import DynamicsSwitch, PacketLoss
+from rl_vs_aqc.envs.transforms import DynamicsSwitch, EpisodeConditions, LearnerObservation, PacketLoss
 from rl_vs_aqc.evaluation.grid import Grid
 from rl_vs_aqc.plant import second_order
 from rl_vs_aqc.quantizer import SectorLevels, sector_levels
@@ -68,8 +68,8 @@ def make_env(cfg: RunConfig, grid: Grid, plants: Plants, design: AQCDesign, cont
              *, mode: str = "eval") -> TransformedEnv:
     """The evaluation env of one controller: quantizer (none for AC), packet loss with per-plant p̄
     and channel streams, the switch at t_d, and the horizon as the env's own truncation (a
-    ``StepCounter`` would cost two more tensordict passes a step). DDPG's action space is bounded
-    by ``train.u_max``."""
+    ``StepCounter`` would cost two more tensordict passes a step). A learner's action space is
+    bounded by ``train.u_max``; with ``train.observe_ack`` it observes ``"learner_obs"``."""
     q = cfg.quantizer
     quantized = controller != "ac"
     rule = "fixed" if q.rule == "fixed" else "trajectory"
@@ -77,20 +77,23 @@ def make_env(cfg: RunConfig, grid: Grid, plants: Plants, design: AQCDesign, cont
         plants.A, plants.B, grid.x0, levels=make_levels(cfg) if quantized else None,
         level_rule=rule, fixed_m2=q.fixed_m2, P=design.P, R=design.R, gamma=design.gamma,
         k_on=cfg.controller.k_on, mode=mode, x_div=cfg.eval.x_div,
-        action_bound=cfg.train.u_max if controller == "ddpg" else None, seed=cfg.seed,
+        action_bound=cfg.train.u_max if controller in LEARNERS else None, seed=cfg.seed,
         max_steps=cfg.eval.horizon)
     loss = PacketLoss(grid.p_bar, grid.seed, model=cfg.channel.model,
                       burst_len=cfg.channel.burst_len, seed=cfg.seed)
     switch = DynamicsSwitch(plants.A_w, plants.B_w, grid.t_d, plants.A, plants.B)
-    return TransformedEnv(base, Compose(loss, switch))
+    extra = [LearnerObservation()] if controller in LEARNERS and cfg.train.observe_ack else []
+    return TransformedEnv(base, Compose(loss, switch, *extra))
 
 
 def make_train_env(cfg: RunConfig, design: AQCDesign) -> TransformedEnv:
-    """DDPG's training env (SPEC §4): ``train.n_envs`` nominal plants in float32, the quantizer with
-    the trajectory rule, no loss, no switch, no acknowledgement, x0 uniform in
-    [x0_low, x0_high]ⁿ at each reset; termination when ‖x‖ > T_h (eq:reward), truncation at
-    ``train.episode_len``. The controller is on from k = 0, so every stored transition is one
-    the commanded action produced."""
+    """A learner's training env (SPEC §4): ``train.n_envs`` nominal plants in float32, the quantizer
+    with the trajectory rule, x0 uniform in [x0_low, x0_high]ⁿ at each reset; termination when
+    ‖x‖ > T_h (eq:reward), truncation at ``train.episode_len``. The controller is on from k = 0, so
+    every stored transition is one the commanded action produced. By default (the paper's) no loss,
+    no switch, no acknowledgement; ``train.alpha2`` and ``train.p_bar`` draw each episode's switch
+    and loss (:class:`EpisodeConditions`), the lost command being what the plant does not get, as in
+    evaluation; ``train.observe_ack`` adds ``"learner_obs"`` (:class:`LearnerObservation`)."""
     t, q = cfg.train, cfg.quantizer
     f32 = torch.float32
     A, B = nominal_plant(cfg, t.n_envs, f32)
@@ -99,4 +102,25 @@ def make_train_env(cfg: RunConfig, design: AQCDesign) -> TransformedEnv:
         level_rule="fixed" if q.rule == "fixed" else "trajectory", fixed_m2=q.fixed_m2,
         P=design.P.to(f32), R=design.R.to(f32), gamma=design.gamma, k_on=0, mode="train",
         T_h=t.T_h, psi=t.psi, x_div=cfg.eval.x_div, action_bound=t.u_max, seed=cfg.seed)
-    return TransformedEnv(base, Compose(StepCounter(max_steps=t.episode_len), InitTracker()))
+    return TransformedEnv(base, Compose(*training_conditions(cfg, base, A, B),
+                                        StepCounter(max_steps=t.episode_len), InitTracker()))
+
+
+def training_conditions(cfg: RunConfig, base: QuantizedPlantEnv, A: Tensor, B: Tensor) -> list:
+    """The transforms of ``train.alpha2``, ``train.p_bar`` and ``train.observe_ack`` (none by default)."""
+    t, p, N = cfg.train, cfg.plant, A.shape[0]
+    switch = loss = None
+    if t.alpha2 is not None:
+        _, B_w = second_order(torch.ones(N), p.beta2, p.b2, dtype=A.dtype)
+        switch = DynamicsSwitch(A.clone(), B_w, torch.full((N,), 1 << 62), A, B)
+    if t.p_bar is not None:
+        loss = PacketLoss(torch.zeros(N), model=cfg.channel.model, burst_len=cfg.channel.burst_len,
+                          seed=cfg.seed)
+    out = []
+    if switch is not None or loss is not None:
+        out.append(EpisodeConditions(base._gen, alpha2=t.alpha2, plant=(p.beta2, p.b2), switch=switch,
+                                     p_bar=t.p_bar, loss=loss))
+    out += [x for x in (loss, switch) if x is not None]
+    if t.observe_ack:
+        out.append(LearnerObservation())
+    return out

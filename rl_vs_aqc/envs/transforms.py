@@ -1,19 +1,26 @@
-"""Transforms that make the channel and the plant switch: :class:`PacketLoss`, :class:`DynamicsSwitch`.
+"""Transforms that make the channel and the plant switch: :class:`PacketLoss`, :class:`DynamicsSwitch`;
+for learners, :class:`EpisodeConditions` (a training distribution over α2, t_d and p̄, redrawn at
+each episode) and :class:`LearnerObservation` (x with the last acknowledgement and applied input).
 
-Both work through the step's input (the inverse pass, on TorchRL's copy of the tensordict): they
-put ``"eta"`` and ``"plant_A"``/``"plant_B"`` there for :class:`QuantizedPlantEnv` to read, and then
-record what happened in the step's output (``"ack"``, ``"switched"``).
+The first two work through the step's input (the inverse pass, on TorchRL's copy of the tensordict):
+they put ``"eta"`` and ``"plant_A"``/``"plant_B"`` there for :class:`QuantizedPlantEnv` to read, and
+then record what happened in the step's output (``"ack"``, ``"switched"``).
 """
 
 from __future__ import annotations
 
+import math
+
 import torch
 from tensordict import TensorDictBase
 from torch import Tensor
-from torchrl.data import Binary, Composite
+from torchrl.data import Binary, Composite, Unbounded
 from torchrl.envs import Transform
 
+from rl_vs_aqc.plant import second_order
 from rl_vs_aqc.random_streams import stream_keys, uniform
+
+LEARNER_OBS = "learner_obs"  # the learner's observation with train.observe_ack
 
 
 class PacketLoss(Transform):
@@ -56,6 +63,17 @@ class PacketLoss(Transform):
     def set_seed(self, seed: int) -> None:
         self.seed = int(seed)
         self._keys = stream_keys(self.seed, self.stream_index)
+
+    def restream(self, idx: Tensor, stream_index: Tensor, p_bar: Tensor) -> None:
+        """Plants ``idx`` draw from new streams ``stream_index`` with loss bounds ``p_bar`` (a new
+        training episode: without a new stream its step counter would replay the last one's draws)."""
+        self.stream_index = self.stream_index.clone()
+        self.stream_index[idx, 0] = stream_index
+        self._keys = stream_keys(self.seed, self.stream_index)
+        self.p_bar = self.p_bar.clone()
+        self.p_bar[idx, 0] = p_bar.to(self.p_bar.dtype)
+        if self.model == "gilbert_elliott":
+            self.p_gb = self.p_bar / ((1 - self.p_bar) * self.burst_len)
 
     def _draw(self, k: Tensor) -> Tensor:
         return uniform(self._keys, 2 * k + 1)  # odd counters for steps, even ones for resets
@@ -120,4 +138,87 @@ class DynamicsSwitch(Transform):
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         observation_spec["switched"] = Binary(n=1, shape=(*observation_spec.shape, 1), dtype=torch.bool)
+        return observation_spec
+
+
+class EpisodeConditions(Transform):
+    """A training distribution: at each reset of a plant, draw its episode's conditions from
+    ``generator`` (the base env's, so a checkpoint of it covers these draws too; ``episodes`` is the
+    rest of the state) and set them in the ``switch`` and ``loss`` transforms (placed after this one):
+
+    - ``alpha2=(lo, hi)``: α2 ~ U[lo, hi] and t_d ~ U{t_d_range}; A_w = A(α2, β2, b2) of
+      (eq:simulation_system) from step t_d on (``switch``);
+    - ``p_bar=(lo, hi)``: p̄ ~ U[lo, hi] and a fresh channel stream (``loss``).
+
+    The drawn values of the current episodes are ``alpha2``, ``t_d`` and ``p_bar`` (per plant).
+    """
+
+    def __init__(self, generator: torch.Generator, *, alpha2: tuple[float, float] | None = None,
+                 plant: tuple[float, float] | None = None, switch: DynamicsSwitch | None = None,
+                 p_bar: tuple[float, float] | None = None, loss: PacketLoss | None = None,
+                 t_d_range: tuple[int, int] = (10, 30)):
+        super().__init__(in_keys=[], out_keys=[])
+        if (alpha2 is None) != (switch is None) or (p_bar is None) != (loss is None):
+            raise ValueError("alpha2 needs a switch transform and p_bar a loss transform")
+        self.gen, self.alpha2_range, self.p_bar_range = generator, alpha2, p_bar
+        self.beta2, self.b2 = plant if plant is not None else (None, None)
+        self.switch, self.loss, self.t_d_range = switch, loss, t_d_range
+        N = (switch.t_d if switch is not None else loss.p_bar).shape[0]
+        self.alpha2 = torch.full((N,), math.nan, dtype=torch.float64)
+        self.t_d = torch.full((N,), -1, dtype=torch.int64)
+        self.p_bar = torch.zeros(N, dtype=torch.float64)
+        self.episodes = 0  # episodes begun so far: the next channel stream's index
+
+    def _uniform(self, count: int, lo: float, hi: float) -> Tensor:
+        return lo + (hi - lo) * torch.rand(count, generator=self.gen, dtype=torch.float64)
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        mask = tensordict.get("_reset", None) if tensordict is not None else None
+        N = self.t_d.shape[0]
+        idx = torch.arange(N) if mask is None else mask.reshape(-1).nonzero().squeeze(-1)
+        if len(idx) == 0:
+            return tensordict_reset
+        if self.switch is not None:
+            a2 = self._uniform(len(idx), *self.alpha2_range)
+            lo, hi = self.t_d_range
+            t_d = torch.randint(lo, hi + 1, (len(idx),), generator=self.gen)
+            A_w, _ = second_order(a2, self.beta2, self.b2, dtype=self.switch.A_w.dtype)
+            sw = self.switch
+            sw.A_w, sw.t_d = sw.A_w.clone(), sw.t_d.clone()
+            sw.A_w[idx], sw.t_d[idx, 0] = A_w, t_d
+            self.alpha2[idx], self.t_d[idx] = a2, t_d
+        if self.loss is not None:
+            p = self._uniform(len(idx), *self.p_bar_range)
+            self.loss.restream(idx, self.episodes + torch.arange(len(idx)), p)
+            self.p_bar[idx] = p
+        self.episodes += len(idx)
+        return tensordict_reset
+
+
+class LearnerObservation(Transform):
+    """``"learner_obs"`` = [x(k), η(k−1), (η v)(k−1)]: the state with the last acknowledgement and the
+    input the plant last applied, the information the AQC's update uses (eq:gain_update). Without a
+    :class:`PacketLoss` before it, every packet arrives (η ≡ 1). At a reset: η = 1 and no input."""
+
+    def __init__(self):
+        super().__init__(in_keys=[], out_keys=[LEARNER_OBS])
+
+    @staticmethod
+    def _observe(td: TensorDictBase) -> TensorDictBase:
+        x = td.get("observation")
+        ack = td.get("ack", None)
+        ack = torch.ones_like(x[..., :1]) if ack is None else ack.to(x.dtype)
+        td.set(LEARNER_OBS, torch.cat([x, ack, td.get("applied").to(x.dtype)], -1))
+        return td
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        return self._observe(next_tensordict)
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        return self._observe(tensordict_reset)
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        x = observation_spec["observation"]
+        m = observation_spec["applied"].shape[-1]
+        observation_spec[LEARNER_OBS] = Unbounded(shape=(*x.shape[:-1], x.shape[-1] + 1 + m), dtype=x.dtype)
         return observation_spec

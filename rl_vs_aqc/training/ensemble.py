@@ -1,7 +1,7 @@
 """S DDPG seeds trained in one process, their updates fused: stacked networks, one vmapped
 forward and one backward for all members, one Adam step over the stacked parameters.
 
-Each member is an independent run: it is built exactly as :func:`rl_vs_aqc.training.ddpg.train_ddpg`
+Each member is an independent run: it is built exactly as :func:`rl_vs_aqc.training.loop.train_learner`
 builds a single seed (``torch.manual_seed(seed)``, then its own TorchRL training env, actor and
 critic, OU exploration, ``DDPGLoss``, replay buffer and ``Collector``), and every random draw it makes
 (exploration noise, replay sampling, the collector's) runs on its own copy of the global RNG state,
@@ -30,16 +30,9 @@ from torchrl.collectors import Collector
 from rl_vs_aqc.config import RunConfig
 from rl_vs_aqc.design import AQCDesign
 from rl_vs_aqc.envs.build import make_train_env
-from rl_vs_aqc.training.ddpg import (
-    NominalEvaluator,
-    Progress,
-    TrainResult,
-    make_ddpg_agent,
-    make_exploration,
-    make_loss_module,
-    make_replay_buffer,
-)
+from rl_vs_aqc.training.algorithms.ddpg import make_ddpg_agent, make_exploration, make_loss_module
 from rl_vs_aqc.training.fast_update import _named
+from rl_vs_aqc.training.loop import NominalEvaluator, Progress, TrainResult, make_replay_buffer
 
 _SAMPLED = ("observation", "action", ("next", "observation"), ("next", "reward"), ("next", "terminated"))
 
@@ -84,7 +77,7 @@ class StackedActorPolicy(TensorDictModuleBase):
 
 
 class _Member:
-    """One seed's training machinery, built in train_ddpg's order from ``torch.manual_seed(seed)``."""
+    """One seed's training machinery, built in train_learner's order from ``torch.manual_seed(seed)``."""
 
     def __init__(self, cfg: RunConfig, design: AQCDesign):
         t = cfg.train
@@ -102,7 +95,12 @@ class _Member:
                                    reset_at_each_iter=True, auto_register_policy_transforms=False)
         self.batches = iter(self.collector)
         self.batch_size = t.batch_size
+        self.cfg = cfg
         self.rng = torch.get_rng_state()
+
+    def step_noise(self, frames: int) -> None:
+        if self.cfg.train.noise_decay_frames:
+            self.exploration[-1].step(frames)
 
     def sample(self) -> dict[str, Tensor]:
         """A batch as ``buffer.sample()`` draws it (the storage's own index draw, on this member's
@@ -183,7 +181,7 @@ def train_ensemble(cfg: RunConfig, design: AQCDesign, seeds: tuple[int, ...],
                    on_batch: Callable[[int, _Member], None] | None = None,
                    stop_after_batches: int | None = None) -> list[TrainResult]:
     """Train DDPG for every seed in ``seeds`` at once (same ``cfg.train`` for all); returns each
-    member's result as :func:`~rl_vs_aqc.training.ddpg.train_ddpg` does (the best actor kept)."""
+    member's result as :func:`~rl_vs_aqc.training.loop.train_learner` does (the best actor kept)."""
     t = cfg.train
     torch.set_num_threads(t.threads)
     cfgs = [dataclasses.replace(cfg, seed=s) for s in seeds]
@@ -199,7 +197,7 @@ def train_ensemble(cfg: RunConfig, design: AQCDesign, seeds: tuple[int, ...],
         n_upd = 0
         for mb in members:  # every member runs the same schedule, so they earn the same updates
             batch = mb.run(lambda mb=mb: next(mb.batches))
-            f0, n_upd = mb.prog.take_batch(t, batch, mb.buffer, mb.exploration)
+            f0, n_upd = mb.prog.take_batch(mb.cfg, batch, mb.buffer, mb.step_noise)
         for _ in range(n_upd):
             upd.update([mb.sample() for mb in members])
         lead = members[0]

@@ -40,7 +40,7 @@ class FastDDPGUpdate:
     steps and ``SoftUpdate(tau)``; returns the detached (loss_value, loss_actor)."""
 
     def __init__(self, loss: DDPGLoss, actor_opt: torch.optim.Optimizer, critic_opt: torch.optim.Optimizer,
-                 gamma: float, tau: float):
+                 gamma: float, tau: float, key: str = "observation"):
         self.actor = loss.actor_network.module
         self.critic = loss.value_network.module
         actor_p, critic_p = _named(loss.actor_network_params), _named(loss.value_network_params)
@@ -50,13 +50,13 @@ class FastDDPGUpdate:
         self.online = list(actor_p.values()) + list(critic_p.values())
         self.target = [t_actor[k] for k in actor_p] + [t_critic[k] for k in critic_p]
         self.actor_opt, self.critic_opt = actor_opt, critic_opt
-        self.gamma, self.tau = gamma, tau
+        self.gamma, self.tau, self.key = gamma, tau, key
 
     def update(self, batch: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
-        s, a = batch["observation"], batch["action"]
+        s, a = batch[self.key], batch["action"]
         nxt = batch["next"]
         with torch.no_grad():
-            s2 = nxt["observation"]
+            s2 = nxt[self.key]
             q2 = self.target_critic(s2, self.target_actor(s2)).squeeze(-1)
             notdone = (~nxt["terminated"]).squeeze(-1).to(q2.dtype)
             y = nxt["reward"].squeeze(-1) + self.gamma * notdone * q2

@@ -1,4 +1,6 @@
-"""Trained DDPG policies, cached under ``<policy_cache>/<hash of the training config>/``.
+"""Trained policies of every learner (DDPG, TD3, SAC), cached under
+``<policy_cache>/<hash of the training config>/``: the algorithm and its settings, the training
+distribution and the seed enter the hash.
 
 An entry holds ``actor.pt`` (the kept actor's weights), ``meta.json`` (what it was trained from,
 its evaluation, the weights' SHA-256) and ``curve.json`` (the training curve). A run whose training
@@ -25,13 +27,16 @@ from rl_vs_aqc.config import RunConfig
 from rl_vs_aqc.controllers.ddpg_nets import Actor
 from rl_vs_aqc.design import AQCDesign
 from rl_vs_aqc.io import write_json
-from rl_vs_aqc.training.ddpg import train_ddpg
+from rl_vs_aqc.training.loop import train_learner
 
 CACHE_VERSION = 1
 # training settings left out of the hashed train group: those that do not change the trained policy,
 # and ``threads``/``ensemble``, which enter the fingerprint only when not at their defaults (so the
 # keys of default trainings stay what they were)
 _NOT_HASHED = ("resume", "threads", "checkpoint_every", "jobs", "ensemble")
+# training distribution keys: in the fingerprint only when not at the paper's defaults (nominal plant,
+# no loss, state only), so a default training keeps the key it had before they existed
+_DEFAULT_DISTRIBUTION = {"alpha2": None, "p_bar": None, "observe_ack": False}
 
 
 class PolicyCacheError(RuntimeError):
@@ -56,11 +61,15 @@ def training_fingerprint(cfg: RunConfig) -> dict:
     extra = {"ensemble": True} if cfg.train.ensemble else {}
     if cfg.train.threads != 1:
         extra["threads"] = cfg.train.threads
+    if cfg.algo.name != "ddpg" or cfg.algo != type(cfg.algo)():
+        extra["algo"] = dataclasses.asdict(cfg.algo)  # DDPG at its defaults keeps its old keys
+    train = {k: v for k, v in dataclasses.asdict(cfg.train).items()
+             if k not in _NOT_HASHED and _DEFAULT_DISTRIBUTION.get(k, ...) != v}
     return {
         **extra,
         "version": CACHE_VERSION,
         "seed": cfg.seed,
-        "train": {k: v for k, v in dataclasses.asdict(cfg.train).items() if k not in _NOT_HASHED},
+        "train": train,
         "plant": plant,
         "quantizer": dataclasses.asdict(cfg.quantizer),
         "design": {"gamma": cfg.controller.gamma, "R": cfg.controller.R},
@@ -91,6 +100,7 @@ def load_policy(path: str | Path) -> tuple[Actor, dict]:
     if _sha256(weights) != meta.get("actor_sha256"):
         raise PolicyCacheError(f"{weights}: checksum mismatch; the entry is damaged, delete {entry}")
     t = meta["fingerprint"]["train"]
+    meta.setdefault("algo", meta["fingerprint"].get("algo", {}).get("name", "ddpg"))
     actor = Actor(meta["n"], meta["m"], u_max=t["u_max"], obs_scale=t["obs_scale"], last_init=None)
     try:
         actor.load_state_dict(torch.load(weights, weights_only=True))
@@ -113,7 +123,8 @@ def _write_entry(dest: Path, actor: Actor, meta: dict, curve: list) -> None:
 def _store(dest: Path, fp: dict, res) -> None:
     """A training result as the cache entry ``dest``."""
     n, m = res.actor.hidden.in_features, res.actor.out.out_features
-    meta = {"fingerprint": fp, "key": dest.name, "n": n, "m": m, "best": res.best, "origin": res.origin,
+    meta = {"fingerprint": fp, "key": dest.name, "algo": fp.get("algo", {}).get("name", "ddpg"),
+            "n": n, "m": m, "best": res.best, "origin": res.origin,
             "frames": res.frames, "updates": res.updates, "train_seconds": res.seconds,
             "versions": {"torch": torch.__version__}}
     _write_entry(dest, res.actor, meta, res.curve)
@@ -159,7 +170,7 @@ def get_policy(cfg: RunConfig, design: AQCDesign, log_dir: Path | None = None,
             return PolicyEntry(dest, actor, meta, trained=False)
         work = root / f"{key}.partial"
         work.mkdir(exist_ok=True)
-        res = train_ddpg(cfg, design, work, log_dir=log_dir, progress_bar=progress_bar)
+        res = train_learner(cfg, design, work, log_dir=log_dir, progress_bar=progress_bar)
         _store(dest, fp, res)
         shutil.rmtree(work, ignore_errors=True)
     actor, meta = load_policy(dest)
@@ -190,13 +201,14 @@ def get_policies(cfg: RunConfig, design: AQCDesign, seeds: tuple[int, ...], log_
         return [get_policy(c, design) for c in cfgs]
     missing = [c for c in cfgs if not (Path(cfg.policy_cache) / fingerprint_hash(training_fingerprint(c))).is_dir()]
     jobs = min(len(missing), cfg.train.jobs or usable_cores())
+    name = cfg.algo.name.upper()
     if cfg.train.ensemble and missing:
-        print(f"training {len(missing)} DDPG seeds ({', '.join(str(c.seed) for c in missing)}) as one ensemble")
+        print(f"training {len(missing)} {name} seeds ({', '.join(str(c.seed) for c in missing)}) as one ensemble")
         _train_ensemble_entries(missing, design)
     elif jobs > 1:
         from joblib import Parallel, delayed
 
-        print(f"training {len(missing)} DDPG seeds ({', '.join(str(c.seed) for c in missing)}), {jobs} at a time")
+        print(f"training {len(missing)} {name} seeds ({', '.join(str(c.seed) for c in missing)}), {jobs} at a time")
         logs = [None if log_dir is None else Path(log_dir) / f"seed{c.seed}" for c in missing]
         Parallel(n_jobs=jobs, backend="loky")(
             delayed(_train_in_child)(c, design, lg) for c, lg in zip(missing, logs, strict=True))

@@ -1,0 +1,12 @@
+# SAC through TorchRL's SACLoss (v2: twin critics, no value net): a tanh-Gaussian actor on the
+# paper's trunk (x → 25 tanh → loc, scale), temperature α tuned to the target entropy.
+defaults:
+  - sac_schema
+  - _self_
+
+name: sac
+updates_per_frame: null    # null: train.updates_per_frame
+alpha_init: 0.1            # initial temperature
+lr_alpha: 3.0e-4           # temperature learning rate (Haarnoja et al.)
+target_entropy: null       # null: −m (TorchRL's "auto")
+init_scale: 0.05           # initial std before the tanh: ≈ 5 action units at u_max = 100

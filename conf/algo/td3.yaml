@@ -1,0 +1,12 @@
+# TD3 through TorchRL's TD3Loss: twin critics (the paper's critic twice), target-policy smoothing,
+# delayed actor and target updates, Gaussian exploration. Noise in action units (|u| ≤ train.u_max).
+defaults:
+  - td3_schema
+  - _self_
+
+name: td3
+updates_per_frame: null    # null: train.updates_per_frame
+policy_delay: 2            # Fujimoto et al.: one actor (and target) update per two critic updates
+expl_sigma: 1.0            # exploration std; the stabilizing commands are |u| ≈ |K_g x| ≤ 10
+policy_noise: 1.0          # target-policy smoothing std
+noise_clip: 2.0            # its clip

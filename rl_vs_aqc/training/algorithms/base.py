@@ -1,0 +1,61 @@
+"""What every algorithm hands the training loop (:class:`Agent`), and the parts they share."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torch import Tensor
+from torchrl.envs import EnvBase
+from torchrl.modules import ValueOperator
+from torchrl.objectives import LossModule
+
+from rl_vs_aqc.config import RunConfig
+from rl_vs_aqc.controllers.ddpg_nets import Actor, Critic
+from rl_vs_aqc.envs.transforms import LEARNER_OBS
+
+
+@dataclass
+class Agent:
+    """A learner as the loop sees it.
+
+    ``policy``: what the collector runs (the actor with its exploration). ``update(batch, i)``: the
+    i-th gradient update (i counts from 0 over the whole training, so schedules such as TD3's delay
+    survive a resume) → the detached losses by name. ``actor()``: the noise-free policy as the
+    paper's :class:`Actor` (what is evaluated, kept and cached). ``state``: the objects a checkpoint
+    holds besides the buffer and the loop's progress. ``step_noise(frames)`` advances the
+    exploration schedule; ``noise_scale()`` is its current scale in action units (for the curves).
+    """
+
+    policy: TensorDictModuleBase
+    loss: LossModule
+    update: Callable[[TensorDictBase, int], dict[str, Tensor]]
+    actor: Callable[[], Actor]
+    state: dict[str, Any] = field(default_factory=dict)
+    step_noise: Callable[[int], None] = lambda frames: None
+    noise_scale: Callable[[], float] = lambda: float("nan")
+
+
+def obs_key(cfg: RunConfig) -> str:
+    """The learner's observation: x(k), or ``"learner_obs"`` with ``train.observe_ack``."""
+    return LEARNER_OBS if cfg.train.observe_ack else "observation"
+
+
+def dims(cfg: RunConfig, env: EnvBase) -> tuple[int, int]:
+    """(observation size, action size) of the learner on ``env``."""
+    return env.observation_spec[obs_key(cfg)].shape[-1], env.action_spec.shape[-1]
+
+
+def make_critic(cfg: RunConfig, n: int, m: int) -> ValueOperator:
+    """The paper's critic (eq:critic) as Q(observation, action)."""
+    t = cfg.train
+    return ValueOperator(Critic(n, m, u_max=t.u_max, obs_scale=t.obs_scale), in_keys=[obs_key(cfg), "action"])
+
+
+def make_actor(cfg: RunConfig, n: int, m: int) -> Actor:
+    """The paper's actor (eq:actor)."""
+    t = cfg.train
+    return Actor(n, m, u_max=t.u_max, obs_scale=t.obs_scale, last_init=t.last_init)

@@ -1,0 +1,348 @@
+"""One training loop for every learner (:mod:`rl_vs_aqc.training.algorithms`): a TorchRL
+``Collector`` over the batched training env → ``TensorDictReplayBuffer`` → the algorithm's update →
+every ``train.eval_every`` frames a frozen, noise-free evaluation with keep-best → a checkpoint.
+
+Each collector batch is one episode of every training plant (``reset_at_each_iter``), so a
+checkpoint at a batch boundary (``torchrl.checkpoint``: networks, optimizers, buffer, RNG states,
+progress) holds the whole training state and ``train.resume=true`` continues exactly.
+The evaluation runs the policy on the nominal plant (η ≡ 1, no switch) from the test initial
+states and, when the training distribution is randomized (``train.alpha2``, ``train.p_bar``), also
+on fixed plants of that distribution; the best policy is kept (the final one may have drifted).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import time
+import zipfile
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.checkpoint import Checkpoint, CheckpointError, GlobalRNGState
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data.replay_buffers import RandomSampler
+from torchrl.record.loggers import TensorboardLogger
+from tqdm import tqdm
+
+from rl_vs_aqc.config import RunConfig, TrainConfig
+from rl_vs_aqc.controllers.ddpg import DDPGPolicy
+from rl_vs_aqc.controllers.ddpg_nets import Actor, policy_at_origin
+from rl_vs_aqc.design import AQCDesign
+from rl_vs_aqc.envs.build import make_env, make_plants, make_train_env
+from rl_vs_aqc.envs.transforms import EpisodeConditions
+from rl_vs_aqc.evaluation.grid import make_grid
+from rl_vs_aqc.evaluation.rollout import METRIC_KEYS, rollout
+from rl_vs_aqc.training.algorithms import BUILDERS
+from rl_vs_aqc.training.algorithms.base import obs_key
+from rl_vs_aqc.training.algorithms.ddpg import make_ddpg_agent
+from rl_vs_aqc.verdicts import rollout_metrics, tail_length
+
+CHECKPOINT_NAME = "checkpoint.zip"
+SWITCH_STEPS = (10, 30)  # the test's range of t_d (SPEC §5): training switches and selection cells
+
+
+class CheckpointDamaged(RuntimeError):
+    """A training checkpoint that fails its integrity checks; it is never loaded."""
+
+
+def buffer_keys(cfg: RunConfig) -> tuple:
+    key = obs_key(cfg)
+    return (key, "action", ("next", key), ("next", "reward"), ("next", "done"), ("next", "terminated"))
+
+
+def make_replay_buffer(t: TrainConfig) -> TensorDictReplayBuffer:
+    return TensorDictReplayBuffer(storage=LazyTensorStorage(t.buffer_size), sampler=RandomSampler(),
+                                  batch_size=t.batch_size)
+
+
+# ------------------------------------------------------------------ evaluation
+class NominalEvaluator:
+    """Noise-free rollouts of an actor from the test x0: on the nominal plant (η ≡ 1, no switch)
+    and, for a randomized training distribution, on its corner plants: α2 ∈ {lo, mid, hi} of
+    ``train.alpha2`` switched at t_d ∈ {10, 30}, and p̄ = the top of ``train.p_bar`` over two
+    channel seeds. A policy is kept for the stable rollouts it has on all of them."""
+
+    def __init__(self, cfg: RunConfig, design: AQCDesign):
+        p, t = cfg.plant, cfg.train
+        H = cfg.eval.horizon
+        nominal = dataclasses.replace(cfg, plant=p.without_switch())
+        x0 = [list(v) for v in cfg.x0]
+        self.parts = [(nominal, make_grid([math.nan if p.explicit else p.alpha1], [0.0], [H + 1], x0, 1))]
+        if t.alpha2 is not None or t.p_bar is not None:
+            lo, hi = t.alpha2 or (p.alpha1, p.alpha1)
+            alpha2 = sorted({lo, (lo + hi) / 2, hi}) if t.alpha2 else [p.alpha1]
+            t_d = list(SWITCH_STEPS) if t.alpha2 else [H + 1]
+            p_bar = [t.p_bar[1]] if t.p_bar else [0.0]
+            base = nominal if t.alpha2 is None else cfg
+            self.parts.append((base, make_grid(alpha2, p_bar, t_d, x0, 2 if p_bar[0] > 0 else 1)))
+        self.cfg, self.design, self.n_state = nominal, design, len(x0[0])
+
+    def __call__(self, actor: Actor) -> dict[str, float]:
+        return self.many(DDPGPolicy(copy.deepcopy(actor).float(), gain=False, key=obs_key(self.cfg),
+                                    n_state=self.n_state), 1)[0]
+
+    def many(self, policy: TensorDictModuleBase, members: int) -> list[dict[str, float]]:
+        """``policy`` acting on ``members`` copies of the evaluation plants at once (member-major:
+        member s holds plants s·n … (s+1)·n − 1 of each part); one evaluation per member."""
+        ev = self.cfg.eval
+        per_part = []
+        for cfg, grid in self.parts:
+            n0 = len(grid)
+            g = grid if members == 1 else grid.subset(torch.arange(n0).repeat(members))
+            env = make_env(cfg, g, make_plants(cfg, g), self.design, "ddpg")
+            traj = rollout(env, policy, ev.horizon, keep=METRIC_KEYS)
+            m = rollout_metrics(traj["x"], traj["v"], traj["eta"], traj["sector_violation"], traj["m2"],
+                                traj["ctrl_on"], traj["diverged"], tol=ev.tol, x_div=ev.x_div,
+                                tail_fraction=ev.tail_fraction)
+            norms = traj["x"].norm(dim=-1).nan_to_num(math.inf)
+            tails = norms[:, -tail_length(ev.horizon, ev.tail_fraction):].amax(1)
+            per_part.append([(m["stable"][s * n0:(s + 1) * n0], tails[s * n0:(s + 1) * n0],
+                              m["iae"][s * n0:(s + 1) * n0]) for s in range(members)])
+        out = []
+        for s in range(members):
+            parts = [pp[s] for pp in per_part]
+            stable = torch.cat([st for st, _, _ in parts])
+            res = {"n_stable": int(stable.sum()), "stable_fraction": float(stable.double().mean()),
+                   "worst_tail": float(max(float(tl.max()) for _, tl, _ in parts)),
+                   "iae": float(sum(float(i.sum()) for _, _, i in parts))}
+            if len(parts) > 1:
+                res["nominal_n_stable"] = int(parts[0][0].sum())
+            out.append(res)
+        return out
+
+
+def eval_score(ev: dict[str, float]) -> tuple[float, float, float]:
+    """Best first: more stable x0, then a smaller worst tail, then a smaller IAE."""
+    return (ev["n_stable"], -ev["worst_tail"], -ev["iae"])
+
+
+# ------------------------------------------------------------------ training
+@dataclass
+class Progress:
+    """The loop's own state, checkpointed with the rest."""
+
+    frames: int = 0
+    batches: int = 0
+    updates: int = 0
+    seconds: float = 0.0
+    best: dict = field(default_factory=dict)
+    best_actor: dict = field(default_factory=dict)
+    curve: list = field(default_factory=list)
+    env_rng: dict | None = None  # the training env's random state (_env_state)
+
+    def state_dict(self) -> dict:
+        return dict(self.__dict__)
+
+    def load_state_dict(self, state: dict) -> None:
+        self.__dict__.update(state)
+
+    def take_batch(self, cfg: RunConfig, batch: TensorDictBase, buffer: TensorDictReplayBuffer,
+                   step_noise: Callable[[int], None]) -> tuple[int, int]:
+        """Count a collected batch, step the noise schedule and store its transitions (mirrored too
+        with ``train.mirror``); returns the frames before it and the updates it earns."""
+        t = cfg.train
+        f0 = self.frames
+        self.frames += batch.numel()
+        self.batches += 1
+        step_noise(batch.numel())
+        key = obs_key(cfg)
+        data = batch.reshape(-1).select(*buffer_keys(cfg))
+        buffer.extend(torch.cat([data, mirrored(data, key, cfg.x0)]) if t.mirror else data)
+        if self.frames > t.learning_starts and len(buffer) >= t.batch_size:
+            return f0, int(round(batch.numel() * (cfg.algo.updates_per_frame or t.updates_per_frame)))
+        return f0, 0
+
+    def evaluate(self, ev: dict[str, float], actor: Actor, n_state: int | None = None) -> dict:
+        """Keep ``actor`` if its evaluation ``ev`` is the best so far; returns the curve's fields
+        (the evaluation, μ(0) and ∂μ/∂x(0))."""
+        mu0, J0 = policy_at_origin(actor, n_state)
+        if not self.best or eval_score(ev) > eval_score(self.best):
+            self.best = {**ev, "frames": self.frames}
+            self.best_actor = copy.deepcopy(actor.state_dict())
+        return {**{f"eval_{k}": v for k, v in ev.items()}, "mu0": mu0.flatten().tolist(),
+                "J0": J0.flatten().tolist()}
+
+    def result(self, t: TrainConfig, actor: Actor, K_g: list[float], n_state: int | None = None) -> TrainResult:
+        """The kept actor (the current one if none was evaluated) as the training's result."""
+        n, m = actor.hidden.in_features, actor.out.out_features
+        best = Actor(n, m, u_max=t.u_max, obs_scale=t.obs_scale, last_init=None)
+        best.load_state_dict(self.best_actor or actor.state_dict())
+        mu0, J0 = policy_at_origin(best, n_state)
+        return TrainResult(actor=best, best=self.best, curve=self.curve, frames=self.frames, updates=self.updates,
+                           seconds=self.seconds,
+                           origin={"mu0": mu0.flatten().tolist(), "J0": J0.flatten().tolist(), "K_g": K_g})
+
+
+@dataclass
+class TrainResult:
+    actor: Actor
+    best: dict
+    curve: list
+    frames: int
+    updates: int
+    seconds: float
+    origin: dict
+
+
+def mirrored(data: TensorDictBase, key: str = "observation", x0: tuple | None = None) -> TensorDictBase:
+    """The transitions reflected through the origin, (−x, −u, r, −x′, d): exact samples of the same
+    MDP, since the plant is linear, q is odd (q(−u) = −q(u)), the level rules depend on x and u only
+    through quadratic forms, and the reward depends on ‖x′‖ only. An observation [x, η, ηv] is
+    reflected to [−x, η, −ηv] (the channel does not depend on the sign)."""
+    out = data.clone()
+    obs = data.get(key)
+    sign = -torch.ones(obs.shape[-1], dtype=obs.dtype)
+    if key != "observation":
+        sign[len(x0[0])] = 1.0  # the ack
+    for k in (key, ("next", key)):
+        out.set(k, data.get(k) * sign)
+    out.set("action", -data.get("action"))
+    return out
+
+
+def _episode_stats(batch: TensorDictBase) -> tuple[float, float, int]:
+    """Mean return and length of the trajectories in a batch, and how many diverged (T_h)."""
+    ids = batch["collector", "traj_ids"].reshape(-1)
+    ids = ids - ids.min()
+    r = batch["next", "reward"].reshape(-1).double()
+    ret = torch.zeros(int(ids.max()) + 1, dtype=torch.float64).index_add_(0, ids, r)
+    length = torch.bincount(ids).double()
+    keep = length > 0
+    return float(ret[keep].mean()), float(length[keep].mean()), int(batch["next", "terminated"].sum())
+
+
+def _load_checkpoint(ckpt: Checkpoint, work_dir: Path) -> bool:
+    """Load the last checkpoint in ``work_dir`` into ``ckpt``'s objects; False when there is none.
+    A run killed inside torchrl's publish (old file moved aside, new one not yet renamed in) left
+    the last complete checkpoint under the moved-aside name."""
+    source = Path(work_dir) / CHECKPOINT_NAME
+    if not source.exists():
+        backups = sorted(Path(work_dir).glob(f".{CHECKPOINT_NAME}.backup-*"), key=lambda p: p.stat().st_mtime)
+        if not backups:
+            return False
+        source = backups[-1]
+    try:
+        ckpt.load(source)
+    except (CheckpointError, zipfile.BadZipFile, OSError, RuntimeError, ValueError, KeyError) as e:
+        raise CheckpointDamaged(f"checkpoint {source} is damaged and was not loaded ({e}); "
+                                "delete it to train from the start") from None
+    return True
+
+
+def _env_state(env) -> dict:
+    """The training env's own random state: its generator (x0 draws and episode conditions) and
+    the episodes begun (the channel stream of the next one)."""
+    cond = [tr for tr in env.transform if isinstance(tr, EpisodeConditions)]
+    return {"gen": env.base_env._gen.get_state(), "episodes": cond[0].episodes if cond else 0}
+
+
+def _set_env_state(env, state: dict) -> None:
+    env.base_env._gen.set_state(state["gen"])
+    for tr in env.transform:
+        if isinstance(tr, EpisodeConditions):
+            tr.episodes = state["episodes"]
+
+
+def train_learner(cfg: RunConfig, design: AQCDesign, work_dir: Path, log_dir: Path | None = None,
+                  progress_bar: bool = True, stop_after_batches: int | None = None,
+                  on_checkpoint: Callable[[int], None] | None = None,
+                  on_batch: Callable[[Progress, object], None] | None = None) -> TrainResult:
+    """Train the learner ``cfg.algo`` per ``cfg.train``; checkpoints go to ``work_dir/checkpoint.zip``
+    (resumed when ``train.resume``; a damaged one raises :class:`CheckpointDamaged`).
+    ``stop_after_batches`` ends early (as an interruption would); ``on_batch(progress, loss)`` sees
+    each batch's result."""
+    t = cfg.train
+    torch.set_num_threads(t.threads)
+    torch.manual_seed(cfg.seed)
+    env = make_train_env(cfg, design)
+    agent = BUILDERS[cfg.algo.name](cfg, env)
+    buffer = make_replay_buffer(t)
+    prog = Progress()
+    evaluator = NominalEvaluator(cfg, design)
+    n_state = len(cfg.x0[0])
+    # one ZIP archive, written to a temporary name and renamed: a reader sees a whole checkpoint or
+    # none, and the archive's CRC-32s catch a damaged one
+    ckpt = Checkpoint(format="archive", **agent.state, buffer=buffer, rng=GlobalRNGState(), progress=prog)
+    resumed_rng = GlobalRNGState().state_dict() if t.resume and _load_checkpoint(ckpt, work_dir) else None
+    frames_per_batch = t.n_envs * t.episode_len
+    remaining = max(t.frames - prog.frames, 0)
+    logger = TensorboardLogger(exp_name="train", log_dir=str(log_dir)) if log_dir else None
+    K_g = design.K_g[0].flatten().tolist()
+    bar = tqdm(total=t.frames, initial=prog.frames, unit="frame", desc=cfg.algo.name.upper(),
+               disable=not progress_bar, mininterval=2.0)
+    if remaining > 0:
+        collector = Collector(env, agent.policy, frames_per_batch=frames_per_batch,
+                              total_frames=math.ceil(remaining / frames_per_batch) * frames_per_batch,
+                              reset_at_each_iter=True, auto_register_policy_transforms=False)
+        if resumed_rng is not None:
+            # the collector's start-up drew from the RNGs; resume from the checkpoint's states
+            GlobalRNGState().load_state_dict(resumed_rng)
+            _set_env_state(env, prog.env_rng)
+        start = time.perf_counter()
+        t0 = prog.seconds
+        for batch in collector:
+            f0, n_upd = prog.take_batch(cfg, batch, buffer, agent.step_noise)
+            losses = {}
+            for j in range(n_upd):
+                losses.update(agent.update(buffer.sample(), prog.updates + j))
+            prog.updates += n_upd
+            if on_batch is not None:
+                on_batch(prog, agent.loss)
+            prog.seconds = t0 + time.perf_counter() - start
+            ret, length, diverged = _episode_stats(batch)
+            row = {"frames": prog.frames, "updates": prog.updates, "seconds": prog.seconds,
+                   "episode_return": ret, "episode_length": length, "diverged": diverged,
+                   "loss_value": math.nan, "loss_actor": math.nan,
+                   **{k: float(v) for k, v in losses.items()}, "noise_scale": agent.noise_scale()}
+            if prog.frames // t.eval_every > f0 // t.eval_every or prog.frames >= t.frames:
+                actor = agent.actor()
+                row.update(prog.evaluate(evaluator(actor), actor, n_state))
+            prog.curve.append(row)
+            if logger:
+                _log_row(logger, row, K_g)
+            bar.update(batch.numel())
+            bar.set_postfix(ret=f"{ret:.0f}", best_tail=f"{prog.best.get('worst_tail', math.nan):.3g}")
+            if prog.frames // t.checkpoint_every > f0 // t.checkpoint_every and prog.frames < t.frames:
+                prog.env_rng = _env_state(env)
+                ckpt.save(Path(work_dir) / CHECKPOINT_NAME)
+                if on_checkpoint:
+                    on_checkpoint(prog.batches)
+            if stop_after_batches is not None and prog.batches >= stop_after_batches:
+                break
+        collector.shutdown()
+    bar.close()
+    if logger:
+        logger.experiment.flush()
+    return prog.result(t, agent.actor(), K_g, n_state)
+
+
+def _log_row(logger: TensorboardLogger, row: dict, K_g: list[float]) -> None:
+    step = row["frames"]
+    for key in ("episode_return", "episode_length", "diverged", "loss_value", "loss_actor", "noise_scale",
+                "loss_alpha", "alpha"):
+        if key in row and math.isfinite(row[key]):
+            logger.log_scalar(f"train/{key}", row[key], step=step)
+    logger.log_scalar("train/fps", row["frames"] / max(row["seconds"], 1e-9), step=step)
+    if "eval_stable_fraction" in row:
+        for key in ("stable_fraction", "worst_tail", "iae"):
+            val = row[f"eval_{key}"]
+            if math.isfinite(val):
+                logger.log_scalar(f"eval/{key}", val, step=step)
+        logger.log_scalar("policy/mu0", row["mu0"][0], step=step)
+        for i, (j, k) in enumerate(zip(row["J0"], K_g, strict=True)):
+            logger.log_scalar(f"policy/J0_{i + 1}", j, step=step)
+            logger.log_scalar(f"policy/K_g_{i + 1}", k, step=step)
+
+
+def untrained_actor(cfg: RunConfig, n: int = 2, m: int = 1) -> Actor:
+    """DDPG's actor as initialised from ``cfg.seed`` (the baseline a trained one must beat)."""
+    torch.manual_seed(cfg.seed)
+    actor, _ = make_ddpg_agent(cfg.train, n, m)
+    return actor.module

@@ -1,9 +1,9 @@
-"""A DDPG update on plain tensors: the same mathematics as TorchRL's ``DDPGLoss`` (TD(0) targets
-from the target networks, l2 value loss, actor loss −Q(s, μ(s)) through a detached critic),
-two Adam steps and ``SoftUpdate``, with one backward pass and none of the per-call tensordict
-work (about 2.5 ms of a 4 ms stock update on these small networks).
+"""DDPG and TD3 updates on plain tensors: the same mathematics as TorchRL's ``DDPGLoss`` and
+``TD3Loss`` (TD(0) targets from the target networks, l2 value loss, actor loss −Q(s, μ(s)) through a
+detached critic), the Adam steps and ``SoftUpdate``, with none of the per-call tensordict work
+(about 2.5 ms of a 4 ms stock DDPG update on these small networks, 3 of 5 ms for TD3).
 
-It reads and writes the very parameter tensors of the ``DDPGLoss`` it is built from (online and
+Each reads and writes the very parameter tensors of the loss module it is built from (online and
 target), so checkpoints, the collector's policy and the stock path all see the same weights.
 """
 
@@ -14,7 +14,7 @@ import copy
 import torch
 from tensordict import TensorDictBase
 from torch import nn
-from torchrl.objectives import DDPGLoss
+from torchrl.objectives import DDPGLoss, TD3Loss
 
 
 def _named(params: TensorDictBase) -> dict[str, torch.Tensor]:
@@ -70,3 +70,66 @@ class FastDDPGUpdate:
         with torch.no_grad():
             torch._foreach_lerp_(self.target, self.online, self.tau)
         return loss_value.detach(), loss_actor.detach()
+
+
+def stacked_critic(p: dict[str, torch.Tensor], x: torch.Tensor, u: torch.Tensor, u_max: float,
+                   obs_scale: float) -> torch.Tensor:
+    """The paper's :class:`~rl_vs_aqc.controllers.ddpg_nets.Critic` with stacked weights (S, out, in)
+    at one batch (B, ·) for every member: → (S, B, 1)."""
+    def lin(h, name):
+        return torch.baddbmm(p[f"{name}.bias"].unsqueeze(1), h, p[f"{name}.weight"].transpose(1, 2))
+    S = p["out.weight"].shape[0]
+    s = lin(torch.relu(lin((x * obs_scale).expand(S, *x.shape), "state1")), "state2")
+    return lin(torch.relu(s + lin((u / u_max).expand(S, *u.shape), "action1")), "out")
+
+
+class FastTD3Update:
+    """``update(batch, i)`` = ``TD3Loss.value_loss`` and the critics' Adam step; when i is a multiple
+    of ``policy_delay`` also ``TD3Loss.actor_loss`` (the first critic), the actor's step and
+    ``SoftUpdate(tau)`` of both targets. The smoothing noise is drawn first, as TD3Loss draws it,
+    so both paths consume the same random numbers."""
+
+    def __init__(self, loss: TD3Loss, actor_opt: torch.optim.Optimizer, critic_opt: torch.optim.Optimizer,
+                 gamma: float, tau: float, policy_delay: int, key: str = "observation"):
+        self.actor = loss.actor_network.module
+        critic = loss.qvalue_network.module
+        self.u_max, self.obs_scale = critic.u_max, critic.obs_scale
+        actor_p = _named(loss.actor_network_params)
+        self.critic_p, self.t_critic = _named(loss.qvalue_network_params), _named(loss.target_qvalue_network_params)
+        t_actor = _named(loss.target_actor_network_params)
+        self.target_actor = _view(self.actor, t_actor)
+        self.online = list(actor_p.values()) + list(self.critic_p.values())
+        self.target = [t_actor[k] for k in actor_p] + [self.t_critic[k] for k in self.critic_p]
+        self.actor_opt, self.critic_opt = actor_opt, critic_opt
+        self.gamma, self.tau, self.delay, self.key = gamma, tau, policy_delay, key
+        self.noise, self.clip = loss.policy_noise, loss.noise_clip
+        self.low, self.high = loss.min_action, loss.max_action
+
+    def _q(self, p, x, u):
+        return stacked_critic(p, x, u, self.u_max, self.obs_scale).squeeze(-1)
+
+    def update(self, batch: TensorDictBase, i: int) -> dict[str, torch.Tensor]:
+        s, a = batch[self.key], batch["action"]
+        nxt = batch["next"]
+        noise = (torch.randn_like(a) * self.noise).clamp(-self.clip, self.clip)
+        with torch.no_grad():
+            s2 = nxt[self.key]
+            a2 = (self.target_actor(s2) + noise).clamp(self.low, self.high)
+            q2 = self._q(self.t_critic, s2, a2).min(0)[0]
+            notdone = (~nxt["terminated"]).squeeze(-1).to(q2.dtype)
+            y = nxt["reward"].squeeze(-1) + self.gamma * notdone * q2
+        loss_value = (self._q(self.critic_p, s, a) - y).pow(2).sum(0).mean()
+        self.critic_opt.zero_grad(set_to_none=True)
+        loss_value.backward()
+        self.critic_opt.step()
+        out = {"loss_value": loss_value.detach()}
+        if i % self.delay == 0:
+            first = {k: v[:1].detach() for k, v in self.critic_p.items()}
+            loss_actor = -self._q(first, s, self.actor(s))[0].mean()
+            self.actor_opt.zero_grad(set_to_none=True)
+            loss_actor.backward()
+            self.actor_opt.step()
+            with torch.no_grad():
+                torch._foreach_lerp_(self.target, self.online, self.tau)
+            out["loss_actor"] = loss_actor.detach()
+        return out

@@ -2,7 +2,8 @@
 twice (``TD3Loss`` with ``num_qvalue_nets=2``: the target is the smaller of the two target critics
 at the target actor's smoothed action, clipped to the action bound), TD(0) targets on
 ``("next", "terminated")``, the actor and the targets updated every ``algo.policy_delay`` critic
-updates (``SoftUpdate``), Gaussian exploration (``AdditiveGaussianModule``, clipped to the bound)."""
+updates (``SoftUpdate``), Gaussian exploration (``AdditiveGaussianModule``, clipped to the bound).
+``train.update="fast"`` runs the same mathematics on plain tensors (:class:`FastTD3Update`)."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ from torchrl.objectives import SoftUpdate, TD3Loss, ValueEstimators
 
 from rl_vs_aqc.config import RunConfig, TD3Config
 from rl_vs_aqc.training.algorithms.base import Agent, dims, make_actor, make_critic, obs_key
+from rl_vs_aqc.training.fast_update import FastTD3Update
 
 
 def build(cfg: RunConfig, env: EnvBase) -> Agent:
@@ -34,6 +36,10 @@ def build(cfg: RunConfig, env: EnvBase) -> Agent:
     critic_opt = torch.optim.Adam(list(loss.qvalue_network_params.values(True, True)), lr=t.lr_critic,
                                   foreach=True)
 
+    if t.update == "fast":
+        return _agent(FastTD3Update(loss, actor_opt, critic_opt, t.gamma, t.tau, a.policy_delay,
+                                    key=obs_key(cfg)).update, actor, exploration, loss, actor_opt, critic_opt, noise, a)
+
     def update(batch: TensorDictBase, i: int) -> dict[str, torch.Tensor]:
         loss_value, _ = loss.value_loss(batch)
         critic_opt.zero_grad(set_to_none=True)
@@ -49,6 +55,10 @@ def build(cfg: RunConfig, env: EnvBase) -> Agent:
             out["loss_actor"] = loss_actor.detach()
         return out
 
+    return _agent(update, actor, exploration, loss, actor_opt, critic_opt, noise, a)
+
+
+def _agent(update, actor, exploration, loss, actor_opt, critic_opt, noise, a: TD3Config) -> Agent:
     return Agent(policy=exploration, loss=loss, update=update, actor=lambda: actor.module,
                  state={"loss": loss, "exploration": exploration, "actor_opt": actor_opt, "critic_opt": critic_opt},
                  noise_scale=lambda: float(noise.sigma) * a.expl_sigma)

@@ -1,0 +1,307 @@
+"""Learners as modules: DDPG, TD3 and SAC through one loop; training distributions; the ack observation."""
+
+import dataclasses
+import json
+import math
+import subprocess
+import sys
+
+import pytest
+import torch
+import yaml
+from helpers import ROOT, TINY_TRAIN, compose_cfg, compose_raw
+from scipy import stats
+from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
+
+from rl_vs_aqc.app import run
+from rl_vs_aqc.config import ALGORITHMS, ConfigError, validate
+from rl_vs_aqc.envs.build import make_design, make_env, make_plants, make_train_env
+from rl_vs_aqc.envs.transforms import LEARNER_OBS, DynamicsSwitch, EpisodeConditions, PacketLoss
+from rl_vs_aqc.evaluation.grid import make_grid
+from rl_vs_aqc.plant import second_order
+from rl_vs_aqc.training.algorithms import BUILDERS
+from rl_vs_aqc.training.loop import buffer_keys, mirrored, train_learner
+from rl_vs_aqc.training.policy_cache import fingerprint_hash, get_policy, training_fingerprint
+
+ALGOS = sorted(ALGORITHMS)
+DIST = ["train.alpha2=[1,5]", "train.p_bar=[0,0.3]", "train.observe_ack=true"]
+
+
+def _design(cfg):
+    return make_design(cfg, make_plants(cfg, make_grid([2.0], [0.0], [10], [[1.0, -1.0]], 1)))
+
+
+def test_algo_yaml_equals_its_dataclass():
+    """conf/algo/<name>.yaml holds the settings dataclass's defaults (what a learner not selected by
+    algo= gets in a compare run)."""
+    for name, cls in ALGORITHMS.items():
+        raw = yaml.safe_load((ROOT / "conf" / "algo" / f"{name}.yaml").read_text())
+        raw.pop("defaults")
+        assert raw == dataclasses.asdict(cls()), name
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+@pytest.mark.parametrize("dist", [False, True], ids=["nominal", "randomized_ack"])
+def test_each_algorithm_trains_with_finite_losses(tmp_path, algo, dist):
+    cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN, f"algo={algo}", *(DIST if dist else []))
+    res = train_learner(cfg, _design(cfg), tmp_path / "w", progress_bar=False)
+    assert res.frames == 800 and res.updates == 800
+    rows = [r for r in res.curve if r["updates"] > 0]
+    assert rows and all(math.isfinite(r["loss_value"]) and math.isfinite(r["loss_actor"]) for r in rows)
+    assert all(torch.isfinite(v).all() for v in res.actor.state_dict().values())
+    assert res.actor.hidden.in_features == (4 if dist else 2)
+    assert res.best and ("nominal_n_stable" in res.best) == dist
+    if algo == "sac":
+        assert all(r["alpha"] > 0 and math.isfinite(r["loss_alpha"]) for r in rows)
+
+
+def _batch(g, N=64, n=2):
+    td = TensorDict({"observation": torch.randn(N, n, generator=g) * 5, "action": torch.randn(N, 1, generator=g) * 30,
+                     ("next", "observation"): torch.randn(N, n, generator=g) * 5,
+                     ("next", "reward"): torch.rand(N, 1, generator=g),
+                     ("next", "terminated"): torch.rand(N, 1, generator=g) < 0.1}, batch_size=[N])
+    td["next", "done"] = td["next", "terminated"].clone()
+    return td
+
+
+def test_td3_updates_the_actor_and_targets_every_policy_delay(tmp_path):
+    cfg, _ = compose_cfg(tmp_path, "algo=td3", "algo.policy_delay=3")
+    agent = BUILDERS["td3"](cfg, make_train_env(cfg, _design(cfg)))
+    g = torch.Generator().manual_seed(0)
+    actor = agent.loss.actor_network_params
+    target = agent.loss.target_actor_network_params
+    critic = agent.loss.qvalue_network_params
+    for i in range(7):
+        a0, t0, c0 = actor.clone(), target.clone(), critic.clone()
+        out = agent.update(_batch(g), i)
+        moved = [not all(torch.equal(x, y) for x, y in zip(p.values(True, True), q.values(True, True)))
+                 for p, q in ((actor, a0), (target, t0), (critic, c0))]
+        assert moved == [i % 3 == 0, i % 3 == 0, True], i
+        assert ("loss_actor" in out) == (i % 3 == 0)
+
+
+def test_sac_noise_free_policy_is_tanhnormal_deterministic_sample(tmp_path):
+    cfg, _ = compose_cfg(tmp_path, "algo=sac")
+    agent = BUILDERS["sac"](cfg, make_train_env(cfg, _design(cfg)))
+    x = torch.randn(8, 2) * 3
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        det = agent.policy(TensorDict({"observation": x}, batch_size=[8]))["action"]
+    torch.testing.assert_close(agent.actor()(x), det)
+    with set_exploration_type(ExplorationType.RANDOM), torch.no_grad():
+        rnd = agent.policy(TensorDict({"observation": x}, batch_size=[8]))["action"]
+    assert not torch.allclose(rnd, det) and bool((rnd.abs() <= cfg.train.u_max).all())
+
+
+def _conditions(env) -> EpisodeConditions:
+    return next(tr for tr in env.transform if isinstance(tr, EpisodeConditions))
+
+
+def test_randomized_training_draws_what_it_says(tmp_path):
+    """α2 ~ U[1, 5], t_d ~ U{10..30}, p̄ ~ U[0, 0.3] per episode; the plant switches to A_w(α2) at t_d,
+    and loses packets at the drawn rate on a fresh channel stream each episode."""
+    cfg, _ = compose_cfg(tmp_path, "train.n_envs=400", "train.alpha2=[1,5]", "train.p_bar=[0,0.3]",
+                         "train.T_h=1e12", "eval.x_div=1e30")  # no plant ends within the 40 steps
+    env = make_train_env(cfg, _design(cfg))
+    cond = _conditions(env)
+    switch = next(tr for tr in env.transform if isinstance(tr, DynamicsSwitch))
+    loss = next(tr for tr in env.transform if isinstance(tr, PacketLoss))
+    a2, td_, pb, acks = [], [], [], []
+    for _ in range(3):
+        td = env.reset()
+        a2.append(cond.alpha2.clone())
+        td_.append(cond.t_d.clone())
+        pb.append(cond.p_bar.clone())
+        A_w, _ = second_order(cond.alpha2, -0.5, 0.4, dtype=torch.float32)
+        torch.testing.assert_close(switch.A_w, A_w)
+        assert torch.equal(switch.t_d.squeeze(-1), cond.t_d)
+        torch.testing.assert_close(loss.p_bar.squeeze(-1), cond.p_bar)
+        eta = []
+        for _ in range(40):
+            td["action"] = torch.zeros(400, 1)
+            x = td["observation"]
+            k = td["k"].squeeze(-1)
+            td = env.step(td)
+            nxt = td["next"]
+            # zero input: x(k+1) = A_σ(k) x(k), σ switching at the drawn t_d
+            A_nom, _ = second_order(1.5, -0.5, 0.4, dtype=torch.float32)
+            A = torch.where((k >= cond.t_d)[:, None, None], A_w, A_nom)
+            assert not bool(nxt["done"].any())
+            torch.testing.assert_close(nxt["observation"], (A @ x.unsqueeze(-1)).squeeze(-1))
+            eta.append(nxt["ack"].squeeze(-1))
+            td = step_mdp(td)
+        acks.append(torch.stack(eta, 1))
+    a2, td_, pb = torch.cat(a2), torch.cat(td_), torch.cat(pb)
+    assert 1 <= float(a2.min()) and float(a2.max()) <= 5
+    assert stats.kstest(a2.numpy(), stats.uniform(1, 4).cdf).pvalue > 1e-3
+    assert set(td_.tolist()) == set(range(10, 31))
+    assert 0 <= float(pb.min()) and float(pb.max()) <= 0.3
+    assert stats.kstest(pb.numpy(), stats.uniform(0, 0.3).cdf).pvalue > 1e-3
+    # realised loss rate against the drawn p̄ over the first episode's 40 steps
+    rate = 1 - acks[0].double().mean(1)
+    slope = stats.linregress(pb[:400].numpy(), rate.numpy()).slope
+    assert 0.8 < slope < 1.2
+    # a fresh stream each episode: a plant's channel draws differ between episodes
+    assert not torch.equal(acks[0], acks[1])
+    assert cond.episodes >= 1200
+
+
+def test_nominal_training_has_no_conditions(tmp_path):
+    cfg, _ = compose_cfg(tmp_path)
+    env = make_train_env(cfg, _design(cfg))
+    assert not any(isinstance(tr, (EpisodeConditions, PacketLoss, DynamicsSwitch)) for tr in env.transform)
+    assert LEARNER_OBS not in env.observation_spec.keys()
+
+
+def test_ack_observation_is_the_channels_ack_and_the_applied_input(tmp_path):
+    cfg, _ = compose_cfg(tmp_path, "train.observe_ack=true", "scenario=rl_loss", "p_bar=0.4")
+    grid = make_grid([2.0], [0.4], [10], [[1.0, -1.0], [2.0, 1.0]], 8)
+    plants = make_plants(cfg, grid)
+    env = make_env(cfg, grid, plants, make_design(cfg, plants), "ddpg")
+    td = env.reset()
+    obs0 = td[LEARNER_OBS]
+    torch.testing.assert_close(obs0[:, :2], td["observation"])
+    assert bool((obs0[:, 2] == 1).all()) and bool((obs0[:, 3] == 0).all())  # η = 1, nothing applied yet
+    g = torch.Generator().manual_seed(3)
+    n_lost = 0
+    for _ in range(30):
+        td["action"] = torch.randn(len(grid), 1, generator=g, dtype=torch.float64) * 0.5
+        td = env.step(td)
+        nxt = td["next"]
+        obs = nxt[LEARNER_OBS]
+        torch.testing.assert_close(obs[:, :2], nxt["observation"])
+        assert torch.equal(obs[:, 2], nxt["ack"].squeeze(-1).to(obs.dtype))
+        torch.testing.assert_close(obs[:, 3:], nxt["applied"])
+        n_lost += int((~nxt["ack"]).sum())
+        td = env._step_mdp(td)
+        assert torch.equal(td[LEARNER_OBS], obs)
+    assert n_lost > 0
+
+
+def test_mirrored_ack_transitions_keep_the_ack(tmp_path):
+    cfg, _ = compose_cfg(tmp_path, "train.observe_ack=true", "train.p_bar=[0.5,0.5]", "train.n_envs=16")
+    env = make_train_env(cfg, _design(cfg))
+    td = env.reset()
+    td["action"] = torch.randn(16, 1) * 10
+    td = env.step(td)
+    data = td.select(*buffer_keys(cfg))
+    mir = mirrored(data, LEARNER_OBS, cfg.x0)
+    for key in (LEARNER_OBS, ("next", LEARNER_OBS)):
+        o, mo = data[key], mir[key]
+        torch.testing.assert_close(mo[:, :2], -o[:, :2])
+        torch.testing.assert_close(mo[:, 2], o[:, 2])
+        torch.testing.assert_close(mo[:, 3], -o[:, 3])
+    torch.testing.assert_close(mir["action"], -data["action"])
+
+
+@pytest.mark.parametrize("algo", ["td3", "sac"])
+def test_resume_is_exact_for(tmp_path, algo):
+    """Interrupted after 2 of 4 batches, then resumed: the remaining 2 batches only are collected and
+    their updates only are made, and the weights and curve equal the uninterrupted run's."""
+    over = [*TINY_TRAIN, f"algo={algo}", "train.alpha2=[1,5]", "train.p_bar=[0,0.3]"]
+    cfg, _ = compose_cfg(tmp_path, *over)
+    design = _design(cfg)
+    full = train_learner(cfg, design, tmp_path / "a", progress_bar=False)
+    train_learner(cfg, design, tmp_path / "b", progress_bar=False, stop_after_batches=2)
+    resumed, _ = compose_cfg(tmp_path, *over, "train.resume=true")
+    seen = []
+    res = train_learner(resumed, design, tmp_path / "b", progress_bar=False,
+                        on_batch=lambda prog, loss: seen.append((prog.frames, prog.updates)))
+    assert seen == [(600, 600), (800, 800)]
+    assert res.updates == full.updates == 800
+    for k, v in full.actor.state_dict().items():
+        assert torch.equal(v, res.actor.state_dict()[k]), k
+    assert [r["episode_return"] for r in res.curve] == [r["episode_return"] for r in full.curve]
+
+
+def test_algorithm_and_distribution_enter_the_cache_key(tmp_path):
+    base, _ = compose_cfg(tmp_path)
+    keys = {fingerprint_hash(training_fingerprint(c)) for c in (
+        base, base.for_learner("td3"), base.for_learner("sac"),
+        compose_cfg(tmp_path, "algo=td3", "algo.policy_delay=3")[0],
+        compose_cfg(tmp_path, "train.alpha2=[1,5]")[0], compose_cfg(tmp_path, "train.p_bar=[0,0.3]")[0],
+        compose_cfg(tmp_path, "train.observe_ack=true")[0])}
+    assert len(keys) == 7
+    # the paper's DDPG keeps the key it had before learners were modules (no algo, no distribution keys)
+    fp = training_fingerprint(base)
+    assert "algo" not in fp and not {"alpha2", "p_bar", "observe_ack"} & set(fp["train"])
+
+
+@pytest.mark.parametrize("override,key,allowed", [
+    ("train.alpha2=[5,1]", "train.alpha2", "lo ≤ hi"), ("train.alpha2=[0,2]", "train.alpha2", "α2 > 0"),
+    ("train.p_bar=[0,1]", "train.p_bar", "[0, 1)"), ("train.p_bar=[-0.1,0.2]", "train.p_bar", "[0, 1)"),
+    ("train.p_bar=[0.1,0.2,0.3]", "train.p_bar", "range [lo, hi]"),
+    ("algo.policy_delay=0", "algo.policy_delay", "≥ 1"),
+])
+def test_bad_distribution_values_are_refused(override, key, allowed):
+    over = ["algo=td3"] if key.startswith("algo") else []
+    with pytest.raises(ConfigError) as e:
+        validate(compose_raw(*over, override))
+    assert str(e.value).startswith(f"{key}=") and allowed in str(e.value)
+
+
+def test_cli_bad_range_one_line_exit_2(tmp_path):
+    p = subprocess.run([sys.executable, "train.py", "scenario=rl", "algo=sac", "train.alpha2=[5,1]",
+                        f"hydra.run.dir={tmp_path / 'run'}"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    lines = [ln for ln in p.stderr.strip().splitlines() if ln]
+    assert len(lines) == 1 and lines[0] == "error: train.alpha2=[5.0, 1.0]: must have lo ≤ hi"
+
+
+def test_learners_side_by_side(tmp_path):
+    cfg, raw = compose_cfg(tmp_path, *TINY_TRAIN, "scenario=compare", "scenario.controllers=[aqc,ddpg,td3,sac]",
+                           "eval.horizon=40", "t_d=[10]", "ddpg_seeds=[0,1]")
+    res = run(cfg, tmp_path / "run", raw, progress_bar=False)
+    by = {}
+    for r in res["records"]:
+        by.setdefault(r["controller"], []).append(r)
+    assert sorted(by) == ["aqc", "ddpg", "sac", "td3"]
+    for c in ("ddpg", "td3", "sac"):
+        assert sorted({r["train_seed"] for r in by[c]}) == [0, 1] and len(by[c]) == 6
+    assert all(r["train_seed"] is None for r in by["aqc"])
+    assert [p["algo"] for p in res["policies"]] == ["ddpg", "ddpg", "td3", "td3", "sac", "sac"]
+    assert len({p["policy"] for p in res["policies"]}) == 6 and res["ddpg"]["algo"] == "ddpg"
+    assert (tmp_path / "run" / "tb" / "td3" / "seed0" / "train").is_dir()
+
+
+def test_cli_randomized_ack_training_records_its_distribution(tmp_path):
+    """The issue's command, on a tiny budget: trains, evaluates, and its cache entry says what it
+    was trained on."""
+    out, cache = tmp_path / "run", tmp_path / "policies"
+    p = subprocess.run([sys.executable, "train.py", "scenario=rl", "algo=ddpg", "train.alpha2=[1,5]",
+                        "train.p_bar=[0,0.3]", "train.observe_ack=true", *TINY_TRAIN, "eval.horizon=40",
+                        f"policy_cache={cache}", f"hydra.run.dir={out}"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    m = json.loads((out / "metrics.json").read_text())
+    assert {r["controller"] for r in m["records"]} == {"ddpg"} and len(m["records"]) == 15
+    meta = json.loads((next(d for d in cache.iterdir() if d.is_dir()) / "meta.json").read_text())
+    train = meta["fingerprint"]["train"]
+    assert train["alpha2"] == [1.0, 5.0] and train["p_bar"] == [0.0, 0.3] and train["observe_ack"] is True
+    assert meta["n"] == 4 and meta["algo"] == "ddpg"
+    # the entry loads for evaluation only with the observation it was trained on
+    with pytest.raises(ConfigError, match="observe_ack"):
+        validate(compose_raw("scenario=rl", f"policy={cache / meta['key']}"))
+    cfg, _ = compose_cfg(tmp_path, "scenario=rl", *DIST, *TINY_TRAIN, "eval.horizon=40")
+    assert get_policy(dataclasses.replace(cfg, policy_cache=str(cache)), _design(cfg)).trained is False
+
+
+def test_fast_td3_update_equals_td3loss(tmp_path):
+    """Same init, same batches, same random draws: after 1,000 updates the plain-tensor TD3 update
+    gives TD3Loss's parameters (online and target)."""
+    g = torch.Generator().manual_seed(1)
+    batches = [_batch(g) for _ in range(200)]
+    params = {}
+    for path in ("stock", "fast"):
+        cfg, _ = compose_cfg(tmp_path, "algo=td3", f"train.update={path}")
+        torch.manual_seed(0)
+        agent = BUILDERS["td3"](cfg, make_train_env(cfg, _design(cfg)))
+        initial = {k: v.clone() for k, v in agent.loss.state_dict().items()}
+        for i in range(1000):
+            agent.update(batches[i % len(batches)].clone(), i)
+        params[path] = agent.loss.state_dict()
+    assert params["stock"].keys() == params["fast"].keys()
+    for k, v in params["stock"].items():
+        torch.testing.assert_close(params["fast"][k], v, atol=2e-5, rtol=0, msg=k)
+        if "network_params" in k:
+            assert not torch.equal(v, initial[k]), k

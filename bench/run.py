@@ -3,9 +3,12 @@ same run. Rows: plant-steps/s of the evaluation path (env + AQC policy + rollout
 states) against a hand-written pure-torch loop of the same arithmetic (recording the states) and
 against stepping one unbatched env per rollout; the wall time of the Table-1-with-loss grid (AQC and
 AC); DDPG updates/s, the plain-tensor update against the stock TorchRL loop (DDPGLoss, two Adams,
-SoftUpdate, batch 64); DDPG seed ensembles (S = 1, 8, 32 members in one process) against one seed
-trained alone; peak memory. On a 2-core machine one run of anything varies by up to ±40 %, so the
-ratios of the targets come from medians of runs that alternate with their baselines.
+SoftUpdate, batch 64), and TD3's against TD3Loss; training frames/s of each learner (DDPG, TD3, SAC
+quick presets, one seed, one thread) against DDPG's, and seeds trained in parallel processes
+(``train.jobs``) against the same seeds one after another; DDPG seed ensembles (S = 1, 8, 32
+members in one process) against one seed trained alone; peak memory. On a 2-core machine one run of
+anything varies by up to ±40 %, so the ratios of the targets come from medians of runs that alternate
+with their baselines.
 ``--threads`` torch threads (default: every usable core, as issue 4's targets are for the machine's
 2 cores); numbers are for the machine it runs on (it prints which)."""
 
@@ -122,16 +125,11 @@ def paired(cfg, N: int, H: int, reps: int) -> tuple[float, float, float]:
     return statistics.median(o), statistics.median(r), statistics.median(one)
 
 
-def updates_per_s(path: str, n: int = 1000, batch: int = 64) -> float:
-    cfg = _cfg(f"train.update={path}", f"train.batch_size={batch}")
-    t = cfg.train
-    torch.manual_seed(0)
-    actor, critic = make_ddpg_agent(t, 2, 1)
-    loss, target = make_loss_module(t, actor, critic)
-    update = make_updater(t, loss, target, *make_optimizers(t, loss))
+def _batches(batch: int, n: int = 50) -> list[TensorDict]:
+    """``n`` replay batches of random transitions (5 % terminal)."""
     g = torch.Generator().manual_seed(1)
     bs = []
-    for _ in range(50):
+    for _ in range(n):
         td = TensorDict({"observation": torch.randn(batch, 2, generator=g),
                          "action": torch.randn(batch, 1, generator=g),
                          ("next", "observation"): torch.randn(batch, 2, generator=g),
@@ -139,12 +137,54 @@ def updates_per_s(path: str, n: int = 1000, batch: int = 64) -> float:
                          ("next", "terminated"): torch.rand(batch, 1, generator=g) < 0.05}, batch_size=[batch])
         td["next", "done"] = td["next", "terminated"].clone()
         bs.append(td)
+    return bs
+
+
+def updates_per_s(path: str, n: int = 1000, batch: int = 64) -> float:
+    cfg = _cfg(f"train.update={path}", f"train.batch_size={batch}")
+    t = cfg.train
+    torch.manual_seed(0)
+    actor, critic = make_ddpg_agent(t, 2, 1)
+    loss, target = make_loss_module(t, actor, critic)
+    update = make_updater(t, loss, target, *make_optimizers(t, loss))
+    bs = _batches(batch)
     for b in bs[:20]:
         update(b)
     t0 = time.perf_counter()
     for i in range(n):
         update(bs[i % 50])
     return n / (time.perf_counter() - t0)
+
+
+def td3_updates_per_s(path: str, n: int = 500, batch: int = 256) -> float:
+    """TD3 updates/s (quick preset, batch 256): ``FastTD3Update`` or TorchRL's ``TD3Loss``."""
+    from rl_vs_aqc.envs.build import make_train_env
+    from rl_vs_aqc.training.algorithms import BUILDERS
+
+    cfg = _cfg("algo=td3", f"train.update={path}", f"train.batch_size={batch}")
+    agent = BUILDERS["td3"](cfg, make_train_env(cfg, make_design(cfg, make_plants(cfg, _grid(1)))))
+    bs = _batches(batch)
+    for i, b in enumerate(bs[:20]):
+        agent.update(b, i)
+    t0 = time.perf_counter()
+    for i in range(n):
+        agent.update(bs[i % 50], i)
+    return n / (time.perf_counter() - t0)
+
+
+def learner_wall(algo: str, frames: int, seeds: int = 1, jobs: int = 1) -> float:
+    """Wall time of training ``seeds`` seeds of ``algo`` (its quick preset cut at ``frames``) through
+    the policy cache, ``jobs`` processes at a time (1: one after another in this process)."""
+    import tempfile
+
+    from rl_vs_aqc.training.policy_cache import get_policies
+
+    with tempfile.TemporaryDirectory() as cache:
+        cfg = _cfg(f"algo={algo}", f"train.frames={frames}", f"train.jobs={jobs}", f"policy_cache={cache}")
+        design = make_design(cfg, make_plants(cfg, _grid(1)))
+        t = time.perf_counter()
+        get_policies(cfg, design, tuple(range(seeds)), progress_bar=False)
+        return time.perf_counter() - t
 
 
 def training_wall(seeds: int | None, frames: int) -> float:
@@ -200,6 +240,25 @@ def main() -> None:
     stock, fast = (statistics.median(ups[p]) for p in ("stock", "fast"))
     rows.append(("DDPG updates (batch 64)", f"fast {fast:,.0f}/s", f"stock TorchRL {stock:,.0f}/s",
                  f"{fast / stock:.2f}×"))
+    tups = {"stock": [], "fast": []}
+    for _ in range(reps if not args.quick else 1):
+        for path in tups:
+            tups[path].append(td3_updates_per_s(path))
+    stock, fast = (statistics.median(tups[p]) for p in ("stock", "fast"))
+    rows.append(("TD3 updates (batch 256)", f"fast {fast:,.0f}/s", f"stock TD3Loss {stock:,.0f}/s",
+                 f"{fast / stock:.2f}×"))
+    lf = 8000 if not args.quick else 1600
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # the learners' trainings are single-threaded (train.threads = 1)
+    fps = {a: lf / learner_wall(a, lf) for a in ("ddpg", "td3", "sac")}
+    for a, v in fps.items():
+        rows.append((f"{a.upper()} training, quick preset, {lf:,} frames, 1 thread", f"{v:,.0f} frames/s",
+                     f"DDPG {fps['ddpg']:,.0f} frames/s", f"{v / fps['ddpg']:.2f}×"))
+    n_par = usable_cores()
+    seq, par = learner_wall("ddpg", lf, n_par, 1), learner_wall("ddpg", lf, n_par, n_par)
+    rows.append((f"{n_par} DDPG seeds, {lf:,} frames each, train.jobs={n_par}", f"{par:.1f} s wall",
+                 f"one after another {seq:.1f} s", f"{seq / par:.2f}× faster"))
+    torch.set_num_threads(threads)
     frames = 3200 if not args.quick else 1600
     # one seed alone and S = 8 (the target's case) alternate three times, medians; S = 1, 32 once
     walls: dict = {None: [], 8: []} if not args.quick else {None: []}

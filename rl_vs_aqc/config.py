@@ -138,6 +138,8 @@ class TrainConfig:
     alpha2: list | None = None     # [lo, hi]: each episode switches to α2 ~ U[lo, hi] at t_d ~ U{10..30}
     p_bar: list | None = None      # [lo, hi]: packet loss in training, p̄ ~ U[lo, hi] per episode
     observe_ack: bool = False      # the learner also observes the last ack η(k−1) and applied input
+    restart_at: int = 0            # frames after which an attempt that has not met the nominal verdict restarts
+    attempts: int = 1              # attempts at most (fresh networks and seed each), within train.frames
 
 
 @dataclass(frozen=True)
@@ -544,7 +546,9 @@ def validate_train(raw: dict, plant: PlantConfig | None = None) -> TrainConfig:
                 "checkpoint_every", "threads"):
         if _integer(f"train.{key}", getattr(t, key)) < 1:
             raise ConfigError(f"train.{key}", getattr(t, key), "must be an integer ≥ 1")
-    for key in ("learning_starts", "noise_decay_frames", "jobs"):
+    if _integer("train.attempts", t.attempts) < 1:
+        raise ConfigError("train.attempts", t.attempts, "must be an integer ≥ 1")
+    for key in ("learning_starts", "noise_decay_frames", "jobs", "restart_at"):
         if _integer(f"train.{key}", getattr(t, key)) < 0:
             raise ConfigError(f"train.{key}", getattr(t, key), "must be an integer ≥ 0")
     for key in ("lr_actor", "lr_critic", "T_h", "psi", "obs_scale", "updates_per_frame", "u_max"):

@@ -305,3 +305,42 @@ def test_fast_td3_update_equals_td3loss(tmp_path):
         torch.testing.assert_close(params["fast"][k], v, atol=2e-5, rtol=0, msg=k)
         if "network_params" in k:
             assert not torch.equal(v, initial[k]), k
+
+
+def test_restart_abandons_a_failing_attempt_and_resumes_exactly(tmp_path):
+    """train.restart_at=400, attempts=2: the tiny training has not met the nominal verdict at 400
+    frames, so a second attempt (fresh networks, another seed) trains frames 400–800; killed inside
+    it and resumed, it ends with the uninterrupted run's weights."""
+    over = [*TINY_TRAIN, "train.restart_at=400", "train.attempts=2"]
+    cfg, _ = compose_cfg(tmp_path, *over)
+    design = _design(cfg)
+    full = train_learner(cfg, design, tmp_path / "a", progress_bar=False)
+    assert [r["attempt"] for r in full.curve] == [0, 0, 1, 1] and full.frames == 800
+    one, _ = compose_cfg(tmp_path, *TINY_TRAIN)
+    plain = train_learner(one, design, tmp_path / "p", progress_bar=False)
+    assert [r["episode_return"] for r in plain.curve[:2]] == [r["episode_return"] for r in full.curve[:2]]
+    assert plain.curve[2]["episode_return"] != full.curve[2]["episode_return"]  # fresh networks from 400 on
+    train_learner(cfg, design, tmp_path / "b", progress_bar=False, stop_after_batches=3)
+    resumed, _ = compose_cfg(tmp_path, *over, "train.resume=true")
+    res = train_learner(resumed, design, tmp_path / "b", progress_bar=False)
+    for k, v in full.actor.state_dict().items():
+        assert torch.equal(v, res.actor.state_dict()[k]), k
+    assert [r["episode_return"] for r in res.curve] == [r["episode_return"] for r in full.curve]
+    # attempts=1: no restart whatever restart_at says
+    once, _ = compose_cfg(tmp_path, *TINY_TRAIN, "train.restart_at=400")
+    assert {r["attempt"] for r in train_learner(once, design, tmp_path / "c", progress_bar=False).curve} == {0}
+
+
+def test_an_attempt_that_met_the_verdict_is_kept(tmp_path, monkeypatch):
+    import rl_vs_aqc.training.loop as loop
+
+    calls = []
+
+    def verdict(self, actor):  # the first evaluation meets the nominal verdict, later ones do not
+        calls.append(1)
+        return {"n_stable": 3 if len(calls) == 1 else 0, "stable_fraction": 1.0, "worst_tail": 0.01, "iae": 1.0}
+
+    monkeypatch.setattr(loop.NominalEvaluator, "__call__", verdict)
+    cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN, "train.restart_at=200", "train.attempts=3", "train.eval_every=200")
+    res = train_learner(cfg, _design(cfg), tmp_path / "w", progress_bar=False)
+    assert {r["attempt"] for r in res.curve} == {0} and len(calls) == 4 and res.best["frames"] == 200

@@ -45,6 +45,7 @@ from rl_vs_aqc.training.algorithms.ddpg import make_ddpg_agent
 from rl_vs_aqc.verdicts import rollout_metrics, tail_length
 
 CHECKPOINT_NAME = "checkpoint.zip"
+ATTEMPT_STRIDE = 1_000_003  # attempt j of seed s trains from seed s + ATTEMPT_STRIDE · j
 SWITCH_STEPS = (10, 30)  # the test's range of t_d (SPEC §5): training switches and selection cells
 
 
@@ -136,6 +137,9 @@ class Progress:
     best_actor: dict = field(default_factory=dict)
     curve: list = field(default_factory=list)
     env_rng: dict | None = None  # the training env's random state (_env_state)
+    attempt: int = 0             # the attempt training now (train.restart_at)
+    attempt_start: int = 0       # the frames at which it began
+    attempt_met: bool = False    # whether one of its evaluations met the nominal verdict
 
     def state_dict(self) -> dict:
         return dict(self.__dict__)
@@ -250,77 +254,121 @@ def _set_env_state(env, state: dict) -> None:
             tr.episodes = state["episodes"]
 
 
+@dataclass
+class _Attempt:
+    """One attempt's machinery: its env, agent, buffer and checkpoint (which holds ``prog`` too)."""
+
+    env: object
+    agent: object
+    buffer: TensorDictReplayBuffer
+    ckpt: Checkpoint
+
+
+def _start_attempt(cfg: RunConfig, design: AQCDesign, attempt: int, prog: Progress) -> _Attempt:
+    """Fresh networks, exploration, buffer and training env for ``attempt`` (its seed:
+    ``seed + ATTEMPT_STRIDE · attempt``; attempt 0 is the seed itself, built exactly as a training
+    without restarts)."""
+    acfg = dataclasses.replace(cfg, seed=cfg.seed + ATTEMPT_STRIDE * attempt)
+    torch.manual_seed(acfg.seed)
+    env = make_train_env(acfg, design)
+    agent = BUILDERS[cfg.algo.name](acfg, env)
+    buffer = make_replay_buffer(cfg.train)
+    # one ZIP archive, written to a temporary name and renamed: a reader sees a whole checkpoint or
+    # none, and the archive's CRC-32s catch a damaged one
+    ckpt = Checkpoint(format="archive", **agent.state, buffer=buffer, rng=GlobalRNGState(), progress=prog)
+    return _Attempt(env, agent, buffer, ckpt)
+
+
 def train_learner(cfg: RunConfig, design: AQCDesign, work_dir: Path, log_dir: Path | None = None,
                   progress_bar: bool = True, stop_after_batches: int | None = None,
                   on_checkpoint: Callable[[int], None] | None = None,
                   on_batch: Callable[[Progress, object], None] | None = None) -> TrainResult:
     """Train the learner ``cfg.algo`` per ``cfg.train``; checkpoints go to ``work_dir/checkpoint.zip``
     (resumed when ``train.resume``; a damaged one raises :class:`CheckpointDamaged`).
+
+    With ``train.restart_at`` > 0, an attempt whose kept policy has not met the nominal verdict
+    (every test x0 stable) ``restart_at`` frames after it began is abandoned, and a new attempt
+    (fresh networks, buffer and exploration, another seed) trains on the frames left, up to
+    ``train.attempts`` in all; the policy kept is the best evaluated over every attempt.
     ``stop_after_batches`` ends early (as an interruption would); ``on_batch(progress, loss)`` sees
     each batch's result."""
     t = cfg.train
     torch.set_num_threads(t.threads)
-    torch.manual_seed(cfg.seed)
-    env = make_train_env(cfg, design)
-    agent = BUILDERS[cfg.algo.name](cfg, env)
-    buffer = make_replay_buffer(t)
     prog = Progress()
+    run = _start_attempt(cfg, design, 0, prog)
+    resumed_rng = None
+    if t.resume and _load_checkpoint(run.ckpt, work_dir):
+        if prog.attempt > 0:  # the checkpoint is a later attempt's: load it into that attempt's objects
+            run = _start_attempt(cfg, design, prog.attempt, prog)
+            _load_checkpoint(run.ckpt, work_dir)
+        resumed_rng = GlobalRNGState().state_dict()  # as restored from the checkpoint
     evaluator = NominalEvaluator(cfg, design)
-    n_state = len(cfg.x0[0])
-    # one ZIP archive, written to a temporary name and renamed: a reader sees a whole checkpoint or
-    # none, and the archive's CRC-32s catch a damaged one
-    ckpt = Checkpoint(format="archive", **agent.state, buffer=buffer, rng=GlobalRNGState(), progress=prog)
-    resumed_rng = GlobalRNGState().state_dict() if t.resume and _load_checkpoint(ckpt, work_dir) else None
+    n_state, n_x0 = len(cfg.x0[0]), len(cfg.x0)
     frames_per_batch = t.n_envs * t.episode_len
-    remaining = max(t.frames - prog.frames, 0)
     logger = TensorboardLogger(exp_name="train", log_dir=str(log_dir)) if log_dir else None
     K_g = design.K_g[0].flatten().tolist()
     bar = tqdm(total=t.frames, initial=prog.frames, unit="frame", desc=cfg.algo.name.upper(),
                disable=not progress_bar, mininterval=2.0)
-    if remaining > 0:
-        collector = Collector(env, agent.policy, frames_per_batch=frames_per_batch,
+    start, t0 = time.perf_counter(), prog.seconds
+    stopped = False
+    while prog.frames < t.frames and not stopped:
+        remaining = t.frames - prog.frames
+        collector = Collector(run.env, run.agent.policy, frames_per_batch=frames_per_batch,
                               total_frames=math.ceil(remaining / frames_per_batch) * frames_per_batch,
                               reset_at_each_iter=True, auto_register_policy_transforms=False)
         if resumed_rng is not None:
             # the collector's start-up drew from the RNGs; resume from the checkpoint's states
             GlobalRNGState().load_state_dict(resumed_rng)
-            _set_env_state(env, prog.env_rng)
-        start = time.perf_counter()
-        t0 = prog.seconds
+            _set_env_state(run.env, prog.env_rng)
+            resumed_rng = None
+        restart = False
         for batch in collector:
-            f0, n_upd = prog.take_batch(cfg, batch, buffer, agent.step_noise)
+            agent = run.agent
+            f0, n_upd = prog.take_batch(cfg, batch, run.buffer, agent.step_noise)
             losses = {}
             for j in range(n_upd):
-                losses.update(agent.update(buffer.sample(), prog.updates + j))
+                losses.update(agent.update(run.buffer.sample(), prog.updates + j))
             prog.updates += n_upd
             if on_batch is not None:
                 on_batch(prog, agent.loss)
             prog.seconds = t0 + time.perf_counter() - start
             ret, length, diverged = _episode_stats(batch)
-            row = {"frames": prog.frames, "updates": prog.updates, "seconds": prog.seconds,
+            row = {"frames": prog.frames, "updates": prog.updates, "seconds": prog.seconds, "attempt": prog.attempt,
                    "episode_return": ret, "episode_length": length, "diverged": diverged,
                    "loss_value": math.nan, "loss_actor": math.nan,
                    **{k: float(v) for k, v in losses.items()}, "noise_scale": agent.noise_scale()}
             if prog.frames // t.eval_every > f0 // t.eval_every or prog.frames >= t.frames:
                 actor = agent.actor()
-                row.update(prog.evaluate(evaluator(actor), actor, n_state))
+                ev = evaluator(actor)
+                row.update(prog.evaluate(ev, actor, n_state))
+                prog.attempt_met |= ev.get("nominal_n_stable", ev["n_stable"]) == n_x0
+                restart = (t.restart_at > 0 and prog.attempt + 1 < t.attempts and not prog.attempt_met
+                           and prog.frames - prog.attempt_start >= t.restart_at and prog.frames < t.frames)
             prog.curve.append(row)
             if logger:
                 _log_row(logger, row, K_g)
             bar.update(batch.numel())
-            bar.set_postfix(ret=f"{ret:.0f}", best_tail=f"{prog.best.get('worst_tail', math.nan):.3g}")
-            if prog.frames // t.checkpoint_every > f0 // t.checkpoint_every and prog.frames < t.frames:
-                prog.env_rng = _env_state(env)
-                ckpt.save(Path(work_dir) / CHECKPOINT_NAME)
+            bar.set_postfix(ret=f"{ret:.0f}", best_tail=f"{prog.best.get('worst_tail', math.nan):.3g}",
+                            attempt=prog.attempt)
+            if restart:
+                prog.attempt, prog.attempt_start, prog.attempt_met = prog.attempt + 1, prog.frames, False
+                run = _start_attempt(cfg, design, prog.attempt, prog)
+            # (not at a restart: the new attempt's collector draws at its start; a kill before the next
+            # checkpoint resumes from the last one, which replays the same restart)
+            if prog.frames // t.checkpoint_every > f0 // t.checkpoint_every and prog.frames < t.frames and not restart:
+                prog.env_rng = _env_state(run.env)
+                run.ckpt.save(Path(work_dir) / CHECKPOINT_NAME)
                 if on_checkpoint:
                     on_checkpoint(prog.batches)
             if stop_after_batches is not None and prog.batches >= stop_after_batches:
+                stopped = True
+            if restart or stopped:
                 break
         collector.shutdown()
     bar.close()
     if logger:
         logger.experiment.flush()
-    return prog.result(t, agent.actor(), K_g, n_state)
+    return prog.result(t, run.agent.actor(), K_g, n_state)
 
 
 def _log_row(logger: TensorboardLogger, row: dict, K_g: list[float]) -> None:

@@ -34,9 +34,10 @@ CACHE_VERSION = 1
 # and ``threads``/``ensemble``, which enter the fingerprint only when not at their defaults (so the
 # keys of default trainings stay what they were)
 _NOT_HASHED = ("resume", "threads", "checkpoint_every", "jobs", "ensemble")
-# training distribution keys: in the fingerprint only when not at the paper's defaults (nominal plant,
-# no loss, state only), so a default training keeps the key it had before they existed
-_DEFAULT_DISTRIBUTION = {"alpha2": None, "p_bar": None, "observe_ack": False}
+# training distribution and restart keys: in the fingerprint only when not at the paper's defaults
+# (nominal plant, no loss, state only, one attempt), so a default training keeps the key it had before
+# they existed
+_DEFAULT_DISTRIBUTION = {"alpha2": None, "p_bar": None, "observe_ack": False, "restart_at": 0, "attempts": 1}
 
 
 class PolicyCacheError(RuntimeError):

@@ -138,8 +138,10 @@ class TrainConfig:
     alpha2: list | None = None     # [lo, hi]: each episode switches to α2 ~ U[lo, hi] at t_d ~ U{10..30}
     p_bar: list | None = None      # [lo, hi]: packet loss in training, p̄ ~ U[lo, hi] per episode
     observe_ack: bool = False      # the learner also observes the last ack η(k−1) and applied input
-    restart_at: int = 0            # frames after which an attempt that has not met the nominal verdict restarts
+    restart_at: int = 0            # frames after which a hopeless attempt restarts (0: never)
+    restart_tail: float = 1.0      # hopeless: no evaluation brought every x0's tail within this
     attempts: int = 1              # attempts at most (fresh networks and seed each), within train.frames
+    eval_target: bool = False      # also evaluate (and maybe keep) the target actor, the Polyak average
 
 
 @dataclass(frozen=True)
@@ -551,7 +553,7 @@ def validate_train(raw: dict, plant: PlantConfig | None = None) -> TrainConfig:
     for key in ("learning_starts", "noise_decay_frames", "jobs", "restart_at"):
         if _integer(f"train.{key}", getattr(t, key)) < 0:
             raise ConfigError(f"train.{key}", getattr(t, key), "must be an integer ≥ 0")
-    for key in ("lr_actor", "lr_critic", "T_h", "psi", "obs_scale", "updates_per_frame", "u_max"):
+    for key in ("lr_actor", "lr_critic", "T_h", "psi", "obs_scale", "updates_per_frame", "u_max", "restart_tail"):
         if _number(f"train.{key}", getattr(t, key)) <= 0:
             raise ConfigError(f"train.{key}", getattr(t, key), "must be > 0")
     for key in ("gamma", "tau"):

@@ -86,8 +86,8 @@ def test_thread_count_and_ensemble_get_their_own_cache_keys(tmp_path):
 
 
 def test_one_batched_evaluation_equals_each_member_alone(tmp_path):
+    from rl_vs_aqc.controllers.ddpg import StackedActorPolicy
     from rl_vs_aqc.controllers.ddpg_nets import Actor
-    from rl_vs_aqc.training.ensemble import StackedActorPolicy
     from rl_vs_aqc.training.loop import NominalEvaluator
 
     cfg, _ = compose_cfg(tmp_path, "eval.horizon=60")

@@ -308,8 +308,8 @@ def test_fast_td3_update_equals_td3loss(tmp_path):
 
 
 def test_restart_abandons_a_failing_attempt_and_resumes_exactly(tmp_path):
-    """train.restart_at=400, attempts=2: the tiny training has not met the nominal verdict at 400
-    frames, so a second attempt (fresh networks, another seed) trains frames 400–800; killed inside
+    """train.restart_at=400, attempts=2: the tiny training has not brought every x0 within
+    restart_tail = 1 by 400 frames (its tails are ~1e6), so a second attempt (fresh networks, another seed) trains frames 400–800; killed inside
     it and resumed, it ends with the uninterrupted run's weights."""
     over = [*TINY_TRAIN, "train.restart_at=400", "train.attempts=2"]
     cfg, _ = compose_cfg(tmp_path, *over)
@@ -331,16 +331,38 @@ def test_restart_abandons_a_failing_attempt_and_resumes_exactly(tmp_path):
     assert {r["attempt"] for r in train_learner(once, design, tmp_path / "c", progress_bar=False).curve} == {0}
 
 
-def test_an_attempt_that_met_the_verdict_is_kept(tmp_path, monkeypatch):
+def test_an_attempt_that_came_near_the_verdict_is_not_restarted(tmp_path, monkeypatch):
     import rl_vs_aqc.training.loop as loop
 
     calls = []
 
-    def verdict(self, actor):  # the first evaluation meets the nominal verdict, later ones do not
+    def verdict(self, actor):  # the first evaluation brings every x0 near 0 (tail 0.5 < restart_tail), no later one
         calls.append(1)
-        return {"n_stable": 3 if len(calls) == 1 else 0, "stable_fraction": 1.0, "worst_tail": 0.01, "iae": 1.0}
+        return {"n_stable": 0, "stable_fraction": 0.0, "worst_tail": 0.5 if len(calls) == 1 else 1e6, "iae": 1.0}
 
     monkeypatch.setattr(loop.NominalEvaluator, "__call__", verdict)
     cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN, "train.restart_at=200", "train.attempts=3", "train.eval_every=200")
     res = train_learner(cfg, _design(cfg), tmp_path / "w", progress_bar=False)
     assert {r["attempt"] for r in res.curve} == {0} and len(calls) == 4 and res.best["frames"] == 200
+
+
+@pytest.mark.parametrize("algo", ["ddpg", "td3"])
+def test_target_actor_candidate_has_the_target_weights_and_can_be_kept(tmp_path, algo):
+    cfg, _ = compose_cfg(tmp_path, f"algo={algo}")
+    agent = BUILDERS[algo](cfg, make_train_env(cfg, _design(cfg)))
+    g = torch.Generator().manual_seed(0)
+    for i in range(30):
+        agent.update(_batch(g), i)
+    target = agent.target_actor().state_dict()
+    params = agent.loss.target_actor_network_params
+    for name, val in target.items():
+        assert torch.equal(val, params.get(("module", *name.split(".")))), name
+    assert not torch.equal(target["out.weight"], agent.actor().state_dict()["out.weight"])
+    # with train.eval_target the curve records the target's evaluation and the kept one names its candidate
+    cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN, f"algo={algo}", "train.eval_target=true")
+    res = train_learner(cfg, _design(cfg), tmp_path / "w", progress_bar=False)
+    assert all("eval_target_worst_tail" in r for r in res.curve if "eval_worst_tail" in r)
+    assert res.best["candidate"] in ("online", "target")
+    kept = [r for r in res.curve if r["frames"] == res.best["frames"]][0]
+    tail = kept["eval_worst_tail"] if res.best["candidate"] == "online" else kept["eval_target_worst_tail"]
+    assert tail == res.best["worst_tail"]

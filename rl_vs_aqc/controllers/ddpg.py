@@ -13,8 +13,9 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
+from torch import Tensor
 
-from rl_vs_aqc.controllers.ddpg_nets import Actor
+from rl_vs_aqc.controllers.ddpg_nets import Actor, actor_forward
 
 
 class DDPGPolicy(TensorDictModuleBase):
@@ -36,4 +37,24 @@ class DDPGPolicy(TensorDictModuleBase):
         else:
             u = self.actor(x)
         tensordict.set("action", u.to(obs.dtype))
+        return tensordict
+
+
+class StackedActorPolicy(TensorDictModuleBase):
+    """The members' actors as one frozen policy over member-major plants: member s acts on plants
+    s·k … (s+1)·k − 1 (``NominalEvaluator.many``), in the actors' precision like ``DDPGPolicy``."""
+
+    def __init__(self, params: dict[str, Tensor], u_max: float, obs_scale: float, key: str = "observation"):
+        super().__init__()
+        self.params, self.u_max, self.obs_scale, self.key = params, u_max, obs_scale, key
+        self.in_keys, self.out_keys = [key], ["action"]
+
+    @torch.no_grad()
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        obs = tensordict.get(self.key)
+        S = next(iter(self.params.values())).shape[0]
+        w = self.params["hidden.weight"]
+        x = obs.to(w.dtype).reshape(S, -1, obs.shape[-1])
+        u = actor_forward({k: v.detach() for k, v in self.params.items()}, x, self.u_max, self.obs_scale)
+        tensordict.set("action", u.reshape(obs.shape[0], -1).to(obs.dtype))
         return tensordict

@@ -68,3 +68,22 @@ def policy_at_origin(actor: Actor, n_state: int | None = None) -> tuple[Tensor, 
         x0[n] = 1.0
     with torch.no_grad():
         return actor(x0), actor.local_gain(x0)[..., :n]
+
+
+def _linear(x: Tensor, W: Tensor, b: Tensor) -> Tensor:
+    """Per member ``x @ Wᵀ + b``: x (S, B, in), W (S, out, in), b (S, out)."""
+    return torch.baddbmm(b.unsqueeze(1), x, W.transpose(1, 2))
+
+
+def actor_forward(p: dict[str, Tensor], x: Tensor, u_max: float, obs_scale: float) -> Tensor:
+    """:class:`Actor` with stacked weights."""
+    h = torch.tanh(_linear(x * obs_scale, p["hidden.weight"], p["hidden.bias"]))
+    return u_max * torch.tanh(_linear(h, p["out.weight"], p["out.bias"]))
+
+
+def critic_forward(p: dict[str, Tensor], x: Tensor, u: Tensor, u_max: float, obs_scale: float) -> Tensor:
+    """:class:`Critic` with stacked weights."""
+    s = _linear(torch.relu(_linear(x * obs_scale, p["state1.weight"], p["state1.bias"])),
+                p["state2.weight"], p["state2.bias"])
+    a = _linear(u / u_max, p["action1.weight"], p["action1.bias"])
+    return _linear(torch.relu(s + a), p["out.weight"], p["out.bias"])

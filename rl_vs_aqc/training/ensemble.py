@@ -22,12 +22,12 @@ import time
 from collections.abc import Callable
 
 import torch
-from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
 from torch import Tensor
 from torchrl.collectors import Collector
 
 from rl_vs_aqc.config import RunConfig
+from rl_vs_aqc.controllers.ddpg import StackedActorPolicy
+from rl_vs_aqc.controllers.ddpg_nets import actor_forward, critic_forward
 from rl_vs_aqc.design import AQCDesign
 from rl_vs_aqc.envs.build import make_train_env
 from rl_vs_aqc.training.algorithms.ddpg import make_ddpg_agent, make_exploration, make_loss_module
@@ -35,45 +35,6 @@ from rl_vs_aqc.training.fast_update import _named
 from rl_vs_aqc.training.loop import NominalEvaluator, Progress, TrainResult, make_replay_buffer
 
 _SAMPLED = ("observation", "action", ("next", "observation"), ("next", "reward"), ("next", "terminated"))
-
-
-def _linear(x: Tensor, W: Tensor, b: Tensor) -> Tensor:
-    """Per member ``x @ Wᵀ + b``: x (S, B, in), W (S, out, in), b (S, out)."""
-    return torch.baddbmm(b.unsqueeze(1), x, W.transpose(1, 2))
-
-
-def actor_forward(p: dict[str, Tensor], x: Tensor, u_max: float, obs_scale: float) -> Tensor:
-    """:class:`~rl_vs_aqc.controllers.ddpg_nets.Actor` with stacked weights."""
-    h = torch.tanh(_linear(x * obs_scale, p["hidden.weight"], p["hidden.bias"]))
-    return u_max * torch.tanh(_linear(h, p["out.weight"], p["out.bias"]))
-
-
-def critic_forward(p: dict[str, Tensor], x: Tensor, u: Tensor, u_max: float, obs_scale: float) -> Tensor:
-    """:class:`~rl_vs_aqc.controllers.ddpg_nets.Critic` with stacked weights."""
-    s = _linear(torch.relu(_linear(x * obs_scale, p["state1.weight"], p["state1.bias"])),
-                p["state2.weight"], p["state2.bias"])
-    a = _linear(u / u_max, p["action1.weight"], p["action1.bias"])
-    return _linear(torch.relu(s + a), p["out.weight"], p["out.bias"])
-
-
-class StackedActorPolicy(TensorDictModuleBase):
-    """The members' actors as one frozen policy over member-major plants: member s acts on plants
-    s·k … (s+1)·k − 1 (``NominalEvaluator.many``), in the actors' precision like ``DDPGPolicy``."""
-
-    def __init__(self, params: dict[str, Tensor], u_max: float, obs_scale: float):
-        super().__init__()
-        self.params, self.u_max, self.obs_scale = params, u_max, obs_scale
-        self.in_keys, self.out_keys = ["observation"], ["action"]
-
-    @torch.no_grad()
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        obs = tensordict.get("observation")
-        S = next(iter(self.params.values())).shape[0]
-        w = self.params["hidden.weight"]
-        x = obs.to(w.dtype).reshape(S, -1, obs.shape[-1])
-        u = actor_forward({k: v.detach() for k, v in self.params.items()}, x, self.u_max, self.obs_scale)
-        tensordict.set("action", u.reshape(obs.shape[0], -1).to(obs.dtype))
-        return tensordict
 
 
 class _Member:

@@ -16,6 +16,8 @@ from tensordict import TensorDictBase
 from torch import nn
 from torchrl.objectives import DDPGLoss, TD3Loss
 
+from rl_vs_aqc.controllers.ddpg_nets import critic_forward
+
 
 def _named(params: TensorDictBase) -> dict[str, torch.Tensor]:
     """``("module", "hidden", "weight")`` → ``"hidden.weight"``."""
@@ -72,17 +74,6 @@ class FastDDPGUpdate:
         return loss_value.detach(), loss_actor.detach()
 
 
-def stacked_critic(p: dict[str, torch.Tensor], x: torch.Tensor, u: torch.Tensor, u_max: float,
-                   obs_scale: float) -> torch.Tensor:
-    """The paper's :class:`~rl_vs_aqc.controllers.ddpg_nets.Critic` with stacked weights (S, out, in)
-    at one batch (B, ·) for every member: → (S, B, 1)."""
-    def lin(h, name):
-        return torch.baddbmm(p[f"{name}.bias"].unsqueeze(1), h, p[f"{name}.weight"].transpose(1, 2))
-    S = p["out.weight"].shape[0]
-    s = lin(torch.relu(lin((x * obs_scale).expand(S, *x.shape), "state1")), "state2")
-    return lin(torch.relu(s + lin((u / u_max).expand(S, *u.shape), "action1")), "out")
-
-
 class FastTD3Update:
     """``update(batch, i)`` = ``TD3Loss.value_loss`` and the critics' Adam step; when i is a multiple
     of ``policy_delay`` also ``TD3Loss.actor_loss`` (the first critic), the actor's step and
@@ -106,7 +97,8 @@ class FastTD3Update:
         self.low, self.high = loss.min_action, loss.max_action
 
     def _q(self, p, x, u):
-        return stacked_critic(p, x, u, self.u_max, self.obs_scale).squeeze(-1)
+        S = p["out.weight"].shape[0]
+        return critic_forward(p, x.expand(S, *x.shape), u.expand(S, *u.shape), self.u_max, self.obs_scale).squeeze(-1)
 
     def update(self, batch: TensorDictBase, i: int) -> dict[str, torch.Tensor]:
         s, a = batch[self.key], batch["action"]

@@ -139,7 +139,7 @@ class Progress:
     env_rng: dict | None = None  # the training env's random state (_env_state)
     attempt: int = 0             # the attempt training now (train.restart_at)
     attempt_start: int = 0       # the frames at which it began
-    attempt_met: bool = False    # whether one of its evaluations met the nominal verdict
+    attempt_tail: float = math.inf  # its best worst-x0 tail so far
 
     def state_dict(self) -> dict:
         return dict(self.__dict__)
@@ -163,12 +163,13 @@ class Progress:
             return f0, int(round(batch.numel() * (cfg.algo.updates_per_frame or t.updates_per_frame)))
         return f0, 0
 
-    def evaluate(self, ev: dict[str, float], actor: Actor, n_state: int | None = None) -> dict:
+    def evaluate(self, ev: dict[str, float], actor: Actor, n_state: int | None = None,
+                 candidate: str = "online") -> dict:
         """Keep ``actor`` if its evaluation ``ev`` is the best so far; returns the curve's fields
         (the evaluation, μ(0) and ∂μ/∂x(0))."""
         mu0, J0 = policy_at_origin(actor, n_state)
         if not self.best or eval_score(ev) > eval_score(self.best):
-            self.best = {**ev, "frames": self.frames}
+            self.best = {**ev, "frames": self.frames, "attempt": self.attempt, "candidate": candidate}
             self.best_actor = copy.deepcopy(actor.state_dict())
         return {**{f"eval_{k}": v for k, v in ev.items()}, "mu0": mu0.flatten().tolist(),
                 "J0": J0.flatten().tolist()}
@@ -286,10 +287,12 @@ def train_learner(cfg: RunConfig, design: AQCDesign, work_dir: Path, log_dir: Pa
     """Train the learner ``cfg.algo`` per ``cfg.train``; checkpoints go to ``work_dir/checkpoint.zip``
     (resumed when ``train.resume``; a damaged one raises :class:`CheckpointDamaged`).
 
-    With ``train.restart_at`` > 0, an attempt whose kept policy has not met the nominal verdict
-    (every test x0 stable) ``restart_at`` frames after it began is abandoned, and a new attempt
-    (fresh networks, buffer and exploration, another seed) trains on the frames left, up to
-    ``train.attempts`` in all; the policy kept is the best evaluated over every attempt.
+    With ``train.restart_at`` > 0, an attempt none of whose evaluations has brought every test x0
+    within ``train.restart_tail`` over the tail ``restart_at`` frames after it began is abandoned (a
+    policy that never learned to stabilize), and a new attempt (fresh networks, buffer and
+    exploration, another seed) trains on the frames left, up to ``train.attempts`` in all. With
+    ``train.eval_target`` the target actor (the Polyak average of the actor) is evaluated and kept
+    on the same terms as the actor. The policy kept is the best evaluated over every attempt.
     ``stop_after_batches`` ends early (as an interruption would); ``on_batch(progress, loss)`` sees
     each batch's result."""
     t = cfg.train
@@ -303,7 +306,7 @@ def train_learner(cfg: RunConfig, design: AQCDesign, work_dir: Path, log_dir: Pa
             _load_checkpoint(run.ckpt, work_dir)
         resumed_rng = GlobalRNGState().state_dict()  # as restored from the checkpoint
     evaluator = NominalEvaluator(cfg, design)
-    n_state, n_x0 = len(cfg.x0[0]), len(cfg.x0)
+    n_state = len(cfg.x0[0])
     frames_per_batch = t.n_envs * t.episode_len
     logger = TensorboardLogger(exp_name="train", log_dir=str(log_dir)) if log_dir else None
     K_g = design.K_g[0].flatten().tolist()
@@ -341,8 +344,15 @@ def train_learner(cfg: RunConfig, design: AQCDesign, work_dir: Path, log_dir: Pa
                 actor = agent.actor()
                 ev = evaluator(actor)
                 row.update(prog.evaluate(ev, actor, n_state))
-                prog.attempt_met |= ev.get("nominal_n_stable", ev["n_stable"]) == n_x0
-                restart = (t.restart_at > 0 and prog.attempt + 1 < t.attempts and not prog.attempt_met
+                tails = [ev["worst_tail"]]
+                if t.eval_target and agent.target_actor is not None:  # the Polyak average, a candidate too
+                    target = agent.target_actor()
+                    ev_t = evaluator(target)
+                    prog.evaluate(ev_t, target, n_state, candidate="target")
+                    row.update({"eval_target_n_stable": ev_t["n_stable"], "eval_target_worst_tail": ev_t["worst_tail"]})
+                    tails.append(ev_t["worst_tail"])
+                prog.attempt_tail = min(prog.attempt_tail, *tails)
+                restart = (t.restart_at > 0 and prog.attempt + 1 < t.attempts and prog.attempt_tail > t.restart_tail
                            and prog.frames - prog.attempt_start >= t.restart_at and prog.frames < t.frames)
             prog.curve.append(row)
             if logger:
@@ -351,7 +361,7 @@ def train_learner(cfg: RunConfig, design: AQCDesign, work_dir: Path, log_dir: Pa
             bar.set_postfix(ret=f"{ret:.0f}", best_tail=f"{prog.best.get('worst_tail', math.nan):.3g}",
                             attempt=prog.attempt)
             if restart:
-                prog.attempt, prog.attempt_start, prog.attempt_met = prog.attempt + 1, prog.frames, False
+                prog.attempt, prog.attempt_start, prog.attempt_tail = prog.attempt + 1, prog.frames, math.inf
                 run = _start_attempt(cfg, design, prog.attempt, prog)
             # (not at a restart: the new attempt's collector draws at its start; a kill before the next
             # checkpoint resumes from the last one, which replays the same restart)

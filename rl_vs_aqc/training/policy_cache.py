@@ -37,7 +37,8 @@ _NOT_HASHED = ("resume", "threads", "checkpoint_every", "jobs", "ensemble")
 # training distribution and restart keys: in the fingerprint only when not at the paper's defaults
 # (nominal plant, no loss, state only, one attempt), so a default training keeps the key it had before
 # they existed
-_DEFAULT_DISTRIBUTION = {"alpha2": None, "p_bar": None, "observe_ack": False, "restart_at": 0, "attempts": 1}
+_DEFAULT_DISTRIBUTION = {"alpha2": None, "p_bar": None, "observe_ack": False, "restart_at": 0, "attempts": 1,
+                         "restart_tail": 1.0, "eval_target": False}
 
 
 class PolicyCacheError(RuntimeError):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -28,6 +29,8 @@ class Agent:
     paper's :class:`Actor` (what is evaluated, kept and cached). ``state``: the objects a checkpoint
     holds besides the buffer and the loop's progress. ``step_noise(frames)`` advances the
     exploration schedule; ``noise_scale()`` is its current scale in action units (for the curves).
+    ``target_actor()``: the target actor (Polyak average) as an :class:`Actor`, for algorithms that
+    keep one (``train.eval_target`` evaluates it as a candidate too).
     """
 
     policy: TensorDictModuleBase
@@ -37,6 +40,18 @@ class Agent:
     state: dict[str, Any] = field(default_factory=dict)
     step_noise: Callable[[int], None] = lambda frames: None
     noise_scale: Callable[[], float] = lambda: float("nan")
+    target_actor: Callable[[], Actor] | None = None
+
+
+def target_actor(loss: LossModule, actor: Actor) -> Callable[[], Actor]:
+    """A copy of ``actor`` with the loss's target-actor weights (``target_actor_network_params``)."""
+    def make() -> Actor:
+        out = copy.deepcopy(actor)
+        for key, val in loss.target_actor_network_params.items(include_nested=True, leaves_only=True):
+            key = key if isinstance(key, tuple) else (key,)
+            getattr(out.get_submodule(".".join(key[1:-1])), key[-1]).data.copy_(val.detach())
+        return out
+    return make
 
 
 def obs_key(cfg: RunConfig) -> str:

@@ -17,7 +17,7 @@ from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 
 from rl_vs_aqc.config import RunConfig, TrainConfig
 from rl_vs_aqc.controllers.ddpg_nets import Actor, Critic
-from rl_vs_aqc.training.algorithms.base import Agent, dims, obs_key
+from rl_vs_aqc.training.algorithms.base import Agent, dims, obs_key, target_actor
 from rl_vs_aqc.training.fast_update import FastDDPGUpdate
 
 
@@ -85,6 +85,7 @@ def build(cfg: RunConfig, env: EnvBase) -> Agent:
         return {"loss_value": lv, "loss_actor": la}
 
     return Agent(policy=exploration, loss=loss, update=update, actor=lambda: actor.module,
+                 target_actor=target_actor(loss, actor.module),
                  state={"loss": loss, "exploration": exploration, "actor_opt": actor_opt, "critic_opt": critic_opt},
                  step_noise=lambda frames: exploration[-1].step(frames) if t.noise_decay_frames else None,
                  noise_scale=lambda: float(exploration[-1].eps) * t.noise_sigma)

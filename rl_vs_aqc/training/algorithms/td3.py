@@ -15,7 +15,7 @@ from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import SoftUpdate, TD3Loss, ValueEstimators
 
 from rl_vs_aqc.config import RunConfig, TD3Config
-from rl_vs_aqc.training.algorithms.base import Agent, dims, make_actor, make_critic, obs_key
+from rl_vs_aqc.training.algorithms.base import Agent, dims, make_actor, make_critic, obs_key, target_actor
 from rl_vs_aqc.training.fast_update import FastTD3Update
 
 
@@ -60,5 +60,6 @@ def build(cfg: RunConfig, env: EnvBase) -> Agent:
 
 def _agent(update, actor, exploration, loss, actor_opt, critic_opt, noise, a: TD3Config) -> Agent:
     return Agent(policy=exploration, loss=loss, update=update, actor=lambda: actor.module,
+                 target_actor=target_actor(loss, actor.module),
                  state={"loss": loss, "exploration": exploration, "actor_opt": actor_opt, "critic_opt": critic_opt},
                  noise_scale=lambda: float(noise.sigma) * a.expl_sigma)

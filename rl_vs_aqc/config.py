@@ -138,10 +138,10 @@ class TrainConfig:
     alpha2: list | None = None     # [lo, hi]: each episode switches to α2 ~ U[lo, hi] at t_d ~ U{10..30}
     p_bar: list | None = None      # [lo, hi]: packet loss in training, p̄ ~ U[lo, hi] per episode
     observe_ack: bool = False      # the learner also observes the last ack η(k−1) and applied input
-    restart_at: int = 0            # frames after which a hopeless attempt restarts (0: never)
-    restart_tail: float = 1.0      # hopeless: no evaluation brought every x0's tail within this
-    attempts: int = 1              # attempts at most (fresh networks and seed each), within train.frames
-    eval_target: bool = False      # also evaluate (and maybe keep) the target actor, the Polyak average
+    restart_at: int = 24_000       # frames after which a hopeless attempt restarts (0: never)
+    restart_tail: float = 1.0      # hopeless: three evaluations in a row left an x0's tail above this
+    attempts: int = 3              # attempts at most (fresh networks and seed each), within train.frames
+    eval_target: bool = True       # also evaluate (and maybe keep) the target actor, the Polyak average
 
 
 @dataclass(frozen=True)
@@ -160,9 +160,9 @@ class TD3Config:
     name: str = "td3"
     updates_per_frame: float | None = None
     policy_delay: int = 2          # critic updates per actor (and target) update
-    expl_sigma: float = 1.0        # std of the Gaussian exploration noise
-    policy_noise: float = 1.0      # std of the target-policy smoothing noise
-    noise_clip: float = 2.0        # its clip
+    expl_sigma: float = 0.3        # std of the Gaussian exploration noise
+    policy_noise: float = 0.1      # std of the target-policy smoothing noise
+    noise_clip: float = 0.3        # its clip
 
 
 @dataclass(frozen=True)

@@ -308,19 +308,20 @@ def test_fast_td3_update_equals_td3loss(tmp_path):
 
 
 def test_restart_abandons_a_failing_attempt_and_resumes_exactly(tmp_path):
-    """train.restart_at=400, attempts=2: the tiny training has not brought every x0 within
-    restart_tail = 1 by 400 frames (its tails are ~1e6), so a second attempt (fresh networks, another seed) trains frames 400–800; killed inside
-    it and resumed, it ends with the uninterrupted run's weights."""
-    over = [*TINY_TRAIN, "train.restart_at=400", "train.attempts=2"]
+    """restart_at=400, attempts=2, evaluations every 200 frames: the tiny training's first three
+    evaluations leave tails ~1e6 (> restart_tail = 1), so at 600 frames a second attempt (fresh
+    networks, another seed) trains frames 600–1200; killed inside it and resumed, it ends with the
+    uninterrupted run's weights."""
+    over = [*TINY_TRAIN, "train.frames=1200", "train.eval_every=200", "train.restart_at=400", "train.attempts=2"]
     cfg, _ = compose_cfg(tmp_path, *over)
     design = _design(cfg)
     full = train_learner(cfg, design, tmp_path / "a", progress_bar=False)
-    assert [r["attempt"] for r in full.curve] == [0, 0, 1, 1] and full.frames == 800
-    one, _ = compose_cfg(tmp_path, *TINY_TRAIN)
+    assert [r["attempt"] for r in full.curve] == [0, 0, 0, 1, 1, 1] and full.frames == 1200
+    one, _ = compose_cfg(tmp_path, *TINY_TRAIN, "train.frames=1200", "train.eval_every=200")
     plain = train_learner(one, design, tmp_path / "p", progress_bar=False)
-    assert [r["episode_return"] for r in plain.curve[:2]] == [r["episode_return"] for r in full.curve[:2]]
-    assert plain.curve[2]["episode_return"] != full.curve[2]["episode_return"]  # fresh networks from 400 on
-    train_learner(cfg, design, tmp_path / "b", progress_bar=False, stop_after_batches=3)
+    assert [r["episode_return"] for r in plain.curve[:3]] == [r["episode_return"] for r in full.curve[:3]]
+    assert plain.curve[3]["episode_return"] != full.curve[3]["episode_return"]  # fresh networks from 600 on
+    train_learner(cfg, design, tmp_path / "b", progress_bar=False, stop_after_batches=5)
     resumed, _ = compose_cfg(tmp_path, *over, "train.resume=true")
     res = train_learner(resumed, design, tmp_path / "b", progress_bar=False)
     for k, v in full.actor.state_dict().items():
@@ -331,19 +332,21 @@ def test_restart_abandons_a_failing_attempt_and_resumes_exactly(tmp_path):
     assert {r["attempt"] for r in train_learner(once, design, tmp_path / "c", progress_bar=False).curve} == {0}
 
 
-def test_an_attempt_that_came_near_the_verdict_is_not_restarted(tmp_path, monkeypatch):
+def test_an_attempt_near_the_verdict_once_in_three_evaluations_is_not_restarted(tmp_path, monkeypatch):
     import rl_vs_aqc.training.loop as loop
 
     calls = []
 
-    def verdict(self, actor):  # the first evaluation brings every x0 near 0 (tail 0.5 < restart_tail), no later one
+    def verdict(self, actor):  # every third evaluation brings every x0 near 0 (tail 0.5 < restart_tail)
         calls.append(1)
-        return {"n_stable": 0, "stable_fraction": 0.0, "worst_tail": 0.5 if len(calls) == 1 else 1e6, "iae": 1.0}
+        return {"n_stable": 0, "stable_fraction": 0.0, "worst_tail": 0.5 if len(calls) % 3 == 0 else 1e6,
+                "iae": 1.0}
 
     monkeypatch.setattr(loop.NominalEvaluator, "__call__", verdict)
-    cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN, "train.restart_at=200", "train.attempts=3", "train.eval_every=200")
+    cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN, "train.frames=1600", "train.restart_at=200", "train.attempts=3",
+                         "train.eval_every=200")
     res = train_learner(cfg, _design(cfg), tmp_path / "w", progress_bar=False)
-    assert {r["attempt"] for r in res.curve} == {0} and len(calls) == 4 and res.best["frames"] == 200
+    assert {r["attempt"] for r in res.curve} == {0} and len(calls) == 8 and res.best["frames"] == 600
 
 
 @pytest.mark.parametrize("algo", ["ddpg", "td3"])

@@ -7,6 +7,6 @@ defaults:
 name: td3
 updates_per_frame: null    # null: train.updates_per_frame
 policy_delay: 2            # Fujimoto et al.: one actor (and target) update per two critic updates
-expl_sigma: 1.0            # exploration std; the stabilizing commands are |u| ≈ |K_g x| ≤ 10
-policy_noise: 1.0          # target-policy smoothing std
-noise_clip: 2.0            # its clip
+expl_sigma: 0.3            # exploration std (DDPG's OU σ); the stabilizing commands are |u| ≈ |K_g x| ≤ 10
+policy_noise: 0.1          # target-policy smoothing std: small, near x = 0 the commands are ≈ 0.1–1
+noise_clip: 0.3            # its clip

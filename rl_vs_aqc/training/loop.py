@@ -46,6 +46,7 @@ from rl_vs_aqc.verdicts import rollout_metrics, tail_length
 
 CHECKPOINT_NAME = "checkpoint.zip"
 ATTEMPT_STRIDE = 1_000_003  # attempt j of seed s trains from seed s + ATTEMPT_STRIDE · j
+RESTART_EVALS = 3           # an attempt restarts when this many evaluations in a row were hopeless
 SWITCH_STEPS = (10, 30)  # the test's range of t_d (SPEC §5): training switches and selection cells
 
 
@@ -139,7 +140,7 @@ class Progress:
     env_rng: dict | None = None  # the training env's random state (_env_state)
     attempt: int = 0             # the attempt training now (train.restart_at)
     attempt_start: int = 0       # the frames at which it began
-    attempt_tail: float = math.inf  # its best worst-x0 tail so far
+    recent_tails: list = field(default_factory=list)  # its last evaluations' worst-x0 tails
 
     def state_dict(self) -> dict:
         return dict(self.__dict__)
@@ -287,10 +288,11 @@ def train_learner(cfg: RunConfig, design: AQCDesign, work_dir: Path, log_dir: Pa
     """Train the learner ``cfg.algo`` per ``cfg.train``; checkpoints go to ``work_dir/checkpoint.zip``
     (resumed when ``train.resume``; a damaged one raises :class:`CheckpointDamaged`).
 
-    With ``train.restart_at`` > 0, an attempt none of whose evaluations has brought every test x0
-    within ``train.restart_tail`` over the tail ``restart_at`` frames after it began is abandoned (a
-    policy that never learned to stabilize), and a new attempt (fresh networks, buffer and
-    exploration, another seed) trains on the frames left, up to ``train.attempts`` in all. With
+    With ``train.restart_at`` > 0, an attempt at least ``restart_at`` frames old whose last three
+    evaluations all left some test x0 outside ``train.restart_tail`` over the tail (a policy that
+    has not learned, or no longer, to stabilize) is abandoned while ``restart_at`` frames remain,
+    and a new attempt (fresh networks, buffer and exploration, another seed) trains on the frames
+    left, up to ``train.attempts`` in all. With
     ``train.eval_target`` the target actor (the Polyak average of the actor) is evaluated and kept
     on the same terms as the actor. The policy kept is the best evaluated over every attempt.
     ``stop_after_batches`` ends early (as an interruption would); ``on_batch(progress, loss)`` sees
@@ -351,9 +353,12 @@ def train_learner(cfg: RunConfig, design: AQCDesign, work_dir: Path, log_dir: Pa
                     prog.evaluate(ev_t, target, n_state, candidate="target")
                     row.update({"eval_target_n_stable": ev_t["n_stable"], "eval_target_worst_tail": ev_t["worst_tail"]})
                     tails.append(ev_t["worst_tail"])
-                prog.attempt_tail = min(prog.attempt_tail, *tails)
-                restart = (t.restart_at > 0 and prog.attempt + 1 < t.attempts and prog.attempt_tail > t.restart_tail
-                           and prog.frames - prog.attempt_start >= t.restart_at and prog.frames < t.frames)
+                prog.recent_tails = [*prog.recent_tails[-(RESTART_EVALS - 1):], min(tails)]
+                restart = (t.restart_at > 0 and prog.attempt + 1 < t.attempts
+                           and prog.frames - prog.attempt_start >= t.restart_at
+                           and t.frames - prog.frames >= t.restart_at  # room for the next attempt
+                           and len(prog.recent_tails) == RESTART_EVALS
+                           and min(prog.recent_tails) > t.restart_tail)
             prog.curve.append(row)
             if logger:
                 _log_row(logger, row, K_g)
@@ -361,7 +366,7 @@ def train_learner(cfg: RunConfig, design: AQCDesign, work_dir: Path, log_dir: Pa
             bar.set_postfix(ret=f"{ret:.0f}", best_tail=f"{prog.best.get('worst_tail', math.nan):.3g}",
                             attempt=prog.attempt)
             if restart:
-                prog.attempt, prog.attempt_start, prog.attempt_tail = prog.attempt + 1, prog.frames, math.inf
+                prog.attempt, prog.attempt_start, prog.recent_tails = prog.attempt + 1, prog.frames, []
                 run = _start_attempt(cfg, design, prog.attempt, prog)
             # (not at a restart: the new attempt's collector draws at its start; a kill before the next
             # checkpoint resumes from the last one, which replays the same restart)

@@ -171,7 +171,7 @@ class SACConfig:
     a tanh-Gaussian actor on the paper's trunk, temperature α tuned to ``target_entropy``."""
 
     name: str = "sac"
-    updates_per_frame: float | None = None
+    updates_per_frame: float | None = 0.25
     alpha_init: float = 0.1        # initial temperature
     lr_alpha: float = 3.0e-4
     target_entropy: float | None = None   # null: −m (TorchRL's "auto")

@@ -52,7 +52,7 @@ def test_ensemble_entries_are_cached_apart_from_single_seed_ones(tmp_path):
     from rl_vs_aqc.config import ConfigError, validate
 
     raw = compose_raw("scenario=ddpg", "eval.horizon=40", "t_d=[10]", "ddpg_seeds=[0,1,2]", *TINY_TRAIN,
-                      "train.ensemble=true", f"policy_cache={tmp_path / 'policies'}")
+                      "train.ensemble=true", "train.restart_at=0", f"policy_cache={tmp_path / 'policies'}")
     res = run(validate(raw), tmp_path / "run", raw, progress_bar=False)
     assert [p["train_seed"] for p in res["ddpg_policies"]] == [0, 1, 2]
     assert all(p["trained"] for p in res["ddpg_policies"])

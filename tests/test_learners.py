@@ -286,24 +286,25 @@ def test_cli_randomized_ack_training_records_its_distribution(tmp_path):
     assert get_policy(dataclasses.replace(cfg, policy_cache=str(cache)), _design(cfg)).trained is False
 
 
-def test_fast_td3_update_equals_td3loss(tmp_path):
-    """Same init, same batches, same random draws: after 1,000 updates the plain-tensor TD3 update
-    gives TD3Loss's parameters (online and target)."""
+@pytest.mark.parametrize("algo,n,atol", [("td3", 1000, 2e-5), ("sac", 500, 1e-5)])
+def test_fast_update_equals_the_torchrl_loss(tmp_path, algo, n, atol):
+    """Same init, same batches, same random draws: after n updates the plain-tensor TD3 (SAC)
+    update gives TD3Loss's (SACLoss's) parameters, online and target, and SAC's temperature."""
     g = torch.Generator().manual_seed(1)
     batches = [_batch(g) for _ in range(200)]
     params = {}
     for path in ("stock", "fast"):
-        cfg, _ = compose_cfg(tmp_path, "algo=td3", f"train.update={path}")
+        cfg, _ = compose_cfg(tmp_path, f"algo={algo}", f"train.update={path}")
         torch.manual_seed(0)
-        agent = BUILDERS["td3"](cfg, make_train_env(cfg, _design(cfg)))
+        agent = BUILDERS[algo](cfg, make_train_env(cfg, _design(cfg)))
         initial = {k: v.clone() for k, v in agent.loss.state_dict().items()}
-        for i in range(1000):
+        for i in range(n):
             agent.update(batches[i % len(batches)].clone(), i)
         params[path] = agent.loss.state_dict()
     assert params["stock"].keys() == params["fast"].keys()
     for k, v in params["stock"].items():
-        torch.testing.assert_close(params["fast"][k], v, atol=2e-5, rtol=0, msg=k)
-        if "network_params" in k:
+        torch.testing.assert_close(params["fast"][k], v, atol=atol, rtol=0, msg=k)
+        if "network_params" in k or k == "log_alpha":
             assert not torch.equal(v, initial[k]), k
 
 

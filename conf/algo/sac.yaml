@@ -5,7 +5,7 @@ defaults:
   - _self_
 
 name: sac
-updates_per_frame: 0.25    # a TorchRL SACLoss update costs ~8 ms here: 20k of them keep a seed within 5 min
+updates_per_frame: 0.5     # 40k updates (the fast update, ~3 ms each) keep a seed within 5 min of one core
 alpha_init: 0.1            # initial temperature
 lr_alpha: 3.0e-4           # temperature learning rate (Haarnoja et al.)
 target_entropy: null       # null: −m (TorchRL's "auto")

@@ -11,7 +11,8 @@ parameters do not interact; Adam and the soft update are elementwise), so the me
 with single-seed training up to the rounding of batched matrix products
 (``test_ensemble_members_follow_single_seed_training``).
 
-Not provided for ensembles: checkpoints and resume (train a single seed for those).
+Not provided for ensembles: checkpoints and resume, and restarts (``train.restart_at`` must be 0):
+train a single seed for those.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from rl_vs_aqc.controllers.ddpg import StackedActorPolicy
 from rl_vs_aqc.controllers.ddpg_nets import actor_forward, critic_forward
 from rl_vs_aqc.design import AQCDesign
 from rl_vs_aqc.envs.build import make_train_env
+from rl_vs_aqc.training.algorithms.base import target_actor
 from rl_vs_aqc.training.algorithms.ddpg import make_ddpg_agent, make_exploration, make_loss_module
 from rl_vs_aqc.training.fast_update import _named
 from rl_vs_aqc.training.loop import NominalEvaluator, Progress, TrainResult, make_replay_buffer
@@ -57,6 +59,7 @@ class _Member:
         self.batches = iter(self.collector)
         self.batch_size = t.batch_size
         self.cfg = cfg
+        self.target_actor = target_actor(self.loss, self.actor.module)
         self.rng = torch.get_rng_state()
 
     def step_noise(self, frames: int) -> None:
@@ -151,6 +154,7 @@ def train_ensemble(cfg: RunConfig, design: AQCDesign, seeds: tuple[int, ...],
     upd = EnsembleDDPGUpdate(members, t)
     a = members[0].actor.module
     policy = StackedActorPolicy(upd.actor.stacked, a.u_max, a.obs_scale)
+    targets = StackedActorPolicy(upd.t_actor.stacked, a.u_max, a.obs_scale) if t.eval_target else None
     start = time.perf_counter()
     K_g = design.K_g[0].flatten().tolist()
     n_batches = 0
@@ -162,15 +166,20 @@ def train_ensemble(cfg: RunConfig, design: AQCDesign, seeds: tuple[int, ...],
         for _ in range(n_upd):
             upd.update([mb.sample() for mb in members])
         lead = members[0]
-        evs = None
+        evs = evs_t = None
         if lead.prog.frames // t.eval_every > f0 // t.eval_every or lead.prog.frames >= t.frames:
             evs = evaluator.many(policy, len(members))
+            evs_t = evaluator.many(targets, len(members)) if targets is not None else None
         for s, mb in enumerate(members):
             mb.prog.updates += n_upd
             mb.prog.seconds = time.perf_counter() - start
             if evs is not None:
                 mb.prog.curve.append({"frames": mb.prog.frames, "updates": mb.prog.updates,
                                       "seconds": mb.prog.seconds, **mb.prog.evaluate(evs[s], mb.actor.module)})
+                if evs_t is not None:  # the target actor (Polyak average), kept when it scores better
+                    mb.prog.evaluate(evs_t[s], mb.target_actor(), candidate="target")
+                    mb.prog.curve[-1].update(eval_target_n_stable=evs_t[s]["n_stable"],
+                                             eval_target_worst_tail=evs_t[s]["worst_tail"])
             if on_batch is not None:
                 on_batch(s, mb)
         n_batches += 1

@@ -1,7 +1,8 @@
-"""DDPG and TD3 updates on plain tensors: the same mathematics as TorchRL's ``DDPGLoss`` and
-``TD3Loss`` (TD(0) targets from the target networks, l2 value loss, actor loss −Q(s, μ(s)) through a
-detached critic), the Adam steps and ``SoftUpdate``, with none of the per-call tensordict work
-(about 2.5 ms of a 4 ms stock DDPG update on these small networks, 3 of 5 ms for TD3).
+"""DDPG, TD3 and SAC updates on plain tensors: the same mathematics as TorchRL's ``DDPGLoss``,
+``TD3Loss`` and ``SACLoss`` (TD(0) targets from the target networks, l2 value losses, the actor loss
+through a detached critic, SAC's temperature loss), the Adam steps and ``SoftUpdate``, with none of
+the per-call tensordict and vmap work (about 2.5 ms of a 4 ms stock DDPG update on these small
+networks, 3 of 5 ms for TD3, 5 of 8 ms for SAC).
 
 Each reads and writes the very parameter tensors of the loss module it is built from (online and
 target), so checkpoints, the collector's policy and the stock path all see the same weights.
@@ -14,7 +15,8 @@ import copy
 import torch
 from tensordict import TensorDictBase
 from torch import nn
-from torchrl.objectives import DDPGLoss, TD3Loss
+from torchrl.modules import TanhNormal
+from torchrl.objectives import DDPGLoss, SACLoss, TD3Loss
 
 from rl_vs_aqc.controllers.ddpg_nets import critic_forward
 
@@ -125,3 +127,55 @@ class FastTD3Update:
                 torch._foreach_lerp_(self.target, self.online, self.tau)
             out["loss_actor"] = loss_actor.detach()
         return out
+
+
+class FastSACUpdate:
+    """``update(batch, i)`` = ``SACLoss`` (v2) forward — the critics' target from the current actor's
+    next action and log-probability and the target critics (the smaller of r + γ(Q′ − α log π)),
+    the critics' l2 loss summed over both, the actor loss α log π − min Q through the detached
+    critics, the temperature loss −log α (log π + H̄) — one backward, one Adam step, ``SoftUpdate``
+    of the target critics. The two reparametrized samples are drawn in SACLoss's order (next state,
+    then state) from TorchRL's own ``TanhNormal``, so both paths consume the same random numbers."""
+
+    def __init__(self, loss: SACLoss, head: nn.Module, opt: torch.optim.Optimizer, gamma: float, tau: float,
+                 u_max: float, key: str = "observation"):
+        critic = loss.qvalue_network.module
+        self.head, self.opt, self.u_max, self.key = head, opt, u_max, key
+        self.c_scale, self.obs_scale = critic.u_max, critic.obs_scale
+        self.critic_p, self.t_critic = _named(loss.qvalue_network_params), _named(loss.target_qvalue_network_params)
+        self.online = list(self.critic_p.values())
+        self.target = [self.t_critic[k] for k in self.critic_p]
+        self.log_alpha, self.target_entropy = loss.log_alpha, float(loss.target_entropy)
+        self.gamma, self.tau = gamma, tau
+
+    def _q(self, p, x, u):
+        S = p["out.weight"].shape[0]
+        return critic_forward(p, x.expand(S, *x.shape), u.expand(S, *u.shape), self.c_scale,
+                              self.obs_scale).squeeze(-1)
+
+    def _sample(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        loc, scale = self.head(x)
+        return TanhNormal(loc, scale, low=-self.u_max, high=self.u_max).rsample_and_log_prob()
+
+    def update(self, batch: TensorDictBase, i: int) -> dict[str, torch.Tensor]:
+        s, a = batch[self.key], batch["action"]
+        nxt = batch["next"]
+        alpha = self.log_alpha.detach().exp()
+        with torch.no_grad():
+            s2 = nxt[self.key]
+            a2, logp2 = self._sample(s2)
+            v2 = (self._q(self.t_critic, s2, a2) - alpha * logp2).min(0)[0]
+            notdone = (~nxt["terminated"]).squeeze(-1).to(v2.dtype)
+            y = nxt["reward"].squeeze(-1) + self.gamma * notdone * v2
+        loss_value = (self._q(self.critic_p, s, a) - y).pow(2).sum(0).mean()
+        a_new, logp = self._sample(s)
+        frozen = {k: v.detach() for k, v in self.critic_p.items()}
+        loss_actor = (alpha * logp - self._q(frozen, s, a_new).min(0)[0]).mean()
+        loss_alpha = (-self.log_alpha * (logp.detach() + self.target_entropy)).mean()
+        self.opt.zero_grad(set_to_none=True)
+        (loss_actor + loss_value + loss_alpha).backward()
+        self.opt.step()
+        with torch.no_grad():
+            torch._foreach_lerp_(self.target, self.online, self.tau)
+        return {"loss_value": loss_value.detach(), "loss_actor": loss_actor.detach(),
+                "loss_alpha": loss_alpha.detach(), "alpha": alpha}

@@ -5,7 +5,8 @@ state-value net, the temperature α tuned to ``algo.target_entropy``), TD(0) tar
 
 Its noise-free policy is u_max·tanh(loc(x)), TanhNormal's deterministic sample (the median action):
 the paper's :class:`Actor` whose output layer is the head's loc rows, so it is evaluated, kept and
-cached as DDPG's is."""
+cached as DDPG's is. ``train.update="fast"`` runs the same mathematics on plain tensors
+(:class:`FastSACUpdate`)."""
 
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 from rl_vs_aqc.config import RunConfig, SACConfig
 from rl_vs_aqc.controllers.ddpg_nets import Actor
 from rl_vs_aqc.training.algorithms.base import Agent, dims, make_critic, obs_key
+from rl_vs_aqc.training.fast_update import FastSACUpdate
 
 
 class GaussianActor(nn.Module):
@@ -50,8 +52,8 @@ def build(cfg: RunConfig, env: EnvBase) -> Agent:
     assert isinstance(a, SACConfig)
     n, m = dims(cfg, env)
     net = GaussianActor(n, m, t.u_max, t.obs_scale, t.last_init)
-    head = TensorDictModule(nn.Sequential(net, NormalParamExtractor(scale_mapping=f"biased_softplus_{a.init_scale}")),
-                            in_keys=[obs_key(cfg)], out_keys=["loc", "scale"])
+    seq = nn.Sequential(net, NormalParamExtractor(scale_mapping=f"biased_softplus_{a.init_scale}"))
+    head = TensorDictModule(seq, in_keys=[obs_key(cfg)], out_keys=["loc", "scale"])
     actor = ProbabilisticActor(head, in_keys=["loc", "scale"], spec=env.action_spec.clone(),
                                distribution_class=TanhNormal,
                                distribution_kwargs={"low": -t.u_max, "high": t.u_max}, return_log_prob=False)
@@ -65,6 +67,15 @@ def build(cfg: RunConfig, env: EnvBase) -> Agent:
         {"params": list(loss.qvalue_network_params.values(True, True)), "lr": t.lr_critic},
         {"params": [loss.log_alpha], "lr": a.lr_alpha}], foreach=True)
 
+    if t.update == "fast":
+        update = FastSACUpdate(loss, seq, opt, t.gamma, t.tau, t.u_max, key=obs_key(cfg)).update
+    else:
+        update = _stock_update(loss, opt, target)
+    return Agent(policy=actor, loss=loss, update=update, actor=net.deterministic,
+                 state={"loss": loss, "opt": opt})
+
+
+def _stock_update(loss: SACLoss, opt: torch.optim.Optimizer, target: SoftUpdate):
     def update(batch: TensorDictBase, i: int) -> dict[str, Tensor]:
         out = loss(batch)
         opt.zero_grad(set_to_none=True)
@@ -73,6 +84,4 @@ def build(cfg: RunConfig, env: EnvBase) -> Agent:
         target.step()
         return {"loss_value": out["loss_qvalue"].detach(), "loss_actor": out["loss_actor"].detach(),
                 "loss_alpha": out["loss_alpha"].detach(), "alpha": out["alpha"].detach()}
-
-    return Agent(policy=actor, loss=loss, update=update, actor=net.deterministic,
-                 state={"loss": loss, "opt": opt})
+    return update

@@ -46,7 +46,7 @@ def test_algo_yaml_equals_its_dataclass():
 def test_each_algorithm_trains_with_finite_losses(tmp_path, algo, dist):
     cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN, f"algo={algo}", *(DIST if dist else []))
     res = train_learner(cfg, _design(cfg), tmp_path / "w", progress_bar=False)
-    assert res.frames == 800 and res.updates == 800
+    assert res.frames == 800 and res.updates == 800 * (cfg.algo.updates_per_frame or 1)
     rows = [r for r in res.curve if r["updates"] > 0]
     assert rows and all(math.isfinite(r["loss_value"]) and math.isfinite(r["loss_actor"]) for r in rows)
     assert all(torch.isfinite(v).all() for v in res.actor.state_dict().values())
@@ -207,8 +207,9 @@ def test_resume_is_exact_for(tmp_path, algo):
     seen = []
     res = train_learner(resumed, design, tmp_path / "b", progress_bar=False,
                         on_batch=lambda prog, loss: seen.append((prog.frames, prog.updates)))
-    assert seen == [(600, 600), (800, 800)]
-    assert res.updates == full.updates == 800
+    upf = cfg.algo.updates_per_frame or 1
+    assert seen == [(600, 600 * upf), (800, 800 * upf)]
+    assert res.updates == full.updates == 800 * upf
     for k, v in full.actor.state_dict().items():
         assert torch.equal(v, res.actor.state_dict()[k]), k
     assert [r["episode_return"] for r in res.curve] == [r["episode_return"] for r in full.curve]

@@ -37,16 +37,24 @@ def build(cfg: RunConfig, env: EnvBase) -> Agent:
                                   foreach=True)
 
     if t.update == "fast":
-        return _agent(FastTD3Update(loss, actor_opt, critic_opt, t.gamma, t.tau, a.policy_delay,
-                                    key=obs_key(cfg)).update, actor, exploration, loss, actor_opt, critic_opt, noise, a)
+        update = FastTD3Update(loss, actor_opt, critic_opt, t.gamma, t.tau, a.policy_delay, key=obs_key(cfg)).update
+    else:
+        update = _stock_update(loss, actor_opt, critic_opt, target, a.policy_delay)
+    return Agent(policy=exploration, loss=loss, update=update, actor=lambda: actor.module,
+                 target_actor=target_actor(loss, actor.module),
+                 state={"loss": loss, "exploration": exploration, "actor_opt": actor_opt, "critic_opt": critic_opt},
+                 noise_scale=lambda: float(noise.sigma) * a.expl_sigma)
 
+
+def _stock_update(loss: TD3Loss, actor_opt, critic_opt, target: SoftUpdate, policy_delay: int):
+    """TorchRL's loss: the critics every update, the actor and both targets every ``policy_delay``."""
     def update(batch: TensorDictBase, i: int) -> dict[str, torch.Tensor]:
         loss_value, _ = loss.value_loss(batch)
         critic_opt.zero_grad(set_to_none=True)
         loss_value.backward()
         critic_opt.step()
         out = {"loss_value": loss_value.detach()}
-        if i % a.policy_delay == 0:
+        if i % policy_delay == 0:
             loss_actor, _ = loss.actor_loss(batch)
             actor_opt.zero_grad(set_to_none=True)
             loss_actor.backward()
@@ -54,12 +62,4 @@ def build(cfg: RunConfig, env: EnvBase) -> Agent:
             target.step()
             out["loss_actor"] = loss_actor.detach()
         return out
-
-    return _agent(update, actor, exploration, loss, actor_opt, critic_opt, noise, a)
-
-
-def _agent(update, actor, exploration, loss, actor_opt, critic_opt, noise, a: TD3Config) -> Agent:
-    return Agent(policy=exploration, loss=loss, update=update, actor=lambda: actor.module,
-                 target_actor=target_actor(loss, actor.module),
-                 state={"loss": loss, "exploration": exploration, "actor_opt": actor_opt, "critic_opt": critic_opt},
-                 noise_scale=lambda: float(noise.sigma) * a.expl_sigma)
+    return update

@@ -346,7 +346,7 @@ def test_an_attempt_near_the_verdict_once_in_three_evaluations_is_not_restarted(
 
     monkeypatch.setattr(loop.NominalEvaluator, "__call__", verdict)
     cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN, "train.frames=1600", "train.restart_at=200", "train.attempts=3",
-                         "train.eval_every=200")
+                         "train.eval_every=200", "train.eval_target=false")
     res = train_learner(cfg, _design(cfg), tmp_path / "w", progress_bar=False)
     assert {r["attempt"] for r in res.curve} == {0} and len(calls) == 8 and res.best["frames"] == 600
 

@@ -126,6 +126,7 @@ def test_ddpg_scenarios_end_to_end(tmp_path, scenario):
     assert math.isfinite(res["ddpg"]["train_seconds"])
 
 
+@pytest.mark.slow  # 50 s: make test stays under 4 minutes; .ci/run runs the slow tests after it
 def test_short_training_stabilizes_from_one_x0(tmp_path):
     """A fixed-seed training of well under a minute (the quick preset cut at 19,200 frames, every
     batch evaluated) stabilizes the nominal plant from [1, −1] and beats the untrained actor on IAE."""

@@ -194,7 +194,7 @@ def test_mirrored_ack_transitions_keep_the_ack(tmp_path):
     torch.testing.assert_close(mir["action"], -data["action"])
 
 
-@pytest.mark.parametrize("algo", ["td3", "sac"])
+@pytest.mark.parametrize("algo", [pytest.param("td3", marks=pytest.mark.slow), "sac"])
 def test_resume_is_exact_for(tmp_path, algo):
     """Interrupted after 2 of 4 batches, then resumed: the remaining 2 batches only are collected and
     their updates only are made, and the weights and curve equal the uninterrupted run's."""
@@ -249,6 +249,7 @@ def test_cli_bad_range_one_line_exit_2(tmp_path):
     assert len(lines) == 1 and lines[0] == "error: train.alpha2=[5.0, 1.0]: must have lo ≤ hi"
 
 
+@pytest.mark.slow  # make test stays under 4 minutes; .ci/run runs the slow tests after it
 def test_learners_side_by_side(tmp_path):
     cfg, raw = compose_cfg(tmp_path, *TINY_TRAIN, "scenario=compare", "scenario.controllers=[aqc,ddpg,td3,sac]",
                            "eval.horizon=40", "t_d=[10]", "ddpg_seeds=[0,1]")
@@ -265,6 +266,7 @@ def test_learners_side_by_side(tmp_path):
     assert (tmp_path / "run" / "tb" / "td3" / "seed0" / "train").is_dir()
 
 
+@pytest.mark.slow  # make test stays under 4 minutes; .ci/run runs the slow tests after it
 def test_cli_randomized_ack_training_records_its_distribution(tmp_path):
     """The issue's command, on a tiny budget: trains, evaluates, and its cache entry says what it
     was trained on."""
@@ -309,6 +311,7 @@ def test_fast_update_equals_the_torchrl_loss(tmp_path, algo, n, atol):
             assert not torch.equal(v, initial[k]), k
 
 
+@pytest.mark.slow  # make test stays under 4 minutes; .ci/run runs the slow tests after it
 def test_restart_abandons_a_failing_attempt_and_resumes_exactly(tmp_path):
     """restart_at=400, attempts=2, evaluations every 200 frames: the tiny training's first three
     evaluations leave tails ~1e6 (> restart_tail = 1), so at 600 frames a second attempt (fresh

@@ -42,7 +42,7 @@ def test_algo_yaml_equals_its_dataclass():
 
 
 @pytest.mark.parametrize("algo", ALGOS)
-@pytest.mark.parametrize("dist", [False, True], ids=["nominal", "randomized_ack"])
+@pytest.mark.parametrize("dist", [False, pytest.param(True, marks=pytest.mark.slow)], ids=["nominal", "randomized_ack"])
 def test_each_algorithm_trains_with_finite_losses(tmp_path, algo, dist):
     cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN, f"algo={algo}", *(DIST if dist else []))
     res = train_learner(cfg, _design(cfg), tmp_path / "w", progress_bar=False)
@@ -194,7 +194,8 @@ def test_mirrored_ack_transitions_keep_the_ack(tmp_path):
     torch.testing.assert_close(mir["action"], -data["action"])
 
 
-@pytest.mark.parametrize("algo", [pytest.param("td3", marks=pytest.mark.slow), "sac"])
+@pytest.mark.slow  # make test stays under 4 minutes; .ci/run runs the slow tests after it
+@pytest.mark.parametrize("algo", ["td3", "sac"])
 def test_resume_is_exact_for(tmp_path, algo):
     """Interrupted after 2 of 4 batches, then resumed: the remaining 2 batches only are collected and
     their updates only are made, and the weights and curve equal the uninterrupted run's."""
@@ -289,7 +290,7 @@ def test_cli_randomized_ack_training_records_its_distribution(tmp_path):
     assert get_policy(dataclasses.replace(cfg, policy_cache=str(cache)), _design(cfg)).trained is False
 
 
-@pytest.mark.parametrize("algo,n,atol", [("td3", 1000, 2e-5), ("sac", 500, 1e-5)])
+@pytest.mark.parametrize("algo,n,atol", [("td3", 500, 1e-5), ("sac", 500, 1e-5)])
 def test_fast_update_equals_the_torchrl_loss(tmp_path, algo, n, atol):
     """Same init, same batches, same random draws: after n updates the plain-tensor TD3 (SAC)
     update gives TD3Loss's (SACLoss's) parameters, online and target, and SAC's temperature."""
@@ -354,7 +355,7 @@ def test_an_attempt_near_the_verdict_once_in_three_evaluations_is_not_restarted(
     assert {r["attempt"] for r in res.curve} == {0} and len(calls) == 8 and res.best["frames"] == 600
 
 
-@pytest.mark.parametrize("algo", ["ddpg", "td3"])
+@pytest.mark.parametrize("algo", ["ddpg", pytest.param("td3", marks=pytest.mark.slow)])
 def test_target_actor_candidate_has_the_target_weights_and_can_be_kept(tmp_path, algo):
     cfg, _ = compose_cfg(tmp_path, f"algo={algo}")
     agent = BUILDERS[algo](cfg, make_train_env(cfg, _design(cfg)))

@@ -7,6 +7,7 @@ allowed; the entry point prints that line and exits with code 2 before anything 
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -526,8 +527,6 @@ def validate_algo(raw: dict) -> AlgoConfig:
 
 def _check_policy_observation(policy: str, train: TrainConfig) -> None:
     """A loaded policy must see what it was trained on (x, or x with the ack and applied input)."""
-    import json
-
     entry = Path(policy) if Path(policy).is_dir() else Path(policy).parent
     try:
         trained = json.loads((entry / "meta.json").read_text())["fingerprint"]["train"].get("observe_ack", False)

@@ -185,7 +185,7 @@ def test_mirrored_ack_transitions_keep_the_ack(tmp_path):
     td["action"] = torch.randn(16, 1) * 10
     td = env.step(td)
     data = td.select(*buffer_keys(cfg))
-    mir = mirrored(data, LEARNER_OBS, cfg.x0)
+    mir = mirrored(data, LEARNER_OBS, 2)
     for key in (LEARNER_OBS, ("next", LEARNER_OBS)):
         o, mo = data[key], mir[key]
         torch.testing.assert_close(mo[:, :2], -o[:, :2])

@@ -21,6 +21,7 @@ from rl_vs_aqc.plant import second_order
 from rl_vs_aqc.random_streams import stream_keys, uniform
 
 LEARNER_OBS = "learner_obs"  # the learner's observation with train.observe_ack
+SWITCH_STEPS = (10, 30)  # the test's range of t_d (SPEC §5): training switches, and keep-best's cells
 
 
 class PacketLoss(Transform):
@@ -156,7 +157,7 @@ class EpisodeConditions(Transform):
     def __init__(self, generator: torch.Generator, *, alpha2: tuple[float, float] | None = None,
                  plant: tuple[float, float] | None = None, switch: DynamicsSwitch | None = None,
                  p_bar: tuple[float, float] | None = None, loss: PacketLoss | None = None,
-                 t_d_range: tuple[int, int] = (10, 30)):
+                 t_d_range: tuple[int, int] = SWITCH_STEPS):
         super().__init__(in_keys=[], out_keys=[])
         if (alpha2 is None) != (switch is None) or (p_bar is None) != (loss is None):
             raise ValueError("alpha2 needs a switch transform and p_bar a loss transform")

@@ -36,7 +36,7 @@ from rl_vs_aqc.controllers.ddpg import DDPGPolicy
 from rl_vs_aqc.controllers.ddpg_nets import Actor, policy_at_origin
 from rl_vs_aqc.design import AQCDesign
 from rl_vs_aqc.envs.build import make_env, make_plants, make_train_env
-from rl_vs_aqc.envs.transforms import EpisodeConditions
+from rl_vs_aqc.envs.transforms import SWITCH_STEPS, EpisodeConditions
 from rl_vs_aqc.evaluation.grid import make_grid
 from rl_vs_aqc.evaluation.rollout import METRIC_KEYS, rollout
 from rl_vs_aqc.training.algorithms import BUILDERS
@@ -47,7 +47,6 @@ from rl_vs_aqc.verdicts import rollout_metrics, tail_length
 CHECKPOINT_NAME = "checkpoint.zip"
 ATTEMPT_STRIDE = 1_000_003  # attempt j of seed s trains from seed s + ATTEMPT_STRIDE · j
 RESTART_EVALS = 3           # an attempt restarts when this many evaluations in a row were hopeless
-SWITCH_STEPS = (10, 30)  # the test's range of t_d (SPEC §5): training switches and selection cells
 
 
 class CheckpointDamaged(RuntimeError):
@@ -84,6 +83,7 @@ class NominalEvaluator:
             p_bar = [t.p_bar[1]] if t.p_bar else [0.0]
             base = nominal if t.alpha2 is None else cfg
             self.parts.append((base, make_grid(alpha2, p_bar, t_d, x0, 2 if p_bar[0] > 0 else 1)))
+        self.plants = [make_plants(c, g) for c, g in self.parts]
         self.cfg, self.design, self.n_state = nominal, design, len(x0[0])
 
     def __call__(self, actor: Actor) -> dict[str, float]:
@@ -95,10 +95,10 @@ class NominalEvaluator:
         member s holds plants s·n … (s+1)·n − 1 of each part); one evaluation per member."""
         ev = self.cfg.eval
         per_part = []
-        for cfg, grid in self.parts:
+        for (cfg, grid), plants in zip(self.parts, self.plants, strict=True):
             n0 = len(grid)
             g = grid if members == 1 else grid.subset(torch.arange(n0).repeat(members))
-            env = make_env(cfg, g, make_plants(cfg, g), self.design, "ddpg")
+            env = make_env(cfg, g, plants if members == 1 else make_plants(cfg, g), self.design, "ddpg")
             traj = rollout(env, policy, ev.horizon, keep=METRIC_KEYS)
             m = rollout_metrics(traj["x"], traj["v"], traj["eta"], traj["sector_violation"], traj["m2"],
                                 traj["ctrl_on"], traj["diverged"], tol=ev.tol, x_div=ev.x_div,
@@ -159,7 +159,7 @@ class Progress:
         step_noise(batch.numel())
         key = obs_key(cfg)
         data = batch.reshape(-1).select(*buffer_keys(cfg))
-        buffer.extend(torch.cat([data, mirrored(data, key, cfg.x0)]) if t.mirror else data)
+        buffer.extend(torch.cat([data, mirrored(data, key, len(cfg.x0[0]))]) if t.mirror else data)
         if self.frames > t.learning_starts and len(buffer) >= t.batch_size:
             return f0, int(round(batch.numel() * (cfg.algo.updates_per_frame or t.updates_per_frame)))
         return f0, 0
@@ -197,16 +197,16 @@ class TrainResult:
     origin: dict
 
 
-def mirrored(data: TensorDictBase, key: str = "observation", x0: tuple | None = None) -> TensorDictBase:
+def mirrored(data: TensorDictBase, key: str = "observation", n_state: int | None = None) -> TensorDictBase:
     """The transitions reflected through the origin, (−x, −u, r, −x′, d): exact samples of the same
     MDP, since the plant is linear, q is odd (q(−u) = −q(u)), the level rules depend on x and u only
     through quadratic forms, and the reward depends on ‖x′‖ only. An observation [x, η, ηv] is
-    reflected to [−x, η, −ηv] (the channel does not depend on the sign)."""
+    reflected to [−x, η, −ηv] (the channel does not depend on the sign; ``n_state`` = len(x))."""
     out = data.clone()
     obs = data.get(key)
     sign = -torch.ones(obs.shape[-1], dtype=obs.dtype)
     if key != "observation":
-        sign[len(x0[0])] = 1.0  # the ack
+        sign[n_state] = 1.0  # the ack
     for k in (key, ("next", key)):
         out.set(k, data.get(k) * sign)
     out.set("action", -data.get("action"))

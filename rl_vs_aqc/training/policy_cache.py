@@ -80,6 +80,11 @@ def training_fingerprint(cfg: RunConfig) -> dict:
     }
 
 
+def _algo_name(fp: dict) -> str:
+    """The learner a fingerprint trains (the paper's DDPG at its defaults names none)."""
+    return fp.get("algo", {}).get("name", "ddpg")
+
+
 def fingerprint_hash(fp: dict) -> str:
     return hashlib.sha256(json.dumps(fp, sort_keys=True).encode()).hexdigest()[:16]
 
@@ -102,7 +107,7 @@ def load_policy(path: str | Path) -> tuple[Actor, dict]:
     if _sha256(weights) != meta.get("actor_sha256"):
         raise PolicyCacheError(f"{weights}: checksum mismatch; the entry is damaged, delete {entry}")
     t = meta["fingerprint"]["train"]
-    meta.setdefault("algo", meta["fingerprint"].get("algo", {}).get("name", "ddpg"))
+    meta.setdefault("algo", _algo_name(meta["fingerprint"]))
     actor = Actor(meta["n"], meta["m"], u_max=t["u_max"], obs_scale=t["obs_scale"], last_init=None)
     try:
         actor.load_state_dict(torch.load(weights, weights_only=True))
@@ -125,7 +130,7 @@ def _write_entry(dest: Path, actor: Actor, meta: dict, curve: list) -> None:
 def _store(dest: Path, fp: dict, res) -> None:
     """A training result as the cache entry ``dest``."""
     n, m = res.actor.hidden.in_features, res.actor.out.out_features
-    meta = {"fingerprint": fp, "key": dest.name, "algo": fp.get("algo", {}).get("name", "ddpg"),
+    meta = {"fingerprint": fp, "key": dest.name, "algo": _algo_name(fp),
             "n": n, "m": m, "best": res.best, "origin": res.origin,
             "frames": res.frames, "updates": res.updates, "train_seconds": res.seconds,
             "versions": {"torch": torch.__version__}}

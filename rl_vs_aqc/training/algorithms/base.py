@@ -14,9 +14,10 @@ from torchrl.envs import EnvBase
 from torchrl.modules import ValueOperator
 from torchrl.objectives import LossModule
 
-from rl_vs_aqc.config import RunConfig
+from rl_vs_aqc.config import RunConfig, TrainConfig
 from rl_vs_aqc.controllers.ddpg_nets import Actor, Critic
 from rl_vs_aqc.envs.transforms import LEARNER_OBS
+from rl_vs_aqc.training.fast_update import _named
 
 
 @dataclass
@@ -47,9 +48,7 @@ def target_actor(loss: LossModule, actor: Actor) -> Callable[[], Actor]:
     """A copy of ``actor`` with the loss's target-actor weights (``target_actor_network_params``)."""
     def make() -> Actor:
         out = copy.deepcopy(actor)
-        for key, val in loss.target_actor_network_params.items(include_nested=True, leaves_only=True):
-            key = key if isinstance(key, tuple) else (key,)
-            getattr(out.get_submodule(".".join(key[1:-1])), key[-1]).data.copy_(val.detach())
+        out.load_state_dict({k: v.detach() for k, v in _named(loss.target_actor_network_params).items()})
         return out
     return make
 
@@ -64,13 +63,11 @@ def dims(cfg: RunConfig, env: EnvBase) -> tuple[int, int]:
     return env.observation_spec[obs_key(cfg)].shape[-1], env.action_spec.shape[-1]
 
 
-def make_critic(cfg: RunConfig, n: int, m: int) -> ValueOperator:
-    """The paper's critic (eq:critic) as Q(observation, action)."""
-    t = cfg.train
-    return ValueOperator(Critic(n, m, u_max=t.u_max, obs_scale=t.obs_scale), in_keys=[obs_key(cfg), "action"])
+def make_critic(t: TrainConfig, n: int, m: int, key: str = "observation") -> ValueOperator:
+    """The paper's critic (eq:critic) as Q(``key``, action)."""
+    return ValueOperator(Critic(n, m, u_max=t.u_max, obs_scale=t.obs_scale), in_keys=[key, "action"])
 
 
-def make_actor(cfg: RunConfig, n: int, m: int) -> Actor:
+def make_actor(t: TrainConfig, n: int, m: int) -> Actor:
     """The paper's actor (eq:actor)."""
-    t = cfg.train
     return Actor(n, m, u_max=t.u_max, obs_scale=t.obs_scale, last_init=t.last_init)

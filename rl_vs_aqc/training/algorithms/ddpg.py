@@ -16,18 +16,15 @@ from torchrl.modules import OrnsteinUhlenbeckProcessModule, ValueOperator
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 
 from rl_vs_aqc.config import RunConfig, TrainConfig
-from rl_vs_aqc.controllers.ddpg_nets import Actor, Critic
-from rl_vs_aqc.training.algorithms.base import Agent, dims, obs_key, target_actor
+from rl_vs_aqc.training.algorithms.base import Agent, dims, make_actor, make_critic, obs_key, target_actor
 from rl_vs_aqc.training.fast_update import FastDDPGUpdate
 
 
 def make_ddpg_agent(t: TrainConfig, n: int, m: int, key: str = "observation"
                     ) -> tuple[TensorDictModule, ValueOperator]:
     """Actor and critic of SPEC §4 as tensordict modules reading ``key``."""
-    actor = TensorDictModule(Actor(n, m, u_max=t.u_max, obs_scale=t.obs_scale, last_init=t.last_init),
-                             in_keys=[key], out_keys=["action"])
-    critic = ValueOperator(Critic(n, m, u_max=t.u_max, obs_scale=t.obs_scale), in_keys=[key, "action"])
-    return actor, critic
+    actor = TensorDictModule(make_actor(t, n, m), in_keys=[key], out_keys=["action"])
+    return actor, make_critic(t, n, m, key)
 
 
 def make_exploration(t: TrainConfig, actor: TensorDictModule, action_spec) -> TensorDictSequential:

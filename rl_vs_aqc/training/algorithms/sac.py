@@ -57,7 +57,7 @@ def build(cfg: RunConfig, env: EnvBase) -> Agent:
     actor = ProbabilisticActor(head, in_keys=["loc", "scale"], spec=env.action_spec.clone(),
                                distribution_class=TanhNormal,
                                distribution_kwargs={"low": -t.u_max, "high": t.u_max}, return_log_prob=False)
-    critic = make_critic(cfg, n, m)
+    critic = make_critic(t, n, m, obs_key(cfg))
     loss = SACLoss(actor, critic, num_qvalue_nets=2, loss_function="l2", alpha_init=a.alpha_init,
                    target_entropy=-float(m) if a.target_entropy is None else a.target_entropy)
     loss.make_value_estimator(ValueEstimators.TD0, gamma=t.gamma)

@@ -23,8 +23,8 @@ def build(cfg: RunConfig, env: EnvBase) -> Agent:
     t, a = cfg.train, cfg.algo
     assert isinstance(a, TD3Config)
     n, m = dims(cfg, env)
-    actor = TensorDictModule(make_actor(cfg, n, m), in_keys=[obs_key(cfg)], out_keys=["action"])
-    critic = make_critic(cfg, n, m)
+    actor = TensorDictModule(make_actor(t, n, m), in_keys=[obs_key(cfg)], out_keys=["action"])
+    critic = make_critic(t, n, m, obs_key(cfg))
     noise = AdditiveGaussianModule(spec=env.action_spec.clone(), sigma_init=1.0, sigma_end=1.0,
                                    annealing_num_steps=1, std=a.expl_sigma, safe=True)
     exploration = TensorDictSequential(actor, noise)

@@ -197,6 +197,30 @@ def _train_in_child(cfg: RunConfig, design: AQCDesign, log_dir: Path | None) -> 
     return str(entry.path)
 
 
+def is_cached(cfg: RunConfig) -> bool:
+    """Whether the policy ``cfg`` asks for is in its cache."""
+    return (Path(cfg.policy_cache) / fingerprint_hash(training_fingerprint(cfg))).is_dir()
+
+
+def train_missing(cfgs: list[RunConfig], design: AQCDesign, log_dirs: list[Path | None] | None = None,
+                  jobs: int = 0) -> list[RunConfig]:
+    """Train the configs of ``cfgs`` whose policies are not cached (any learners, seeds and training
+    distributions mixed), ``jobs`` at a time (0: one per usable core) in joblib's worker processes,
+    each single-threaded; returns those it trained. One pool for all, so no core idles between
+    the groups of a sweep."""
+    logs = log_dirs if log_dirs is not None else [None] * len(cfgs)
+    todo = [(c, lg) for c, lg in zip(cfgs, logs, strict=True) if not is_cached(c)]
+    n = min(len(todo), jobs or usable_cores())
+    if n > 1:
+        from joblib import Parallel, delayed
+
+        Parallel(n_jobs=n, backend="loky")(delayed(_train_in_child)(c, design, lg) for c, lg in todo)
+    else:
+        for c, lg in todo:
+            _train_in_child(c, design, lg)
+    return [c for c, _ in todo]
+
+
 def get_policies(cfg: RunConfig, design: AQCDesign, seeds: tuple[int, ...], log_dir: Path | None = None,
                  progress_bar: bool = True) -> list[PolicyEntry]:
     """The policies of several training seeds. Missing entries are trained ``train.jobs`` at a time
@@ -206,19 +230,16 @@ def get_policies(cfg: RunConfig, design: AQCDesign, seeds: tuple[int, ...], log_
     cfgs = [dataclasses.replace(cfg, seed=s) for s in seeds]
     if cfg.policy:
         return [get_policy(c, design) for c in cfgs]
-    missing = [c for c in cfgs if not (Path(cfg.policy_cache) / fingerprint_hash(training_fingerprint(c))).is_dir()]
+    missing = [c for c in cfgs if not is_cached(c)]
     jobs = min(len(missing), cfg.train.jobs or usable_cores())
     name = cfg.algo.name.upper()
     if cfg.train.ensemble and missing:
         print(f"training {len(missing)} {name} seeds ({', '.join(str(c.seed) for c in missing)}) as one ensemble")
         _train_ensemble_entries(missing, design)
     elif jobs > 1:
-        from joblib import Parallel, delayed
-
         print(f"training {len(missing)} {name} seeds ({', '.join(str(c.seed) for c in missing)}), {jobs} at a time")
-        logs = [None if log_dir is None else Path(log_dir) / f"seed{c.seed}" for c in missing]
-        Parallel(n_jobs=jobs, backend="loky")(
-            delayed(_train_in_child)(c, design, lg) for c, lg in zip(missing, logs, strict=True))
+        train_missing(missing, design, [None if log_dir is None else Path(log_dir) / f"seed{c.seed}" for c in missing],
+                      jobs)
     entries = []
     for c in cfgs:
         lg = log_dir if log_dir is None or len(cfgs) == 1 else Path(log_dir) / f"seed{c.seed}"

@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 ARGS    ?=
 TRAIN   ?= quick
 
-.PHONY: run report test test-all lint install clean
+.PHONY: run report report-learners test test-all lint install clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -24,6 +24,10 @@ run: $(STAMP)
 # the paper's figures and tables into outputs/report/ (TRAIN=paper: the paper's DDPG protocol)
 report: $(STAMP)
 	$(BIN)/python report.py train=$(TRAIN) $(ARGS)
+
+# is RL's fragility inherent? every learner × training distribution × 10 seeds beside AQC and AC
+report-learners: $(STAMP)
+	$(BIN)/python report.py experiment=learners $(ARGS)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest

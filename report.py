@@ -5,6 +5,10 @@ Runs ``experiment=fig5``, ``experiment=fig6`` and ``experiment=table1`` (the ove
 three, e.g. ``train=paper`` or ``eval.n_seeds=20``), after training every missing DDPG seed in
 parallel (one thread each), and writes ``DIR`` (default ``outputs/report``): fig5.png, fig6.png, table1.md/.csv,
 table1_loss.md/.csv, robustness.png, summary.md/.json, and each experiment's run in ``runs/``.
+
+``python report.py experiment=learners [OVERRIDES...]`` (``make report-learners``) runs the learners
+experiment instead (:mod:`rl_vs_aqc.report.learners`): learners.md/.csv/.json/.png, its runs in
+``runs/learners/``, and the learners section of summary.md when the paper report is there.
 """
 
 from __future__ import annotations
@@ -12,6 +16,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import datetime
+import json
 import platform
 import shlex
 import shutil
@@ -27,12 +32,13 @@ from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from rl_vs_aqc.app import run
-from rl_vs_aqc.config import EXPERIMENTS, ConfigError, RunConfig, validate
+from rl_vs_aqc.config import PAPER_EXPERIMENTS, ConfigError, RunConfig, validate
 from rl_vs_aqc.envs.build import make_design, make_plants
 from rl_vs_aqc.evaluation.grid import make_grid
 from rl_vs_aqc.io import write_json
-from rl_vs_aqc.report import summary
-from rl_vs_aqc.training.policy_cache import get_policies, usable_cores
+from rl_vs_aqc.report import learners, summary
+from rl_vs_aqc.report.experiments import nominal_config
+from rl_vs_aqc.training.policy_cache import get_policies, is_cached, train_missing, usable_cores
 
 ROOT = Path(__file__).resolve().parent
 ARTEFACTS = {"fig5": ("fig5.png",), "fig6": ("fig6.png",),
@@ -43,11 +49,17 @@ def compose_experiments(overrides: list[str]) -> dict[str, tuple[RunConfig, dict
     """Each experiment's validated config and its resolved dict (ConfigError on a bad value)."""
     out = {}
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        for name in EXPERIMENTS:
+        for name in PAPER_EXPERIMENTS:
             raw = OmegaConf.to_container(compose("config", overrides=[f"experiment={name}", *overrides]),
                                          resolve=True)
             out[name] = (validate(raw), raw)
     return out
+
+
+def training_design(cfg: RunConfig):
+    """The AQC design of ``cfg``'s nominal plant (what a training needs of it)."""
+    grid = make_grid([cfg.alpha2[0]], [0.0], [cfg.t_d[0]], [list(cfg.x0[0])], 1)
+    return make_design(cfg, make_plants(cfg, grid))
 
 
 def train_all(cfgs: list[RunConfig], log_dir: Path | None = None) -> list:
@@ -57,8 +69,7 @@ def train_all(cfgs: list[RunConfig], log_dir: Path | None = None) -> list:
     seeds = tuple(dict.fromkeys(s for c in cfgs if "ddpg" in c.controllers for s in c.train_seeds))
     if not seeds:
         return []
-    grid = make_grid([base.alpha2[0]], [0.0], [base.t_d[0]], [list(base.x0[0])], 1)
-    design = make_design(base, make_plants(base, grid))
+    design = training_design(base)
     return get_policies(dataclasses.replace(base, ddpg_seeds=seeds), design, seeds, log_dir=log_dir,
                         progress_bar=False)
 
@@ -73,6 +84,59 @@ def _commit(root: Path = ROOT) -> str:
         return "unknown"
 
 
+def _meta(argv: list[str] | None, t0: float, **extra) -> dict:
+    return {"command": shlex.join(["python", "report.py", *(argv if argv is not None else sys.argv[1:])]),
+            "commit": _commit(), "torch": torch.__version__,
+            "machine": f"{platform.machine()}, {usable_cores()} cores, {torch.get_num_threads()} torch thread",
+            "date": datetime.datetime.now().isoformat(timespec="seconds"), **extra,
+            "wall_seconds": time.perf_counter() - t0}
+
+
+def _compose(overrides: list[str]) -> dict:
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        return OmegaConf.to_container(compose("config", overrides=overrides), resolve=True)
+
+
+def run_learners(plan: tuple, out: Path, argv: list[str] | None, t0: float) -> int:
+    """``experiment=learners`` (``plan``: :func:`rl_vs_aqc.report.learners.compose_rows`): train every
+    missing (learner × distribution × seed) in one pool, evaluate each row and the baselines, write
+    the tables, the maps and the summary section."""
+    spec, base, base_raw, rows = plan
+    runs = out / "runs" / "learners"
+    shutil.rmtree(runs, ignore_errors=True)
+    for f in ("learners.md", "learners.csv", "learners.json", "learners.png"):
+        (out / f).unlink(missing_ok=True)
+    cfgs, logs = [], []
+    for s in base.train_seeds:  # seed by seed, so an interrupted sweep leaves whole seeds in the cache
+        for r in sorted(rows, key=lambda r: learners.COST_ORDER.index(r.algo)):
+            cfgs.append(dataclasses.replace(r.cfg, seed=s))
+            logs.append(out / "runs" / "learners_training" / r.name / f"seed{s}")
+    missing = [c for c in cfgs if not is_cached(c)]
+    jobs = min(len(missing), base.train.jobs or usable_cores())
+    print(f"== experiment=learners: {len(rows)} rows × {len(base.train_seeds)} training seeds; "
+          f"{len(missing)} to train, {max(jobs, 1)} at a time")
+    trained = train_missing(cfgs, training_design(base), logs, jobs=base.train.jobs)
+    t_train = time.perf_counter() - t0
+    plain = dataclasses.replace(base, experiment=None)
+    run(plain, runs / "baselines", base_raw, progress_bar=False)
+    run(nominal_config(plain), runs / "baselines_nominal", progress_bar=False)
+    for r in rows:
+        cfg = dataclasses.replace(r.cfg, experiment=None)
+        run(cfg, runs / r.name, r.raw, progress_bar=False)
+        run(nominal_config(cfg), runs / f"{r.name}_nominal", progress_bar=False)
+    table, maps, levels = learners.table(runs, spec, [(r.algo, r.distribution) for r in rows])
+    meta = _meta(argv, t0, train_seeds=list(base.train_seeds), n_seeds=base.eval.n_seeds, trained=len(trained),
+                 cached=len(cfgs) - len(trained), train_seconds=t_train)
+    learners.write_outputs(out, table, maps, levels, spec, meta)
+    if (out / "summary.json").is_file():  # the paper report is there: its summary gains the section
+        s = json.loads((out / "summary.json").read_text())
+        s["learners"] = summary.learners_section(out)
+        write_json(out / "summary.json", s)
+        (out / "summary.md").write_text(summary.render(s))
+    print(f"learners report written to {out}/ in {meta['wall_seconds']:.0f} s")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python report.py", description="The paper's Figures 5-6 and Table 1 "
                                  "(with Monte Carlo stability under packet loss) and a claims-vs-evidence "
@@ -81,17 +145,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("overrides", nargs="*", help="Hydra overrides applied to every experiment")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
+    out: Path = args.out
+    plan = None
     try:
-        exps = compose_experiments(args.overrides)
+        if "experiment=learners" in args.overrides:
+            plan = learners.compose_rows(_compose, [o for o in args.overrides if o != "experiment=learners"])
+        else:
+            exps = compose_experiments(args.overrides)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except (HydraException, OmegaConfBaseException) as e:  # unknown key, group or option: Hydra's message
         print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
         return 2
-    out: Path = args.out
+    if plan is not None:
+        return run_learners(plan, out, argv, t0)
     runs = out / "runs"
-    for name in EXPERIMENTS:  # a report is written whole: nothing of an earlier one survives
+    for name in PAPER_EXPERIMENTS:  # a report is written whole: nothing of an earlier one survives
         shutil.rmtree(runs / name, ignore_errors=True)
         for f in ARTEFACTS[name]:
             (out / f).unlink(missing_ok=True)
@@ -105,12 +175,8 @@ def main(argv: list[str] | None = None) -> int:
         for f in ARTEFACTS[name]:
             if (runs / name / f).is_file():
                 shutil.copy2(runs / name / f, out / f)
-    meta = {"command": shlex.join(["python", "report.py", *(argv if argv is not None else sys.argv[1:])]),
-            "commit": _commit(), "torch": torch.__version__,
-            "machine": f"{platform.machine()}, {usable_cores()} cores, {torch.get_num_threads()} torch thread",
-            "date": datetime.datetime.now().isoformat(timespec="seconds"),
-            "trained": sum(e.trained for e in entries), "cached": sum(not e.trained for e in entries),
-            "train_seconds": t_train, "wall_seconds": time.perf_counter() - t0}
+    meta = _meta(argv, t0, trained=sum(e.trained for e in entries), cached=sum(not e.trained for e in entries),
+                 train_seconds=t_train)
     s = summary.build(out, meta)
     write_json(out / "summary.json", s)
     (out / "summary.md").write_text(summary.render(s))

@@ -21,6 +21,10 @@ def main(cfg: DictConfig) -> None:
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(2)
+    if run_cfg.experiment == "learners":  # many trainings and runs: the report's driver writes it
+        print("error: experiment='learners' runs from the report: python report.py experiment=learners "
+              "(make report-learners)", file=sys.stderr)
+        sys.exit(2)
     run(run_cfg, Path(HydraConfig.get().runtime.output_dir), resolved)
 
 

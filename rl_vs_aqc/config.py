@@ -25,7 +25,8 @@ LEARNERS = ("ddpg", "td3", "sac")      # trained controllers; each is an algorit
 CONTROLLERS = ("aqc", "ac", *LEARNERS)
 CHANNEL_MODELS = ("bernoulli", "gilbert_elliott")
 LEVEL_RULES = ("auto", "trajectory", "fixed")
-EXPERIMENTS = ("fig5", "fig6", "table1")
+PAPER_EXPERIMENTS = ("fig5", "fig6", "table1")   # make report
+EXPERIMENTS = (*PAPER_EXPERIMENTS, "learners")  # learners: python report.py experiment=learners
 
 
 class ConfigError(ValueError):
@@ -202,7 +203,7 @@ class RunConfig:
     policy: str | None = None
     policy_cache: str = "outputs/policies"
     ddpg_seeds: tuple[int, ...] = ()   # DDPG training seeds evaluated (empty: the run's seed)
-    experiment: str | None = None      # fig5 | fig6 | table1: the report artefacts the run also writes
+    experiment: str | None = None      # fig5 | fig6 | table1 | learners: the report artefacts of the run
 
     @property
     def train_seeds(self) -> tuple[int, ...]:

@@ -110,28 +110,68 @@ def fig6(records: list[dict], x: torch.Tensor, controllers: tuple[str, ...] = ("
     return fig
 
 
+def _map_panel(ax, cells: dict[tuple, Cell], key: str, alphas: list[float], p_bars: list[float], title: str):
+    """One P(✓) heat map over α2 × p̄ of ``cells``' controller ``key``."""
+    P = np.full((len(alphas), len(p_bars)), np.nan)
+    for (cc, a, p), cell in cells.items():
+        if cc == key:
+            P[alphas.index(a), p_bars.index(p)] = cell.p
+    im = ax.imshow(P, cmap="RdYlGn", vmin=0, vmax=1, aspect="auto", origin="lower")
+    for i in range(len(alphas)):
+        for j in range(len(p_bars)):
+            if np.isfinite(P[i, j]):
+                ax.text(j, i, f"{P[i, j]:.2f}", ha="center", va="center", fontsize=6.5)
+    ax.set_xticks(range(len(p_bars)), [f"{p:g}" for p in p_bars])
+    ax.set_yticks(range(len(alphas)), [f"{a:g}" for a in alphas])
+    ax.set_xlabel("p̄")
+    ax.set_title(title, fontsize=9)
+    return im
+
+
+def _axes_of(cells: dict[tuple, Cell]) -> tuple[list[float], list[float]]:
+    return sorted({k[1] for k in cells}), sorted({k[2] for k in cells})
+
+
 def robustness(grid: dict[tuple, Cell], controllers: tuple[str, ...] = ("ddpg", "aqc", "ac")) -> Figure:
     """Heat map of P(✓) (stable for every t_d and x0) over α2 × p̄, a panel per controller."""
     controllers = tuple(c for c in controllers if any(k[0] == c for k in grid))
-    alphas = sorted({k[1] for k in grid})
-    p_bars = sorted({k[2] for k in grid})
+    alphas, p_bars = _axes_of(grid)
     fig, axes = plt.subplots(1, len(controllers), figsize=(2.6 * len(controllers) + 1.2, 0.32 * len(alphas) + 1.6),
                              sharey=True, squeeze=False)
     im = None
     for ax, c in zip(axes[0], controllers, strict=True):
-        P = np.full((len(alphas), len(p_bars)), np.nan)
-        for (cc, a, p), cell in grid.items():
-            if cc == c:
-                P[alphas.index(a), p_bars.index(p)] = cell.p
-        im = ax.imshow(P, cmap="RdYlGn", vmin=0, vmax=1, aspect="auto", origin="lower")
-        for i in range(len(alphas)):
-            for j in range(len(p_bars)):
-                if np.isfinite(P[i, j]):
-                    ax.text(j, i, f"{P[i, j]:.2f}", ha="center", va="center", fontsize=6.5)
-        ax.set_xticks(range(len(p_bars)), [f"{p:g}" for p in p_bars])
-        ax.set_yticks(range(len(alphas)), [f"{a:g}" for a in alphas])
-        ax.set_xlabel("p̄")
-        ax.set_title("RL (DDPG)" if c == "ddpg" else NAMES[c])
+        im = _map_panel(ax, grid, c, alphas, p_bars, "RL (DDPG)" if c == "ddpg" else NAMES[c])
     axes[0, 0].set_ylabel("α2")
     fig.colorbar(im, ax=axes[0].tolist(), label="P(stable for every t_d and x0)", shrink=0.8)
+    return fig
+
+
+def robustness_maps(panels: dict[str, dict[tuple, Cell]], algos: list[str], distributions: list[str]) -> Figure:
+    """``learners.png``: a P(✓) map over α2 × p̄ per learner (row) and training distribution (column),
+    over training seeds × channel seeds, and AQC's and AC's in the last row. ``panels`` maps
+    ``"<algo>/<distribution>"`` (and ``"aqc"``, ``"ac"``) to its cells, keyed by that name."""
+    base = [c for c in ("aqc", "ac") if c in panels]
+    ncol = max(len(distributions), len(base))
+    nrow = len(algos) + (1 if base else 0)
+    alphas, p_bars = _axes_of(next(iter(panels.values())))
+    fig, axes = plt.subplots(nrow, ncol, figsize=(2.3 * ncol + 1.2, (0.2 * len(alphas) + 1.0) * nrow),
+                             sharey=True, squeeze=False)
+    im = None
+    for i, a in enumerate(algos):
+        for j, d in enumerate(distributions):
+            key = f"{a}/{d}"
+            if key in panels:
+                im = _map_panel(axes[i, j], panels[key], key, alphas, p_bars, f"{a.upper()}, trained {d}")
+            else:
+                axes[i, j].axis("off")
+        for j in range(len(distributions), ncol):
+            axes[i, j].axis("off")
+    for j in range(ncol):
+        if base and j < len(base):
+            im = _map_panel(axes[-1, j], panels[base[j]], base[j], alphas, p_bars, NAMES[base[j]])
+        elif base:
+            axes[-1, j].axis("off")
+    for row in axes:
+        row[0].set_ylabel("α2")
+    fig.colorbar(im, ax=axes.ravel().tolist(), label="P(stable for every t_d and x0)", shrink=0.6)
     return fig

@@ -136,7 +136,17 @@ def build(report_dir: Path, meta: dict) -> dict:
         "policies": m["table1"].get("ddpg_policies", []),
         "configs": {name: mm["config"] for name, mm in m.items()},
         "meta": meta,
+        "learners": learners_section(report_dir),
     }
+
+
+def learners_section(report_dir: Path) -> dict | None:
+    """The learners experiment's answer and spec (``learners.json``), when it has been run."""
+    f = Path(report_dir) / "learners.json"
+    if not f.is_file():
+        return None
+    j = json.loads(f.read_text())
+    return {"answer": j["answer"], "spec": j["spec"], "meta": j["meta"]}
 
 
 def _f(v: float | None, spec: str = ".3g") -> str:
@@ -227,6 +237,13 @@ def render(s: dict) -> str:
           + ". AQC's stability at the uncertified levels is measured, not guaranteed.", ""]
     def mat(M):
         return "[" + "; ".join(" ".join(f"{v:.4g}" for v in row) for row in M) + "]"
+    if s.get("learners"):
+        from rl_vs_aqc.report.learners import LearnersSpec, render_answer
+
+        sp = {k: tuple(v) if isinstance(v, list) else v for k, v in s["learners"]["spec"].items()}
+        L += render_answer(s["learners"]["answer"], LearnersSpec(**sp))
+        L += [f"(learners.md: `{s['learners']['meta'].get('command', '')}`, training seeds "
+              f"{s['learners']['meta'].get('train_seeds')}.)", ""]
     L += ["## Values used", "",
           f"AQC design (nominal plant): K_g = {mat(s['design']['K_g'])}, ε = {s['design']['eps']:.4g}, "
           f"P = {mat(s['design']['P'])}.", ""]

@@ -1,0 +1,313 @@
+"""``experiment=learners``: every learner (``learners.algos``) trained on every training
+distribution (``learners.distributions``) for each training seed, evaluated on the Table-1 grid
+with loss and on the nominal plant, AQC and AC beside them; one row per (algorithm × distribution)
+in ``learners.csv``/``.md``, the robustness maps in ``learners.png``.
+
+A row's statistics, over its training seeds:
+- ``nominal_ok``: seeds meeting the nominal verdict (α2 = α1, η ≡ 1, stable from every test x0);
+- the Table-1 α2 edge per seed (the largest α2 up to which every α2 of the grid is ✓ at
+  ``learners.edge_p_bar``; 0 when α2 = 1 already fails): median, range, and the interquartile mean
+  with a 95 % stratified-bootstrap interval (``rliable``);
+- P(✓) at α2 = ``learners.at_alpha2`` for every p̄ > 0: successes over trials (training seed ×
+  channel seed, ✓ = stable for every t_d and x0), with a 95 % Wilson interval;
+- the training wall per seed (the cache entry's ``train_seconds``): IQM with its interval, maximum.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import statistics
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from rl_vs_aqc.config import LEARNERS, ConfigError, RunConfig, validate
+from rl_vs_aqc.io import read_records, write_json
+from rl_vs_aqc.report import stats
+
+DISTRIBUTIONS = ("nominal", "alpha2", "alpha2_loss", "alpha2_loss_ack")
+BASELINES = ("aqc", "ac")
+COST_ORDER = ("td3", "sac", "ddpg")  # slowest learner first, so the training pool ends together
+BOOTSTRAP_REPS = 2000
+
+
+@dataclass(frozen=True)
+class LearnersSpec:
+    """The ``learners`` block of ``conf/experiment/learners.yaml``."""
+
+    algos: tuple[str, ...] = LEARNERS
+    distributions: tuple[str, ...] = DISTRIBUTIONS
+    alpha2: tuple[float, float] = (1.0, 5.0)
+    p_bar: tuple[float, float] = (0.0, 0.3)
+    edge_p_bar: float = 0.0
+    at_alpha2: float = 2.0
+
+
+def validate_spec(raw: dict | None) -> LearnersSpec:
+    raw = dict(raw or {})
+    keys = [f.name for f in dataclasses.fields(LearnersSpec)]
+    unknown = sorted(set(raw) - set(keys))
+    if unknown:
+        raise ConfigError(f"learners.{unknown[0]}", raw[unknown[0]], f"is not a key of learners ({', '.join(keys)})")
+    spec = LearnersSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()})
+    for key, allowed in (("algos", LEARNERS), ("distributions", DISTRIBUTIONS)):
+        vals = getattr(spec, key)
+        bad = [v for v in vals if v not in allowed]
+        if bad or not vals or len(set(vals)) != len(vals):
+            raise ConfigError(f"learners.{key}", list(vals), f"must be distinct names from {', '.join(allowed)}")
+    return spec
+
+
+def distribution_overrides(name: str, spec: LearnersSpec) -> list[str]:
+    """The ``train.*`` overrides of training distribution ``name``."""
+    a = f"train.alpha2=[{spec.alpha2[0]},{spec.alpha2[1]}]"
+    p = f"train.p_bar=[{spec.p_bar[0]},{spec.p_bar[1]}]"
+    return {"nominal": [], "alpha2": [a], "alpha2_loss": [a, p],
+            "alpha2_loss_ack": [a, p, "train.observe_ack=true"]}[name]
+
+
+@dataclass(frozen=True)
+class Row:
+    """One (algorithm × distribution) of the experiment: its run's name, config and resolved dict."""
+
+    algo: str
+    distribution: str
+    cfg: RunConfig
+    raw: dict
+
+    @property
+    def name(self) -> str:
+        return f"{self.algo}_{self.distribution}"
+
+
+def compose_rows(compose: Callable[[list[str]], dict], overrides: list[str]
+                 ) -> tuple[LearnersSpec, RunConfig, dict, list[Row]]:
+    """The experiment's spec, its baseline run (AQC, AC) and one run per algorithm × distribution,
+    each composed by Hydra from ``experiment=learners``, the user's ``overrides`` and its own
+    ``algo=``, controller and ``train.*`` overrides, and validated."""
+    for o in overrides:
+        if o.split("=")[0].lstrip("+~") in ("algo", "scenario.controllers", "experiment"):
+            raise ConfigError(o.split("=")[0], o.split("=", 1)[-1], "is set per row by experiment=learners "
+                              "(choose the learners with learners.algos)")
+    base_raw = compose(["experiment=learners", *overrides])
+    spec = validate_spec(base_raw.get("learners"))
+    base = validate(base_raw)
+    rows = []
+    for algo in spec.algos:
+        for dist in spec.distributions:
+            raw = compose(["experiment=learners", *overrides, f"algo={algo}", f"scenario.controllers=[{algo}]",
+                           f"scenario.name=learners_{algo}_{dist}", *distribution_overrides(dist, spec)])
+            rows.append(Row(algo, dist, validate(raw), raw))
+    return spec, base, base_raw, rows
+
+
+# ------------------------------------------------------------------ statistics
+def iqm_interval(values: list[float], seed: int = 0) -> tuple[float, float, float]:
+    """Interquartile mean of ``values`` and its 95 % stratified-bootstrap interval (rliable)."""
+    from rliable import library as rly
+    from rliable import metrics
+
+    x = np.asarray(values, dtype=float).reshape(-1, 1)
+    # rliable's StratifiedBootstrap draws its resamples from numpy's global RNG (update_indices calls
+    # np.random.choice; random_state goes only to arch's own generator): seed it, and put it back
+    state = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        with warnings.catch_warnings():  # arch deprecates the RandomState that rliable hands it
+            warnings.simplefilter("ignore", FutureWarning)
+            point, ci = rly.get_interval_estimates({"x": x}, lambda s: np.array([metrics.aggregate_iqm(s)]),
+                                                   reps=BOOTSTRAP_REPS, random_state=np.random.RandomState(seed))
+    finally:
+        np.random.set_state(state)
+    return float(point["x"][0]), float(ci["x"][0, 0]), float(ci["x"][1, 0])
+
+
+def seed_edges(records: list[dict], p_bar: float) -> dict:
+    """Per training seed the Table-1 α2 edge at ``p_bar`` (0 when the smallest α2 is ✗)."""
+    checks: dict = {}
+    for t, ok in stats.trials([r for r in records if r["p_bar"] == p_bar]).items():
+        checks.setdefault(t[3], {})[t[1]] = ok
+    return {s: stats.edge(c) or 0.0 for s, c in checks.items()}
+
+
+def nominal_ok(records: list[dict]) -> dict:
+    """Per training seed: stable from every x0 (and t_d) of the nominal run."""
+    ok: dict = {}
+    for r in records:
+        ok[r.get("train_seed")] = ok.get(r.get("train_seed"), True) and bool(r["stable"])
+    return ok
+
+
+def p_check(records: list[dict], alpha2: float, p_bar: float) -> dict:
+    """P(✓) at (α2, p̄): successes, trials (training seed × channel seed), its Wilson interval."""
+    tr = [ok for t, ok in stats.trials(records).items() if t[1] == alpha2 and t[2] == p_bar]
+    k, n = sum(tr), len(tr)
+    lo, hi = stats.wilson_interval(k, n) if n else (math.nan, math.nan)
+    return {"successes": k, "trials": n, "p": k / n if n else math.nan, "low": lo, "high": hi}
+
+
+def row_stats(grid_records: list[dict], nominal_records: list[dict], walls: dict, spec: LearnersSpec,
+              loss_levels: list[float]) -> dict:
+    """The statistics of one row (module docstring) from its records and per-seed training walls."""
+    edges = seed_edges(grid_records, spec.edge_p_bar)
+    ok = nominal_ok(nominal_records)
+    e = [edges[s] for s in sorted(edges, key=lambda s: -1 if s is None else s)]
+    out = {"seeds": len(e), "nominal_ok": sum(ok.values()), "edges": e,
+           "edge_median": float(statistics.median(e)), "edge_min": min(e), "edge_max": max(e)}
+    out["edge_iqm"], out["edge_iqm_low"], out["edge_iqm_high"] = iqm_interval(e)
+    for p in loss_levels:
+        out[f"p{p:g}"] = p_check(grid_records, spec.at_alpha2, p)
+    w = [walls[s] for s in sorted(walls)] if walls else []
+    if w:
+        out["wall_iqm"], out["wall_iqm_low"], out["wall_iqm_high"] = iqm_interval(w)
+        out["wall_max"] = max(w)
+    return out
+
+
+def _walls(metrics: dict) -> dict:
+    return {p["train_seed"]: p["train_seconds"] for p in metrics.get("policies", [])}
+
+
+def _load(run_dir: Path) -> tuple[list[dict], dict]:
+    m = json.loads((run_dir / "metrics.json").read_text())
+    return read_records(run_dir, m), m
+
+
+def table(runs_dir: Path, spec: LearnersSpec, rows: list[tuple[str, str]]) -> tuple[list[dict], dict, list[float]]:
+    """The experiment's rows, recomputed from its run directories (``<name>/`` on the grid and
+    ``<name>_nominal/``; ``baselines/`` for AQC and AC), every run's records for the maps (by panel
+    name), and the grid's loss levels p̄ > 0."""
+    base, base_m = _load(runs_dir / "baselines")
+    base_nom, _ = _load(runs_dir / "baselines_nominal")
+    loss_levels = sorted({r["p_bar"] for r in base if r["p_bar"] > 0})
+    out, maps = [], {}
+    for c in BASELINES:
+        sel = [r for r in base if r["controller"] == c]
+        if sel:
+            out.append({"algo": c, "distribution": "model-based",
+                        **row_stats(sel, [r for r in base_nom if r["controller"] == c], {}, spec, loss_levels)})
+            maps[c] = sel
+    for algo, dist in rows:
+        recs, m = _load(runs_dir / f"{algo}_{dist}")
+        nom, _ = _load(runs_dir / f"{algo}_{dist}_nominal")
+        out.append({"algo": algo, "distribution": dist, **row_stats(recs, nom, _walls(m), spec, loss_levels)})
+        maps[f"{algo}/{dist}"] = recs
+    return out, maps, loss_levels
+
+
+# ------------------------------------------------------------------ outputs
+def _ci(d: dict) -> str:
+    return f"{d['p']:.2f} [{d['low']:.2f}, {d['high']:.2f}]"
+
+
+def csv_rows(rows: list[dict], loss_levels: list[float]) -> list[dict]:
+    """Flat rows of ``learners.csv``."""
+    flat = []
+    for r in rows:
+        f = {k: r.get(k) for k in ("algo", "distribution", "seeds", "nominal_ok", "edge_median", "edge_min",
+                                    "edge_max", "edge_iqm", "edge_iqm_low", "edge_iqm_high")}
+        for p in loss_levels:
+            d = r[f"p{p:g}"]
+            f.update({f"p_check_{p:g}": d["p"], f"p_check_{p:g}_low": d["low"], f"p_check_{p:g}_high": d["high"],
+                      f"trials_{p:g}": d["trials"]})
+        f.update({k: r.get(k) for k in ("wall_iqm", "wall_iqm_low", "wall_iqm_high", "wall_max")})
+        f["edges"] = " ".join(f"{e:g}" for e in r["edges"])
+        flat.append(f)
+    return flat
+
+
+def markdown(rows: list[dict], loss_levels: list[float], spec: LearnersSpec, meta: dict) -> str:
+    head = ["| learner | training distribution | seeds meeting nominal | α2 edge median [range] | edge IQM [95 % CI] | "
+            + " | ".join(f"P(✓) α2 = {spec.at_alpha2:g}, p̄ = {p:g} [95 % Wilson]" for p in loss_levels)
+            + " | training wall per seed, IQM [95 % CI] |",
+            "|---|---|---|---|---|" + "---|" * len(loss_levels) + "---|"]
+    for r in rows:
+        wall = (f"{r['wall_iqm']:.0f} s [{r['wall_iqm_low']:.0f}, {r['wall_iqm_high']:.0f}]"
+                if "wall_iqm" in r else "— (no training)")
+        head.append(f"| {r['algo'].upper()} | {r['distribution']} | {r['nominal_ok']}/{r['seeds']} | "
+                    f"{r['edge_median']:g} [{r['edge_min']:g}, {r['edge_max']:g}] | "
+                    f"{r['edge_iqm']:.1f} [{r['edge_iqm_low']:.1f}, {r['edge_iqm_high']:.1f}] | "
+                    + " | ".join(_ci(r[f"p{p:g}"]) for p in loss_levels) + f" | {wall} |")
+    a, p = spec.alpha2, spec.p_bar
+    return "\n".join([
+        "# Learners: is RL's fragility inherent, or an artefact of one recipe trained on the nominal plant?", "",
+        f"Training distributions: nominal (the paper's); alpha2 (switch to α2 ~ U[{a[0]:g}, {a[1]:g}] at "
+        f"t_d ~ U{{10..30}}); alpha2_loss (and p̄ ~ U[{p[0]:g}, {p[1]:g}] per episode); alpha2_loss_ack (and the "
+        "learner observes η(k−1), (ηv)(k−1)). Edge: the largest α2 up to which every α2 is ✓ (stable for every "
+        f"t_d and x0) at p̄ = {spec.edge_p_bar:g}, per training seed (0: ✗ at α2 = 1); IQM with a stratified-"
+        "bootstrap interval (rliable). P(✓): over training seeds × channel seeds, Wilson interval "
+        "(the seeds' own spread is wider than the interval says when seeds differ).", "",
+        f"Run: `{meta.get('command', '')}`, commit {meta.get('commit', '?')}, {meta.get('machine', '')}, "
+        f"{meta.get('date', '')}; training seeds {meta.get('train_seeds')}, {meta.get('n_seeds')} channel seeds "
+        f"per p̄ > 0; {meta.get('trained', 0)} trained, {meta.get('cached', 0)} from the cache, "
+        f"{meta.get('wall_seconds', 0):.0f} s in all.", "", *head, ""])
+
+
+def answer(rows: list[dict], loss_levels: list[float], spec: LearnersSpec) -> dict:
+    """Whether any learner row reaches AQC's robustness (its P(✓) interval reaches AQC's P(✓) at
+    every loss level, and its median edge AQC's edge), where, and at what training cost."""
+    aqc = next((r for r in rows if r["algo"] == "aqc"), None)
+    learners = [r for r in rows if r["algo"] in LEARNERS]
+    if aqc is None or not learners:
+        return {}
+    def reaches(r, p):
+        return r[f"p{p:g}"]["high"] >= aqc[f"p{p:g}"]["p"]
+    best = {f"{p:g}": max(learners, key=lambda r, p=p: r[f"p{p:g}"]["p"]) for p in loss_levels}
+    return {
+        "aqc_edge": aqc["edge_median"],
+        "aqc_p": {f"{p:g}": aqc[f"p{p:g}"]["p"] for p in loss_levels},
+        "best": {k: {"row": f"{r['algo']}/{r['distribution']}", **r[f"p{k}"]} for k, r in best.items()},
+        "reaching": [f"{r['algo']}/{r['distribution']}" for r in learners
+                     if all(reaches(r, p) for p in loss_levels) and r["edge_median"] >= aqc["edge_median"]],
+        "reaching_at": {f"{p:g}": [f"{r['algo']}/{r['distribution']}" for r in learners if reaches(r, p)]
+                        for p in loss_levels},
+        "best_edge": max((r["edge_median"], f"{r['algo']}/{r['distribution']}") for r in learners),
+        "wall_iqm": {f"{r['algo']}/{r['distribution']}": r.get("wall_iqm") for r in learners},
+    }
+
+
+def render_answer(a: dict, spec: LearnersSpec) -> list[str]:
+    """The summary's lines stating the answer from its numbers."""
+    if not a:
+        return []
+    lines = ["## Learners against AQC (experiment=learners)", ""]
+    for p, b in a["best"].items():
+        lines.append(f"- α2 = {spec.at_alpha2:g}, p̄ = {p}: AQC P(✓) = {a['aqc_p'][p]:.2f}; best learner "
+                     f"{b['row']} {b['p']:.2f} [{b['low']:.2f}, {b['high']:.2f}] ({b['successes']}/{b['trials']}); "
+                     f"rows whose interval reaches AQC's: {', '.join(a['reaching_at'][p]) or 'none'}.")
+    e, row = a["best_edge"]
+    lines.append(f"- Table-1 edge (η ≡ 1): AQC {a['aqc_edge']:g}; best learner median {e:g} ({row}).")
+    lines.append("- Answer: " + (f"{', '.join(a['reaching'])} reach AQC's robustness at every loss level and its edge"
+                                 if a["reaching"] else "no learner row reaches AQC's robustness at every loss level "
+                                 "and its edge"))
+    walls = {k: v for k, v in a["wall_iqm"].items() if v is not None}
+    if walls:
+        lines.append("- Cost: training wall per seed (IQM) " + ", ".join(f"{k} {v:.0f} s" for k, v in walls.items())
+                     + "; AQC needs no training.")
+    return [*lines, ""]
+
+
+def write_outputs(out: Path, rows: list[dict], maps: dict, loss_levels: list[float], spec: LearnersSpec,
+                  meta: dict) -> dict[str, Path]:
+    """``learners.csv``, ``learners.md``, ``learners.json`` and ``learners.png`` into ``out``."""
+    import matplotlib.pyplot as plt
+    import pandas as pd
+
+    from rl_vs_aqc.report import figures
+
+    paths = {"csv": out / "learners.csv", "md": out / "learners.md", "json": out / "learners.json",
+             "png": out / "learners.png"}
+    pd.DataFrame(csv_rows(rows, loss_levels)).to_csv(paths["csv"], index=False, float_format="%.6g")
+    a = answer(rows, loss_levels, spec)
+    paths["md"].write_text(markdown(rows, loss_levels, spec, meta) + "\n" + "\n".join(render_answer(a, spec)))
+    write_json(paths["json"], {"meta": meta, "spec": dataclasses.asdict(spec), "rows": rows, "answer": a})
+    fig = figures.robustness_maps({k: stats.cells([{**r, "controller": k} for r in recs]) for k, recs in maps.items()},
+                                  list(spec.algos), list(spec.distributions))
+    fig.savefig(paths["png"], dpi=110)
+    plt.close(fig)
+    return paths

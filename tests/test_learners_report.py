@@ -1,0 +1,170 @@
+"""experiment=learners: the rows' statistics against hand counts and closed forms, the composed
+rows' training distributions, bad values in one line, and (slow) the whole report recomputed from
+its runs' records."""
+
+import csv
+import json
+import math
+import subprocess
+import sys
+
+import matplotlib.image as mpimg
+import pytest
+from helpers import ROOT, TINY_TRAIN, compose_raw
+from scipy.stats import trim_mean
+
+from rl_vs_aqc.config import ConfigError
+from rl_vs_aqc.io import read_records
+from rl_vs_aqc.report import learners, stats
+
+Z = 1.959963984540054
+
+
+def _wilson(k: int, n: int) -> tuple[float, float]:
+    p = k / n
+    centre = (p + Z * Z / (2 * n)) / (1 + Z * Z / n)
+    half = Z / (1 + Z * Z / n) * math.sqrt(p * (1 - p) / n + Z * Z / (4 * n * n))
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def _grid(seed: int, fail: set) -> list[dict]:
+    """Records of one training seed: α2 ∈ {1, 2, 3} × p̄ ∈ {0, 0.3} × t_d ∈ {10, 20} × 2 x0, four
+    channel seeds at p̄ = 0.3; a rollout fails when (α2, p̄, t_d, x0 index, channel seed) is in ``fail``."""
+    out = []
+    for a in (1.0, 2.0, 3.0):
+        for p, chans in ((0.0, (0,)), (0.3, (0, 1, 2, 3))):
+            for td in (10, 20):
+                for i, x in enumerate(([1.0, -1.0], [2.0, 1.0])):
+                    for ch in chans:
+                        out.append({"controller": "td3", "alpha2": a, "p_bar": p, "t_d": td, "x0": x,
+                                    "channel_seed": ch, "train_seed": seed, "stable": (a, p, td, i, ch) not in fail})
+    return out
+
+
+# per seed: what fails; the edges this gives are 3, 1, 0, 2, 3
+FAILS = {0: set(), 1: {(2.0, 0.0, 20, 1, 0)}, 2: {(1.0, 0.0, 10, 0, 0), (2.0, 0.3, 10, 0, 2)},
+         3: {(3.0, 0.0, 10, 1, 0), (2.0, 0.3, 20, 1, 0), (2.0, 0.3, 10, 0, 0), (2.0, 0.3, 10, 0, 3)},
+         4: {(3.0, 0.3, 10, 0, 0)}}
+
+
+def test_row_statistics_against_hand_counts():
+    records = [r for s, f in FAILS.items() for r in _grid(s, f)]
+    nominal = [{"controller": "td3", "train_seed": s, "stable": not (s == 2 and i == 1), "p_bar": 0.0}
+               for s in FAILS for i in range(3)]
+    walls = {0: 100.0, 1: 300.0, 2: 200.0, 3: 250.0, 4: 1000.0}
+    r = learners.row_stats(records, nominal, walls, learners.LearnersSpec(), [0.3])
+    assert r["edges"] == [3.0, 1.0, 0.0, 2.0, 3.0]  # a p̄ = 0.3 failure never moves the η ≡ 1 edge
+    assert r["nominal_ok"] == 4 and r["seeds"] == 5
+    assert (r["edge_median"], r["edge_min"], r["edge_max"]) == (2.0, 0.0, 3.0)
+    # IQM of five values drops one at each end: mean(1, 2, 3) = 2 (the mean would be 1.8)
+    assert r["edge_iqm"] == pytest.approx(trim_mean([3, 1, 0, 2, 3], 0.25)) == pytest.approx(2.0)
+    assert r["edge_iqm_low"] <= 2.0 <= r["edge_iqm_high"] and 0.0 <= r["edge_iqm_low"] and r["edge_iqm_high"] <= 3.0
+    assert r["edge_iqm_low"] < r["edge_iqm_high"]  # the seeds differ, so the bootstrap spreads
+    # P(✓) at α2 = 2, p̄ = 0.3: 5 seeds × 4 channel seeds = 20 trials; seed 2 loses channel 2, seed 3
+    # channels 0 and 3 (two failures on channel 0 count once): 17 of 20
+    d = r["p0.3"]
+    assert (d["successes"], d["trials"]) == (17, 20)
+    assert (d["low"], d["high"]) == pytest.approx(_wilson(17, 20), abs=1e-12)
+    assert r["wall_iqm"] == pytest.approx(trim_mean([100, 300, 200, 250, 1000], 0.25)) and r["wall_max"] == 1000.0
+    assert learners.row_stats(records, nominal, walls, learners.LearnersSpec(), [0.3]) == r  # reproducible
+
+
+def _row(algo, dist, edge, p, low, high):
+    return {"algo": algo, "distribution": dist, "edge_median": edge,
+            "p0.3": {"p": p, "low": low, "high": high, "successes": 0, "trials": 10}, "wall_iqm": 100.0}
+
+
+def test_the_answer_names_the_rows_that_reach_aqc():
+    rows = [_row("aqc", "model-based", 9, 0.9, 0.6, 1.0), _row("ddpg", "nominal", 1, 0.1, 0.02, 0.4),
+            _row("td3", "alpha2_loss", 9, 0.7, 0.4, 0.95), _row("sac", "alpha2", 12, 0.8, 0.5, 0.89)]
+    a = learners.answer(rows, [0.3], learners.LearnersSpec())
+    assert a["reaching_at"]["0.3"] == ["td3/alpha2_loss"]  # its interval holds 0.9; sac's stops at 0.89
+    assert a["reaching"] == ["td3/alpha2_loss"] and a["best"]["0.3"]["row"] == "sac/alpha2"
+    assert a["best_edge"] == [12, "sac/alpha2"] or tuple(a["best_edge"]) == (12, "sac/alpha2")
+    text = "\n".join(learners.render_answer(a, learners.LearnersSpec()))
+    assert "td3/alpha2_loss reach AQC's robustness" in text and "AQC P(✓) = 0.90" in text
+    rows[2]["edge_median"] = 8  # below AQC's edge: no row reaches it everywhere
+    assert learners.answer(rows, [0.3], learners.LearnersSpec())["reaching"] == []
+
+
+def test_rows_train_on_the_distributions_they_name():
+    def compose(ov):
+        return compose_raw(*ov)
+    spec, base, _, rows = learners.compose_rows(compose, ["learners.alpha2=[1,4]", "learners.p_bar=[0,0.2]"])
+    assert base.controllers == ("aqc", "ac") and len(rows) == 12 and base.train_seeds == tuple(range(10))
+    by = {(r.algo, r.distribution): r.cfg for r in rows}
+    for algo in ("ddpg", "td3", "sac"):
+        nom, a2, loss, ack = (by[algo, d] for d in learners.DISTRIBUTIONS)
+        assert all(c.algo.name == algo and c.controllers == (algo,) for c in (nom, a2, loss, ack))
+        assert (nom.train.alpha2, nom.train.p_bar, nom.train.observe_ack) == (None, None, False)
+        assert (a2.train.alpha2, a2.train.p_bar, a2.train.observe_ack) == ([1.0, 4.0], None, False)
+        assert (loss.train.alpha2, loss.train.p_bar, loss.train.observe_ack) == ([1.0, 4.0], [0.0, 0.2], False)
+        assert (ack.train.alpha2, ack.train.p_bar, ack.train.observe_ack) == ([1.0, 4.0], [0.0, 0.2], True)
+        assert nom.alpha2 == tuple(float(a) for a in range(1, 21)) and nom.p_bar == (0.0, 0.15, 0.3, 0.6)
+
+
+def test_learners_bad_values_are_one_line():
+    def compose(ov):
+        return compose_raw(*ov)
+    with pytest.raises(ConfigError, match="learners.algos"):
+        learners.compose_rows(compose, ["learners.algos=[ddpg,ppo]"])
+    with pytest.raises(ConfigError, match="learners.distributions"):
+        learners.compose_rows(compose, ["learners.distributions=[nominal,nominal]"])
+    with pytest.raises(ConfigError, match="algo"):
+        learners.compose_rows(compose, ["algo=td3"])
+    with pytest.raises(ConfigError, match="train.alpha2"):  # the distribution's range is validated as train.alpha2
+        learners.compose_rows(compose, ["learners.alpha2=[5,1]"])
+    p = subprocess.run([sys.executable, "report.py", "experiment=learners", "+learners.nope=1"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and p.stderr.strip().splitlines() == [
+        "error: learners.nope=1: is not a key of learners (algos, distributions, alpha2, p_bar, edge_p_bar, "
+        "at_alpha2)"]
+    p = subprocess.run([sys.executable, "train.py", "experiment=learners"], cwd=ROOT, capture_output=True,
+                       text=True, timeout=120)
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "report.py experiment=learners" in p.stderr
+
+
+@pytest.mark.slow
+def test_learners_report_is_recomputed_from_its_records(tmp_path):
+    out = tmp_path / "report"
+    p = subprocess.run([sys.executable, "report.py", "--out", str(out), "experiment=learners", *TINY_TRAIN,
+                        "ddpg_seeds=[0,1]", "eval.n_seeds=3", "alpha2=[1,2,3]", "p_bar=[0,0.3]", "t_d=[10,20]",
+                        "eval.horizon=80", "learners.algos=[ddpg,sac]", "learners.distributions=[nominal,alpha2_loss]",
+                        f"policy_cache={tmp_path / 'policies'}"], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert mpimg.imread(out / "learners.png").shape[0] > 200
+    rows = {(r["algo"], r["distribution"]): r for r in csv.DictReader(open(out / "learners.csv"))}
+    assert set(rows) == {("aqc", "model-based"), ("ac", "model-based"), ("ddpg", "nominal"),
+                         ("ddpg", "alpha2_loss"), ("sac", "nominal"), ("sac", "alpha2_loss")}
+    runs = out / "runs" / "learners"
+    for (algo, dist), row in rows.items():
+        name = "baselines" if dist == "model-based" else f"{algo}_{dist}"
+        recs = [r for r in read_records(runs / name) if r["controller"] == algo]
+        nom = [r for r in read_records(runs / f"{name}_nominal") if r["controller"] == algo]
+        seeds = sorted({r["train_seed"] for r in recs}, key=lambda s: -1 if s is None else s)
+        assert len(seeds) == (1 if dist == "model-based" else 2)
+        edges, ok = [], 0
+        for s in seeds:  # recomputed here, from the records, without the module's helpers
+            ok += all(r["stable"] for r in nom if r["train_seed"] == s)
+            edge = 0.0
+            for a in (1.0, 2.0, 3.0):
+                if not all(r["stable"] for r in recs if r["train_seed"] == s and r["alpha2"] == a and r["p_bar"] == 0):
+                    break
+                edge = a
+            edges.append(edge)
+        assert row["edges"] == " ".join(f"{e:g}" for e in edges) and int(row["nominal_ok"]) == ok
+        trials = {}
+        for r in recs:
+            if r["alpha2"] == 2.0 and r["p_bar"] == 0.3:
+                key = (r["train_seed"], r["channel_seed"])
+                trials[key] = trials.get(key, True) and r["stable"]
+        k, n = sum(trials.values()), len(trials)
+        assert n == 3 * len(seeds) and int(row["trials_0.3"]) == n
+        assert float(row["p_check_0.3"]) == pytest.approx(k / n, abs=1e-6)
+        assert float(row["p_check_0.3_low"]) == pytest.approx(_wilson(k, n)[0], abs=1e-5)
+    j = json.loads((out / "learners.json").read_text())
+    assert j["meta"]["train_seeds"] == [0, 1] and j["meta"]["trained"] == 8
+    cells = stats.cells([{**r, "controller": "x"} for r in read_records(runs / "sac_alpha2_loss")])
+    assert cells  # the map's panel data is the run's records
+    md = (out / "learners.md").read_text()
+    assert "## Learners against AQC" in md and "experiment=learners" in md

@@ -355,6 +355,40 @@ def test_an_attempt_near_the_verdict_once_in_three_evaluations_is_not_restarted(
     assert {r["attempt"] for r in res.curve} == {0} and len(calls) == 8 and res.best["frames"] == 600
 
 
+@pytest.mark.parametrize("nominal_tail, attempts", [(0.05, {0}), (1e6, {0, 1, 2})])
+def test_restarts_judge_the_nominal_plant_not_the_distributions_corners(tmp_path, monkeypatch, nominal_tail,
+                                                                       attempts):
+    """A randomized distribution's corners (here always diverging) do not make an attempt hopeless
+    while it stabilizes the nominal plant; a nominal failure still does."""
+    import rl_vs_aqc.training.loop as loop
+
+    def verdict(self, actor):
+        return {"n_stable": 3, "stable_fraction": 0.2, "worst_tail": 1e6, "iae": 1.0, "nominal_n_stable": 3,
+                "nominal_worst_tail": nominal_tail}
+
+    monkeypatch.setattr(loop.NominalEvaluator, "__call__", verdict)
+    cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN, "train.frames=2400", "train.restart_at=600", "train.attempts=3",
+                         "train.eval_every=200", "train.eval_target=false")
+    res = train_learner(cfg, _design(cfg), tmp_path / "w", progress_bar=False)
+    assert {r["attempt"] for r in res.curve} == attempts
+
+
+def test_the_evaluators_nominal_tail_is_the_nominal_evaluation(tmp_path):
+    from rl_vs_aqc.controllers.ddpg_nets import Actor
+    from rl_vs_aqc.training.loop import NominalEvaluator
+
+    nominal, _ = compose_cfg(tmp_path, "eval.horizon=60")
+    randomized, _ = compose_cfg(tmp_path, "eval.horizon=60", "train.alpha2=[1,4]", "train.p_bar=[0,0.3]")
+    torch.manual_seed(0)
+    actor = Actor(2, 1, last_init=None)
+    with torch.no_grad():  # a gain near K_g: stable on the nominal plant, not on every corner
+        actor.hidden.weight.mul_(0.5)
+    a, b = NominalEvaluator(nominal, _design(nominal))(actor), NominalEvaluator(randomized, _design(randomized))(actor)
+    assert "nominal_worst_tail" not in a and b["nominal_worst_tail"] == pytest.approx(a["worst_tail"], rel=1e-12)
+    assert b["nominal_n_stable"] == a["n_stable"] and b["worst_tail"] >= b["nominal_worst_tail"]
+    assert b["worst_tail"] != b["nominal_worst_tail"]  # the corners differ, so the two tails are two numbers
+
+
 @pytest.mark.parametrize("algo", ["ddpg", pytest.param("td3", marks=pytest.mark.slow)])
 def test_target_actor_candidate_has_the_target_weights_and_can_be_kept(tmp_path, algo):
     cfg, _ = compose_cfg(tmp_path, f"algo={algo}")

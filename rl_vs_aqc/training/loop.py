@@ -114,10 +114,17 @@ class NominalEvaluator:
             res = {"n_stable": int(stable.sum()), "stable_fraction": float(stable.double().mean()),
                    "worst_tail": float(max(float(tl.max()) for _, tl, _ in parts)),
                    "iae": float(sum(float(i.sum()) for _, _, i in parts))}
-            if len(parts) > 1:
+            if len(parts) > 1:  # the nominal plant's own share (what the restart rule judges)
                 res["nominal_n_stable"] = int(parts[0][0].sum())
+                res["nominal_worst_tail"] = float(parts[0][1].max())
             out.append(res)
         return out
+
+
+def _nominal_tail(ev: dict[str, float]) -> float:
+    """The worst-x0 tail on the nominal plant: a randomized distribution's corner plants (α2 = hi
+    with loss, say) may be beyond any policy, so whether an attempt has learned is judged here."""
+    return ev.get("nominal_worst_tail", ev["worst_tail"])
 
 
 def eval_score(ev: dict[str, float]) -> tuple[float, float, float]:
@@ -289,10 +296,10 @@ def train_learner(cfg: RunConfig, design: AQCDesign, work_dir: Path, log_dir: Pa
     (resumed when ``train.resume``; a damaged one raises :class:`CheckpointDamaged`).
 
     With ``train.restart_at`` > 0, an attempt at least ``restart_at`` frames old whose last three
-    evaluations all left some test x0 outside ``train.restart_tail`` over the tail (a policy that
-    has not learned, or no longer, to stabilize) is abandoned while ``restart_at`` frames remain,
-    and a new attempt (fresh networks, buffer and exploration, another seed) trains on the frames
-    left, up to ``train.attempts`` in all. With
+    evaluations all left some test x0 outside ``train.restart_tail`` over the tail on the nominal
+    plant (a policy that has not learned, or no longer, to stabilize it) is abandoned while
+    ``restart_at`` frames remain, and a new attempt (fresh networks, buffer and exploration, another
+    seed) trains on the frames left, up to ``train.attempts`` in all. With
     ``train.eval_target`` the target actor (the Polyak average of the actor) is evaluated and kept
     on the same terms as the actor. The policy kept is the best evaluated over every attempt.
     ``stop_after_batches`` ends early (as an interruption would); ``on_batch(progress, loss)`` sees
@@ -346,13 +353,13 @@ def train_learner(cfg: RunConfig, design: AQCDesign, work_dir: Path, log_dir: Pa
                 actor = agent.actor()
                 ev = evaluator(actor)
                 row.update(prog.evaluate(ev, actor, n_state))
-                tails = [ev["worst_tail"]]
+                tails = [_nominal_tail(ev)]
                 if t.eval_target and agent.target_actor is not None:  # the Polyak average, a candidate too
                     target = agent.target_actor()
                     ev_t = evaluator(target)
                     prog.evaluate(ev_t, target, n_state, candidate="target")
                     row.update({"eval_target_n_stable": ev_t["n_stable"], "eval_target_worst_tail": ev_t["worst_tail"]})
-                    tails.append(ev_t["worst_tail"])
+                    tails.append(_nominal_tail(ev_t))
                 prog.recent_tails = [*prog.recent_tails[-(RESTART_EVALS - 1):], min(tails)]
                 restart = (t.restart_at > 0 and prog.attempt + 1 < t.attempts
                            and prog.frames - prog.attempt_start >= t.restart_at

@@ -6,7 +6,8 @@ AC); DDPG updates/s, the plain-tensor update against the stock TorchRL loop (DDP
 SoftUpdate, batch 64), and TD3's against TD3Loss; training frames/s of each learner (DDPG, TD3, SAC
 quick presets, one seed, one thread) against DDPG's, and seeds trained in parallel processes
 (``train.jobs``) against the same seeds one after another; DDPG seed ensembles (S = 1, 8, 32
-members in one process) against one seed trained alone; peak memory. On a 2-core machine one run of
+members in one process) against one seed trained alone, and TD3 and SAC ensembles of 10 (the learners
+experiment's seeds per row) against one seed alone; peak memory. On a 2-core machine one run of
 anything varies by up to ±40 %, so the ratios of the targets come from medians of runs that alternate
 with their baselines.
 ``--threads`` torch threads (default: every usable core, as issue 4's targets are for the machine's
@@ -187,15 +188,15 @@ def learner_wall(algo: str, frames: int, seeds: int = 1, jobs: int = 1) -> float
         return time.perf_counter() - t
 
 
-def training_wall(seeds: int | None, frames: int) -> float:
-    """Wall time of DDPG training at ``frames`` per seed: one seed alone (``train_learner``, seeds=None)
-    or an ensemble of ``seeds`` members in one process (``train_ensemble``)."""
+def training_wall(seeds: int | None, frames: int, algo: str = "ddpg") -> float:
+    """Wall time of training ``algo`` at ``frames`` per seed: one seed alone (``train_learner``,
+    seeds=None) or an ensemble of ``seeds`` members in one process (``train_ensemble``)."""
     import tempfile
 
     from rl_vs_aqc.training.ensemble import train_ensemble
     from rl_vs_aqc.training.loop import train_learner
 
-    cfg = _cfg(f"train.frames={frames}", f"train.threads={torch.get_num_threads()}")
+    cfg = _cfg(f"algo={algo}", f"train.frames={frames}", f"train.threads={torch.get_num_threads()}")
     design = make_design(cfg, make_plants(cfg, _grid(1)))
     t = time.perf_counter()
     if seeds is None:
@@ -271,6 +272,11 @@ def main() -> None:
         wall = statistics.median(walls[S]) if S in walls else training_wall(S, frames)
         rows.append((f"DDPG seed ensemble S={S}, {frames:,} frames per seed", f"{wall:.1f} s wall",
                      f"one seed alone {alone:.1f} s", f"{wall / alone:.2f}× ({wall / alone / S:.2f}× per seed)"))
+    S = 10 if not args.quick else 2  # the learners experiment's seeds per row
+    for algo in ("td3", "sac"):
+        alone, wall = training_wall(None, frames, algo), training_wall(S, frames, algo)
+        rows.append((f"{algo.upper()} seed ensemble S={S}, {frames:,} frames per seed", f"{wall:.1f} s wall",
+                     f"one seed alone {alone:.1f} s", f"{wall / alone:.2f}× ({wall / alone / S:.2f}× per seed)"))
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     rows.append(("peak resident memory", f"{peak:,.0f} MiB", "", ""))
     w = [max(len(r[i]) for r in rows) for i in range(4)]
@@ -282,8 +288,8 @@ def main() -> None:
     big = ", 3 at N = 16384" if not args.quick else ""
     print(f"Medians of alternating runs: env path, raw loop and one unbatched env {reps} each{big}; updates "
           f"{reps} each; one seed alone{' and S = 8' if not args.quick else ''} {train_reps} each; other S "
-          "one run.\nAgainst one unbatched env the ratio is at most N (a batch step never costs less than "
-          "a one-plant step), so 100× needs N ≥ 100;\nthe grid runs its 120,000 plants as one batch.")
+          "and the TD3/SAC rows one run.\nAgainst one unbatched env the ratio is at most N (a batch step never "
+          "costs less than a one-plant step), so 100× needs N ≥ 100;\nthe grid runs its 120,000 plants as one batch.")
 
 
 if __name__ == "__main__":

@@ -456,10 +456,6 @@ def validate(cfg: dict) -> RunConfig:
     train = validate_train(cfg.get("train") or {}, plant)
     algo = validate_algo(cfg.get("algo") or {"name": "ddpg"})
     learners = [c for c in controllers if c in LEARNERS]
-    if train.ensemble and any(c != "ddpg" for c in learners):
-        raise ConfigError("train.ensemble", True, f"is provided for DDPG only (controllers: {', '.join(learners)})")
-    if train.ensemble and train.observe_ack:
-        raise ConfigError("train.ensemble", True, "needs train.observe_ack=false (ensembles observe the state only)")
     if train.p_bar is not None and channel.model == "gilbert_elliott" and channel.burst_len < (
             need := train.p_bar[1] / (1 - train.p_bar[1])):
         raise ConfigError("channel.burst_len", channel.burst_len,

@@ -17,14 +17,26 @@ SMALL = ["train.frames=800", "train.n_envs=4", "train.episode_len=25", "train.ev
 
 
 def _params(loss):
+    """Every trained tensor of a loss module: actor, critic(s), target actor, SAC's temperature."""
     out = {f"actor.{k}": v.detach().clone() for k, v in _named(loss.actor_network_params).items()}
-    out.update({f"critic.{k}": v.detach().clone() for k, v in _named(loss.value_network_params).items()})
-    out.update({f"target.{k}": v.detach().clone() for k, v in _named(loss.target_actor_network_params).items()})
+    critic = getattr(loss, "value_network_params", None)
+    critic = loss.qvalue_network_params if critic is None else critic
+    out.update({f"critic.{k}": v.detach().clone() for k, v in _named(critic).items()})
+    if hasattr(loss, "target_actor_network_params"):
+        out.update({f"target.{k}": v.detach().clone() for k, v in _named(loss.target_actor_network_params).items()})
+    if hasattr(loss, "log_alpha"):
+        out["log_alpha"] = loss.log_alpha.detach().clone()
     return out
 
 
-def test_ensemble_members_follow_single_seed_training(tmp_path):
-    cfg, _ = compose_cfg(tmp_path, *SMALL)
+@pytest.mark.parametrize("algo, extra, updates", [
+    ("ddpg", [], 100), pytest.param("td3", [], 100, marks=pytest.mark.slow),
+    pytest.param("sac", [], 50, marks=pytest.mark.slow),
+    # randomized switch and loss with the ack observation: episodes of 40 steps (switches at 10…30)
+    ("td3", ["train.episode_len=40", "train.alpha2=[1,3]", "train.p_bar=[0,0.3]", "train.observe_ack=true"], 160),
+    ("sac", ["train.episode_len=40", "train.alpha2=[1,3]", "train.observe_ack=true"], 80)])
+def test_ensemble_members_follow_single_seed_training(tmp_path, algo, extra, updates):
+    cfg, _ = compose_cfg(tmp_path, *SMALL, f"algo={algo}", *extra)
     design = design_for(cfg)
     alone = {}
     for s in (0, 1):
@@ -37,12 +49,15 @@ def test_ensemble_members_follow_single_seed_training(tmp_path):
     train_ensemble(cfg, design, (0, 1), stop_after_batches=1,
                    on_batch=lambda s, mb: together.__setitem__(s, {"updates": mb.prog.updates, **_params(mb.loss)}))
     for s in (0, 1):
-        assert alone[s]["updates"] == together[s]["updates"] == 100
+        assert alone[s]["updates"] == together[s]["updates"] == updates
         for k, v in alone[s].items():
             if k != "updates":
                 torch.testing.assert_close(together[s][k], v, atol=1e-4, rtol=0, msg=f"seed {s}: {k}")
     # the members are different runs, and they learned
-    assert not torch.allclose(together[0]["actor.hidden.weight"], together[1]["actor.hidden.weight"])
+    assert not torch.allclose(together[0]["actor.hidden.weight"] if algo != "sac" else
+                              together[0]["actor.0.module.0.hidden.weight"],
+                              together[1]["actor.hidden.weight"] if algo != "sac" else
+                              together[1]["actor.0.module.0.hidden.weight"])
 
 
 def test_ensemble_entries_are_cached_apart_from_single_seed_ones(tmp_path):
@@ -103,3 +118,23 @@ def test_one_batched_evaluation_equals_each_member_alone(tmp_path):
         assert a["n_stable"] == b["n_stable"]
         for k in ("iae", "worst_tail"):
             assert b[k] == pytest.approx(a[k], rel=1e-4)
+
+
+def test_a_pool_with_ensembles_trains_each_configs_seeds_together(tmp_path, monkeypatch):
+    from helpers import TINY_TRAIN
+
+    from rl_vs_aqc.training import policy_cache
+
+    calls = []
+    real = policy_cache._train_ensemble_entries
+    monkeypatch.setattr(policy_cache, "_train_ensemble_entries",
+                        lambda cfgs, design: (calls.append([(c.algo.name, c.seed) for c in cfgs]), real(cfgs, design)))
+    cfgs = []
+    for algo in ("td3", "sac"):
+        cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN, f"algo={algo}", "train.ensemble=true", "train.restart_at=0")
+        cfgs += [dataclasses.replace(cfg, seed=s) for s in (0, 1)]
+    trained = policy_cache.train_missing(cfgs, design_for(cfgs[0]), jobs=1)
+    assert len(trained) == 4 and calls == [[("td3", 0), ("td3", 1)], [("sac", 0), ("sac", 1)]]
+    assert all(policy_cache.is_cached(c) for c in cfgs)
+    assert all("ensemble" in policy_cache.training_fingerprint(c) for c in cfgs)
+    assert policy_cache.train_missing(cfgs, design_for(cfgs[0]), jobs=1) == [] and len(calls) == 2  # all cached

@@ -1,15 +1,16 @@
-"""S DDPG seeds trained in one process, their updates fused: stacked networks, one vmapped
-forward and one backward for all members, one Adam step over the stacked parameters.
+"""S seeds of one learner (DDPG, TD3 or SAC) trained in one process, their updates fused: stacked
+networks, one batched forward and one backward for all members, one Adam step over the stacked
+parameters.
 
 Each member is an independent run: it is built exactly as :func:`rl_vs_aqc.training.loop.train_learner`
-builds a single seed (``torch.manual_seed(seed)``, then its own TorchRL training env, actor and
-critic, OU exploration, ``DDPGLoss``, replay buffer and ``Collector``), and every random draw it makes
-(exploration noise, replay sampling, the collector's) runs on its own copy of the global RNG state,
-swapped in around its calls. So a member sees the data the same seed sees alone; only the update is
-shared, and it is per-member exact mathematics (the losses are summed over members, whose
-parameters do not interact; Adam and the soft update are elementwise), so the members' weights agree
-with single-seed training up to the rounding of batched matrix products
-(``test_ensemble_members_follow_single_seed_training``).
+builds a single seed (``torch.manual_seed(seed)``, then its own TorchRL training env with its training
+distribution, the algorithm's agent, replay buffer and ``Collector``), and every random draw it makes
+(exploration noise, replay sampling, the collector's, TD3's target smoothing and SAC's
+reparametrized samples) runs on its own copy of the global RNG state, swapped in around its calls.
+So a member sees the data the same seed sees alone; only the update is shared, and it is per-member
+exact mathematics (the losses are summed over members, whose parameters do not interact; Adam and
+the soft update are elementwise), so the members' weights agree with single-seed training up to the
+rounding of batched matrix products (``test_ensemble_members_follow_single_seed_training``).
 
 Not provided for ensembles: checkpoints and resume, and restarts (``train.restart_at`` must be 0):
 train a single seed for those.
@@ -23,20 +24,20 @@ import time
 from collections.abc import Callable
 
 import torch
+from tensordict.nn import NormalParamExtractor
 from torch import Tensor
 from torchrl.collectors import Collector
+from torchrl.modules import TanhNormal
 
-from rl_vs_aqc.config import RunConfig
+from rl_vs_aqc.config import RunConfig, TrainConfig
 from rl_vs_aqc.controllers.ddpg import StackedActorPolicy
-from rl_vs_aqc.controllers.ddpg_nets import actor_forward, critic_forward
+from rl_vs_aqc.controllers.ddpg_nets import _linear, actor_forward, critic_forward
 from rl_vs_aqc.design import AQCDesign
 from rl_vs_aqc.envs.build import make_train_env
-from rl_vs_aqc.training.algorithms.base import target_actor
-from rl_vs_aqc.training.algorithms.ddpg import make_ddpg_agent, make_exploration, make_loss_module
+from rl_vs_aqc.training.algorithms import BUILDERS
+from rl_vs_aqc.training.algorithms.base import obs_key
 from rl_vs_aqc.training.fast_update import _named
 from rl_vs_aqc.training.loop import NominalEvaluator, Progress, TrainResult, make_replay_buffer
-
-_SAMPLED = ("observation", "action", ("next", "observation"), ("next", "reward"), ("next", "terminated"))
 
 
 class _Member:
@@ -46,25 +47,21 @@ class _Member:
         t = cfg.train
         torch.manual_seed(cfg.seed)
         self.env = make_train_env(cfg, design)
-        n, m = self.env.observation_spec["observation"].shape[-1], self.env.action_spec.shape[-1]
-        self.actor, self.critic = make_ddpg_agent(t, n, m)
-        self.exploration = make_exploration(t, self.actor, self.env.action_spec)
-        self.loss, _ = make_loss_module(t, self.actor, self.critic)
+        self.agent = BUILDERS[cfg.algo.name](cfg, self.env)
+        self.loss = self.agent.loss
         self.buffer = make_replay_buffer(t)
         self.prog = Progress()
         per_batch = t.n_envs * t.episode_len
-        self.collector = Collector(self.env, self.exploration, frames_per_batch=per_batch,
+        self.collector = Collector(self.env, self.agent.policy, frames_per_batch=per_batch,
                                    total_frames=math.ceil(t.frames / per_batch) * per_batch,
                                    reset_at_each_iter=True, auto_register_policy_transforms=False)
         self.batches = iter(self.collector)
         self.batch_size = t.batch_size
+        key = obs_key(cfg)
+        self.keys = {"observation": key, "action": "action", "next_observation": ("next", key),
+                     "reward": ("next", "reward"), "terminated": ("next", "terminated")}
         self.cfg = cfg
-        self.target_actor = target_actor(self.loss, self.actor.module)
         self.rng = torch.get_rng_state()
-
-    def step_noise(self, frames: int) -> None:
-        if self.cfg.train.noise_decay_frames:
-            self.exploration[-1].step(frames)
 
     def sample(self) -> dict[str, Tensor]:
         """A batch as ``buffer.sample()`` draws it (the storage's own index draw, on this member's
@@ -72,7 +69,7 @@ class _Member:
         storage = self.buffer._storage
         idx = self.run(lambda: storage._rand_given_ndim(self.batch_size))
         data = storage._storage
-        return {k: data.get(k)[idx] for k in _SAMPLED}
+        return {name: data.get(k)[idx] for name, k in self.keys.items()}
 
     def run(self, fn: Callable):
         """``fn()`` on this member's RNG stream."""
@@ -98,19 +95,30 @@ class _Stacked:
         return list(self.stacked.values())
 
 
+def _stack(batches: list[dict[str, Tensor]], key: str) -> Tensor:
+    return torch.stack([b[key] for b in batches])
+
+
+def _target(batches: list[dict[str, Tensor]], gamma: float, q2: Tensor) -> Tensor:
+    """TD(0) targets r + γ (1 − terminated) q2, per member and sample."""
+    notdone = (~_stack(batches, "terminated")).squeeze(-1).to(q2.dtype)
+    return _stack(batches, "reward").squeeze(-1) + gamma * notdone * q2
+
+
 class EnsembleDDPGUpdate:
     """One DDPG update of every member (its own sampled batch): the mathematics of
-    :class:`rl_vs_aqc.training.fast_update.FastDDPGUpdate`, vmapped over the member axis."""
+    :class:`rl_vs_aqc.training.fast_update.FastDDPGUpdate`, batched over the member axis."""
 
-    def __init__(self, members: list[_Member], t):
+    critic_name = "value"  # the loss's critic parameters: <critic>_network_params, target_<critic>_network_params
+
+    def __init__(self, members: list[_Member], t: TrainConfig):
         losses = [mb.loss for mb in members]
-        a, c = members[0].actor.module, members[0].critic.module
-        self._mu = lambda p, x: actor_forward(p, x, a.u_max, a.obs_scale)
-        self._q = lambda p, x, u: critic_forward(p, x, u, c.u_max, c.obs_scale)
+        self.u_max, self.obs_scale = t.u_max, t.obs_scale
+        c = self.critic_name
         self.actor = _Stacked([_named(lo.actor_network_params) for lo in losses], True)
-        self.critic = _Stacked([_named(lo.value_network_params) for lo in losses], True)
+        self.critic = _Stacked([_named(getattr(lo, f"{c}_network_params")) for lo in losses], True)
         self.t_actor = _Stacked([_named(lo.target_actor_network_params) for lo in losses], False)
-        self.t_critic = _Stacked([_named(lo.target_value_network_params) for lo in losses], False)
+        self.t_critic = _Stacked([_named(getattr(lo, f"target_{c}_network_params")) for lo in losses], False)
         self.actor_opt = torch.optim.Adam(self.actor.tensors(), lr=t.lr_actor, foreach=True)
         self.critic_opt = torch.optim.Adam(self.critic.tensors(), lr=t.lr_critic, foreach=True)
         self.online = self.actor.tensors() + self.critic.tensors()
@@ -118,19 +126,27 @@ class EnsembleDDPGUpdate:
             self.t_critic.stacked[k] for k in self.critic.stacked]
         self.gamma, self.tau = t.gamma, t.tau
 
-    def update(self, batches: list[dict[str, Tensor]]) -> tuple[Tensor, Tensor]:
-        """``batches[s]`` is member s's sample; returns the per-member (loss_value, loss_actor)."""
-        def stack(key):
-            return torch.stack([b[key] for b in batches])
-        s, a = stack("observation"), stack("action")
+    def _mu(self, p, x):
+        return actor_forward(p, x, self.u_max, self.obs_scale)
+
+    def _q(self, p, x, u):
+        return critic_forward(p, x, u, self.u_max, self.obs_scale).squeeze(-1)
+
+    def actor_params(self) -> dict[str, Tensor]:
+        return self.actor.stacked
+
+    def target_params(self) -> dict[str, Tensor] | None:
+        return self.t_actor.stacked
+
+    def update(self, batches: list[dict[str, Tensor]], i: int, members: list[_Member]) -> dict[str, Tensor]:
+        """``batches[s]`` is member s's sample; returns the per-member losses."""
+        s, a = _stack(batches, "observation"), _stack(batches, "action")
         with torch.no_grad():
-            s2 = stack(("next", "observation"))
-            q2 = self._q(self.t_critic.stacked, s2, self._mu(self.t_actor.stacked, s2)).squeeze(-1)
-            notdone = (~stack(("next", "terminated"))).squeeze(-1).to(q2.dtype)
-            y = stack(("next", "reward")).squeeze(-1) + self.gamma * notdone * q2
-        loss_value = (self._q(self.critic.stacked, s, a).squeeze(-1) - y).pow(2).mean(-1)
+            s2 = _stack(batches, "next_observation")
+            y = _target(batches, self.gamma, self._q(self.t_critic.stacked, s2, self._mu(self.t_actor.stacked, s2)))
+        loss_value = (self._q(self.critic.stacked, s, a) - y).pow(2).mean(-1)
         frozen = {k: v.detach() for k, v in self.critic.stacked.items()}
-        loss_actor = -self._q(frozen, s, self._mu(self.actor.stacked, s)).squeeze(-1).mean(-1)
+        loss_actor = -self._q(frozen, s, self._mu(self.actor.stacked, s)).mean(-1)
         self.actor_opt.zero_grad(set_to_none=True)
         self.critic_opt.zero_grad(set_to_none=True)
         (loss_value.sum() + loss_actor.sum()).backward()
@@ -138,23 +154,150 @@ class EnsembleDDPGUpdate:
         self.critic_opt.step()
         with torch.no_grad():
             torch._foreach_lerp_(self.target, self.online, self.tau)
-        return loss_value.detach(), loss_actor.detach()
+        return {"loss_value": loss_value.detach(), "loss_actor": loss_actor.detach()}
+
+
+def _twin_q(p: dict[str, Tensor], x: Tensor, u: Tensor, u_max: float, obs_scale: float) -> Tensor:
+    """Both critics of every member: p (S, 2, ...), x (S, B, n), u (S, B, m) → (S, 2, B)."""
+    S, C = x.shape[0], next(iter(p.values())).shape[1]
+    flat = {k: v.reshape(S * C, *v.shape[2:]) for k, v in p.items()}
+    def twice(z):
+        return z.unsqueeze(1).expand(S, C, *z.shape[1:]).reshape(S * C, *z.shape[1:])
+    return critic_forward(flat, twice(x), twice(u), u_max, obs_scale).reshape(S, C, -1)
+
+
+class EnsembleTD3Update(EnsembleDDPGUpdate):
+    """One TD3 update of every member: the mathematics of
+    :class:`rl_vs_aqc.training.fast_update.FastTD3Update` (the critics every update; the actor and
+    both targets every ``policy_delay``), batched over the member axis; each member's smoothing
+    noise is drawn on its own RNG stream, first, as TD3Loss draws it."""
+
+    critic_name = "qvalue"  # both critics stacked per member: (S, 2, ...)
+
+    def __init__(self, members: list[_Member], t: TrainConfig):
+        super().__init__(members, t)
+        self.delay = members[0].cfg.algo.policy_delay
+        self.noise, self.clip = members[0].loss.policy_noise, members[0].loss.noise_clip
+
+    def update(self, batches: list[dict[str, Tensor]], i: int, members: list[_Member]) -> dict[str, Tensor]:
+        s, a = _stack(batches, "observation"), _stack(batches, "action")
+        noise = torch.stack([mb.run(lambda b=b: (torch.randn_like(b["action"]) * self.noise).clamp(
+            -self.clip, self.clip)) for mb, b in zip(members, batches, strict=True)])
+        with torch.no_grad():
+            s2 = _stack(batches, "next_observation")
+            a2 = (self._mu(self.t_actor.stacked, s2) + noise).clamp(-self.u_max, self.u_max)
+            y = _target(batches, self.gamma, _twin_q(self.t_critic.stacked, s2, a2, self.u_max,
+                                                     self.obs_scale).min(1)[0])
+        q = _twin_q(self.critic.stacked, s, a, self.u_max, self.obs_scale)
+        loss_value = (q - y.unsqueeze(1)).pow(2).sum(1).mean(-1)
+        self.critic_opt.zero_grad(set_to_none=True)
+        loss_value.sum().backward()
+        self.critic_opt.step()
+        out = {"loss_value": loss_value.detach()}
+        if i % self.delay == 0:
+            first = {k: v[:, :1].detach() for k, v in self.critic.stacked.items()}
+            loss_actor = -_twin_q(first, s, self._mu(self.actor.stacked, s), self.u_max,
+                                  self.obs_scale)[:, 0].mean(-1)
+            self.actor_opt.zero_grad(set_to_none=True)
+            loss_actor.sum().backward()
+            self.actor_opt.step()
+            with torch.no_grad():
+                torch._foreach_lerp_(self.target, self.online, self.tau)
+            out["loss_actor"] = loss_actor.detach()
+        return out
+
+
+class EnsembleSACUpdate:
+    """One SAC update of every member: the mathematics of
+    :class:`rl_vs_aqc.training.fast_update.FastSACUpdate` batched over the member axis (the actor's
+    trunk, both critics and their targets stacked, one temperature per member); each member's two
+    reparametrized samples come from TorchRL's ``TanhNormal`` on its own RNG stream, in SACLoss's
+    order (next state, then state)."""
+
+    def __init__(self, members: list[_Member], t: TrainConfig):
+        losses = [mb.loss for mb in members]
+        a = members[0].cfg.algo
+        self.u_max, self.obs_scale = t.u_max, t.obs_scale
+        actor = [_named(lo.actor_network_params) for lo in losses]
+        self.names = {k.rsplit(".", 2)[-2] + "." + k.rsplit(".", 1)[-1]: k for k in actor[0]}  # hidden.weight → ...
+        self.actor = _Stacked(actor, True)
+        self.critic = _Stacked([_named(lo.qvalue_network_params) for lo in losses], True)
+        self.t_critic = _Stacked([_named(lo.target_qvalue_network_params) for lo in losses], False)
+        self.log_alpha = _Stacked([{"log_alpha": lo.log_alpha} for lo in losses], True)
+        self.opt = torch.optim.Adam([
+            {"params": self.actor.tensors(), "lr": t.lr_actor},
+            {"params": self.critic.tensors(), "lr": t.lr_critic},
+            {"params": self.log_alpha.tensors(), "lr": a.lr_alpha}], foreach=True)
+        self.online = self.critic.tensors()
+        self.target = [self.t_critic.stacked[k] for k in self.critic.stacked]
+        self.extract = NormalParamExtractor(scale_mapping=f"biased_softplus_{a.init_scale}")
+        self.entropy = float(losses[0].target_entropy)
+        self.m = members[0].env.action_spec.shape[-1]
+        self.gamma, self.tau = t.gamma, t.tau
+
+    def _trunk(self) -> dict[str, Tensor]:
+        return {k: self.actor.stacked[v] for k, v in self.names.items()}
+
+    def actor_params(self) -> dict[str, Tensor]:
+        """The noise-free actors u_max·tanh(loc(x)): the trunk and the head's loc rows (views)."""
+        p = self._trunk()
+        return {**p, "out.weight": p["out.weight"][:, : self.m], "out.bias": p["out.bias"][:, : self.m]}
+
+    def target_params(self) -> None:
+        return None
+
+    def _sample(self, x: Tensor, members: list[_Member]) -> tuple[Tensor, Tensor]:
+        p = self._trunk()
+        h = torch.tanh(_linear(x * self.obs_scale, p["hidden.weight"], p["hidden.bias"]))
+        loc, scale = self.extract(_linear(h, p["out.weight"], p["out.bias"]))
+        draws = [mb.run(lambda s=s: TanhNormal(loc[s], scale[s], low=-self.u_max, high=self.u_max)
+                        .rsample_and_log_prob()) for s, mb in enumerate(members)]
+        return torch.stack([d[0] for d in draws]), torch.stack([d[1] for d in draws])
+
+    def update(self, batches: list[dict[str, Tensor]], i: int, members: list[_Member]) -> dict[str, Tensor]:
+        s, a = _stack(batches, "observation"), _stack(batches, "action")
+        log_alpha = self.log_alpha.stacked["log_alpha"]
+        alpha = log_alpha.detach().exp().unsqueeze(-1)  # (S, 1)
+        with torch.no_grad():
+            s2 = _stack(batches, "next_observation")
+            a2, logp2 = self._sample(s2, members)
+            q2 = _twin_q(self.t_critic.stacked, s2, a2, self.u_max, self.obs_scale)
+            y = _target(batches, self.gamma, (q2 - alpha.unsqueeze(1) * logp2.unsqueeze(1)).min(1)[0])
+        q = _twin_q(self.critic.stacked, s, a, self.u_max, self.obs_scale)
+        loss_value = (q - y.unsqueeze(1)).pow(2).sum(1).mean(-1)
+        a_new, logp = self._sample(s, members)
+        frozen = {k: v.detach() for k, v in self.critic.stacked.items()}
+        q_new = _twin_q(frozen, s, a_new, self.u_max, self.obs_scale).min(1)[0]
+        loss_actor = (alpha * logp - q_new).mean(-1)
+        loss_alpha = (-log_alpha.unsqueeze(-1) * (logp.detach() + self.entropy)).mean(-1)
+        self.opt.zero_grad(set_to_none=True)
+        (loss_actor.sum() + loss_value.sum() + loss_alpha.sum()).backward()
+        self.opt.step()
+        with torch.no_grad():
+            torch._foreach_lerp_(self.target, self.online, self.tau)
+        return {"loss_value": loss_value.detach(), "loss_actor": loss_actor.detach(),
+                "loss_alpha": loss_alpha.detach(), "alpha": alpha.squeeze(-1)}
+
+
+UPDATES = {"ddpg": EnsembleDDPGUpdate, "td3": EnsembleTD3Update, "sac": EnsembleSACUpdate}
 
 
 def train_ensemble(cfg: RunConfig, design: AQCDesign, seeds: tuple[int, ...],
                    on_batch: Callable[[int, _Member], None] | None = None,
                    stop_after_batches: int | None = None) -> list[TrainResult]:
-    """Train DDPG for every seed in ``seeds`` at once (same ``cfg.train`` for all); returns each
-    member's result as :func:`~rl_vs_aqc.training.loop.train_learner` does (the best actor kept)."""
+    """Train the learner ``cfg.algo`` for every seed in ``seeds`` at once (same ``cfg.train`` for
+    all); returns each member's result as :func:`~rl_vs_aqc.training.loop.train_learner` does (the
+    best actor kept)."""
     t = cfg.train
     torch.set_num_threads(t.threads)
     cfgs = [dataclasses.replace(cfg, seed=s) for s in seeds]
     members = [_Member(c, design) for c in cfgs]
     evaluator = NominalEvaluator(cfgs[0], design)  # one batched rollout evaluates every member
-    upd = EnsembleDDPGUpdate(members, t)
-    a = members[0].actor.module
-    policy = StackedActorPolicy(upd.actor.stacked, a.u_max, a.obs_scale)
-    targets = StackedActorPolicy(upd.t_actor.stacked, a.u_max, a.obs_scale) if t.eval_target else None
+    upd = UPDATES[cfg.algo.name](members, t)
+    key, n_state = obs_key(cfg), len(cfg.x0[0])
+    policy = StackedActorPolicy(upd.actor_params(), t.u_max, t.obs_scale, key=key)
+    tp = upd.target_params() if t.eval_target else None
+    targets = StackedActorPolicy(tp, t.u_max, t.obs_scale, key=key) if tp is not None else None
     start = time.perf_counter()
     K_g = design.K_g[0].flatten().tolist()
     n_batches = 0
@@ -162,9 +305,10 @@ def train_ensemble(cfg: RunConfig, design: AQCDesign, seeds: tuple[int, ...],
         n_upd = 0
         for mb in members:  # every member runs the same schedule, so they earn the same updates
             batch = mb.run(lambda mb=mb: next(mb.batches))
-            f0, n_upd = mb.prog.take_batch(mb.cfg, batch, mb.buffer, mb.step_noise)
-        for _ in range(n_upd):
-            upd.update([mb.sample() for mb in members])
+            f0, n_upd = mb.prog.take_batch(mb.cfg, batch, mb.buffer, mb.agent.step_noise)
+        i0 = members[0].prog.updates
+        for j in range(n_upd):
+            upd.update([mb.sample() for mb in members], i0 + j, members)
         lead = members[0]
         evs = evs_t = None
         if lead.prog.frames // t.eval_every > f0 // t.eval_every or lead.prog.frames >= t.frames:
@@ -175,9 +319,10 @@ def train_ensemble(cfg: RunConfig, design: AQCDesign, seeds: tuple[int, ...],
             mb.prog.seconds = time.perf_counter() - start
             if evs is not None:
                 mb.prog.curve.append({"frames": mb.prog.frames, "updates": mb.prog.updates,
-                                      "seconds": mb.prog.seconds, **mb.prog.evaluate(evs[s], mb.actor.module)})
+                                      "seconds": mb.prog.seconds,
+                                      **mb.prog.evaluate(evs[s], mb.agent.actor(), n_state)})
                 if evs_t is not None:  # the target actor (Polyak average), kept when it scores better
-                    mb.prog.evaluate(evs_t[s], mb.target_actor(), candidate="target")
+                    mb.prog.evaluate(evs_t[s], mb.agent.target_actor(), n_state, candidate="target")
                     mb.prog.curve[-1].update(eval_target_n_stable=evs_t[s]["n_stable"],
                                              eval_target_worst_tail=evs_t[s]["worst_tail"])
             if on_batch is not None:
@@ -187,4 +332,4 @@ def train_ensemble(cfg: RunConfig, design: AQCDesign, seeds: tuple[int, ...],
             break
     for mb in members:
         mb.collector.shutdown()
-    return [mb.prog.result(t, mb.actor.module, K_g) for mb in members]
+    return [mb.prog.result(t, mb.agent.actor(), K_g, n_state) for mb in members]

@@ -206,18 +206,28 @@ def train_missing(cfgs: list[RunConfig], design: AQCDesign, log_dirs: list[Path 
                   jobs: int = 0) -> list[RunConfig]:
     """Train the configs of ``cfgs`` whose policies are not cached (any learners, seeds and training
     distributions mixed), ``jobs`` at a time (0: one per usable core) in joblib's worker processes,
-    each single-threaded; returns those it trained. One pool for all, so no core idles between
-    the groups of a sweep."""
+    each single-threaded, or, with ``train.ensemble``, the seeds of each config as one ensemble per
+    worker; returns those it trained. One pool for all, so no core idles between the groups of a
+    sweep."""
+    from joblib import Parallel, delayed
+
     logs = log_dirs if log_dirs is not None else [None] * len(cfgs)
     todo = [(c, lg) for c, lg in zip(cfgs, logs, strict=True) if not is_cached(c)]
-    n = min(len(todo), jobs or usable_cores())
-    if n > 1:
-        from joblib import Parallel, delayed
-
-        Parallel(n_jobs=n, backend="loky")(delayed(_train_in_child)(c, design, lg) for c, lg in todo)
+    if any(c.train.ensemble for c, _ in todo):
+        # with train.ensemble the seeds of each training config are one ensemble, the ensembles
+        # spread over the jobs
+        groups: dict[str, list[RunConfig]] = {}
+        for c, _ in todo:
+            groups.setdefault(fingerprint_hash(training_fingerprint(dataclasses.replace(c, seed=0))), []).append(c)
+        tasks = [delayed(_train_ensemble_entries)(g, design) for g in groups.values()]
     else:
-        for c, lg in todo:
-            _train_in_child(c, design, lg)
+        tasks = [delayed(_train_in_child)(c, design, lg) for c, lg in todo]
+    n = min(len(tasks), jobs or usable_cores())
+    if n > 1:
+        Parallel(n_jobs=n, backend="loky")(tasks)
+    else:
+        for fn, args, kwargs in tasks:
+            fn(*args, **kwargs)
     return [c for c, _ in todo]
 
 

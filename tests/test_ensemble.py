@@ -34,7 +34,8 @@ def _params(loss):
     pytest.param("sac", [], 50, marks=pytest.mark.slow),
     # randomized switch and loss with the ack observation: episodes of 40 steps (switches at 10…30)
     ("td3", ["train.episode_len=40", "train.alpha2=[1,3]", "train.p_bar=[0,0.3]", "train.observe_ack=true"], 160),
-    ("sac", ["train.episode_len=40", "train.alpha2=[1,3]", "train.observe_ack=true"], 80)])
+    pytest.param("sac", ["train.episode_len=40", "train.alpha2=[1,3]", "train.observe_ack=true"], 80,
+                 marks=pytest.mark.slow)])
 def test_ensemble_members_follow_single_seed_training(tmp_path, algo, extra, updates):
     cfg, _ = compose_cfg(tmp_path, *SMALL, f"algo={algo}", *extra)
     design = design_for(cfg)
@@ -60,6 +61,7 @@ def test_ensemble_members_follow_single_seed_training(tmp_path, algo, extra, upd
                               together[1]["actor.0.module.0.hidden.weight"])
 
 
+@pytest.mark.slow  # make test stays under 4 minutes; .ci/run runs the slow tests after it
 def test_ensemble_entries_are_cached_apart_from_single_seed_ones(tmp_path):
     from helpers import TINY_TRAIN, compose_raw
 
@@ -120,6 +122,7 @@ def test_one_batched_evaluation_equals_each_member_alone(tmp_path):
             assert b[k] == pytest.approx(a[k], rel=1e-4)
 
 
+@pytest.mark.slow  # make test stays under 4 minutes; .ci/run runs the slow tests after it
 def test_a_pool_with_ensembles_trains_each_configs_seeds_together(tmp_path, monkeypatch):
     from helpers import TINY_TRAIN
 

@@ -114,6 +114,10 @@ def test_learners_bad_values_are_one_line():
         learners.compose_rows(compose, ["algo=td3"])
     with pytest.raises(ConfigError, match="train.alpha2"):  # the distribution's range is validated as train.alpha2
         learners.compose_rows(compose, ["learners.alpha2=[5,1]"])
+
+
+@pytest.mark.slow  # make test stays under 4 minutes; .ci/run runs the slow tests after it
+def test_learners_cli_bad_values_one_line_exit_2():
     p = subprocess.run([sys.executable, "report.py", "experiment=learners", "+learners.nope=1"], cwd=ROOT,
                        capture_output=True, text=True, timeout=120)
     assert p.returncode == 2 and p.stderr.strip().splitlines() == [

@@ -153,6 +153,7 @@ def _number_after(text: str, label: str) -> str:
     return m.group(1)
 
 
+@pytest.mark.slow  # make test stays under 4 minutes; .ci/run runs the slow tests after it
 def test_report_writes_everything_and_its_numbers_are_the_metrics(tmp_path):
     out = tmp_path / "report"
     p = subprocess.run([sys.executable, "report.py", "--out", str(out), *REDUCED, "eval.n_seeds=2",

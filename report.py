@@ -1,10 +1,11 @@
 """``python report.py [HYDRA_OVERRIDES...] [--out DIR]`` (``make report``): the paper's Figures 5–6
 and Table 1 with Monte Carlo stability probabilities, and a claims-versus-evidence summary.
 
-Runs ``experiment=fig5``, ``experiment=fig6`` and ``experiment=table1`` (the overrides apply to all
-three, e.g. ``train=paper`` or ``eval.n_seeds=20``), after training every missing DDPG seed in
+Runs ``experiment=fig5``, ``fig6``, ``table1`` and ``sensitivity`` (the overrides apply to all of
+them, e.g. ``train=paper`` or ``eval.n_seeds=20``), after training every missing DDPG seed in
 parallel (one thread each), and writes ``DIR`` (default ``outputs/report``): fig5.png, fig6.png, table1.md/.csv,
-table1_loss.md/.csv, robustness.png, summary.md/.json, and each experiment's run in ``runs/``.
+table1_loss.md/.csv, robustness.png, sensitivity.csv/.md/.png, summary.md/.json, and each
+experiment's run in ``runs/``.
 
 ``python report.py experiment=learners [OVERRIDES...]`` (``make report-learners``) runs the learners
 experiment instead (:mod:`rl_vs_aqc.report.learners`): learners.md/.csv/.json/.png, its runs in
@@ -42,7 +43,8 @@ from rl_vs_aqc.training.policy_cache import get_policies, is_cached, train_missi
 
 ROOT = Path(__file__).resolve().parent
 ARTEFACTS = {"fig5": ("fig5.png",), "fig6": ("fig6.png",),
-             "table1": ("table1.md", "table1.csv", "table1_loss.md", "table1_loss.csv", "robustness.png")}
+             "table1": ("table1.md", "table1.csv", "table1_loss.md", "table1_loss.csv", "robustness.png"),
+             "sensitivity": ("sensitivity.csv", "sensitivity.md", "sensitivity.png")}
 
 
 def compose_experiments(overrides: list[str]) -> dict[str, tuple[RunConfig, dict]]:

@@ -252,5 +252,5 @@ def run(cfg: RunConfig, out_dir: Path, resolved: dict | None = None, progress_ba
     if cfg.experiment is not None:
         from rl_vs_aqc.report.experiments import write_experiment
 
-        write_experiment(cfg, ev, out_dir, logger)
+        write_experiment(cfg, ev, out_dir, logger, resolved=resolved)
     return result

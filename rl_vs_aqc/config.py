@@ -25,7 +25,7 @@ LEARNERS = ("ddpg", "td3", "sac")      # trained controllers; each is an algorit
 CONTROLLERS = ("aqc", "ac", *LEARNERS)
 CHANNEL_MODELS = ("bernoulli", "gilbert_elliott")
 LEVEL_RULES = ("auto", "trajectory", "fixed")
-PAPER_EXPERIMENTS = ("fig5", "fig6", "table1")   # make report
+PAPER_EXPERIMENTS = ("fig5", "fig6", "table1", "sensitivity")   # make report
 EXPERIMENTS = (*PAPER_EXPERIMENTS, "learners")  # learners: python report.py experiment=learners
 
 
@@ -203,7 +203,7 @@ class RunConfig:
     policy: str | None = None
     policy_cache: str = "outputs/policies"
     ddpg_seeds: tuple[int, ...] = ()   # DDPG training seeds evaluated (empty: the run's seed)
-    experiment: str | None = None      # fig5 | fig6 | table1 | learners: the report artefacts of the run
+    experiment: str | None = None      # fig5 | fig6 | table1 | sensitivity | learners: the report artefacts
 
     @property
     def train_seeds(self) -> tuple[int, ...]:
@@ -451,8 +451,15 @@ def validate(cfg: dict) -> RunConfig:
                           "(the figure draws the trajectories)")
     if experiment == "fig6" and not any(p > 0 for p in p_bar):
         raise ConfigError("p_bar", p_bar, "must hold a loss level > 0 for experiment=fig6")
-    if experiment == "table1" and plant.explicit:
-        raise ConfigError("plant.A", plant.A, "must be unset for experiment=table1 (its columns are the α2 axis)")
+    if experiment == "sensitivity":
+        from rl_vs_aqc.report.sensitivity import validate_spec
+
+        validate_spec(cfg.get("sensitivity"), tuple(t_d))
+        if any(p > 0 for p in p_bar):
+            raise ConfigError("p_bar", p_bar, "must be 0 for experiment=sensitivity (Table 1 is η ≡ 1)")
+    if experiment in ("table1", "sensitivity") and plant.explicit:
+        raise ConfigError("plant.A", plant.A,
+                          f"must be unset for experiment={experiment} (its columns are the α2 axis)")
     train = validate_train(cfg.get("train") or {}, plant)
     algo = validate_algo(cfg.get("algo") or {"name": "ddpg"})
     learners = [c for c in controllers if c in LEARNERS]

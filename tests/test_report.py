@@ -200,6 +200,14 @@ def test_report_writes_everything_and_its_numbers_are_the_metrics(tmp_path):
     # claim 5: the certificate, from fig6's design
     p_star = json.loads((runs / "fig6" / "metrics.json").read_text())["design"]["max_guaranteed_p_bar"]
     assert _number_after(md, "Largest guaranteed p̄ =") == f"{p_star:.4f}"
+    # reproduction explained: the sweep's files, and the summary's closest setting is the CSV's best
+    _png(out / "sensitivity.png")
+    sens = list(csv.DictReader(open(out / "sensitivity.csv")))
+    best = max(int(r["matches"]) for r in sens)
+    n_best = sum(int(r["matches"]) == best for r in sens)
+    assert len(sens) == 2 * 16 * 2 * 3 * 3 * 2 + 4 and f"## Closest settings ({n_best} with {best}/40" in (
+        out / "sensitivity.md").read_text()
+    assert "## Reproduction explained" in md and f"{n_best} settings" in md
     # every value used: each experiment's resolved config
     s = json.loads((out / "summary.json").read_text())
     assert s["configs"]["table1"]["ddpg_seeds"] == [0, 1] and "experiment=table1" in md
@@ -210,7 +218,10 @@ def test_report_composes_the_paper_training_protocol():
     from report import compose_experiments
 
     exps = compose_experiments(["train=paper"])
-    assert set(exps) == {"fig5", "fig6", "table1"}
+    assert set(exps) == {"fig5", "fig6", "table1", "sensitivity"}
+    # the sensitivity RL row scores the seeds table1 trains, under the same training config
+    assert exps["sensitivity"][0].train_seeds == exps["table1"][0].train_seeds
+    assert exps["sensitivity"][0].train == exps["table1"][0].train
     for cfg, _ in exps.values():
         assert cfg.train.preset == "paper" and cfg.train.frames == 750_000 and cfg.train.n_envs == 1
     assert exps["table1"][0].train_seeds == (0, 1, 2, 3, 4) and exps["table1"][0].eval.n_seeds == 100

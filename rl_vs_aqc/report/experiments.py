@@ -5,11 +5,13 @@ also logged to the run's TensorBoard as images.
   the run the summary's settling-time and overshoot comparison reads.
 - fig6: ``fig6.png``.
 - table1: ``table1.md``/``.csv`` (η ≡ 1), ``table1_loss.md``/``.csv`` (p̄ > 0), ``robustness.png``.
+- sensitivity: ``sensitivity.csv``/``.md``/``.json``/``.png`` (:mod:`rl_vs_aqc.report.sensitivity`).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import time
 from pathlib import Path
 
 import matplotlib.pyplot as plt
@@ -62,8 +64,44 @@ def write_table1(records: list[dict], out_dir: Path, logger: TensorboardLogger |
     return out
 
 
+def write_sensitivity(cfg: RunConfig, ev, out_dir: Path, spec_raw: dict | None,
+                      logger: TensorboardLogger | None = None) -> dict[str, Path]:
+    """The sensitivity sweep's files; ``ev`` (the run's own evaluation, the default setting) must give
+    the default row (checked here, so a drift between the shortcut and the env path cannot pass)."""
+    import pandas as pd
+
+    from rl_vs_aqc.app import evaluate
+    from rl_vs_aqc.io import write_json
+    from rl_vs_aqc.report import sensitivity as sens
+    from rl_vs_aqc.training.policy_cache import is_cached
+
+    t0 = time.perf_counter()
+    spec = sens.validate_spec(spec_raw, cfg.t_d)
+    rows = sens.sweep(cfg, spec, lambda c: evaluate(c, progress_bar=False))
+    rl = sens.rl_rows(cfg, lambda c: evaluate(c, progress_bar=False), is_cached)
+    seconds = time.perf_counter() - t0
+    default = next((r for r in rows if r["default"]), None)
+    if default is not None:  # the run's own records at the default setting
+        own = stats.cells(ev.records)
+        for c in sens.CONTROLLERS:
+            mine = "".join("✓" if own[(c, a, 0.0)].check else "✗" for a in cfg.alpha2)
+            if mine != default[f"{c}_row"]:
+                raise RuntimeError(f"sensitivity: the default setting's {c} row {default[f'{c}_row']} differs from "
+                                   f"the run's own {mine}")
+    out = {"sensitivity_csv": out_dir / "sensitivity.csv", "sensitivity_md": out_dir / "sensitivity.md",
+           "sensitivity_json": out_dir / "sensitivity.json"}
+    pd.DataFrame(rows).drop(columns=["default"]).assign(default=[r["default"] for r in rows]).to_csv(
+        out["sensitivity_csv"], index=False, float_format="%.6g")
+    out["sensitivity_md"].write_text(sens.markdown(rows, rl, spec, cfg, seconds))
+    write_json(out["sensitivity_json"], {"implication": sens.implication(rows), "rl": rl, "seconds": seconds,
+                                         "spec": dataclasses.asdict(spec)})
+    base = default or rows[0]
+    out.update(_save({"sensitivity": sens.figure(rows, spec, base)}, out_dir, logger))
+    return out
+
+
 def write_experiment(cfg: RunConfig, ev, out_dir: Path, logger: TensorboardLogger | None = None,
-                     progress_bar: bool = True) -> dict[str, Path]:
+                     progress_bar: bool = True, resolved: dict | None = None) -> dict[str, Path]:
     """The artefacts of ``cfg.experiment`` from the evaluation ``ev`` (:func:`rl_vs_aqc.app.evaluate`)."""
     out_dir = Path(out_dir)
     ctrls = tuple(c for c in ("aqc", "ddpg", "ac") if c in cfg.controllers)
@@ -78,4 +116,6 @@ def write_experiment(cfg: RunConfig, ev, out_dir: Path, logger: TensorboardLogge
                                            x_div=cfg.eval.x_div)}, out_dir, logger)
     if cfg.experiment == "table1":
         return write_table1(ev.records, out_dir, logger)
+    if cfg.experiment == "sensitivity":
+        return write_sensitivity(cfg, ev, out_dir, (resolved or {}).get("sensitivity"), logger)
     raise ValueError(f"unknown experiment {cfg.experiment!r}")

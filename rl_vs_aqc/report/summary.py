@@ -137,7 +137,12 @@ def build(report_dir: Path, meta: dict) -> dict:
         "configs": {name: mm["config"] for name, mm in m.items()},
         "meta": meta,
         "learners": learners_section(report_dir),
+        "sensitivity": _read_json(runs / "sensitivity" / "sensitivity.json"),
     }
+
+
+def _read_json(path: Path) -> dict | None:
+    return json.loads(path.read_text()) if path.is_file() else None
 
 
 def learners_section(report_dir: Path) -> dict | None:
@@ -155,6 +160,31 @@ def _f(v: float | None, spec: str = ".3g") -> str:
 
 def _yes(b: bool | None) -> str:
     return "–" if b is None else ("yes" if b else "no")
+
+
+def sensitivity_lines(sens: dict) -> list[str]:
+    """What the sensitivity sweep says about the paper's Table 1 (sensitivity.md has every setting)."""
+    imp = sens["implication"]
+    c, d = imp["closest"], imp["default"]
+    def setting(r):
+        xd = "∞" if r["x_div"] is None else f"{r['x_div']:.0e}"
+        return (f"K0 = {r['K0']}, x_div = {xd}, horizon {r['horizon']}, Q = {r['Q']:g}, γ = {r['gamma']:g}, "
+                f"tol = {r['tol']:g}, j_min = {r['j_min']}, m_φ = {r['m_phi']:g}")
+    L = ["## Reproduction explained: which unstated choices give the paper's Table 1 (experiment=sensitivity)", ""]
+    if d is not None:
+        L.append(f"- Our default setting ({setting(d)}) matches {d['matches']}/40 of the paper's AQC and AC cells "
+                 f"(edges AQC {d['aqc_edge']:g}, AC {d['ac_edge']:g}); its ✓ cells stay below ‖x‖ = "
+                 f"{d['max_stable_peak']:.3g}.")
+    verb = "reproduce the paper's AQC and AC rows exactly" if imp["exact"] else \
+        f"come closest, {imp['best_matches']}/40 cells"
+    L.append(f"- {imp['n_closest']} settings {verb}; the one with the smallest transients is {setting(c)} "
+             f"(edges AQC {c['aqc_edge']:g}, AC {c['ac_edge']:g}). It calls rollouts stable whose ‖x‖ reaches "
+             f"{c['max_stable_peak']:.3g} before it settles: under such a setting a ✓ at large α2 means the state "
+             "comes back within tol by the end of the horizon, whatever the transient in between.")
+    for r in sens.get("rl", []):
+        L.append(f"- RL, DDPG training seed {r['train_seed']}: {r['rl_row']} (edge {r['rl_edge']:g}), "
+                 f"{r['matches']}/{r['of']} cells equal to the paper's RL row.")
+    return [*L, ""]
 
 
 def render(s: dict) -> str:
@@ -237,6 +267,8 @@ def render(s: dict) -> str:
           + ". AQC's stability at the uncertified levels is measured, not guaranteed.", ""]
     def mat(M):
         return "[" + "; ".join(" ".join(f"{v:.4g}" for v in row) for row in M) + "]"
+    if s.get("sensitivity"):
+        L += sensitivity_lines(s["sensitivity"])
     if s.get("learners"):
         from rl_vs_aqc.report.learners import LearnersSpec, render_answer
 

@@ -1,5 +1,8 @@
 """Small file helpers: strict JSON (non-finite numbers become null) and tidy record CSVs, each
-written atomically (a temporary file, then a rename)."""
+written atomically (a temporary file, then a rename). A record CSV round-trips exactly: floats
+(x0's components included) are written as Python's shortest repr, which reads back to the same
+double; a record with keys other than the file's columns, or a file whose header is not the
+expected columns, is an error (:class:`RecordColumnsError`), never a silently dropped field."""
 
 from __future__ import annotations
 
@@ -14,12 +17,16 @@ from pathlib import Path
 from typing import Any
 
 RECORDS_FILE = "records.csv.gz"
-# one rollout's record, in CSV column order (x0 as space-separated numbers, null as an empty cell)
+# one rollout's record, in CSV column order (x0 as space-separated reprs, null as an empty cell)
 RECORD_COLUMNS = ("controller", "p_bar", "alpha2", "t_d", "x0", "seed", "train_seed", "channel_seed",
                   "stable", "peak_norm", "peak_after_switch", "final_norm", "settling_step", "iae", "effort",
                   "loss_rate", "sector_violations", "mean_level", "diverged_step")
 _INT = {"t_d", "seed", "train_seed", "channel_seed", "settling_step", "sector_violations", "diverged_step"}
 _FLOAT = {"p_bar", "alpha2", "peak_norm", "peak_after_switch", "final_norm", "iae", "effort", "loss_rate", "mean_level"}
+
+
+class RecordColumnsError(ValueError):
+    """Records and columns that do not match: a field would be lost or invented."""
 
 
 def json_safe(obj: Any) -> Any:
@@ -54,27 +61,40 @@ def write_json(path: Path, obj: Any, indent: int | None = 1) -> None:
 
 
 def csv_row(rec: dict) -> dict:
-    """A record as CSV cells: x0 as space-separated numbers, booleans as true/false, null as ''."""
+    """A record as CSV cells: x0 as space-separated reprs, floats as repr (exact round trip),
+    booleans as true/false, null as ''."""
     out = {}
     for k, v in rec.items():
         if k == "x0":
-            v = " ".join(f"{c:g}" for c in v)
+            v = " ".join(repr(float(c)) for c in v)
         elif isinstance(v, bool):
             v = "true" if v else "false"
+        elif isinstance(v, float):
+            v = repr(v)
         out[k] = "" if v is None else v
     return out
 
 
+def _checked(records: Iterable[dict], columns: tuple[str, ...]) -> Iterator[dict]:
+    want = set(columns)
+    for i, r in enumerate(records):
+        if r.keys() != want:
+            extra, missing = sorted(set(r) - want), sorted(want - set(r))
+            raise RecordColumnsError(f"record {i} does not match the columns: unknown {extra}, missing {missing}")
+        yield csv_row(r)
+
+
 def write_records_csv(path: Path, records: Iterable[dict], columns: tuple[str, ...] = RECORD_COLUMNS) -> None:
-    """Records as a CSV (gzip-compressed when the name ends in .gz), written atomically."""
+    """Records as a CSV (gzip-compressed when the name ends in .gz), written atomically; every record
+    must have exactly ``columns`` (:class:`RecordColumnsError` otherwise, and nothing is written)."""
     path = Path(path)
     with atomic_write(path) as tmp:
         opener = gzip.open(tmp, "wt", newline="", compresslevel=3) if path.suffix == ".gz" else open(
             tmp, "w", newline="")
         with opener as f:
-            w = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
+            w = csv.DictWriter(f, fieldnames=columns)
             w.writeheader()
-            w.writerows(csv_row(r) for r in records)
+            w.writerows(_checked(records, columns))
 
 
 def _parse(key: str, cell: str) -> Any:
@@ -91,12 +111,21 @@ def _parse(key: str, cell: str) -> Any:
     return cell
 
 
-def read_records_csv(path: Path) -> list[dict]:
-    """The records of :func:`write_records_csv`, with their types back."""
+def read_records_csv(path: Path, columns: tuple[str, ...] = RECORD_COLUMNS) -> list[dict]:
+    """The records of :func:`write_records_csv`, with their types back; a header other than
+    ``columns`` (an unknown or a missing column) raises :class:`RecordColumnsError`."""
     path = Path(path)
     opener = gzip.open(path, "rt", newline="") if path.suffix == ".gz" else open(path, newline="")
     with opener as f:
-        return [{k: _parse(k, v) for k, v in row.items()} for row in csv.DictReader(f)]
+        reader = csv.DictReader(f)
+        if tuple(reader.fieldnames or ()) != tuple(columns):
+            got = tuple(reader.fieldnames or ())
+            raise RecordColumnsError(f"{path}: columns {list(got)} are not the record columns: unknown "
+                                     f"{sorted(set(got) - set(columns))}, missing {sorted(set(columns) - set(got))}")
+        rows = [{k: _parse(k, v) for k, v in row.items()} for row in reader]
+    if any(None in row for row in rows):  # a row with more cells than the header
+        raise RecordColumnsError(f"{path}: a row has more cells than the {len(columns)} columns")
+    return rows
 
 
 def read_records(run_dir: Path, metrics: dict | None = None) -> list[dict]:

@@ -202,3 +202,54 @@ def test_a_cell_alone_equals_the_cell_in_the_grid(tmp_path, scenario):
     alone = next(r for r in run(cfg1, tmp_path / "alone", raw1, progress_bar=False)["records"]
                  if r["channel_seed"] == 2)
     assert alone == pick
+
+
+# ------------------------------------------------------------------ records
+MANY_DIGITS = "x0=[[0.123456789012,-1.0000000000001],[-2.7182818284590451,3.141592653589793]]"
+
+
+@pytest.mark.slow  # make test stays under 4 minutes; .ci/run runs the slow tests after it
+def test_a_large_runs_records_come_back_exact_through_the_cli(tmp_path):
+    """20,400 rollouts (> RECORDS_IN_JSON: records.csv.gz) with many-digit x0: every field of every
+    record read back equals the in-process evaluation of the same config."""
+    from helpers import compose_raw
+
+    from rl_vs_aqc.app import RECORDS_IN_JSON, evaluate
+    from rl_vs_aqc.config import validate
+    from rl_vs_aqc.io import read_records
+
+    over = ["scenario=aqc_loss", "p_bar=[0.3]", "alpha2=[2,12]", "t_d=[10]", MANY_DIGITS, "eval.n_seeds=5100",
+            "eval.horizon=15", "eval.trajectories=false", "eval.tb_traces=0"]
+    p = subprocess.run([sys.executable, "train.py", *over, f"hydra.run.dir={tmp_path / 'run'}"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert (tmp_path / "run" / "records.csv.gz").is_file()
+    back = read_records(tmp_path / "run")
+    mem = evaluate(validate(compose_raw(*over)), progress_bar=False).records
+    assert len(back) == len(mem) == 20_400 > RECORDS_IN_JSON
+    assert {tuple(r["x0"]) for r in back} == {(0.123456789012, -1.0000000000001),
+                                              (-2.718281828459045, 3.141592653589793)}
+    assert any(r["stable"] for r in back) and not all(r["stable"] for r in back)  # both verdicts occur
+    for a, b in zip(back, mem, strict=True):
+        assert a == b
+
+
+def test_records_with_other_columns_are_an_error(tmp_path):
+    import csv
+    import gzip
+
+    from rl_vs_aqc.io import RECORD_COLUMNS, RecordColumnsError, read_records_csv, write_records_csv
+
+    rec = {k: None for k in RECORD_COLUMNS} | {"controller": "aqc", "x0": [0.1, 0.2], "stable": True, "p_bar": 0.1}
+    write_records_csv(tmp_path / "ok.csv.gz", [rec])
+    assert read_records_csv(tmp_path / "ok.csv.gz") == [rec]
+    with pytest.raises(RecordColumnsError, match="unknown \\['extra'\\]"):
+        write_records_csv(tmp_path / "x.csv.gz", [rec, {**rec, "extra": 1}])
+    assert not (tmp_path / "x.csv.gz").exists() and not list(tmp_path.glob(".x.csv.gz*"))  # nothing left
+    with pytest.raises(RecordColumnsError, match="missing \\['iae'\\]"):
+        write_records_csv(tmp_path / "y.csv", [{k: v for k, v in rec.items() if k != "iae"}])
+    for name, header in (("more", [*RECORD_COLUMNS, "extra"]), ("less", list(RECORD_COLUMNS[:-1]))):
+        with gzip.open(tmp_path / f"{name}.csv.gz", "wt", newline="") as f:
+            csv.writer(f).writerow(header)
+        with pytest.raises(RecordColumnsError, match="not the record columns"):
+            read_records_csv(tmp_path / f"{name}.csv.gz")

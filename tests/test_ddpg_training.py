@@ -33,8 +33,14 @@ def test_resume_continues_exactly(tmp_path):
     assert seen == [1, 2] and (tmp_path / "b" / "checkpoint.zip").is_file()
     # ... then resumed: the same final weights and curve as the uninterrupted run
     resumed_cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN, "train.resume=true")
-    res = train_learner(resumed_cfg, design, tmp_path / "b", progress_bar=False)
+    after = []  # (frames, updates) of every batch collected after the resume
+    res = train_learner(resumed_cfg, design, tmp_path / "b", progress_bar=False,
+                        on_batch=lambda prog, loss: after.append((prog.frames, prog.updates)))
     assert res.frames == full.frames == 800 and res.updates == full.updates
+    # only the remaining two batches were collected and updated on, from where the checkpoint was
+    per_batch = full.updates // 4
+    assert res.resumed_from == 400 and full.resumed_from is None
+    assert after == [(600, 3 * per_batch), (800, 4 * per_batch)]
     for k, v in full.actor.state_dict().items():
         assert torch.equal(v, res.actor.state_dict()[k]), k
     assert [r["episode_return"] for r in res.curve] == [r["episode_return"] for r in full.curve]
@@ -50,8 +56,10 @@ def test_resume_from_a_checkpoint_caught_mid_publish(tmp_path):
     ckpt = tmp_path / "b" / "checkpoint.zip"
     ckpt.rename(tmp_path / "b" / ".checkpoint.zip.backup-0123")
     resumed, _ = compose_cfg(tmp_path, *TINY_TRAIN, "train.resume=true")
-    res = train_learner(resumed, design, tmp_path / "b", progress_bar=False)
-    assert res.updates == full.updates
+    batches = []
+    res = train_learner(resumed, design, tmp_path / "b", progress_bar=False,
+                        on_batch=lambda prog, loss: batches.append(prog.frames))
+    assert res.updates == full.updates and res.resumed_from == 400 and batches == [600, 800]
     for k, v in full.actor.state_dict().items():
         assert torch.equal(v, res.actor.state_dict()[k]), k
 

@@ -209,7 +209,7 @@ def test_resume_is_exact_for(tmp_path, algo):
     res = train_learner(resumed, design, tmp_path / "b", progress_bar=False,
                         on_batch=lambda prog, loss: seen.append((prog.frames, prog.updates)))
     upf = cfg.algo.updates_per_frame or 1
-    assert seen == [(600, 600 * upf), (800, 800 * upf)]
+    assert seen == [(600, 600 * upf), (800, 800 * upf)] and res.resumed_from == 400
     assert res.updates == full.updates == 800 * upf
     for k, v in full.actor.state_dict().items():
         assert torch.equal(v, res.actor.state_dict()[k]), k

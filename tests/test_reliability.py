@@ -172,6 +172,10 @@ def test_sigkill_then_resume_gives_the_uninterrupted_weights(tmp_path):
     wa, wb = torch.load(a / "actor.pt"), torch.load(b / "actor.pt")
     for k in wa:
         assert torch.equal(wa[k], wb[k]), k
+    # it resumed, from a checkpoint part of the way through, and said so
+    ma, mb = (json.loads((d / "meta.json").read_text()) for d in (a, b))
+    assert ma["resumed_from"] is None and 0 < mb["resumed_from"] < mb["frames"]
+    assert f"resumed from the checkpoint at {mb['resumed_from']} frames" in res.stdout
 
 
 # ------------------------------------------------------------------ determinism

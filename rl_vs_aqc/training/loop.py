@@ -202,6 +202,7 @@ class TrainResult:
     updates: int
     seconds: float
     origin: dict
+    resumed_from: int | None = None  # the frames at the checkpoint a resumed training loaded (None: fresh)
 
 
 def mirrored(data: TensorDictBase, key: str = "observation", n_state: int | None = None) -> TensorDictBase:
@@ -308,12 +309,15 @@ def train_learner(cfg: RunConfig, design: AQCDesign, work_dir: Path, log_dir: Pa
     torch.set_num_threads(t.threads)
     prog = Progress()
     run = _start_attempt(cfg, design, 0, prog)
-    resumed_rng = None
+    resumed_rng = resumed_from = None
     if t.resume and _load_checkpoint(run.ckpt, work_dir):
         if prog.attempt > 0:  # the checkpoint is a later attempt's: load it into that attempt's objects
             run = _start_attempt(cfg, design, prog.attempt, prog)
             _load_checkpoint(run.ckpt, work_dir)
         resumed_rng = GlobalRNGState().state_dict()  # as restored from the checkpoint
+        resumed_from = prog.frames
+        print(f"{cfg.algo.name.upper()} seed {cfg.seed}: resumed from the checkpoint at {prog.frames} frames "
+              f"(attempt {prog.attempt}), {t.frames - prog.frames} to go", flush=True)
     evaluator = NominalEvaluator(cfg, design)
     n_state = len(cfg.x0[0])
     frames_per_batch = t.n_envs * t.episode_len
@@ -390,7 +394,7 @@ def train_learner(cfg: RunConfig, design: AQCDesign, work_dir: Path, log_dir: Pa
     bar.close()
     if logger:
         logger.experiment.flush()
-    return prog.result(t, run.agent.actor(), K_g, n_state)
+    return dataclasses.replace(prog.result(t, run.agent.actor(), K_g, n_state), resumed_from=resumed_from)
 
 
 def _log_row(logger: TensorboardLogger, row: dict, K_g: list[float]) -> None:

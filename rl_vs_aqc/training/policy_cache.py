@@ -3,7 +3,8 @@
 distribution and the seed enter the hash.
 
 An entry holds ``actor.pt`` (the kept actor's weights), ``meta.json`` (what it was trained from,
-its evaluation, the weights' SHA-256) and ``curve.json`` (the training curve). A run whose training
+its evaluation, the weights' SHA-256, ``resumed_from``: the frames at the checkpoint a resumed
+training loaded, null for a fresh one) and ``curve.json`` (the training curve). A run whose training
 config hashes the same reuses the entry. Jobs that need the same entry at once train it once: the
 first holds ``<hash>.lock`` (``filelock``) while it trains; the others wait, then load. An entry is
 written into a temporary directory and renamed into place, so a reader never sees half of one;
@@ -133,6 +134,7 @@ def _store(dest: Path, fp: dict, res) -> None:
     meta = {"fingerprint": fp, "key": dest.name, "algo": _algo_name(fp),
             "n": n, "m": m, "best": res.best, "origin": res.origin,
             "frames": res.frames, "updates": res.updates, "train_seconds": res.seconds,
+            "resumed_from": res.resumed_from,
             "versions": {"torch": torch.__version__}}
     _write_entry(dest, res.actor, meta, res.curve)
 

@@ -27,16 +27,18 @@ import time
 from pathlib import Path
 
 import torch
+from filelock import FileLock
 from hydra import compose, initialize_config_dir
 from hydra.errors import HydraException
 from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from rl_vs_aqc.app import run
+from rl_vs_aqc.cli import guarded
 from rl_vs_aqc.config import PAPER_EXPERIMENTS, ConfigError, RunConfig, validate
 from rl_vs_aqc.envs.build import make_design, make_plants
 from rl_vs_aqc.evaluation.grid import make_grid
-from rl_vs_aqc.io import write_json
+from rl_vs_aqc.io import copy_file, write_json, write_text
 from rl_vs_aqc.report import learners, summary
 from rl_vs_aqc.report.experiments import nominal_config
 from rl_vs_aqc.training.policy_cache import get_policies, is_cached, train_missing, usable_cores
@@ -134,7 +136,7 @@ def run_learners(plan: tuple, out: Path, argv: list[str] | None, t0: float) -> i
         s = json.loads((out / "summary.json").read_text())
         s["learners"] = summary.learners_section(out)
         write_json(out / "summary.json", s)
-        (out / "summary.md").write_text(summary.render(s))
+        write_text(out / "summary.md", summary.render(s))
     print(f"learners report written to {out}/ in {meta['wall_seconds']:.0f} s")
     return 0
 
@@ -160,8 +162,17 @@ def main(argv: list[str] | None = None) -> int:
     except (HydraException, OmegaConfBaseException) as e:  # unknown key, group or option: Hydra's message
         print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
         return 2
-    if plan is not None:
-        return run_learners(plan, out, argv, t0)
+    out.mkdir(parents=True, exist_ok=True)
+    # one report at a time per output directory: a second `make report` on the same outputs/ waits
+    # for the first, then writes its own complete report
+    with FileLock(str(out / ".report.lock")):
+        if plan is not None:
+            return guarded(lambda: run_learners(plan, out, argv, t0))
+        return guarded(lambda: paper_report(exps, out, argv, t0))
+
+
+def paper_report(exps: dict, out: Path, argv: list[str] | None, t0: float) -> int:
+    """fig5, fig6, table1 and sensitivity into ``out``, then the summary."""
     runs = out / "runs"
     for name in PAPER_EXPERIMENTS:  # a report is written whole: nothing of an earlier one survives
         shutil.rmtree(runs / name, ignore_errors=True)
@@ -176,12 +187,12 @@ def main(argv: list[str] | None = None) -> int:
         run(cfg, runs / name, raw, progress_bar=False)
         for f in ARTEFACTS[name]:
             if (runs / name / f).is_file():
-                shutil.copy2(runs / name / f, out / f)
+                copy_file(runs / name / f, out / f)
     meta = _meta(argv, t0, trained=sum(e.trained for e in entries), cached=sum(not e.trained for e in entries),
                  train_seconds=t_train)
     s = summary.build(out, meta)
     write_json(out / "summary.json", s)
-    (out / "summary.md").write_text(summary.render(s))
+    write_text(out / "summary.md", summary.render(s))
     print(f"report written to {out}/ in {meta['wall_seconds']:.0f} s")
     return 0
 

@@ -11,6 +11,7 @@ import gzip
 import json
 import math
 import os
+import shutil
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -48,10 +49,22 @@ def atomic_write(path: Path) -> Iterator[Path]:
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     try:
         yield tmp
-    except BaseException:
+        os.replace(tmp, path)
+    except BaseException:  # interrupted, or the disk is full: the temporary file goes too
         tmp.unlink(missing_ok=True)
         raise
-    os.replace(tmp, path)
+
+
+def write_text(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` atomically."""
+    with atomic_write(path) as tmp:
+        tmp.write_text(text)
+
+
+def copy_file(src: Path, dst: Path) -> None:
+    """Copy ``src`` onto ``dst`` atomically."""
+    with atomic_write(dst) as tmp:
+        shutil.copyfile(src, tmp)
 
 
 def write_json(path: Path, obj: Any, indent: int | None = 1) -> None:

@@ -257,3 +257,94 @@ def test_records_with_other_columns_are_an_error(tmp_path):
             csv.writer(f).writerow(header)
         with pytest.raises(RecordColumnsError, match="not the record columns"):
             read_records_csv(tmp_path / f"{name}.csv.gz")
+
+
+# ------------------------------------------------------------------ interrupts and faults
+def _tmp_files(d: Path) -> list[Path]:
+    return [p for p in d.rglob(".*") if ".tmp-" in p.name]
+
+
+def _signal_when(proc: subprocess.Popen, ready, sig: int, delay: float = 0.0, timeout: float = 240) -> None:
+    """Send ``sig`` ``delay`` seconds after ``ready()`` first holds."""
+    deadline = time.time() + timeout
+    while time.time() < deadline and proc.poll() is None and not ready():
+        time.sleep(0.05)
+    time.sleep(delay)
+    assert proc.poll() is None, "the run finished before it could be interrupted"
+    proc.send_signal(sig)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_an_interrupted_grid_run_leaves_nothing_half_written(tmp_path, sig):
+    """120,000 AQC rollouts (the Table-1 grid with loss, 100 channel seeds), interrupted while it
+    rolls out: exit 130 with one line, no metrics.json, records or trajectories, no temporary file."""
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "train.py", "scenario=aqc_loss", f"alpha2={list(range(1, 21))}",
+                             "p_bar=[0.05,0.15,0.3,0.6]", "eval.n_seeds=100", f"hydra.run.dir={out}"], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _signal_when(proc, lambda: (out / "train.log").exists(), sig, delay=2.0)  # inside the rollout (~20 s)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stderr[-2000:]
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("interrupted: "), stderr[-2000:]
+    assert not any((out / f).exists() for f in ("metrics.json", "records.csv.gz", "trajectories.pt"))
+    assert _tmp_files(out) == []
+
+
+@pytest.mark.slow
+def test_an_interrupted_training_keeps_its_checkpoint_and_resumes(tmp_path):
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(_train_cmd(tmp_path / "c", tmp_path / "r1"), cwd=ROOT, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _signal_when(proc, lambda: bool(list((tmp_path / "c").glob("*.partial/checkpoint.zip"))), signal.SIGINT)
+    _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130 and stderr.strip().splitlines()[-1].startswith("interrupted: ")
+    assert len(stderr.strip().splitlines()) == 1, stderr[-2000:]
+    assert list((tmp_path / "c").glob("*.partial/checkpoint.zip")) and _tmp_files(tmp_path / "c") == []
+    res = subprocess.run(_train_cmd(tmp_path / "c", tmp_path / "r2", "train.resume=true"), cwd=ROOT,
+                         capture_output=True, text=True, timeout=300, env=env)
+    assert res.returncode == 0, res.stderr[-2000:]
+    (entry,) = [p for p in (tmp_path / "c").iterdir() if p.is_dir()]
+    assert json.loads((entry / "meta.json").read_text())["resumed_from"] > 0
+
+
+def test_a_full_disk_is_one_line_and_leaves_no_partial_file(tmp_path, monkeypatch, capsys):
+    import errno
+
+    from rl_vs_aqc import io
+    from rl_vs_aqc.cli import guarded
+
+    cfg, raw = compose_cfg(tmp_path, "scenario=aqc_loss", "t_d=[10]", "eval.horizon=40")
+    real = io.os.replace
+
+    def full(src, dst):
+        if Path(dst).name == "metrics.json":
+            raise OSError(errno.ENOSPC, "No space left on device", str(dst))
+        return real(src, dst)
+
+    monkeypatch.setattr(io.os, "replace", full)
+    out = tmp_path / "run"
+    assert guarded(lambda: run(cfg, out, raw, progress_bar=False)) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"error: no space left on device writing {out / 'metrics.json'}; nothing half-written was "
+                   "left under the final names"]
+    assert not (out / "metrics.json").exists() and _tmp_files(out) == []
+
+
+@pytest.mark.slow
+def test_two_reports_at_once_both_finish_complete(tmp_path):
+    out = tmp_path / "report"
+    args = [sys.executable, "report.py", "--out", str(out), "experiment=learners", *TINY_TRAIN, "ddpg_seeds=[0]",
+            "eval.n_seeds=2", "alpha2=[1,2]", "p_bar=[0,0.3]", "t_d=[10]", "eval.horizon=60",
+            "learners.algos=[ddpg]", "learners.distributions=[nominal]", f"policy_cache={tmp_path / 'policies'}"]
+    procs = [subprocess.Popen([*args, f"seed={s}"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True) for s in (0, 1)]
+    outs = [p.communicate(timeout=600) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], [o[1][-2000:] for o in outs]
+    j = json.loads((out / "learners.json").read_text())  # the later report, whole: its meta and its rows
+    seed = 0 if "seed=0" in j["meta"]["command"] else 1
+    md = (out / "learners.md").read_text()
+    assert j["meta"]["command"] in md and f"seed={1 - seed}" not in md
+    csv_text = (out / "learners.csv").read_text()
+    assert csv_text.count("\n") == 1 + len(j["rows"]) and _tmp_files(out) == []

@@ -19,6 +19,7 @@ from torchrl.record.loggers import TensorboardLogger
 
 from rl_vs_aqc.config import RunConfig
 from rl_vs_aqc.inspect.tensorboard import log_figures
+from rl_vs_aqc.io import atomic_write, write_text
 from rl_vs_aqc.report import figures, stats, tables
 
 
@@ -33,7 +34,8 @@ def _save(figs: dict, out_dir: Path, logger: TensorboardLogger | None) -> dict[s
     paths = {}
     for name, fig in figs.items():
         paths[name] = out_dir / f"{name}.png"
-        fig.savefig(paths[name], dpi=130)
+        with atomic_write(paths[name]) as tmp:
+            fig.savefig(tmp, dpi=130, format="png")
     if logger is not None:
         log_figures(logger, figs)
     for fig in figs.values():
@@ -48,14 +50,14 @@ def write_table1(records: list[dict], out_dir: Path, logger: TensorboardLogger |
     if 0.0 in p_bars:
         rows = tables.table1_rows(grid, 0.0)
         tables.write_table1_csv(out_dir / "table1.csv", rows)
-        (out_dir / "table1.md").write_text(
+        write_text(out_dir / "table1.md",
             "# Table 1: stable for every t_d and x0 with η ≡ 1 (✓/✗), fraction of stable rollouts beside\n\n"
             "RL's ✓ asks it of every DDPG training seed; the row `RL seeds ✓` counts the seeds that alone "
             "would earn it (the paper trained one agent).\n\n" + tables.table1_markdown(grid, 0.0) + "\n")
         out.update(table1_md=out_dir / "table1.md", table1_csv=out_dir / "table1.csv")
     lossy = [p for p in p_bars if p > 0]
     if lossy:
-        (out_dir / "table1_loss.md").write_text(
+        write_text(out_dir / "table1_loss.md",
             "# Table 1 under packet loss: P(✓) = P(stable for every t_d and x0) over channel seeds × DDPG "
             "training seeds, 95 % Wilson interval\n\n" + tables.loss_markdown(grid, lossy))
         tables.write_loss_csv(out_dir / "table1_loss.csv", grid)
@@ -90,9 +92,10 @@ def write_sensitivity(cfg: RunConfig, ev, out_dir: Path, spec_raw: dict | None,
                                    f"the run's own {mine}")
     out = {"sensitivity_csv": out_dir / "sensitivity.csv", "sensitivity_md": out_dir / "sensitivity.md",
            "sensitivity_json": out_dir / "sensitivity.json"}
-    pd.DataFrame(rows).drop(columns=["default"]).assign(default=[r["default"] for r in rows]).to_csv(
-        out["sensitivity_csv"], index=False, float_format="%.6g")
-    out["sensitivity_md"].write_text(sens.markdown(rows, rl, spec, cfg, seconds))
+    with atomic_write(out["sensitivity_csv"]) as tmp:
+        pd.DataFrame(rows).drop(columns=["default"]).assign(default=[r["default"] for r in rows]).to_csv(
+            tmp, index=False, float_format="%.6g")
+    write_text(out["sensitivity_md"], sens.markdown(rows, rl, spec, cfg, seconds))
     write_json(out["sensitivity_json"], {"implication": sens.implication(rows), "rl": rl, "seconds": seconds,
                                          "spec": dataclasses.asdict(spec)})
     base = default or rows[0]

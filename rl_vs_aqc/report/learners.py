@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from rl_vs_aqc.config import LEARNERS, ConfigError, RunConfig, validate
-from rl_vs_aqc.io import read_records, write_json
+from rl_vs_aqc.io import atomic_write, read_records, write_json, write_text
 from rl_vs_aqc.report import stats
 
 DISTRIBUTIONS = ("nominal", "alpha2", "alpha2_loss", "alpha2_loss_ack")
@@ -302,12 +302,14 @@ def write_outputs(out: Path, rows: list[dict], maps: dict, loss_levels: list[flo
 
     paths = {"csv": out / "learners.csv", "md": out / "learners.md", "json": out / "learners.json",
              "png": out / "learners.png"}
-    pd.DataFrame(csv_rows(rows, loss_levels)).to_csv(paths["csv"], index=False, float_format="%.6g")
+    with atomic_write(paths["csv"]) as tmp:
+        pd.DataFrame(csv_rows(rows, loss_levels)).to_csv(tmp, index=False, float_format="%.6g")
     a = answer(rows, loss_levels, spec)
-    paths["md"].write_text(markdown(rows, loss_levels, spec, meta) + "\n" + "\n".join(render_answer(a, spec)))
+    write_text(paths["md"], markdown(rows, loss_levels, spec, meta) + "\n" + "\n".join(render_answer(a, spec)))
     write_json(paths["json"], {"meta": meta, "spec": dataclasses.asdict(spec), "rows": rows, "answer": a})
     fig = figures.robustness_maps({k: stats.cells([{**r, "controller": k} for r in recs]) for k, recs in maps.items()},
                                   list(spec.algos), list(spec.distributions))
-    fig.savefig(paths["png"], dpi=110)
+    with atomic_write(paths["png"]) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)
     return paths

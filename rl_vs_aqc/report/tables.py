@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 from pathlib import Path
 
+from rl_vs_aqc.io import atomic_write
 from rl_vs_aqc.report.stats import Cell
 
 LABELS = {"ddpg": "RL", "aqc": "AQC", "ac": "AC"}
@@ -41,7 +42,7 @@ def table1_rows(grid: dict[tuple, Cell], p_bar: float = 0.0) -> list[dict]:
 
 def write_table1_csv(path: Path, rows: list[dict]) -> None:
     cols = ["alpha2", "rl", "aqc", "ac", "rl_fraction", "aqc_fraction", "ac_fraction"]
-    with open(path, "w", newline="") as f:
+    with atomic_write(path) as tmp, open(tmp, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=cols, extrasaction="ignore")
         w.writeheader()
         for r in rows:
@@ -91,7 +92,7 @@ def loss_markdown(grid: dict[tuple, Cell], p_bars: list[float]) -> str:
 def write_loss_csv(path: Path, grid: dict[tuple, Cell]) -> None:
     cols = ["p_bar", "alpha2", "controller", "trials", "successes", "p_stable", "wilson_low", "wilson_high",
             "rollouts", "rollout_fraction"]
-    with open(path, "w", newline="") as f:
+    with atomic_write(path) as tmp, open(tmp, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(cols)
         for (c, a, p), cell in sorted(grid.items(), key=lambda kv: (kv[0][2], kv[0][1], ORDER.index(kv[0][0]))):

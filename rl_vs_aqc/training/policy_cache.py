@@ -121,11 +121,15 @@ def _write_entry(dest: Path, actor: Actor, meta: dict, curve: list) -> None:
     tmp = dest.parent / f".{dest.name}.tmp-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
-    torch.save(actor.state_dict(), tmp / "actor.pt")
-    meta = {**meta, "actor_sha256": _sha256(tmp / "actor.pt")}
-    write_json(tmp / "curve.json", curve, indent=None)
-    write_json(tmp / "meta.json", meta)
-    os.replace(tmp, dest)
+    try:
+        torch.save(actor.state_dict(), tmp / "actor.pt")
+        meta = {**meta, "actor_sha256": _sha256(tmp / "actor.pt")}
+        write_json(tmp / "curve.json", curve, indent=None)
+        write_json(tmp / "meta.json", meta)
+        os.replace(tmp, dest)
+    except BaseException:  # interrupted or out of space: no half-written entry is left behind
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
 
 
 def _store(dest: Path, fp: dict, res) -> None:

@@ -227,3 +227,33 @@ def test_switch_of_the_input_matrix():
         expect = Ak[0] @ td["observation"][0] + Bk[0, :, 0] * nxt["applied"][0, 0]
         torch.testing.assert_close(nxt["observation"][0], expect, rtol=0, atol=0)
         td = nxt.clone()
+
+
+def test_reward_and_train_termination_against_hand_values():
+    """eq:reward: r = 1/(‖x(k+1)‖ + ψ) while ‖x(k+1)‖ ≤ T_h, −100 and terminated beyond; in eval mode
+    the same step only terminates past x_div. AC (no quantizer), so x(k+1) = A x + B u by hand."""
+    A = torch.tensor([[[1.0, 0.5], [0.0, 1.0]]] * 3, dtype=F64)
+    B = torch.tensor([[[0.0], [1.0]]] * 3, dtype=F64)
+    x0 = torch.tensor([[1.0, 0.0], [2.0, 1.0], [0.0, 0.0]], dtype=F64)
+    u = torch.tensor([[0.0], [3.0], [0.0]], dtype=F64)
+    for mode in ("train", "eval"):
+        env = QuantizedPlantEnv(A, B, x0, levels=None, mode=mode, T_h=4.0, psi=0.25, k_on=0)
+        td = env.reset()
+        td["action"] = u
+        nxt = env.step(td)["next"]
+        # by hand: [1, 0] → [1, 0], ‖·‖ = 1; [2, 1] + u=3 → [2.5, 4], ‖·‖ = √22.25 = 4.717 > T_h; 0 → 0
+        torch.testing.assert_close(nxt["observation"], torch.tensor([[1.0, 0.0], [2.5, 4.0], [0.0, 0.0]], dtype=F64))
+        torch.testing.assert_close(nxt["reward"].squeeze(-1),
+                                   torch.tensor([1 / (1 + 0.25), -100.0, 1 / 0.25], dtype=nxt["reward"].dtype))
+        expect = [False, mode == "train", False]
+        assert nxt["terminated"].squeeze(-1).tolist() == expect and nxt["done"].squeeze(-1).tolist() == expect
+
+
+def test_bernoulli_losses_are_not_bursts():
+    """The contrast the Gilbert–Elliott test relies on: i.i.d. losses at p̄ = 0.3 come in runs of
+    mean length 1/(1 − p̄) = 1.43, not the configured burst length."""
+    N, H, p = 400, 200, 0.3
+    env, pol, _ = paper_setup(torch.full((N,), 1.5), 10**6, PAPER_X0[0], p, controller="ac", horizon=H)
+    lost = ~rollout(env, pol, H)["eta"]
+    starts = (lost[:, 1:] & ~lost[:, :-1]).sum() + lost[:, 0].sum()
+    assert abs(float(lost.sum()) / float(starts) - 1 / (1 - p)) < 0.05

@@ -409,3 +409,26 @@ def test_target_actor_candidate_has_the_target_weights_and_can_be_kept(tmp_path,
     kept = [r for r in res.curve if r["frames"] == res.best["frames"]][0]
     tail = kept["eval_worst_tail"] if res.best["candidate"] == "online" else kept["eval_target_worst_tail"]
     assert tail == res.best["worst_tail"]
+
+
+def test_keep_best_keeps_the_best_evaluation_not_the_last(tmp_path, monkeypatch):
+    """A scripted sequence of evaluations: the best (most stable x0, then the smaller tail) is kept
+    with the actor it evaluated, though later evaluations are worse or tie on stability."""
+    import rl_vs_aqc.training.loop as loop
+
+    script = [(1, 5.0), (3, 0.05), (3, 0.2), (2, 0.01)]  # (n_stable, worst tail) per evaluation
+    seen = []
+
+    def verdict(self, actor):
+        n, tail = script[len(seen)]
+        seen.append({k: v.clone() for k, v in actor.state_dict().items()})
+        return {"n_stable": n, "stable_fraction": n / 3, "worst_tail": tail, "iae": 1.0}
+
+    monkeypatch.setattr(loop.NominalEvaluator, "__call__", verdict)
+    cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN, "train.frames=800", "train.eval_every=200", "train.eval_target=false",
+                         "train.restart_at=0")
+    res = train_learner(cfg, _design(cfg), tmp_path / "w", progress_bar=False)
+    assert len(seen) == 4 and res.best["frames"] == 400 and res.best["worst_tail"] == 0.05
+    for k, v in seen[1].items():
+        assert torch.equal(res.actor.state_dict()[k], v), k
+    assert not torch.equal(res.actor.state_dict()["out.weight"], seen[3]["out.weight"])  # not the last

@@ -74,6 +74,19 @@ def test_outputs_schema_and_tensorboard(tmp_path):
     assert "summary/aqc/stable_fraction" in tags
     x1 = next(t for t in traces if t.endswith("/x1"))
     assert len(acc.Scalars(x1)) == 51
+    # the values, read back with TensorBoard's own reader: a traced rollout's states are the
+    # trajectory of the record its label names, and the summary scalar is the records' stable fraction
+    from rl_vs_aqc.inspect.tensorboard import rollout_label, trace_indices
+
+    i = trace_indices(len(m["records"]), 3)[1]
+    tag = f"trace/aqc/{rollout_label(m['records'][i])}"
+    for c in (0, 1):
+        got = [e.value for e in sorted(acc.Scalars(f"{tag}/x{c + 1}"), key=lambda e: e.step)]
+        assert got == pytest.approx(traj["x"][i, :, c].tolist(), rel=1e-6, abs=1e-30)
+    ack = [e.value for e in sorted(acc.Scalars(f"{tag}/ack"), key=lambda e: e.step)]
+    assert ack == traj["eta"][i].double().tolist()
+    (frac,) = acc.Scalars("summary/aqc/stable_fraction")
+    assert frac.value == pytest.approx(sum(r["stable"] for r in m["records"]) / len(m["records"]), rel=1e-6)
 
 
 @pytest.mark.parametrize("override,key", [

@@ -200,6 +200,32 @@ def test_report_writes_everything_and_its_numbers_are_the_metrics(tmp_path):
     # claim 5: the certificate, from fig6's design
     p_star = json.loads((runs / "fig6" / "metrics.json").read_text())["design"]["max_guaranteed_p_bar"]
     assert _number_after(md, "Largest guaranteed p̄ =") == f"{p_star:.4f}"
+    # the yes/no verdicts of summary.json, recomputed here from the records
+    s_json = json.loads((out / "summary.json").read_text())
+    ok_sets = {}
+    for c in ("ddpg", "aqc", "ac"):
+        trials = {}
+        for r in t1:
+            if r["controller"] == c and r["p_bar"] == 0:
+                key = (r["alpha2"], r["train_seed"])
+                trials[key] = trials.get(key, True) and r["stable"]
+        ok_sets[c] = {a for a in {k[0] for k in trials} if all(v for k, v in trials.items() if k[0] == a)}
+    assert s_json["table1"]["order_holds"] == (ok_sets["ddpg"] <= ok_sets["aqc"] <= ok_sets["ac"])
+    def p_check(c, p):
+        tr = {}
+        for r in t1:
+            if r["controller"] == c and r["p_bar"] == p and r["alpha2"] == 2.0:
+                key = (r["train_seed"], r["channel_seed"])
+                tr[key] = tr.get(key, True) and r["stable"]
+        return sum(tr.values()) / len(tr)
+    lossy = sorted({r["p_bar"] for r in t1 if r["p_bar"] > 0})
+    assert s_json["loss"]["aqc_at_least_ddpg_everywhere"] == all(p_check("aqc", p) >= p_check("ddpg", p) for p in lossy)
+    d5 = [r for r in read_records(runs / "fig5") if r["controller"] == "ddpg"]
+    for c, recs in (("aqc", fig5), ("ddpg", [r for r in d5 if r["train_seed"] == d5[0]["train_seed"]])):
+        t_ds = sorted({r["t_d"] for r in recs})
+        peaks = [max(r["peak_after_switch"] for r in recs if r["t_d"] == t) for t in t_ds]
+        assert s_json["switch"][c]["peak_non_increasing_in_t_d"] == all(a >= b for a, b in zip(peaks, peaks[1:]))
+    assert s_json["certificate"]["certified"] == {f"{p:g}": p < p_star for p in s_json["certificate"]["tested_p_bar"]}
     # reproduction explained: the sweep's files, and the summary's closest setting is the CSV's best
     _png(out / "sensitivity.png")
     sens = list(csv.DictReader(open(out / "sensitivity.csv")))

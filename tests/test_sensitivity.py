@@ -66,7 +66,8 @@ def test_the_default_rows_are_a_plain_runs_table1_and_the_rl_row_its_seeds(tmp_p
     assert rl["matches"] == S.matches(rl["rl_row"], "ddpg", tuple(float(a) for a in ALPHAS))
 
 
-@pytest.mark.parametrize("K0,Q,gamma", [("K_g", 1.9, 0.25), pytest.param("zero", 1.0, 0.5, marks=pytest.mark.slow)])
+@pytest.mark.slow  # make test stays under 4 minutes; .ci/run runs the slow tests after it
+@pytest.mark.parametrize("K0,Q,gamma", [("K_g", 1.9, 0.25), ("zero", 1.0, 0.5)])
 def test_thresholding_equals_direct_runs_with_those_values(tmp_path, K0, Q, gamma):
     cfg = _cfg(tmp_path)
     spec = _spec(cfg, K0=[K0], Q=[Q], gamma=[gamma], x_div=[1e8, 1e12, math.inf], horizon=[300, 750], tol=[0.1, 0.01])

@@ -26,6 +26,7 @@ from collections.abc import Callable
 import torch
 from tensordict.nn import NormalParamExtractor
 from torch import Tensor
+from torch.distributions.utils import _sum_rightmost
 from torchrl.collectors import Collector
 from torchrl.modules import TanhNormal
 
@@ -210,9 +211,10 @@ class EnsembleTD3Update(EnsembleDDPGUpdate):
 class EnsembleSACUpdate:
     """One SAC update of every member: the mathematics of
     :class:`rl_vs_aqc.training.fast_update.FastSACUpdate` batched over the member axis (the actor's
-    trunk, both critics and their targets stacked, one temperature per member); each member's two
-    reparametrized samples come from TorchRL's ``TanhNormal`` on its own RNG stream, in SACLoss's
-    order (next state, then state)."""
+    trunk, both critics and their targets stacked, one temperature per member); the two
+    reparametrized samples are TorchRL's ``TanhNormal.rsample_and_log_prob`` over all members at
+    once, each member's standard normal drawn on its own RNG stream, in SACLoss's order (next
+    state, then state)."""
 
     def __init__(self, members: list[_Member], t: TrainConfig):
         losses = [mb.loss for mb in members]
@@ -250,9 +252,17 @@ class EnsembleSACUpdate:
         p = self._trunk()
         h = torch.tanh(_linear(x * self.obs_scale, p["hidden.weight"], p["hidden.bias"]))
         loc, scale = self.extract(_linear(h, p["out.weight"], p["out.bias"]))
-        draws = [mb.run(lambda s=s: TanhNormal(loc[s], scale[s], low=-self.u_max, high=self.u_max)
-                        .rsample_and_log_prob()) for s, mb in enumerate(members)]
-        return torch.stack([d[0] for d in draws]), torch.stack([d[1] for d in draws])
+        # TanhNormal.rsample_and_log_prob for all members at once, each member's standard normal
+        # drawn on its own stream as Normal.rsample draws it (torch.empty(shape).normal_())
+        eps = torch.stack([mb.run(lambda: torch.empty(loc.shape[1:], dtype=loc.dtype).normal_()) for mb in members])
+        dist = TanhNormal(loc, scale, low=-self.u_max, high=self.u_max)
+        normal = dist.base_dist.base_dist
+        preimage = normal.loc + eps * normal.scale
+        transform = dist.transforms[0]
+        sample = transform(preimage)
+        log_prob = dist.base_dist.log_prob(preimage) - _sum_rightmost(
+            transform.log_abs_det_jacobian(preimage, sample), len(dist.event_shape))
+        return sample, log_prob
 
     def update(self, batches: list[dict[str, Tensor]], i: int, members: list[_Member]) -> dict[str, Tensor]:
         s, a = _stack(batches, "observation"), _stack(batches, "action")

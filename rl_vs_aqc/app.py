@@ -16,7 +16,7 @@ from typing import Any
 import torch
 from tensordict import TensorDict
 
-from rl_vs_aqc.config import LEARNERS, RunConfig, run_name
+from rl_vs_aqc.config import AUTO_TRAJECTORIES, LEARNERS, RunConfig, run_name
 from rl_vs_aqc.controllers.aqc import AQCPolicy
 from rl_vs_aqc.controllers.ddpg import DDPGPolicy
 from rl_vs_aqc.design import AQCDesign, max_guaranteed_loss
@@ -162,9 +162,18 @@ def _policy_info(entry: PolicyEntry, cfg: RunConfig, seed: int) -> dict:
             "at_origin": entry.meta["origin"], "train": entry.meta["fingerprint"]["train"]}
 
 
+def chunks(n: int, size: int) -> list[torch.Tensor]:
+    """The plant indices 0..n−1 in consecutive chunks of ``size`` (one chunk when size is 0)."""
+    size = n if size <= 0 else size
+    return [torch.arange(a, min(n, a + size)) for a in range(0, n, size)]
+
+
 def evaluate(cfg: RunConfig, tb_dir: Path | None = None, progress_bar: bool = True) -> Evaluation:
     """Every controller of ``cfg`` (a learner once per training seed) on the grid α2 × p̄ × t_d × x0 ×
-    channel seed; the trained policies' curves go to ``tb_dir/train``."""
+    channel seed, ``eval.chunk`` plants at a time, each chunk reduced to its records as it finishes
+    (peak memory is bounded by the chunk unless trajectories are kept; every plant's channel stream
+    and dynamics are its own, so the records do not depend on the chunk size); the trained
+    policies' curves go to ``tb_dir/train``."""
     torch.manual_seed(cfg.seed)
     grid = make_grid(list(cfg.alpha2) if not cfg.plant.explicit else [math.nan], list(cfg.p_bar),
                      list(cfg.t_d), [list(v) for v in cfg.x0], cfg.eval.n_seeds, dtype=DTYPE)
@@ -185,23 +194,29 @@ def evaluate(cfg: RunConfig, tb_dir: Path | None = None, progress_bar: bool = Tr
             runs = [(DDPGPolicy(e.actor, gain=cfg.eval.trajectories, key=obs_key(lcfg), n_state=plants.A.shape[-1]), s)
                     for e, s in zip(entries, cfg.train_seeds, strict=True)]
         else:
-            runs = [(make_aqc_policy(cfg, controller, design, plants), None)]
-        for policy, seed in runs:
-            env = make_env(cfg, grid, plants, design, controller)
-            if controller not in LEARNERS:
-                env.append_transform(policy.make_tensordict_primer())
-            traj = rollout(env, policy, cfg.eval.horizon, keep=keep)
-            m = rollout_metrics(traj["x"], traj["v"], traj["eta"], traj["sector_violation"],
-                                traj["m2"], traj["ctrl_on"], traj["diverged"], tol=cfg.eval.tol,
-                                x_div=cfg.eval.x_div, tail_fraction=cfg.eval.tail_fraction, t_d=grid.t_d)
-            rows = trace_indices(len(grid), cfg.eval.tb_traces)
+            runs = [(None, None)]  # AQC/AC: built per chunk, for its plants
+        rows = trace_indices(len(grid), cfg.eval.tb_traces)
+        for learned, seed in runs:
             trace_rows += [len(records) + i for i in rows]
-            traj = traj.exclude("ctrl_on", "diverged", "level", "sector_violation")
-            traces.append(traj[torch.tensor(rows, dtype=torch.long)])
-            records += make_records(controller, cfg, grid, m, train_seed=seed)
-            if cfg.eval.trajectories:
-                trajs.append(traj)
-            del traj, env
+            for idx in chunks(len(grid), cfg.eval.chunk):
+                g, pl = grid.subset(idx), plants.subset(idx)
+                policy = learned if learned is not None else make_aqc_policy(cfg, controller, design, pl)
+                env = make_env(cfg, g, pl, design, controller)
+                if controller not in LEARNERS:
+                    env.append_transform(policy.make_tensordict_primer())
+                traj = rollout(env, policy, cfg.eval.horizon, keep=keep)
+                m = rollout_metrics(traj["x"], traj["v"], traj["eta"], traj["sector_violation"],
+                                    traj["m2"], traj["ctrl_on"], traj["diverged"], tol=cfg.eval.tol,
+                                    x_div=cfg.eval.x_div, tail_fraction=cfg.eval.tail_fraction, t_d=g.t_d)
+                traj = traj.exclude("ctrl_on", "diverged", "level", "sector_violation")
+                start = int(idx[0])
+                local = [i - start for i in rows if start <= i < start + len(idx)]
+                if local:
+                    traces.append(traj[torch.tensor(local, dtype=torch.long)])
+                records += make_records(controller, cfg, g, m, train_seed=seed)  # the chunk reduced to records
+                if cfg.eval.trajectories:
+                    trajs.append(traj)
+                del traj, env, m
     return Evaluation(grid, plants, design, records,
                       (torch.cat(trajs, 0) if len(trajs) > 1 else trajs[0]) if trajs else None,
                       trace_rows, torch.cat(traces, 0) if traces else None, infos)
@@ -241,6 +256,9 @@ def run(cfg: RunConfig, out_dir: Path, resolved: dict | None = None, progress_ba
     logger = write_tensorboard(out_dir / "tb", run_name(cfg.scenario, cfg.p_bar, cfg.seed),
                                [records[i] for i in ev.trace_rows],
                                ev.traces, summary, cfg.eval.tb_traces)
+    if resolved and (resolved.get("eval") or {}).get("trajectories") == "auto" and not cfg.eval.trajectories:
+        print(f"trajectories not kept: {len(records):,} rollouts > {AUTO_TRAJECTORIES:,} (eval.trajectories=auto; "
+              "eval.trajectories=true keeps them)")
     print(f"scenario {cfg.scenario}: {len(records)} rollouts, horizon {cfg.eval.horizon}, "
           f"seed {cfg.seed}; certified p̄ < {result['design']['max_guaranteed_p_bar']:.4f}")
     for info in ev.policies:

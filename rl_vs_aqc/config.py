@@ -27,6 +27,7 @@ CHANNEL_MODELS = ("bernoulli", "gilbert_elliott")
 LEVEL_RULES = ("auto", "trajectory", "fixed")
 PAPER_EXPERIMENTS = ("fig5", "fig6", "table1", "sensitivity")   # make report
 EXPERIMENTS = (*PAPER_EXPERIMENTS, "learners")  # learners: python report.py experiment=learners
+AUTO_TRAJECTORIES = 10_000  # eval.trajectories=auto keeps them for runs of at most this many rollouts
 
 
 class ConfigError(ValueError):
@@ -98,7 +99,9 @@ class EvalConfig:
     x_div: float = 1e6
     tail_fraction: float = 0.1
     tb_traces: int = 6
-    trajectories: bool = True   # save trajectories.pt (every rollout); false: only what the metrics need
+    trajectories: bool | str = "auto"  # save trajectories.pt (every rollout); false: only what the metrics
+    #                                    need; auto: true up to AUTO_TRAJECTORIES rollouts
+    chunk: int = 32768            # plants rolled out at once (0: the whole grid); memory is bounded by it
 
 
 @dataclass(frozen=True)
@@ -446,8 +449,20 @@ def validate(cfg: dict) -> RunConfig:
         if not _stabilizable(A, B):
             raise ConfigError(key, A.tolist(), "(A, B) must be stabilizable")
 
-    if experiment in ("fig5", "fig6") and not ev.trajectories:
-        raise ConfigError("eval.trajectories", ev.trajectories, f"must be true for experiment={experiment} "
+    trajectories = ev.trajectories
+    if trajectories not in (True, False, "auto"):
+        raise ConfigError("eval.trajectories", trajectories, "must be true, false or auto")
+    chunk = _integer("eval.chunk", ev.chunk)
+    if chunk < 0:
+        raise ConfigError("eval.chunk", ev.chunk, "must be an integer ≥ 0 (0: the whole grid at once)")
+    if trajectories == "auto":
+        per_run = (1 if plant.explicit else len(alpha2)) * len(t_d) * len(x0) * sum(
+            n_seeds if p > 0 else 1 for p in p_bar)
+        n_learners = sum(c in LEARNERS for c in controllers)
+        runs = len(controllers) - n_learners + n_learners * max(1, len(ddpg_seeds))
+        trajectories = experiment in ("fig5", "fig6") or per_run * runs <= AUTO_TRAJECTORIES
+    if experiment in ("fig5", "fig6") and not trajectories:
+        raise ConfigError("eval.trajectories", ev.trajectories, f"must be true or auto for experiment={experiment} "
                           "(the figure draws the trajectories)")
     if experiment == "fig6" and not any(p > 0 for p in p_bar):
         raise ConfigError("p_bar", p_bar, "must hold a loss level > 0 for experiment=fig6")
@@ -485,7 +500,7 @@ def validate(cfg: dict) -> RunConfig:
         experiment=experiment,
         eval=EvalConfig(horizon=horizon, n_seeds=n_seeds, tol=float(ev.tol), x_div=float(ev.x_div),
                         tail_fraction=float(ev.tail_fraction), tb_traces=int(ev.tb_traces),
-                        trajectories=bool(ev.trajectories)),
+                        trajectories=bool(trajectories), chunk=chunk),
     )
 
 

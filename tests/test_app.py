@@ -167,3 +167,36 @@ def test_side_by_side_table():
     row = lines[-1].split("|")
     assert row[0].strip() == "0.3"
     assert row[1].split() == ["1.00", "12", "5", "3"] and row[2].split() == ["0.00", "-", "1e+06", "3"]
+
+
+def test_records_do_not_depend_on_the_chunk_size(tmp_path):
+    """Streaming evaluation: the same records, bit for bit, with chunks of 7 and 50 plants and the
+    whole grid as one chunk, for AQC, AC and a learner, on a grid with loss, switch and divergence
+    (α2 = 20 diverges); the traced rollouts are the same ones."""
+    from rl_vs_aqc.app import evaluate
+
+    base = ["scenario=compare", "scenario.controllers=[aqc,ac,ddpg]", "alpha2=[2,20]", "p_bar=[0,0.3]",
+            "t_d=[10,25]", "eval.n_seeds=4", "eval.horizon=60", "eval.tb_traces=3", *TINY_TRAIN,
+            f"policy_cache={tmp_path / 'policies'}"]
+    runs = {c: evaluate(validate(compose_raw(*base, f"eval.chunk={c}")), progress_bar=False) for c in (0, 7, 50)}
+    ref = runs[0]
+    assert len(ref.records) == 3 * 2 * (1 + 4) * 2 * 3 and any(r["diverged_step"] is not None for r in ref.records)
+    assert any(r["stable"] for r in ref.records) and 0 < sum(r["loss_rate"] > 0 for r in ref.records)
+    for c in (7, 50):
+        assert runs[c].records == ref.records, c
+        assert runs[c].trace_rows == ref.trace_rows
+        assert torch.equal(runs[c].traces["x"], ref.traces["x"]) and torch.equal(runs[c].traj["x"], ref.traj["x"])
+
+
+def test_trajectories_auto_keeps_them_for_small_runs_only(tmp_path, capsys):
+    small = validate(compose_raw("scenario=aqc_loss", "t_d=[10]", "eval.horizon=20"))
+    big = compose_raw("scenario=aqc_loss", "t_d=[10]", "eval.horizon=20", "eval.n_seeds=3334", "eval.tb_traces=0")
+    assert small.eval.trajectories is True and validate(big).eval.trajectories is False  # 3 × 3,334 = 10,002
+    assert validate(compose_raw("scenario=aqc_loss", "eval.n_seeds=3334", "eval.trajectories=true")).eval.trajectories
+    run(validate(big), tmp_path, big, progress_bar=False)
+    out = capsys.readouterr().out
+    assert "trajectories not kept: 10,002 rollouts > 10,000" in out and not (tmp_path / "trajectories.pt").exists()
+    with pytest.raises(ConfigError, match="eval.trajectories"):
+        validate(compose_raw("eval.trajectories=maybe"))
+    with pytest.raises(ConfigError, match="eval.chunk"):
+        validate(compose_raw("eval.chunk=-1"))

@@ -8,4 +8,7 @@ tol: 0.1             # stable: max |x| <= tol over the last tail_fraction of the
 x_div: 1.0e6         # and max |x| < x_div
 tail_fraction: 0.1
 tb_traces: 6         # rollouts per controller traced step by step in TensorBoard
-trajectories: true   # save trajectories.pt with every rollout (false: record only what the metrics need)
+trajectories: auto   # save trajectories.pt with every rollout: true, false (record only what the metrics
+                     # need) or auto (true for runs of at most 10,000 rollouts, said on the console)
+chunk: 32768         # plants rolled out at once; peak memory is bounded by it, records do not depend on it
+                     # (0: the whole grid at once)

@@ -28,6 +28,9 @@ class Plants:
     A_w: Tensor
     B_w: Tensor
 
+    def subset(self, idx: Tensor) -> Plants:
+        return Plants(self.A[idx], self.B[idx], self.A_w[idx], self.B_w[idx])
+
 
 def nominal_plant(cfg: RunConfig, N: int, dtype: torch.dtype = DTYPE) -> tuple[Tensor, Tensor]:
     """N copies of the nominal (A, B)."""

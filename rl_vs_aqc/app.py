@@ -162,6 +162,12 @@ def _policy_info(entry: PolicyEntry, cfg: RunConfig, seed: int) -> dict:
             "at_origin": entry.meta["origin"], "train": entry.meta["fingerprint"]["train"]}
 
 
+def shard_indices(n: int, i: int, shards: int) -> torch.Tensor:
+    """The i-th of ``shards`` disjoint, contiguous parts of 0..n−1, their sizes within one of each
+    other; the parts in order are the whole grid in order."""
+    return torch.arange(i * n // shards, (i + 1) * n // shards)
+
+
 def chunks(n: int, size: int) -> list[torch.Tensor]:
     """The plant indices 0..n−1 in consecutive chunks of ``size`` (one chunk when size is 0)."""
     size = n if size <= 0 else size
@@ -177,6 +183,8 @@ def evaluate(cfg: RunConfig, tb_dir: Path | None = None, progress_bar: bool = Tr
     torch.manual_seed(cfg.seed)
     grid = make_grid(list(cfg.alpha2) if not cfg.plant.explicit else [math.nan], list(cfg.p_bar),
                      list(cfg.t_d), [list(v) for v in cfg.x0], cfg.eval.n_seeds, dtype=DTYPE)
+    if cfg.eval.shard is not None:
+        grid = grid.subset(shard_indices(len(grid), *cfg.eval.shard))
     plants = make_plants(cfg, grid)
     design = make_design(cfg, plants)
     keep = None if cfg.eval.trajectories else METRIC_KEYS

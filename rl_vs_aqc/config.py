@@ -102,6 +102,7 @@ class EvalConfig:
     trajectories: bool | str = "auto"  # save trajectories.pt (every rollout); false: only what the metrics
     #                                    need; auto: true up to AUTO_TRAJECTORIES rollouts
     chunk: int = 32768            # plants rolled out at once (0: the whole grid); memory is bounded by it
+    shard: list | None = None     # [i, n]: only the i-th of n disjoint, balanced parts of the grid
 
 
 @dataclass(frozen=True)
@@ -455,6 +456,12 @@ def validate(cfg: dict) -> RunConfig:
     chunk = _integer("eval.chunk", ev.chunk)
     if chunk < 0:
         raise ConfigError("eval.chunk", ev.chunk, "must be an integer ≥ 0 (0: the whole grid at once)")
+    shard = ev.shard
+    if shard is not None:
+        if (not isinstance(shard, list | tuple) or len(shard) != 2 or not all(isinstance(v, int) for v in shard)
+                or not 0 <= shard[0] < shard[1]):
+            raise ConfigError("eval.shard", shard, "must be [i, n] with integers 0 ≤ i < n (or null)")
+        shard = [int(shard[0]), int(shard[1])]
     if trajectories == "auto":
         per_run = (1 if plant.explicit else len(alpha2)) * len(t_d) * len(x0) * sum(
             n_seeds if p > 0 else 1 for p in p_bar)
@@ -500,7 +507,7 @@ def validate(cfg: dict) -> RunConfig:
         experiment=experiment,
         eval=EvalConfig(horizon=horizon, n_seeds=n_seeds, tol=float(ev.tol), x_div=float(ev.x_div),
                         tail_fraction=float(ev.tail_fraction), tb_traces=int(ev.tb_traces),
-                        trajectories=bool(trajectories), chunk=chunk),
+                        trajectories=bool(trajectories), chunk=chunk, shard=shard),
     )
 
 

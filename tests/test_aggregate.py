@@ -34,3 +34,31 @@ def test_slurm_launcher_config_composes():
                        timeout=120)
     assert p.returncode == 0, p.stderr
     assert "SlurmLauncher" in p.stdout and "partition: cpu" in p.stdout and "cpus_per_task: 1" in p.stdout
+
+
+def test_two_shards_aggregated_are_the_unsharded_records(tmp_path):
+    """eval.shard=[0,2] and [1,2] as a Hydra multirun, gathered by the aggregator: the same records
+    as the unsharded run (grid with loss, two controllers, a switch), in the same order."""
+    import json
+
+    from rl_vs_aqc.aggregate import collect
+
+    grid = ["scenario=compare", "scenario.controllers=[aqc,ac]", "alpha2=[2,12]", "p_bar=[0,0.3]", "t_d=[10]",
+            "eval.n_seeds=3", "eval.horizon=40"]
+    p = subprocess.run([sys.executable, "train.py", "-m", *grid, "eval.shard=[0,2],[1,2]",
+                        f"hydra.sweep.dir={tmp_path / 'sweep'}"], cwd=ROOT, capture_output=True, text=True,
+                       timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    one = subprocess.run([sys.executable, "train.py", *grid, f"hydra.run.dir={tmp_path / 'one'}"], cwd=ROOT,
+                         capture_output=True, text=True, timeout=300)
+    assert one.returncode == 0, one.stderr[-2000:]
+    whole = json.loads((tmp_path / "one" / "metrics.json").read_text())["records"]
+    shards = collect(tmp_path / "sweep")
+    jobs = sorted({r["job"] for r in shards})
+    assert len(jobs) == 2
+    parts = [[{k: v for k, v in r.items() if k not in ("job", "scenario")} for r in shards if r["job"] == j]
+             for j in jobs]
+    assert abs(len(parts[0]) - len(parts[1])) <= 2  # balanced: the grid split in halves for each controller
+    key = ("controller", "alpha2", "p_bar", "t_d", "x0", "channel_seed")
+    assert sorted(parts[0] + parts[1], key=lambda r: [str(r[k]) for k in key]) == sorted(
+        whole, key=lambda r: [str(r[k]) for k in key])

@@ -12,3 +12,4 @@ trajectories: auto   # save trajectories.pt with every rollout: true, false (rec
                      # need) or auto (true for runs of at most 10,000 rollouts, said on the console)
 chunk: 32768         # plants rolled out at once; peak memory is bounded by it, records do not depend on it
                      # (0: the whole grid at once)
+shard: null          # [i, n]: only the i-th of n disjoint, balanced parts of the grid (a cluster sweep)

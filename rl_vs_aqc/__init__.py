@@ -6,3 +6,10 @@ The math core (:mod:`plant`, :mod:`quantizer`, :mod:`design`, :mod:`verdicts`,
 """
 
 __version__ = "0.1.0"
+
+
+def evaluate(overrides=(), policy=None, name="policy", controllers=("aqc",)):
+    """Records of a grid for a notebook user: see :func:`rl_vs_aqc.api.evaluate`."""
+    from rl_vs_aqc.api import evaluate as _evaluate
+
+    return _evaluate(overrides, policy=policy, name=name, controllers=controllers)

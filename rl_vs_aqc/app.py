@@ -15,6 +15,7 @@ from typing import Any
 
 import torch
 from tensordict import TensorDict
+from tensordict.nn import TensorDictModuleBase
 
 from rl_vs_aqc.config import AUTO_TRAJECTORIES, LEARNERS, RunConfig, run_name
 from rl_vs_aqc.controllers.aqc import AQCPolicy
@@ -24,12 +25,12 @@ from rl_vs_aqc.envs.build import DTYPE, Plants, make_design, make_env, make_leve
 from rl_vs_aqc.evaluation.grid import Grid, make_grid
 from rl_vs_aqc.evaluation.rollout import METRIC_KEYS, rollout
 from rl_vs_aqc.inspect.tensorboard import trace_indices, write_tensorboard
-from rl_vs_aqc.io import RECORDS_FILE, atomic_write, write_json, write_records_csv
+from rl_vs_aqc.io import RECORDS_FILE, atomic_write, write_json, write_records_parquet
 from rl_vs_aqc.training.algorithms.base import obs_key
 from rl_vs_aqc.training.policy_cache import PolicyEntry, get_policies
 from rl_vs_aqc.verdicts import rollout_metrics
 
-RECORDS_IN_JSON = 20_000  # larger runs keep their records in records.csv.gz, not metrics.json
+RECORDS_IN_JSON = 20_000  # larger runs keep their records in records.parquet, not metrics.json
 
 
 def make_aqc_policy(cfg: RunConfig, controller: str, design: AQCDesign, plants: Plants) -> AQCPolicy:
@@ -174,8 +175,11 @@ def chunks(n: int, size: int) -> list[torch.Tensor]:
     return [torch.arange(a, min(n, a + size)) for a in range(0, n, size)]
 
 
-def evaluate(cfg: RunConfig, tb_dir: Path | None = None, progress_bar: bool = True) -> Evaluation:
-    """Every controller of ``cfg`` (a learner once per training seed) on the grid α2 × p̄ × t_d × x0 ×
+def evaluate(cfg: RunConfig, tb_dir: Path | None = None, progress_bar: bool = True,
+             extra: dict[str, TensorDictModuleBase] | None = None) -> Evaluation:
+    """Every controller of ``cfg`` (a learner once per training seed), then each policy of ``extra``
+    (name → a policy module reading ``"observation"``, writing ``"action"``; it acts through the
+    quantizer with the trajectory rule, as a learner does), on the grid α2 × p̄ × t_d × x0 ×
     channel seed, ``eval.chunk`` plants at a time, each chunk reduced to its records as it finishes
     (peak memory is bounded by the chunk unless trajectories are kept; every plant's channel stream
     and dynamics are its own, so the records do not depend on the chunk size); the trained
@@ -193,8 +197,10 @@ def evaluate(cfg: RunConfig, tb_dir: Path | None = None, progress_bar: bool = Tr
     trace_rows: list[int] = []
     traces: list[TensorDict] = []
     infos: list[dict] = []
-    for controller in cfg.controllers:
-        if controller in LEARNERS:
+    for controller in (*cfg.controllers, *(extra or {})):
+        if extra and controller in extra:
+            runs = [(extra[controller], None)]
+        elif controller in LEARNERS:
             lcfg = cfg.for_learner(controller)
             log = tb_dir if tb_dir is None or controller == "ddpg" else tb_dir / controller  # <tb>/td3/train
             entries = get_policies(lcfg, design, cfg.train_seeds, log_dir=log, progress_bar=progress_bar)
@@ -210,7 +216,7 @@ def evaluate(cfg: RunConfig, tb_dir: Path | None = None, progress_bar: bool = Tr
                 g, pl = grid.subset(idx), plants.subset(idx)
                 policy = learned if learned is not None else make_aqc_policy(cfg, controller, design, pl)
                 env = make_env(cfg, g, pl, design, controller)
-                if controller not in LEARNERS:
+                if controller in ("aqc", "ac"):
                     env.append_transform(policy.make_tensordict_primer())
                 traj = rollout(env, policy, cfg.eval.horizon, keep=keep)
                 m = rollout_metrics(traj["x"], traj["v"], traj["eta"], traj["sector_violation"],
@@ -225,9 +231,22 @@ def evaluate(cfg: RunConfig, tb_dir: Path | None = None, progress_bar: bool = Tr
                 if cfg.eval.trajectories:
                     trajs.append(traj)
                 del traj, env, m
-    return Evaluation(grid, plants, design, records,
-                      (torch.cat(trajs, 0) if len(trajs) > 1 else trajs[0]) if trajs else None,
-                      trace_rows, torch.cat(traces, 0) if traces else None, infos)
+    return Evaluation(grid, plants, design, records, _cat(trajs), trace_rows, _cat(traces), infos)
+
+
+def _cat(tds: list[TensorDict]) -> TensorDict | None:
+    """The rollouts of several controllers in one TensorDict; an entry some policy does not write
+    (the gain K of a policy without one) is NaN for its rollouts."""
+    if not tds:
+        return None
+    if len(tds) == 1:
+        return tds[0]
+    keys = {k: td[k] for td in tds for k in td.keys()}
+    for td in tds:
+        for k, like in keys.items():
+            if k not in td.keys():
+                td.set(k, torch.full((td.batch_size[0], *like.shape[1:]), math.nan, dtype=like.dtype))
+    return torch.cat(tds, 0)
 
 
 def run(cfg: RunConfig, out_dir: Path, resolved: dict | None = None, progress_bar: bool = True) -> dict:
@@ -254,7 +273,7 @@ def run(cfg: RunConfig, out_dir: Path, resolved: dict | None = None, progress_ba
         result["policies"] = ev.policies
     out_dir.mkdir(parents=True, exist_ok=True)
     if len(records) > RECORDS_IN_JSON:
-        write_records_csv(out_dir / RECORDS_FILE, records)
+        write_records_parquet(out_dir / RECORDS_FILE, records)
         write_json(out_dir / "metrics.json", {**result, "records": None, "records_file": RECORDS_FILE})
     else:
         write_json(out_dir / "metrics.json", result)

@@ -17,7 +17,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-RECORDS_FILE = "records.csv.gz"
+RECORDS_FILE = "records.parquet"  # a large run's records (Parquet, pyarrow); older runs have records.csv.gz
 # one rollout's record, in CSV column order (x0 as space-separated reprs, null as an empty cell)
 RECORD_COLUMNS = ("controller", "p_bar", "alpha2", "t_d", "x0", "seed", "train_seed", "channel_seed",
                   "stable", "peak_norm", "peak_after_switch", "final_norm", "settling_step", "iae", "effort",
@@ -141,8 +141,60 @@ def read_records_csv(path: Path, columns: tuple[str, ...] = RECORD_COLUMNS) -> l
     return rows
 
 
-def read_records(run_dir: Path, metrics: dict | None = None) -> list[dict]:
-    """A run's records: from ``metrics.json`` (or its already loaded ``metrics``), or from the CSV it
-    names for large runs."""
+def _arrow_schema(columns: tuple[str, ...] = RECORD_COLUMNS):
+    import pyarrow as pa
+
+    def kind(k: str):
+        if k == "x0":
+            return pa.list_(pa.float64())
+        if k == "stable":
+            return pa.bool_()
+        if k in _INT:
+            return pa.int64()
+        if k in _FLOAT:
+            return pa.float64()
+        return pa.string()
+    return pa.schema([(k, kind(k)) for k in columns])
+
+
+def write_records_parquet(path: Path, records: list[dict], columns: tuple[str, ...] = RECORD_COLUMNS) -> None:
+    """Records as a Parquet file (pyarrow, typed columns, nulls kept), written atomically; every
+    record must have exactly ``columns`` (:class:`RecordColumnsError` otherwise)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    for _ in _checked(records, columns):
+        pass
+    table = pa.Table.from_pylist(records, schema=_arrow_schema(columns))
+    with atomic_write(Path(path)) as tmp:
+        pq.write_table(table, tmp, compression="zstd")
+
+
+def read_records_parquet(path: Path, columns: tuple[str, ...] = RECORD_COLUMNS) -> list[dict]:
+    """The records of :func:`write_records_parquet`, exactly (a schema other than ``columns`` raises
+    :class:`RecordColumnsError`)."""
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(path)
+    if tuple(table.column_names) != tuple(columns):
+        got = tuple(table.column_names)
+        raise RecordColumnsError(f"{path}: columns {list(got)} are not the record columns: unknown "
+                                 f"{sorted(set(got) - set(columns))}, missing {sorted(set(columns) - set(got))}")
+    return table.to_pylist()
+
+
+def read_records(run_dir: Path, metrics: dict | None = None, as_frame: bool = False):
+    """A run's records: from ``metrics.json`` (or its already loaded ``metrics``), or from the file it
+    names for large runs (``records.parquet``; ``records.csv.gz`` of older runs); a list of dicts, or
+    with ``as_frame`` a pandas DataFrame, a row per rollout."""
     m = metrics if metrics is not None else json.loads((Path(run_dir) / "metrics.json").read_text())
-    return m["records"] if m.get("records") is not None else read_records_csv(Path(run_dir) / m["records_file"])
+    if m.get("records") is not None:
+        records = m["records"]
+    else:
+        f = Path(run_dir) / m["records_file"]
+        records = read_records_parquet(f) if f.suffix == ".parquet" else read_records_csv(f)
+    if as_frame:
+        import pandas as pd
+
+        return pd.DataFrame(records, columns=list(RECORD_COLUMNS))
+    return records

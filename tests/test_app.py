@@ -200,3 +200,24 @@ def test_trajectories_auto_keeps_them_for_small_runs_only(tmp_path, capsys):
         validate(compose_raw("eval.trajectories=maybe"))
     with pytest.raises(ConfigError, match="eval.chunk"):
         validate(compose_raw("eval.chunk=-1"))
+
+
+def test_the_api_docs_run(tmp_path, monkeypatch, capsys):
+    """docs/api.md's code, run as written (in a scratch copy of the repository's entry point)."""
+    import re
+    import shutil
+
+    text = (ROOT / "docs" / "api.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", text, re.S)
+    assert len(blocks) == 2
+    shutil.copy(ROOT / "train.py", tmp_path / "train.py")
+    shutil.copytree(ROOT / "conf", tmp_path / "conf")
+    monkeypatch.chdir(tmp_path)
+    scope: dict = {}
+    exec(blocks[0], scope)
+    assert {r["controller"] for r in scope["records"]} == {"aqc", "deadbeat"} and len(scope["records"]) == 120
+    assert scope["stable"]["aqc"] > 0
+    exec(blocks[1], scope)
+    df = scope["df"]
+    assert list(df.columns[:3]) == ["controller", "p_bar", "alpha2"] and len(df) == 3
+    assert df["stable"].dtype == bool and set(df["controller"]) == {"aqc"}

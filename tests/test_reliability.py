@@ -214,7 +214,7 @@ MANY_DIGITS = "x0=[[0.123456789012,-1.0000000000001],[-2.7182818284590451,3.1415
 
 @pytest.mark.slow  # make test stays under 4 minutes; .ci/run runs the slow tests after it
 def test_a_large_runs_records_come_back_exact_through_the_cli(tmp_path):
-    """20,400 rollouts (> RECORDS_IN_JSON: records.csv.gz) with many-digit x0: every field of every
+    """20,400 rollouts (> RECORDS_IN_JSON: records.parquet) with many-digit x0: every field of every
     record read back equals the in-process evaluation of the same config."""
     from helpers import compose_raw
 
@@ -227,7 +227,7 @@ def test_a_large_runs_records_come_back_exact_through_the_cli(tmp_path):
     p = subprocess.run([sys.executable, "train.py", *over, f"hydra.run.dir={tmp_path / 'run'}"], cwd=ROOT,
                        capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-2000:]
-    assert (tmp_path / "run" / "records.csv.gz").is_file()
+    assert (tmp_path / "run" / "records.parquet").is_file()
     back = read_records(tmp_path / "run")
     mem = evaluate(validate(compose_raw(*over)), progress_bar=False).records
     assert len(back) == len(mem) == 20_400 > RECORDS_IN_JSON
@@ -252,6 +252,15 @@ def test_records_with_other_columns_are_an_error(tmp_path):
     assert not (tmp_path / "x.csv.gz").exists() and not list(tmp_path.glob(".x.csv.gz*"))  # nothing left
     with pytest.raises(RecordColumnsError, match="missing \\['iae'\\]"):
         write_records_csv(tmp_path / "y.csv", [{k: v for k, v in rec.items() if k != "iae"}])
+    # the Parquet path (large runs) round-trips the same record exactly and is as strict
+    from rl_vs_aqc.io import read_records_parquet, write_records_parquet
+
+    many = {**rec, "x0": [0.123456789012, -1.0000000000001], "iae": 1 / 3, "settling_step": 12, "train_seed": None}
+    write_records_parquet(tmp_path / "r.parquet", [rec, many])
+    assert read_records_parquet(tmp_path / "r.parquet") == [rec, many]
+    with pytest.raises(RecordColumnsError, match="unknown \\['extra'\\]"):
+        write_records_parquet(tmp_path / "x.parquet", [{**rec, "extra": 1}])
+    assert not (tmp_path / "x.parquet").exists()
     for name, header in (("more", [*RECORD_COLUMNS, "extra"]), ("less", list(RECORD_COLUMNS[:-1]))):
         with gzip.open(tmp_path / f"{name}.csv.gz", "wt", newline="") as f:
             csv.writer(f).writerow(header)
@@ -288,7 +297,7 @@ def test_an_interrupted_grid_run_leaves_nothing_half_written(tmp_path, sig):
     assert proc.returncode == 130, stderr[-2000:]
     lines = stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("interrupted: "), stderr[-2000:]
-    assert not any((out / f).exists() for f in ("metrics.json", "records.csv.gz", "trajectories.pt"))
+    assert not any((out / f).exists() for f in ("metrics.json", "records.parquet", "trajectories.pt"))
     assert _tmp_files(out) == []
 
 

@@ -48,3 +48,24 @@ def test_policy_module_casts_and_writes_gain():
     out = DDPGPolicy(a)(td)
     assert out["action"].dtype == torch.float64 and out["gain"].shape == (4, 1, 2)
     torch.testing.assert_close(out["action"].float(), a(td["observation"].float()).detach())
+
+
+def test_compact_form_reproduces_the_actor():
+    """eq:actor_compact: with N of eq:actor_matrix, the layers solved in order reproduce μ(x) for
+    random x to float precision, and [u; v_q] = N [x; Δ(v_q); 1] holds at the solution."""
+    torch.manual_seed(0)
+    actor = Actor(2, 1, last_init=None).double()
+    N, acts, sizes = actor.compact_form()
+    assert acts == ["tanh", "tanh"] and sizes == [25, 1] and N.shape == (1 + 25 + 1, 2 + 25 + 1 + 1)
+    x = torch.randn(200, 2, dtype=torch.float64) * 5
+    ones = torch.ones(200, 1, dtype=torch.float64)
+    z = torch.zeros(200, 26, dtype=torch.float64)
+    v1 = torch.cat([x, z, ones], 1) @ N[1:26].T           # v₁ depends on x only
+    phi1 = torch.tanh(v1)
+    v2 = torch.cat([x, phi1, torch.zeros(200, 1, dtype=torch.float64), ones], 1) @ N[26:].T
+    phi_q = torch.cat([phi1, torch.tanh(v2)], 1)
+    out = torch.cat([x, phi_q, ones], 1) @ N.T            # [u; v₁; v₂]
+    torch.testing.assert_close(out[:, :1], actor(x), rtol=0, atol=1e-12)
+    torch.testing.assert_close(out[:, 1:], torch.cat([v1, v2], 1), rtol=0, atol=1e-12)
+    # the block structure of eq:actor_matrix: the output row reads φ₂ only, v₁ reads x only
+    assert torch.count_nonzero(N[0, :27]) == 0 and torch.count_nonzero(N[1:26, 2:28]) == 0

@@ -28,6 +28,24 @@ class Actor(nn.Module):
     def forward(self, x: Tensor) -> Tensor:
         return self.u_max * torch.tanh(self.out(torch.tanh(self.hidden(x * self.obs_scale))))
 
+    @torch.no_grad()
+    def compact_form(self) -> tuple[Tensor, list[str], list[int]]:
+        """N of eq:actor_compact / eq:actor_matrix: [u; v_q] = N [x; φ_q; 1], φ_q = Δ(v_q).
+
+        The output u_max·tanh(·) is read as a second hidden layer (v₂ = W_out φ₁ + b_out, φ₂ = tanh v₂)
+        and a linear output layer W₃ = u_max·I, b₃ = 0; the input scaling is folded into
+        W₁ = obs_scale·W_hidden. Returns (N, the activation of each hidden layer, their sizes):
+        N is (m + n₁ + m) × (n + n₁ + m + 1), rows [u; v₁; v₂], columns [x; φ₁; φ₂; 1]."""
+        W1, b1 = self.hidden.weight * self.obs_scale, self.hidden.bias
+        W2, b2 = self.out.weight, self.out.bias
+        n1, n = W1.shape
+        m = W2.shape[0]
+        N = torch.zeros(m + n1 + m, n + n1 + m + 1, dtype=W1.dtype)
+        N[:m, n + n1:n + n1 + m] = self.u_max * torch.eye(m, dtype=W1.dtype)   # u = W₃ φ₂ + b₃
+        N[m:m + n1, :n], N[m:m + n1, -1] = W1, b1                               # v₁ = W₁ x + b₁
+        N[m + n1:, n:n + n1], N[m + n1:, -1] = W2, b2                           # v₂ = W₂ φ₁ + b₂
+        return N, ["tanh", "tanh"], [n1, m]
+
     def local_gain(self, x: Tensor) -> Tensor:
         """∂μ/∂x at each x (..., n) → (..., m, n), in closed form:
         ``u_max (1 − tanh²(o)) W₂ diag(1 − h²) W₁ · obs_scale``."""

@@ -37,17 +37,18 @@ def make_aqc_policy(cfg: RunConfig, controller: str, design: AQCDesign, plants: 
     """AQC or AC for the grid's plants."""
     N = plants.A.shape[0]
     c, q = cfg.controller, cfg.quantizer
+    quantized = controller == "aqc" and q.enabled  # without the quantizer AQC's law is AC's
     levels = make_levels(cfg)
     fixed = None
-    if controller == "aqc" and q.rule == "fixed":
+    if quantized and q.rule == "fixed":
         fixed = int(torch.argmin((levels.m2 - q.fixed_m2).abs()))
     def expand(M):
         return (M.expand(N, *M.shape[1:]))
     return AQCPolicy(
         expand(design.A_s), plants.B, expand(design.P), design.Q, design.R, design.gamma,
-        levels=levels if controller == "aqc" else None,
+        levels=levels if quantized else None,
         K0=None if c.K0 is None else torch.tensor(c.K0, dtype=DTYPE),
-        quantized=controller == "aqc", fixed_level=fixed)
+        quantized=quantized, fixed_level=fixed)
 
 
 def certificate(cfg: RunConfig, design: AQCDesign, plants: Plants) -> dict[str, Any]:
@@ -69,7 +70,7 @@ def make_records(controller: str, cfg: RunConfig, grid: Grid, m: dict[str, torch
         return [v if math.isfinite(v) else None for v in vals] if m[name].is_floating_point() else vals
 
     alpha2 = [None] * len(grid) if cfg.plant.explicit else grid.alpha2.tolist()
-    level = [None] * len(grid) if controller == "ac" else col("mean_level")
+    level = [None] * len(grid) if controller == "ac" or not cfg.quantizer.enabled else col("mean_level")
     names = ("p_bar", "alpha2", "t_d", "x0", "channel_seed", "stable", "peak_norm", "peak_after_switch",
              "final_norm", "settling_step", "iae", "effort", "loss_rate", "sector_violations", "mean_level",
              "diverged_step")

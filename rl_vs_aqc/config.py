@@ -78,6 +78,7 @@ class QuantizerConfig:
     j_min: int = -30
     rule: str = "auto"
     fixed_m2: float | None = None
+    enabled: bool = True      # false: no quantizer in the evaluation, v = u (AQC's law is then AC's)
 
 
 @dataclass(frozen=True)

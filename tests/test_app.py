@@ -221,3 +221,31 @@ def test_the_api_docs_run(tmp_path, monkeypatch, capsys):
     df = scope["df"]
     assert list(df.columns[:3]) == ["controller", "p_bar", "alpha2"] and len(df) == 3
     assert df["stable"].dtype == bool and set(df["controller"]) == {"aqc"}
+
+
+def test_without_the_quantizer_aqc_is_ac_and_learners_apply_u(tmp_path):
+    """quantizer.enabled=false (the ablation of issue #16): v = u for every controller, so AQC's
+    records are AC's (its law without the quantizer), a learner's commands are applied unquantized,
+    and the trained policy's cache key is the one with the quantizer (training keeps it)."""
+    from rl_vs_aqc.app import evaluate
+    from rl_vs_aqc.training.policy_cache import fingerprint_hash, training_fingerprint
+
+    over = ["scenario.controllers=[aqc,ac,ddpg]", "alpha2=[2,12]", "p_bar=[0,0.3]", "t_d=[10]", "eval.n_seeds=3",
+            "eval.horizon=60", *TINY_TRAIN, f"policy_cache={tmp_path / 'policies'}"]
+    off = validate(compose_raw(*over, "quantizer.enabled=false"))
+    ev = evaluate(off, progress_bar=False)
+    by = {c: [{k: v for k, v in r.items() if k != "controller"} for r in ev.records if r["controller"] == c]
+          for c in ("aqc", "ac", "ddpg")}
+    assert by["aqc"] == by["ac"] and any(r["stable"] for r in by["aqc"]) and not all(r["stable"] for r in by["aqc"])
+    # while a plant runs (a diverged one gets no command), every command is applied as it is
+    compared = 0
+    for i, r in enumerate(ev.records):
+        if r["controller"] == "ddpg":
+            end = r["diverged_step"] or 60  # x(d) diverged: u(d−1) was the last command applied
+            assert torch.equal(ev.traj["u"][i, 1:end], ev.traj["v"][i, 1:end])
+            compared += end - 1
+    assert compared > 100 and all(r["mean_level"] is None for r in ev.records)
+    on = validate(compose_raw(*over))
+    assert fingerprint_hash(training_fingerprint(on)) == fingerprint_hash(training_fingerprint(off))
+    quantized = [r for r in evaluate(on, progress_bar=False).records if r["controller"] == "aqc"]
+    assert [r["peak_norm"] for r in quantized] != [r["peak_norm"] for r in by["aqc"]]  # the switch matters

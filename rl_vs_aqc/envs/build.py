@@ -74,7 +74,7 @@ def make_env(cfg: RunConfig, grid: Grid, plants: Plants, design: AQCDesign, cont
     ``StepCounter`` would cost two more tensordict passes a step). A learner's action space is
     bounded by ``train.u_max``; with ``train.observe_ack`` it observes ``"learner_obs"``."""
     q = cfg.quantizer
-    quantized = controller != "ac"
+    quantized = controller != "ac" and q.enabled
     rule = "fixed" if q.rule == "fixed" else "trajectory"
     base = QuantizedPlantEnv(
         plants.A, plants.B, grid.x0, levels=make_levels(cfg) if quantized else None,

@@ -74,7 +74,8 @@ def training_fingerprint(cfg: RunConfig) -> dict:
         "seed": cfg.seed,
         "train": train,
         "plant": plant,
-        "quantizer": dataclasses.asdict(cfg.quantizer),
+        # the evaluation-only switch stays out, so default keys are unchanged (training keeps the quantizer)
+        "quantizer": {k: v for k, v in dataclasses.asdict(cfg.quantizer).items() if k != "enabled"},
         "design": {"gamma": cfg.controller.gamma, "R": cfg.controller.R},
         "selection": {"x0": [list(v) for v in cfg.x0], "horizon": ev.horizon, "tol": ev.tol,
                       "x_div": ev.x_div, "tail_fraction": ev.tail_fraction},

@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 ARGS    ?=
 TRAIN   ?= quick
 
-.PHONY: run report report-learners test test-all lint install clean
+.PHONY: run report report-learners zoo test test-all lint install clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -29,11 +29,16 @@ report: $(STAMP)
 report-learners: $(STAMP)
 	$(BIN)/python report.py experiment=learners $(ARGS)
 
+# rebuild the shipped DDPG policies (rl_vs_aqc/zoo/: seeds 0-4 of the default quick preset)
+zoo: $(STAMP)
+	$(BIN)/python -m rl_vs_aqc.zoo
+
+# the tests are single-threaded (tests/conftest.py): one pytest-xdist worker per core, at most 4
 test: $(STAMP)
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n auto --maxprocesses=4
 
 test-all: $(STAMP)
-	$(BIN)/python -m pytest -m ''
+	$(BIN)/python -m pytest -m '' -n auto --maxprocesses=4
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

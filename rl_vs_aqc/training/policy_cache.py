@@ -24,6 +24,7 @@ from pathlib import Path
 import torch
 from filelock import FileLock
 
+from rl_vs_aqc import zoo
 from rl_vs_aqc.config import RunConfig
 from rl_vs_aqc.controllers.ddpg_nets import Actor
 from rl_vs_aqc.design import AQCDesign
@@ -182,6 +183,11 @@ def get_policy(cfg: RunConfig, design: AQCDesign, log_dir: Path | None = None,
         if dest.is_dir():
             actor, meta = load_policy(dest)
             return PolicyEntry(dest, actor, meta, trained=False)
+        shipped = zoo.entry(key)
+        if shipped is not None:
+            actor, meta = load_policy(shipped)
+            print(f"{meta['algo'].upper()} seed {cfg.seed}: the shipped policy {key} (rl_vs_aqc/zoo), no training")
+            return PolicyEntry(shipped, actor, meta, trained=False)
         work = root / f"{key}.partial"
         work.mkdir(exist_ok=True)
         res = train_learner(cfg, design, work, log_dir=log_dir, progress_bar=progress_bar)
@@ -205,8 +211,9 @@ def _train_in_child(cfg: RunConfig, design: AQCDesign, log_dir: Path | None) -> 
 
 
 def is_cached(cfg: RunConfig) -> bool:
-    """Whether the policy ``cfg`` asks for is in its cache."""
-    return (Path(cfg.policy_cache) / fingerprint_hash(training_fingerprint(cfg))).is_dir()
+    """Whether the policy ``cfg`` asks for is in its cache or shipped (:mod:`rl_vs_aqc.zoo`)."""
+    key = fingerprint_hash(training_fingerprint(cfg))
+    return (Path(cfg.policy_cache) / key).is_dir() or zoo.entry(key) is not None
 
 
 def train_missing(cfgs: list[RunConfig], design: AQCDesign, log_dirs: list[Path | None] | None = None,

@@ -83,6 +83,16 @@ def _combo_config(cfg: RunConfig, design_gain: list, K0: str, Q: float, gamma: f
                                eval=ev, quantizer=q)
 
 
+def design_gain(cfg: RunConfig, Q: float, gamma: float) -> list[float]:
+    """K_g of the AQC design (Theorem 1) with Q = q·I and γ, for ``controller.K0 = K_g``."""
+    from rl_vs_aqc.envs.build import make_design, make_plants
+    from rl_vs_aqc.evaluation.grid import make_grid
+
+    c = dataclasses.replace(cfg, controller=dataclasses.replace(cfg.controller, Q=[[Q]], gamma=gamma))
+    grid = make_grid([cfg.alpha2[0]], [0.0], [cfg.t_d[0]], [list(cfg.x0[0])], 1)
+    return make_design(c, make_plants(c, grid)).K_g[0].flatten().tolist()
+
+
 def trajectory_stats(x: torch.Tensor, horizons: tuple[int, ...], tail_fraction: float) -> dict[int, dict]:
     """Per horizon H (a prefix of the rollouts ``x`` (N, H_max+1, n)): each rollout's ``finite``,
     ``peak`` (max‖x(k)‖, k ≤ H) and ``tail`` (max over the last ⌈tail_fraction·H⌉ states)."""
@@ -148,7 +158,6 @@ def sweep(cfg: RunConfig, spec: SensitivitySpec, evaluate) -> list[dict]:
     ``evaluate(cfg) -> Evaluation`` is :func:`rl_vs_aqc.app.evaluate`."""
     alphas = tuple(cfg.alpha2)
     H_max = max(spec.horizon)
-    K_g: list | None = None
     out: list[dict] = []
     q_def = 1.0 if cfg.controller.Q is None else float(cfg.controller.Q[0][0])
     default = {"K0": "zero" if cfg.controller.K0 is None else "K_g", "Q": q_def, "gamma": cfg.controller.gamma,
@@ -162,18 +171,15 @@ def sweep(cfg: RunConfig, spec: SensitivitySpec, evaluate) -> list[dict]:
                  "default": "varied" not in extra and all(s[k] == default[k] for k in KEYS)} for s in settings]
 
     for K0, Q, gamma in itertools.product(spec.K0, spec.Q, spec.gamma):
-        if K0 == "K_g" and K_g is None:
-            probe = evaluate(_combo_config(cfg, [0.0] * len(cfg.x0[0]), "zero", Q, gamma, 1))
-            K_g = probe.design.K_g[0].flatten().tolist()
-        ev = evaluate(_combo_config(cfg, K_g or [], K0, Q, gamma, H_max))
+        ev = evaluate(_combo_config(cfg, design_gain(cfg, Q, gamma), K0, Q, gamma, H_max))
         settings = [{"K0": K0, "x_div": xd, "horizon": H, "Q": Q, "gamma": gamma, "tol": tol}
                     for xd, H, tol in itertools.product(spec.x_div, spec.horizon, spec.tol)]
         out += rows_of(ev, settings, {"j_min": cfg.quantizer.j_min, "m_phi": cfg.quantizer.m_phi})
     base = {k: default[k] for k in KEYS}
     for key, values in (("j_min", spec.j_min), ("m_phi", spec.m_phi)):
         for v in values:
-            ev = evaluate(_combo_config(cfg, K_g or [], base["K0"], base["Q"], base["gamma"], max(base["horizon"], 1),
-                                        quantizer={key: v}))
+            ev = evaluate(_combo_config(cfg, design_gain(cfg, base["Q"], base["gamma"]), base["K0"], base["Q"],
+                                        base["gamma"], base["horizon"], quantizer={key: v}))
             out += rows_of(ev, [base], {"j_min": cfg.quantizer.j_min, "m_phi": cfg.quantizer.m_phi, key: v,
                                         "varied": key})
     return out

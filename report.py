@@ -91,7 +91,8 @@ def _commit(root: Path = ROOT) -> str:
 def _meta(argv: list[str] | None, t0: float, **extra) -> dict:
     return {"command": shlex.join(["python", "report.py", *(argv if argv is not None else sys.argv[1:])]),
             "commit": _commit(), "torch": torch.__version__,
-            "machine": f"{platform.machine()}, {usable_cores()} cores, {torch.get_num_threads()} torch thread",
+            "machine": f"{platform.machine()}, {usable_cores()} cores, {torch.get_num_threads()} torch "
+                       f"thread{'s' if torch.get_num_threads() != 1 else ''}",
             "date": datetime.datetime.now().isoformat(timespec="seconds"), **extra,
             "wall_seconds": time.perf_counter() - t0}
 

@@ -80,7 +80,7 @@ def test_the_answer_names_the_rows_that_reach_aqc():
     a = learners.answer(rows, [0.3], learners.LearnersSpec())
     assert a["reaching_at"]["0.3"] == ["td3/alpha2_loss"]  # its interval holds 0.9; sac's stops at 0.89
     assert a["reaching"] == ["td3/alpha2_loss"] and a["best"]["0.3"]["row"] == "sac/alpha2"
-    assert a["best_edge"] == [12, "sac/alpha2"] or tuple(a["best_edge"]) == (12, "sac/alpha2")
+    assert a["best_edge"] == 12 and a["best_edge_rows"] == ["sac/alpha2"]
     text = "\n".join(learners.render_answer(a, learners.LearnersSpec()))
     assert "td3/alpha2_loss reach AQC's robustness" in text and "AQC P(✓) = 0.90" in text
     rows[2]["edge_median"] = 8  # below AQC's edge: no row reaches it everywhere

@@ -161,7 +161,7 @@ def robustness_maps(panels: dict[str, dict[tuple, Cell]], algos: list[str], dist
         for j, d in enumerate(distributions):
             key = f"{a}/{d}"
             if key in panels:
-                im = _map_panel(axes[i, j], panels[key], key, alphas, p_bars, f"{a.upper()}, trained {d}")
+                im = _map_panel(axes[i, j], panels[key], key, alphas, p_bars, f"{a.upper()} · {d}")
             else:
                 axes[i, j].axis("off")
         for j in range(len(distributions), ncol):
@@ -173,5 +173,8 @@ def robustness_maps(panels: dict[str, dict[tuple, Cell]], algos: list[str], dist
             axes[-1, j].axis("off")
     for row in axes:
         row[0].set_ylabel("α2")
+    fig.suptitle("P(✓) over training seeds × channel seeds: each learner by its training distribution; "
+                 "AQC and AC", fontsize=9)
+    fig.subplots_adjust(top=0.95, bottom=0.04, left=0.07, right=0.86, hspace=0.3, wspace=0.25)
     fig.colorbar(im, ax=axes.ravel().tolist(), label="P(stable for every t_d and x0)", shrink=0.6)
     return fig

@@ -266,7 +266,9 @@ def answer(rows: list[dict], loss_levels: list[float], spec: LearnersSpec) -> di
                      if all(reaches(r, p) for p in loss_levels) and r["edge_median"] >= aqc["edge_median"]],
         "reaching_at": {f"{p:g}": [f"{r['algo']}/{r['distribution']}" for r in learners if reaches(r, p)]
                         for p in loss_levels},
-        "best_edge": max((r["edge_median"], f"{r['algo']}/{r['distribution']}") for r in learners),
+        "best_edge": max(r["edge_median"] for r in learners),
+        "best_edge_rows": [f"{r['algo']}/{r['distribution']}" for r in learners
+                           if r["edge_median"] == max(x["edge_median"] for x in learners)],
         "wall_iqm": {f"{r['algo']}/{r['distribution']}": r.get("wall_iqm") for r in learners},
     }
 
@@ -280,8 +282,8 @@ def render_answer(a: dict, spec: LearnersSpec) -> list[str]:
         lines.append(f"- α2 = {spec.at_alpha2:g}, p̄ = {p}: AQC P(✓) = {a['aqc_p'][p]:.2f}; best learner "
                      f"{b['row']} {b['p']:.2f} [{b['low']:.2f}, {b['high']:.2f}] ({b['successes']}/{b['trials']}); "
                      f"rows whose interval reaches AQC's: {', '.join(a['reaching_at'][p]) or 'none'}.")
-    e, row = a["best_edge"]
-    lines.append(f"- Table-1 edge (η ≡ 1): AQC {a['aqc_edge']:g}; best learner median {e:g} ({row}).")
+    lines.append(f"- Table-1 edge (η ≡ 1): AQC {a['aqc_edge']:g}; best learner median {a['best_edge']:g} "
+                 f"({', '.join(a['best_edge_rows'])}).")
     lines.append("- Answer: " + (f"{', '.join(a['reaching'])} reach AQC's robustness at every loss level and its edge"
                                  if a["reaching"] else "no learner row reaches AQC's robustness at every loss level "
                                  "and its edge"))

@@ -23,6 +23,14 @@ def _interrupt(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt(signal.Signals(signum).name)
 
 
+def _close_progress_bars() -> None:
+    """Close open tqdm bars now, so their last refresh comes before the one line, not after it."""
+    from tqdm import tqdm
+
+    for bar in list(getattr(tqdm, "_instances", ())):
+        bar.close()
+
+
 def guarded(fn: Callable[[], Any]) -> int:
     """Run ``fn``; SIGTERM is handled as Ctrl-C. An interrupt prints ``interrupted: …`` and returns
     130; a full disk prints ``error: no space left on device …`` and returns 1; no traceback."""
@@ -31,6 +39,7 @@ def guarded(fn: Callable[[], Any]) -> int:
         out = fn()
         return out if isinstance(out, int) else 0
     except KeyboardInterrupt as e:
+        _close_progress_bars()
         how = str(e) or "SIGINT"
         print(f"interrupted: {how}; every output written so far is complete, none half-written (a training "
               "keeps its last checkpoint: rerun with train.resume=true to continue it)", file=sys.stderr)

@@ -308,8 +308,9 @@ def test_an_interrupted_training_keeps_its_checkpoint_and_resumes(tmp_path):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     _signal_when(proc, lambda: bool(list((tmp_path / "c").glob("*.partial/checkpoint.zip"))), signal.SIGINT)
     _, stderr = proc.communicate(timeout=120)
-    assert proc.returncode == 130 and stderr.strip().splitlines()[-1].startswith("interrupted: ")
-    assert len(stderr.strip().splitlines()) == 1, stderr[-2000:]
+    # the training's progress bar is on stderr; after it, one line, and no traceback
+    last = stderr.strip().replace("\r", "\n").splitlines()[-1]
+    assert proc.returncode == 130 and last.startswith("interrupted: ") and "Traceback" not in stderr, stderr[-2000:]
     assert list((tmp_path / "c").glob("*.partial/checkpoint.zip")) and _tmp_files(tmp_path / "c") == []
     res = subprocess.run(_train_cmd(tmp_path / "c", tmp_path / "r2", "train.resume=true"), cwd=ROOT,
                          capture_output=True, text=True, timeout=300, env=env)

@@ -269,6 +269,12 @@ def test_records_with_other_columns_are_an_error(tmp_path):
 
 
 # ------------------------------------------------------------------ interrupts and faults
+def _default_sigint() -> None:
+    """In the child: SIGINT as a terminal delivers it (a job started in the background of a
+    non-interactive shell, as CI may be, inherits SIGINT ignored, and Python then keeps ignoring it)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _tmp_files(d: Path) -> list[Path]:
     return [p for p in d.rglob(".*") if ".tmp-" in p.name]
 
@@ -291,7 +297,7 @@ def test_an_interrupted_grid_run_leaves_nothing_half_written(tmp_path, sig):
     out = tmp_path / "run"
     proc = subprocess.Popen([sys.executable, "train.py", "scenario=aqc_loss", f"alpha2={list(range(1, 21))}",
                              "p_bar=[0.05,0.15,0.3,0.6]", "eval.n_seeds=100", f"hydra.run.dir={out}"], cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_default_sigint)
     _signal_when(proc, lambda: (out / "train.log").exists(), sig, delay=2.0)  # inside the rollout (~20 s)
     stdout, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 130, stderr[-2000:]
@@ -305,7 +311,7 @@ def test_an_interrupted_grid_run_leaves_nothing_half_written(tmp_path, sig):
 def test_an_interrupted_training_keeps_its_checkpoint_and_resumes(tmp_path):
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     proc = subprocess.Popen(_train_cmd(tmp_path / "c", tmp_path / "r1"), cwd=ROOT, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_default_sigint)
     _signal_when(proc, lambda: bool(list((tmp_path / "c").glob("*.partial/checkpoint.zip"))), signal.SIGINT)
     _, stderr = proc.communicate(timeout=120)
     # the training's progress bar is on stderr; after it, one line, and no traceback

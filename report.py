@@ -36,8 +36,7 @@ from omegaconf.errors import OmegaConfBaseException
 from rl_vs_aqc.app import run
 from rl_vs_aqc.cli import guarded
 from rl_vs_aqc.config import PAPER_EXPERIMENTS, ConfigError, RunConfig, validate
-from rl_vs_aqc.envs.build import make_design, make_plants
-from rl_vs_aqc.evaluation.grid import make_grid
+from rl_vs_aqc.envs.build import nominal_design
 from rl_vs_aqc.io import copy_file, write_json, write_text
 from rl_vs_aqc.report import learners, summary
 from rl_vs_aqc.report.experiments import nominal_config
@@ -60,12 +59,6 @@ def compose_experiments(overrides: list[str]) -> dict[str, tuple[RunConfig, dict
     return out
 
 
-def training_design(cfg: RunConfig):
-    """The AQC design of ``cfg``'s nominal plant (what a training needs of it)."""
-    grid = make_grid([cfg.alpha2[0]], [0.0], [cfg.t_d[0]], [list(cfg.x0[0])], 1)
-    return make_design(cfg, make_plants(cfg, grid))
-
-
 def train_all(cfgs: list[RunConfig], log_dir: Path | None = None) -> list:
     """Every DDPG seed any experiment needs, the missing ones trained in parallel (their curves in
     ``log_dir/seed<S>/train``)."""
@@ -73,7 +66,7 @@ def train_all(cfgs: list[RunConfig], log_dir: Path | None = None) -> list:
     seeds = tuple(dict.fromkeys(s for c in cfgs if "ddpg" in c.controllers for s in c.train_seeds))
     if not seeds:
         return []
-    design = training_design(base)
+    design = nominal_design(base)
     return get_policies(dataclasses.replace(base, ddpg_seeds=seeds), design, seeds, log_dir=log_dir,
                         progress_bar=False)
 
@@ -120,7 +113,7 @@ def run_learners(plan: tuple, out: Path, argv: list[str] | None, t0: float) -> i
     jobs = min(len(missing), base.train.jobs or usable_cores())
     print(f"== experiment=learners: {len(rows)} rows × {len(base.train_seeds)} training seeds; "
           f"{len(missing)} to train, {max(jobs, 1)} at a time")
-    trained = train_missing(cfgs, training_design(base), logs, jobs=base.train.jobs)
+    trained = train_missing(cfgs, nominal_design(base), logs, jobs=base.train.jobs)
     t_train = time.perf_counter() - t0
     plain = dataclasses.replace(base, experiment=None)
     run(plain, runs / "baselines", base_raw, progress_bar=False)

@@ -12,7 +12,7 @@ from rl_vs_aqc.config import LEARNERS, RunConfig
 from rl_vs_aqc.design import AQCDesign, design_aqc
 from rl_vs_aqc.envs.quantized_plant import QuantizedPlantEnv
 from rl_vs_aqc.envs.transforms import DynamicsSwitch, EpisodeConditions, LearnerObservation, PacketLoss
-from rl_vs_aqc.evaluation.grid import Grid
+from rl_vs_aqc.evaluation.grid import Grid, make_grid
 from rl_vs_aqc.plant import second_order
 from rl_vs_aqc.quantizer import SectorLevels, sector_levels
 
@@ -60,6 +60,12 @@ def make_design(cfg: RunConfig, plants: Plants) -> AQCDesign:
     def mat(v):
         return (None if v is None else torch.tensor(v, dtype=DTYPE))
     return design_aqc(plants.A[:1], plants.B[:1], R=mat(c.R), Q=mat(c.Q), gamma=c.gamma)
+
+
+def nominal_design(cfg: RunConfig) -> AQCDesign:
+    """The AQC design of ``cfg``'s nominal plant alone (what a training or K_g needs of it)."""
+    grid = make_grid([cfg.alpha2[0]], [0.0], [cfg.t_d[0]], [list(cfg.x0[0])], 1)
+    return make_design(cfg, make_plants(cfg, grid))
 
 
 def make_levels(cfg: RunConfig, dtype: torch.dtype = DTYPE) -> SectorLevels:

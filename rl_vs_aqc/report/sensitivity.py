@@ -85,12 +85,10 @@ def _combo_config(cfg: RunConfig, design_gain: list, K0: str, Q: float, gamma: f
 
 def design_gain(cfg: RunConfig, Q: float, gamma: float) -> list[float]:
     """K_g of the AQC design (Theorem 1) with Q = q·I and γ, for ``controller.K0 = K_g``."""
-    from rl_vs_aqc.envs.build import make_design, make_plants
-    from rl_vs_aqc.evaluation.grid import make_grid
+    from rl_vs_aqc.envs.build import nominal_design
 
     c = dataclasses.replace(cfg, controller=dataclasses.replace(cfg.controller, Q=[[Q]], gamma=gamma))
-    grid = make_grid([cfg.alpha2[0]], [0.0], [cfg.t_d[0]], [list(cfg.x0[0])], 1)
-    return make_design(c, make_plants(c, grid)).K_g[0].flatten().tolist()
+    return nominal_design(c).K_g[0].flatten().tolist()
 
 
 def trajectory_stats(x: torch.Tensor, horizons: tuple[int, ...], tail_fraction: float) -> dict[int, dict]:

@@ -30,12 +30,11 @@ def entry(key: str) -> Path | None:
 def build(seeds: tuple[int, ...] = SEEDS, cache: str = "outputs/policies") -> list[Path]:
     """Train (or load from ``cache``) the default DDPG policy of each seed and ship its entry."""
     from rl_vs_aqc.api import compose_config
-    from rl_vs_aqc.envs.build import make_design, make_plants
-    from rl_vs_aqc.evaluation.grid import make_grid
+    from rl_vs_aqc.envs.build import nominal_design
     from rl_vs_aqc.training.policy_cache import get_policies
 
     cfg, _ = compose_config(["scenario=ddpg", f"policy_cache={cache}"])
-    design = make_design(cfg, make_plants(cfg, make_grid([cfg.alpha2[0]], [0.0], [cfg.t_d[0]], [list(cfg.x0[0])], 1)))
+    design = nominal_design(cfg)
     out = []
     for e in get_policies(dataclasses.replace(cfg, ddpg_seeds=tuple(seeds)), design, tuple(seeds), progress_bar=False):
         if e.path.parent == ZOO:

@@ -28,11 +28,10 @@ from pathlib import Path
 
 import torch
 from filelock import FileLock
-from hydra import compose, initialize_config_dir
 from hydra.errors import HydraException
-from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
+from rl_vs_aqc.api import compose_raw
 from rl_vs_aqc.app import run
 from rl_vs_aqc.cli import guarded
 from rl_vs_aqc.config import PAPER_EXPERIMENTS, ConfigError, RunConfig, validate
@@ -51,11 +50,9 @@ ARTEFACTS = {"fig5": ("fig5.png",), "fig6": ("fig6.png",),
 def compose_experiments(overrides: list[str]) -> dict[str, tuple[RunConfig, dict]]:
     """Each experiment's validated config and its resolved dict (ConfigError on a bad value)."""
     out = {}
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        for name in PAPER_EXPERIMENTS:
-            raw = OmegaConf.to_container(compose("config", overrides=[f"experiment={name}", *overrides]),
-                                         resolve=True)
-            out[name] = (validate(raw), raw)
+    for name in PAPER_EXPERIMENTS:
+        raw = compose_raw([f"experiment={name}", *overrides])
+        out[name] = (validate(raw), raw)
     return out
 
 
@@ -88,11 +85,6 @@ def _meta(argv: list[str] | None, t0: float, **extra) -> dict:
                        f"thread{'s' if torch.get_num_threads() != 1 else ''}",
             "date": datetime.datetime.now().isoformat(timespec="seconds"), **extra,
             "wall_seconds": time.perf_counter() - t0}
-
-
-def _compose(overrides: list[str]) -> dict:
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        return OmegaConf.to_container(compose("config", overrides=overrides), resolve=True)
 
 
 def run_learners(plan: tuple, out: Path, argv: list[str] | None, t0: float) -> int:
@@ -147,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     plan = None
     try:
         if "experiment=learners" in args.overrides:
-            plan = learners.compose_rows(_compose, [o for o in args.overrides if o != "experiment=learners"])
+            plan = learners.compose_rows(compose_raw, [o for o in args.overrides if o != "experiment=learners"])
         else:
             exps = compose_experiments(args.overrides)
     except ConfigError as e:

@@ -22,13 +22,21 @@ from rl_vs_aqc.config import CONTROLLERS, RunConfig, validate
 CONF = Path(__file__).resolve().parents[1] / "conf"
 
 
-def compose_config(overrides: Sequence[str] | Mapping = ()) -> tuple[RunConfig, dict]:
-    """The validated run config of ``conf/`` with Hydra ``overrides`` (``["p_bar=0.3"]`` or
-    ``{"p_bar": 0.3}``), and its resolved dict; a bad value raises :class:`~rl_vs_aqc.config.ConfigError`."""
-    if isinstance(overrides, Mapping):
-        overrides = [f"{k}={v}" for k, v in overrides.items()]
+def _as_list(overrides: Sequence[str] | Mapping) -> list[str]:
+    return [f"{k}={v}" for k, v in overrides.items()] if isinstance(overrides, Mapping) else list(overrides)
+
+
+def compose_raw(overrides: Sequence[str] | Mapping = ()) -> dict:
+    """The resolved config dict of ``conf/`` with Hydra ``overrides`` (``["p_bar=0.3"]`` or
+    ``{"p_bar": 0.3}``), not yet validated; Hydra's own errors for unknown keys and groups."""
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        raw = OmegaConf.to_container(compose("config", overrides=list(overrides)), resolve=True)
+        return OmegaConf.to_container(compose("config", overrides=_as_list(overrides)), resolve=True)
+
+
+def compose_config(overrides: Sequence[str] | Mapping = ()) -> tuple[RunConfig, dict]:
+    """:func:`compose_raw` validated, and the resolved dict; a bad value raises
+    :class:`~rl_vs_aqc.config.ConfigError`."""
+    raw = compose_raw(overrides)
     return validate(raw), raw
 
 
@@ -53,7 +61,7 @@ def evaluate(overrides: Sequence[str] | Mapping = (), policy: Callable | None = 
              controllers: Sequence[str] | None = ("aqc",)) -> list[dict]:
     """The records (one dict per rollout, as in ``metrics.json``) of ``controllers`` (``None``: the
     scenario's own, which may train a learner) and of ``policy`` under the name ``name``."""
-    overrides = [f"{k}={v}" for k, v in overrides.items()] if isinstance(overrides, Mapping) else list(overrides)
+    overrides = _as_list(overrides)
     if controllers is not None:
         overrides.append(f"scenario.controllers=[{','.join(controllers)}]")
     cfg, _ = compose_config(overrides)

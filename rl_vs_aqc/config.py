@@ -512,6 +512,14 @@ def validate(cfg: dict) -> RunConfig:
     )
 
 
+def check_block_keys(block: str, raw: dict, spec: type) -> None:
+    """An experiment block (``learners:``, ``sensitivity:``) has only the fields of its dataclass."""
+    keys = [f.name for f in dataclasses.fields(spec)]
+    unknown = sorted(set(raw) - set(keys))
+    if unknown:
+        raise ConfigError(f"{block}.{unknown[0]}", raw[unknown[0]], f"is not a key of {block} ({', '.join(keys)})")
+
+
 def _range(key: str, value: Any, inside: Callable[[float], bool], rule: str) -> list[float] | None:
     """A training distribution's ``[lo, hi]`` (or null), both ends satisfying ``inside``."""
     if value is None:

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rl_vs_aqc.config import LEARNERS, ConfigError, RunConfig, validate
+from rl_vs_aqc.config import LEARNERS, ConfigError, RunConfig, check_block_keys, validate
 from rl_vs_aqc.io import atomic_write, read_records, write_json, write_text
 from rl_vs_aqc.report import stats
 
@@ -50,10 +50,7 @@ class LearnersSpec:
 
 def validate_spec(raw: dict | None) -> LearnersSpec:
     raw = dict(raw or {})
-    keys = [f.name for f in dataclasses.fields(LearnersSpec)]
-    unknown = sorted(set(raw) - set(keys))
-    if unknown:
-        raise ConfigError(f"learners.{unknown[0]}", raw[unknown[0]], f"is not a key of learners ({', '.join(keys)})")
+    check_block_keys("learners", raw, LearnersSpec)
     spec = LearnersSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()})
     for key, allowed in (("algos", LEARNERS), ("distributions", DISTRIBUTIONS)):
         vals = getattr(spec, key)

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import torch
 
-from rl_vs_aqc.config import ConfigError, RunConfig
+from rl_vs_aqc.config import ConfigError, RunConfig, check_block_keys
 from rl_vs_aqc.verdicts import tail_length
 
 # tab. T1 of the paper, α2 = 1..20 (its "…" columns continue the pattern: RL ✗, AQC and AC ✓)
@@ -49,11 +49,7 @@ class SensitivitySpec:
 def validate_spec(raw: dict | None, t_d: tuple[int, ...]) -> SensitivitySpec:
     """The block's values as a spec; a bad one raises ConfigError naming ``sensitivity.<key>``."""
     raw = dict(raw or {})
-    keys = [f.name for f in dataclasses.fields(SensitivitySpec)]
-    unknown = sorted(set(raw) - set(keys))
-    if unknown:
-        raise ConfigError(f"sensitivity.{unknown[0]}", raw[unknown[0]],
-                          f"is not a key of sensitivity ({', '.join(keys)})")
+    check_block_keys("sensitivity", raw, SensitivitySpec)
     vals = {k: tuple(v) if isinstance(v, list | tuple) else (v,) for k, v in raw.items()}
     vals = {k: tuple(float(x) if k not in ("K0", "horizon", "j_min") else x for x in v) for k, v in vals.items()}
     spec = SensitivitySpec(**vals)

@@ -600,9 +600,6 @@ def validate_train(raw: dict, plant: PlantConfig | None = None) -> TrainConfig:
         raise ConfigError("train.noise_end", t.noise_end, "must lie in [0, 1]")
     if _number("train.x0_high", t.x0_high) < _number("train.x0_low", t.x0_low):
         raise ConfigError("train.x0_high", t.x0_high, f"must be ≥ train.x0_low={t.x0_low}")
-    if t.ensemble and t.restart_at:
-        raise ConfigError("train.ensemble", True, f"trains without restarts: set train.restart_at=0 "
-                          f"(is {t.restart_at})")
     if t.ensemble and t.resume:
         raise ConfigError("train.resume", t.resume, "must be false with train.ensemble=true "
                           "(ensembles keep no checkpoints)")

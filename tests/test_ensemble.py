@@ -141,3 +141,66 @@ def test_a_pool_with_ensembles_trains_each_configs_seeds_together(tmp_path, monk
     assert all(policy_cache.is_cached(c) for c in cfgs)
     assert all("ensemble" in policy_cache.training_fingerprint(c) for c in cfgs)
     assert policy_cache.train_missing(cfgs, design_for(cfgs[0]), jobs=1) == [] and len(calls) == 2  # all cached
+
+
+def test_stacked_adam_is_adam_per_member():
+    """Three members' tensors stacked, driven by the same gradients as three torch.optim.Adam; member
+    1 restarts at step 20 (fresh values, a fresh Adam): every member equals its own Adam throughout."""
+    from rl_vs_aqc.training.ensemble import StackedAdam
+
+    g = torch.Generator().manual_seed(0)
+    shapes = [(25, 3), (25,), ()]
+    alone = [[torch.randn(s, generator=g).requires_grad_() for s in shapes] for _ in range(3)]
+    stacked = [torch.stack([a[i].detach() for a in alone]).requires_grad_() for i in range(len(shapes))]
+    lrs = (1e-3, 1e-2)
+    def adam(ps):
+        return torch.optim.Adam([{"params": ps[:2], "lr": lrs[0]}, {"params": ps[2:], "lr": lrs[1]}])
+    opts = [adam(a) for a in alone]
+    ours = StackedAdam([(stacked[:2], lrs[0]), (stacked[2:], lrs[1])], 3)
+    for step in range(40):
+        if step == 20:
+            alone[1] = [torch.randn(s, generator=g).requires_grad_() for s in shapes]
+            opts[1] = adam(alone[1])
+            with torch.no_grad():
+                for i, p in enumerate(stacked):
+                    p[1] = alone[1][i]
+            ours.reset(1)
+        grads = [torch.randn((3, *s), generator=g) * (1 + step) for s in shapes]
+        for s in range(3):
+            for i, p in enumerate(alone[s]):
+                p.grad = grads[i][s].clone()
+            opts[s].step()
+        for i, p in enumerate(stacked):
+            p.grad = grads[i].clone()
+        ours.step()
+        for s in range(3):
+            for i, p in enumerate(alone[s]):
+                torch.testing.assert_close(stacked[i][s], p, atol=1e-6, rtol=1e-6, msg=f"step {step} member {s}")
+    assert ours.steps.tolist() == [40, 20, 40]
+    ours.zero_grad()
+    assert all(p.grad is None for p in stacked)
+
+
+def test_a_member_restarts_in_its_slot_as_its_seed_restarts_alone(tmp_path):
+    """restart_at=400, attempts=2, restart_tail=1.1e6 on the tiny training: seed 0's first three
+    evaluations all leave tails above 1.1e6 (it restarts at 600 frames), seed 1's third does not (it
+    goes on). Trained together, each member makes the same evaluations, restarts (or not) at the same
+    frames and ends with the weights of its seed trained alone."""
+    from helpers import TINY_TRAIN
+
+    cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN, "train.frames=1200", "train.eval_every=200", "train.restart_at=400",
+                         "train.attempts=2", "train.restart_tail=1.1e6")
+    design = design_for(cfg)
+    alone = [train_learner(dataclasses.replace(cfg, seed=s), design, tmp_path / f"w{s}", progress_bar=False)
+             for s in (0, 1)]
+    together = train_ensemble(cfg, design, (0, 1))
+    assert [r["attempt"] for r in alone[0].curve] == [0, 0, 0, 1, 1, 1]
+    assert [r["attempt"] for r in alone[1].curve] == [0] * 6
+    for a, e in zip(alone, together, strict=True):
+        evals = [r for r in a.curve if "eval_worst_tail" in r]
+        assert [r["attempt"] for r in e.curve] == [r["attempt"] for r in evals]
+        assert [r["eval_worst_tail"] for r in e.curve] == pytest.approx([r["eval_worst_tail"] for r in evals], rel=1e-5)
+        assert (e.best["attempt"], e.best["candidate"], e.best["frames"]) == (
+            a.best["attempt"], a.best["candidate"], a.best["frames"])
+        for k, v in a.actor.state_dict().items():
+            torch.testing.assert_close(e.actor.state_dict()[k], v, atol=1e-5, rtol=0, msg=k)

@@ -11,9 +11,11 @@ So a member sees the data the same seed sees alone; only the update is shared, a
 exact mathematics (the losses are summed over members, whose parameters do not interact; Adam and
 the soft update are elementwise), so the members' weights agree with single-seed training up to the
 rounding of batched matrix products (``test_ensemble_members_follow_single_seed_training``).
+Adam keeps one step count per member (:class:`StackedAdam`), so a member can restart
+(``train.restart_at``: fresh networks, optimizer state, buffer, exploration and seed, by the single-seed
+rule) while the others go on; a restarted member follows the single seed's restarted training too.
 
-Not provided for ensembles: checkpoints and resume, and restarts (``train.restart_at`` must be 0):
-train a single seed for those.
+Not provided for ensembles: checkpoints and resume: train a single seed for those.
 """
 
 from __future__ import annotations
@@ -38,23 +40,32 @@ from rl_vs_aqc.envs.build import make_train_env
 from rl_vs_aqc.training.algorithms import BUILDERS
 from rl_vs_aqc.training.algorithms.base import obs_key
 from rl_vs_aqc.training.fast_update import _named
-from rl_vs_aqc.training.loop import NominalEvaluator, Progress, TrainResult, make_replay_buffer
+from rl_vs_aqc.training.loop import (
+    ATTEMPT_STRIDE,
+    NominalEvaluator,
+    Progress,
+    TrainResult,
+    _nominal_tail,
+    make_replay_buffer,
+)
 
 
 class _Member:
-    """One seed's training machinery, built in train_learner's order from ``torch.manual_seed(seed)``."""
+    """One seed's training machinery for one attempt, built in train_learner's order from
+    ``torch.manual_seed(seed + ATTEMPT_STRIDE · attempt)``, its collector for the frames left."""
 
-    def __init__(self, cfg: RunConfig, design: AQCDesign):
+    def __init__(self, cfg: RunConfig, design: AQCDesign, prog: Progress | None = None):
         t = cfg.train
-        torch.manual_seed(cfg.seed)
-        self.env = make_train_env(cfg, design)
-        self.agent = BUILDERS[cfg.algo.name](cfg, self.env)
+        self.prog = prog or Progress()
+        torch.manual_seed(cfg.seed + ATTEMPT_STRIDE * self.prog.attempt)
+        acfg = dataclasses.replace(cfg, seed=cfg.seed + ATTEMPT_STRIDE * self.prog.attempt)
+        self.env = make_train_env(acfg, design)
+        self.agent = BUILDERS[cfg.algo.name](acfg, self.env)
         self.loss = self.agent.loss
         self.buffer = make_replay_buffer(t)
-        self.prog = Progress()
         per_batch = t.n_envs * t.episode_len
         self.collector = Collector(self.env, self.agent.policy, frames_per_batch=per_batch,
-                                   total_frames=math.ceil(t.frames / per_batch) * per_batch,
+                                   total_frames=math.ceil((t.frames - self.prog.frames) / per_batch) * per_batch,
                                    reset_at_each_iter=True, auto_register_policy_transforms=False)
         self.batches = iter(self.collector)
         self.batch_size = t.batch_size
@@ -89,11 +100,60 @@ class _Stacked:
     def __init__(self, params: list[dict[str, torch.Tensor]], grad: bool):
         self.stacked = {k: torch.stack([p[k].detach() for p in params]).requires_grad_(grad) for k in params[0]}
         for s, p in enumerate(params):
-            for k, v in p.items():
+            self.point(s, p)
+
+    def point(self, s: int, params: dict[str, torch.Tensor]) -> None:
+        """Member s's tensors become views of slice s (which takes their values first)."""
+        with torch.no_grad():
+            for k, v in params.items():
+                self.stacked[k][s] = v.detach()
                 v.data = self.stacked[k].data[s]
 
     def tensors(self) -> list[torch.Tensor]:
         return list(self.stacked.values())
+
+
+class StackedAdam:
+    """``torch.optim.Adam`` (betas 0.9, 0.999; eps 1e-8; no weight decay) over tensors stacked along
+    a member axis, with one step count per member, so that one member can start afresh
+    (:meth:`reset`) while the others go on. The update is Adam's, in torch's order:
+    m ← lerp(m, g, 1 − β1), v ← β2 v + (1 − β2) g², p ← p − (lr / (1 − β1ᵗ)) · m / (√v / √(1 − β2ᵗ) + ε),
+    with t the member's own step (``test_stacked_adam_is_adam_per_member``)."""
+
+    def __init__(self, groups: list[tuple[list[Tensor], float]], members: int,
+                 betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8):
+        self.groups = groups
+        self.betas, self.eps = betas, eps
+        self.steps = torch.zeros(members, dtype=torch.float64)
+        self.state = [[(torch.zeros_like(p), torch.zeros_like(p)) for p in ts] for ts, _ in groups]
+
+    def zero_grad(self) -> None:
+        for ts, _ in self.groups:
+            for p in ts:
+                p.grad = None
+
+    @torch.no_grad()
+    def step(self) -> None:
+        b1, b2 = self.betas
+        self.steps += 1
+        bc1 = 1 - b1 ** self.steps
+        bc2_sqrt = (1 - b2 ** self.steps).sqrt()
+        for (ts, lr), state in zip(self.groups, self.state, strict=True):
+            step_size = lr / bc1
+            for p, (m, v) in zip(ts, state, strict=True):
+                g, shape = p.grad, (-1,) + (1,) * (p.dim() - 1)
+                m.lerp_(g, 1 - b1)
+                v.mul_(b2).addcmul_(g, g, value=1 - b2)
+                denom = (v.sqrt() / bc2_sqrt.to(p.dtype).view(shape)).add_(self.eps)
+                p.sub_(step_size.to(p.dtype).view(shape) * (m / denom))
+
+    def reset(self, s: int) -> None:
+        """Member s starts afresh: step 0, both moments zero."""
+        self.steps[s] = 0
+        for state in self.state:
+            for m, v in state:
+                m[s] = 0
+                v[s] = 0
 
 
 def _stack(batches: list[dict[str, Tensor]], key: str) -> Tensor:
@@ -113,19 +173,33 @@ class EnsembleDDPGUpdate:
     critic_name = "value"  # the loss's critic parameters: <critic>_network_params, target_<critic>_network_params
 
     def __init__(self, members: list[_Member], t: TrainConfig):
-        losses = [mb.loss for mb in members]
         self.u_max, self.obs_scale = t.u_max, t.obs_scale
-        c = self.critic_name
-        self.actor = _Stacked([_named(lo.actor_network_params) for lo in losses], True)
-        self.critic = _Stacked([_named(getattr(lo, f"{c}_network_params")) for lo in losses], True)
-        self.t_actor = _Stacked([_named(lo.target_actor_network_params) for lo in losses], False)
-        self.t_critic = _Stacked([_named(getattr(lo, f"target_{c}_network_params")) for lo in losses], False)
-        self.actor_opt = torch.optim.Adam(self.actor.tensors(), lr=t.lr_actor, foreach=True)
-        self.critic_opt = torch.optim.Adam(self.critic.tensors(), lr=t.lr_critic, foreach=True)
+        parts = [self._parts(mb.loss) for mb in members]
+        self.stacks = {name: _Stacked([p[name] for p in parts], not name.startswith("t_")) for name in parts[0]}
+        self.actor, self.critic = self.stacks["actor"], self.stacks["critic"]
+        self.t_actor, self.t_critic = self.stacks["t_actor"], self.stacks["t_critic"]
+        S = len(members)
+        self.actor_opt = StackedAdam([(self.actor.tensors(), t.lr_actor)], S)
+        self.critic_opt = StackedAdam([(self.critic.tensors(), t.lr_critic)], S)
+        self.opts = [self.actor_opt, self.critic_opt]
         self.online = self.actor.tensors() + self.critic.tensors()
         self.target = [self.t_actor.stacked[k] for k in self.actor.stacked] + [
             self.t_critic.stacked[k] for k in self.critic.stacked]
         self.gamma, self.tau = t.gamma, t.tau
+
+    def _parts(self, loss) -> dict[str, dict[str, Tensor]]:
+        """A member's trained tensors by group (a group starting ``t_`` is a target, not trained)."""
+        c = self.critic_name
+        return {"actor": _named(loss.actor_network_params), "critic": _named(getattr(loss, f"{c}_network_params")),
+                "t_actor": _named(loss.target_actor_network_params),
+                "t_critic": _named(getattr(loss, f"target_{c}_network_params"))}
+
+    def adopt(self, s: int, member: _Member) -> None:
+        """Slot s takes ``member``'s (fresh) tensors and optimizer state: a restart."""
+        for name, params in self._parts(member.loss).items():
+            self.stacks[name].point(s, params)
+        for opt in self.opts:
+            opt.reset(s)
 
     def _mu(self, p, x):
         return actor_forward(p, x, self.u_max, self.obs_scale)
@@ -148,8 +222,8 @@ class EnsembleDDPGUpdate:
         loss_value = (self._q(self.critic.stacked, s, a) - y).pow(2).mean(-1)
         frozen = {k: v.detach() for k, v in self.critic.stacked.items()}
         loss_actor = -self._q(frozen, s, self._mu(self.actor.stacked, s)).mean(-1)
-        self.actor_opt.zero_grad(set_to_none=True)
-        self.critic_opt.zero_grad(set_to_none=True)
+        self.actor_opt.zero_grad()
+        self.critic_opt.zero_grad()
         (loss_value.sum() + loss_actor.sum()).backward()
         self.actor_opt.step()
         self.critic_opt.step()
@@ -191,7 +265,7 @@ class EnsembleTD3Update(EnsembleDDPGUpdate):
                                                      self.obs_scale).min(1)[0])
         q = _twin_q(self.critic.stacked, s, a, self.u_max, self.obs_scale)
         loss_value = (q - y.unsqueeze(1)).pow(2).sum(1).mean(-1)
-        self.critic_opt.zero_grad(set_to_none=True)
+        self.critic_opt.zero_grad()
         loss_value.sum().backward()
         self.critic_opt.step()
         out = {"loss_value": loss_value.detach()}
@@ -199,7 +273,7 @@ class EnsembleTD3Update(EnsembleDDPGUpdate):
             first = {k: v[:, :1].detach() for k, v in self.critic.stacked.items()}
             loss_actor = -_twin_q(first, s, self._mu(self.actor.stacked, s), self.u_max,
                                   self.obs_scale)[:, 0].mean(-1)
-            self.actor_opt.zero_grad(set_to_none=True)
+            self.actor_opt.zero_grad()
             loss_actor.sum().backward()
             self.actor_opt.step()
             with torch.no_grad():
@@ -208,7 +282,7 @@ class EnsembleTD3Update(EnsembleDDPGUpdate):
         return out
 
 
-class EnsembleSACUpdate:
+class EnsembleSACUpdate(EnsembleDDPGUpdate):
     """One SAC update of every member: the mathematics of
     :class:`rl_vs_aqc.training.fast_update.FastSACUpdate` batched over the member axis (the actor's
     trunk, both critics and their targets stacked, one temperature per member); the two
@@ -222,20 +296,23 @@ class EnsembleSACUpdate:
         self.u_max, self.obs_scale = t.u_max, t.obs_scale
         actor = [_named(lo.actor_network_params) for lo in losses]
         self.names = {k.rsplit(".", 2)[-2] + "." + k.rsplit(".", 1)[-1]: k for k in actor[0]}  # hidden.weight → ...
-        self.actor = _Stacked(actor, True)
-        self.critic = _Stacked([_named(lo.qvalue_network_params) for lo in losses], True)
-        self.t_critic = _Stacked([_named(lo.target_qvalue_network_params) for lo in losses], False)
-        self.log_alpha = _Stacked([{"log_alpha": lo.log_alpha} for lo in losses], True)
-        self.opt = torch.optim.Adam([
-            {"params": self.actor.tensors(), "lr": t.lr_actor},
-            {"params": self.critic.tensors(), "lr": t.lr_critic},
-            {"params": self.log_alpha.tensors(), "lr": a.lr_alpha}], foreach=True)
+        parts = [self._parts(lo) for lo in losses]
+        self.stacks = {name: _Stacked([p[name] for p in parts], not name.startswith("t_")) for name in parts[0]}
+        self.actor, self.critic = self.stacks["actor"], self.stacks["critic"]
+        self.t_critic, self.log_alpha = self.stacks["t_critic"], self.stacks["log_alpha"]
+        self.opt = StackedAdam([(self.actor.tensors(), t.lr_actor), (self.critic.tensors(), t.lr_critic),
+                                (self.log_alpha.tensors(), a.lr_alpha)], len(members))
+        self.opts = [self.opt]
         self.online = self.critic.tensors()
         self.target = [self.t_critic.stacked[k] for k in self.critic.stacked]
         self.extract = NormalParamExtractor(scale_mapping=f"biased_softplus_{a.init_scale}")
         self.entropy = float(losses[0].target_entropy)
         self.m = members[0].env.action_spec.shape[-1]
         self.gamma, self.tau = t.gamma, t.tau
+
+    def _parts(self, loss) -> dict[str, dict[str, Tensor]]:
+        return {"actor": _named(loss.actor_network_params), "critic": _named(loss.qvalue_network_params),
+                "t_critic": _named(loss.target_qvalue_network_params), "log_alpha": {"log_alpha": loss.log_alpha}}
 
     def _trunk(self) -> dict[str, Tensor]:
         return {k: self.actor.stacked[v] for k, v in self.names.items()}
@@ -280,7 +357,7 @@ class EnsembleSACUpdate:
         q_new = _twin_q(frozen, s, a_new, self.u_max, self.obs_scale).min(1)[0]
         loss_actor = (alpha * logp - q_new).mean(-1)
         loss_alpha = (-log_alpha.unsqueeze(-1) * (logp.detach() + self.entropy)).mean(-1)
-        self.opt.zero_grad(set_to_none=True)
+        self.opt.zero_grad()
         (loss_actor.sum() + loss_value.sum() + loss_alpha.sum()).backward()
         self.opt.step()
         with torch.no_grad():
@@ -297,7 +374,9 @@ def train_ensemble(cfg: RunConfig, design: AQCDesign, seeds: tuple[int, ...],
                    stop_after_batches: int | None = None) -> list[TrainResult]:
     """Train the learner ``cfg.algo`` for every seed in ``seeds`` at once (same ``cfg.train`` for
     all); returns each member's result as :func:`~rl_vs_aqc.training.loop.train_learner` does (the
-    best actor kept)."""
+    best actor kept over its attempts). A member whose attempt the restart rule abandons
+    (:meth:`Progress.judge_attempt`) restarts in its slot: fresh machinery for its next attempt,
+    on the frames left."""
     t = cfg.train
     torch.set_num_threads(t.threads)
     cfgs = [dataclasses.replace(cfg, seed=s) for s in seeds]
@@ -313,9 +392,14 @@ def train_ensemble(cfg: RunConfig, design: AQCDesign, seeds: tuple[int, ...],
     n_batches = 0
     while members[0].prog.frames < t.frames:
         n_upd = 0
-        for mb in members:  # every member runs the same schedule, so they earn the same updates
+        earned = set()
+        for mb in members:
             batch = mb.run(lambda mb=mb: next(mb.batches))
             f0, n_upd = mb.prog.take_batch(mb.cfg, batch, mb.buffer, mb.agent.step_noise)
+            earned.add(n_upd)
+        if len(earned) > 1:  # a fresh attempt's buffer below one sample: not in lockstep any more
+            raise RuntimeError(f"ensemble members earned different update counts {sorted(earned)}; "
+                               "train.batch_size must not exceed one batch's frames")
         i0 = members[0].prog.updates
         for j in range(n_upd):
             upd.update([mb.sample() for mb in members], i0 + j, members)
@@ -324,19 +408,29 @@ def train_ensemble(cfg: RunConfig, design: AQCDesign, seeds: tuple[int, ...],
         if lead.prog.frames // t.eval_every > f0 // t.eval_every or lead.prog.frames >= t.frames:
             evs = evaluator.many(policy, len(members))
             evs_t = evaluator.many(targets, len(members)) if targets is not None else None
+        restarts = []
         for s, mb in enumerate(members):
             mb.prog.updates += n_upd
             mb.prog.seconds = time.perf_counter() - start
             if evs is not None:
                 mb.prog.curve.append({"frames": mb.prog.frames, "updates": mb.prog.updates,
-                                      "seconds": mb.prog.seconds,
+                                      "seconds": mb.prog.seconds, "attempt": mb.prog.attempt,
                                       **mb.prog.evaluate(evs[s], mb.agent.actor(), n_state)})
+                tails = [_nominal_tail(evs[s])]
                 if evs_t is not None:  # the target actor (Polyak average), kept when it scores better
                     mb.prog.evaluate(evs_t[s], mb.agent.target_actor(), n_state, candidate="target")
                     mb.prog.curve[-1].update(eval_target_n_stable=evs_t[s]["n_stable"],
                                              eval_target_worst_tail=evs_t[s]["worst_tail"])
+                    tails.append(_nominal_tail(evs_t[s]))
+                if mb.prog.judge_attempt(t, min(tails)):
+                    restarts.append(s)
             if on_batch is not None:
                 on_batch(s, mb)
+        for s in restarts:  # a fresh attempt in slot s; the others go on
+            members[s].collector.shutdown()
+            members[s].prog.next_attempt()
+            members[s] = _Member(cfgs[s], design, members[s].prog)
+            upd.adopt(s, members[s])
         n_batches += 1
         if stop_after_batches is not None and n_batches >= stop_after_batches:
             break

@@ -182,6 +182,20 @@ class Progress:
         return {**{f"eval_{k}": v for k, v in ev.items()}, "mu0": mu0.flatten().tolist(),
                 "J0": J0.flatten().tolist()}
 
+    def judge_attempt(self, t: TrainConfig, tail: float) -> bool:
+        """Note an evaluation's nominal worst-x0 tail (the best candidate's); True when the attempt
+        should restart: at least ``restart_at`` frames old, its last ``RESTART_EVALS`` tails all above
+        ``restart_tail``, another attempt allowed and ``restart_at`` frames left for it."""
+        self.recent_tails = [*self.recent_tails[-(RESTART_EVALS - 1):], tail]
+        return (t.restart_at > 0 and self.attempt + 1 < t.attempts
+                and self.frames - self.attempt_start >= t.restart_at
+                and t.frames - self.frames >= t.restart_at  # room for the next attempt
+                and len(self.recent_tails) == RESTART_EVALS
+                and min(self.recent_tails) > t.restart_tail)
+
+    def next_attempt(self) -> None:
+        self.attempt, self.attempt_start, self.recent_tails = self.attempt + 1, self.frames, []
+
     def result(self, t: TrainConfig, actor: Actor, K_g: list[float], n_state: int | None = None) -> TrainResult:
         """The kept actor (the current one if none was evaluated) as the training's result."""
         n, m = actor.hidden.in_features, actor.out.out_features
@@ -364,12 +378,7 @@ def train_learner(cfg: RunConfig, design: AQCDesign, work_dir: Path, log_dir: Pa
                     prog.evaluate(ev_t, target, n_state, candidate="target")
                     row.update({"eval_target_n_stable": ev_t["n_stable"], "eval_target_worst_tail": ev_t["worst_tail"]})
                     tails.append(_nominal_tail(ev_t))
-                prog.recent_tails = [*prog.recent_tails[-(RESTART_EVALS - 1):], min(tails)]
-                restart = (t.restart_at > 0 and prog.attempt + 1 < t.attempts
-                           and prog.frames - prog.attempt_start >= t.restart_at
-                           and t.frames - prog.frames >= t.restart_at  # room for the next attempt
-                           and len(prog.recent_tails) == RESTART_EVALS
-                           and min(prog.recent_tails) > t.restart_tail)
+                restart = prog.judge_attempt(t, min(tails))
             prog.curve.append(row)
             if logger:
                 _log_row(logger, row, K_g)
@@ -377,7 +386,7 @@ def train_learner(cfg: RunConfig, design: AQCDesign, work_dir: Path, log_dir: Pa
             bar.set_postfix(ret=f"{ret:.0f}", best_tail=f"{prog.best.get('worst_tail', math.nan):.3g}",
                             attempt=prog.attempt)
             if restart:
-                prog.attempt, prog.attempt_start, prog.recent_tails = prog.attempt + 1, prog.frames, []
+                prog.next_attempt()
                 run = _start_attempt(cfg, design, prog.attempt, prog)
             # (not at a restart: the new attempt's collector draws at its start; a kill before the next
             # checkpoint resumes from the last one, which replays the same restart)

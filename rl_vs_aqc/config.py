@@ -183,6 +183,8 @@ class SACConfig:
     lr_alpha: float = 3.0e-4
     target_entropy: float | None = None   # null: −m (TorchRL's "auto")
     init_scale: float = 0.05       # the Gaussian's initial std before the tanh (×u_max in action units)
+    average_actor: bool = True     # keep a Polyak average of the actor (τ = train.tau): the target-actor
+                                   # candidate of train.eval_target (SACLoss keeps no target actor)
 
 
 ALGORITHMS = {"ddpg": DDPGConfig, "td3": TD3Config, "sac": SACConfig}

@@ -16,8 +16,10 @@ SMALL = ["train.frames=800", "train.n_envs=4", "train.episode_len=25", "train.ev
          "train.checkpoint_every=400", "train.batch_size=32", "train.buffer_size=5000"]
 
 
-def _params(loss):
-    """Every trained tensor of a loss module: actor, critic(s), target actor, SAC's temperature."""
+def _params(agent):
+    """Every trained tensor of an agent: actor, critic(s), target actor, SAC's temperature and its
+    actor's Polyak average."""
+    loss = agent.loss
     out = {f"actor.{k}": v.detach().clone() for k, v in _named(loss.actor_network_params).items()}
     critic = getattr(loss, "value_network_params", None)
     critic = loss.qvalue_network_params if critic is None else critic
@@ -26,6 +28,8 @@ def _params(loss):
         out.update({f"target.{k}": v.detach().clone() for k, v in _named(loss.target_actor_network_params).items()})
     if hasattr(loss, "log_alpha"):
         out["log_alpha"] = loss.log_alpha.detach().clone()
+    if "actor_average" in agent.state:
+        out.update({f"average.{k}": v.detach().clone() for k, v in agent.state["actor_average"].named_parameters()})
     return out
 
 
@@ -43,12 +47,12 @@ def test_ensemble_members_follow_single_seed_training(tmp_path, algo, extra, upd
     for s in (0, 1):
         got = {}
         train_learner(dataclasses.replace(cfg, seed=s), design, tmp_path / f"w{s}", progress_bar=False,
-                   stop_after_batches=1, on_batch=lambda prog, loss, got=got: got.update(
-                       updates=prog.updates, **_params(loss)))
+                   stop_after_batches=1, on_batch=lambda prog, agent, got=got: got.update(
+                       updates=prog.updates, **_params(agent)))
         alone[s] = got
     together = {}
     train_ensemble(cfg, design, (0, 1), stop_after_batches=1,
-                   on_batch=lambda s, mb: together.__setitem__(s, {"updates": mb.prog.updates, **_params(mb.loss)}))
+                   on_batch=lambda s, mb: together.__setitem__(s, {"updates": mb.prog.updates, **_params(mb.agent)}))
     for s in (0, 1):
         assert alone[s]["updates"] == together[s]["updates"] == updates
         for k, v in alone[s].items():
@@ -193,14 +197,24 @@ def test_a_member_restarts_in_its_slot_as_its_seed_restarts_alone(tmp_path):
     design = design_for(cfg)
     alone = [train_learner(dataclasses.replace(cfg, seed=s), design, tmp_path / f"w{s}", progress_bar=False)
              for s in (0, 1)]
-    together = train_ensemble(cfg, design, (0, 1))
+    together = train_ensemble(cfg, design, (0, 1), log_dirs=[tmp_path / "tb0", None])
     assert [r["attempt"] for r in alone[0].curve] == [0, 0, 0, 1, 1, 1]
     assert [r["attempt"] for r in alone[1].curve] == [0] * 6
     for a, e in zip(alone, together, strict=True):
-        evals = [r for r in a.curve if "eval_worst_tail" in r]
-        assert [r["attempt"] for r in e.curve] == [r["attempt"] for r in evals]
-        assert [r["eval_worst_tail"] for r in e.curve] == pytest.approx([r["eval_worst_tail"] for r in evals], rel=1e-5)
+        assert [r["attempt"] for r in e.curve] == [r["attempt"] for r in a.curve]
+        for key in ("episode_return", "eval_worst_tail", "eval_target_worst_tail", "loss_value"):
+            assert [r.get(key, 0) for r in e.curve] == pytest.approx([r.get(key, 0) for r in a.curve], rel=1e-5), key
         assert (e.best["attempt"], e.best["candidate"], e.best["frames"]) == (
             a.best["attempt"], a.best["candidate"], a.best["frames"])
         for k, v in a.actor.state_dict().items():
             torch.testing.assert_close(e.actor.state_dict()[k], v, atol=1e-5, rtol=0, msg=k)
+    # member 0's TensorBoard curves (the single-seed tags) hold its curve's numbers
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    (events,) = (tmp_path / "tb0" / "train").glob("events.out.tfevents*")
+    acc = EventAccumulator(str(events.parent), size_guidance={"scalars": 0})
+    acc.Reload()
+    logged = {ev.step: ev.value for ev in acc.Scalars("eval/worst_tail")}
+    assert logged == pytest.approx({r["frames"]: r["eval_worst_tail"] for r in together[0].curve}, rel=1e-6)
+    assert [ev.value for ev in acc.Scalars("train/loss_value")] == pytest.approx(
+        [r["loss_value"] for r in together[0].curve], rel=1e-6)

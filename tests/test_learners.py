@@ -81,6 +81,31 @@ def test_td3_updates_the_actor_and_targets_every_policy_delay(tmp_path):
         assert ("loss_actor" in out) == (i % 3 == 0)
 
 
+@pytest.mark.parametrize("update", ["fast", "stock"])
+def test_sac_actor_average_is_the_polyak_recursion(tmp_path, update):
+    """θ̄ after 20 updates against θ̄_k = (1 − τ) θ̄_{k−1} + τ θ_k computed here in float64 from the
+    actor's weights after each update; the candidate is its deterministic policy; without
+    algo.average_actor there is none."""
+    cfg, _ = compose_cfg(tmp_path, "algo=sac", f"train.update={update}", "train.tau=0.1")
+    agent = BUILDERS["sac"](cfg, make_train_env(cfg, _design(cfg)))
+    net = agent.state["actor_average"]
+    online = dict(agent.policy.module[0].module[0].named_parameters())
+    ref = {k: v.detach().double().clone() for k, v in online.items()}
+    g = torch.Generator().manual_seed(0)
+    for i in range(20):
+        agent.update(_batch(g), i)
+        for k, v in online.items():
+            ref[k] = 0.9 * ref[k] + 0.1 * v.detach().double()
+    for k, v in net.named_parameters():
+        torch.testing.assert_close(v.double(), ref[k], atol=1e-6, rtol=0, msg=k)
+        assert not torch.allclose(v, online[k]), k
+    x = torch.randn(16, 2, generator=g) * 3
+    torch.testing.assert_close(agent.target_actor()(x), net.deterministic()(x))
+    plain, _ = compose_cfg(tmp_path, "algo=sac", "algo.average_actor=false")
+    bare = BUILDERS["sac"](plain, make_train_env(plain, _design(plain)))
+    assert bare.target_actor is None and "actor_average" not in bare.state
+
+
 def test_sac_noise_free_policy_is_tanhnormal_deterministic_sample(tmp_path):
     cfg, _ = compose_cfg(tmp_path, "algo=sac")
     agent = BUILDERS["sac"](cfg, make_train_env(cfg, _design(cfg)))
@@ -214,6 +239,9 @@ def test_resume_is_exact_for(tmp_path, algo):
     for k, v in full.actor.state_dict().items():
         assert torch.equal(v, res.actor.state_dict()[k]), k
     assert [r["episode_return"] for r in res.curve] == [r["episode_return"] for r in full.curve]
+    # the target actor (TD3's; SAC's Polyak average of its actor) is checkpointed too
+    assert [r.get("eval_target_worst_tail") for r in res.curve] == [r.get("eval_target_worst_tail") for r in full.curve]
+    assert any("eval_target_worst_tail" in r for r in res.curve)
 
 
 def test_algorithm_and_distribution_enter_the_cache_key(tmp_path):

@@ -10,3 +10,5 @@ alpha_init: 0.1            # initial temperature
 lr_alpha: 3.0e-4           # temperature learning rate (Haarnoja et al.)
 target_entropy: null       # null: −m (TorchRL's "auto")
 init_scale: 0.05           # initial std before the tanh: ≈ 5 action units at u_max = 100
+average_actor: true        # keep a Polyak average of the actor (τ = train.tau), evaluated and kept like
+                           # DDPG's target actor with train.eval_target (SACLoss keeps no target actor)

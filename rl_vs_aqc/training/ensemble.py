@@ -24,6 +24,7 @@ import dataclasses
 import math
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import torch
 from tensordict.nn import NormalParamExtractor
@@ -31,6 +32,8 @@ from torch import Tensor
 from torch.distributions.utils import _sum_rightmost
 from torchrl.collectors import Collector
 from torchrl.modules import TanhNormal
+from torchrl.record.loggers import TensorboardLogger
+from tqdm import tqdm
 
 from rl_vs_aqc.config import RunConfig, TrainConfig
 from rl_vs_aqc.controllers.ddpg import StackedActorPolicy
@@ -45,6 +48,8 @@ from rl_vs_aqc.training.loop import (
     NominalEvaluator,
     Progress,
     TrainResult,
+    _episode_stats,
+    _log_row,
     _nominal_tail,
     make_replay_buffer,
 )
@@ -174,7 +179,7 @@ class EnsembleDDPGUpdate:
 
     def __init__(self, members: list[_Member], t: TrainConfig):
         self.u_max, self.obs_scale = t.u_max, t.obs_scale
-        parts = [self._parts(mb.loss) for mb in members]
+        parts = [self._parts(mb) for mb in members]
         self.stacks = {name: _Stacked([p[name] for p in parts], not name.startswith("t_")) for name in parts[0]}
         self.actor, self.critic = self.stacks["actor"], self.stacks["critic"]
         self.t_actor, self.t_critic = self.stacks["t_actor"], self.stacks["t_critic"]
@@ -187,16 +192,16 @@ class EnsembleDDPGUpdate:
             self.t_critic.stacked[k] for k in self.critic.stacked]
         self.gamma, self.tau = t.gamma, t.tau
 
-    def _parts(self, loss) -> dict[str, dict[str, Tensor]]:
+    def _parts(self, member: _Member) -> dict[str, dict[str, Tensor]]:
         """A member's trained tensors by group (a group starting ``t_`` is a target, not trained)."""
-        c = self.critic_name
+        loss, c = member.loss, self.critic_name
         return {"actor": _named(loss.actor_network_params), "critic": _named(getattr(loss, f"{c}_network_params")),
                 "t_actor": _named(loss.target_actor_network_params),
                 "t_critic": _named(getattr(loss, f"target_{c}_network_params"))}
 
     def adopt(self, s: int, member: _Member) -> None:
         """Slot s takes ``member``'s (fresh) tensors and optimizer state: a restart."""
-        for name, params in self._parts(member.loss).items():
+        for name, params in self._parts(member).items():
             self.stacks[name].point(s, params)
         for opt in self.opts:
             opt.reset(s)
@@ -296,10 +301,11 @@ class EnsembleSACUpdate(EnsembleDDPGUpdate):
         self.u_max, self.obs_scale = t.u_max, t.obs_scale
         actor = [_named(lo.actor_network_params) for lo in losses]
         self.names = {k.rsplit(".", 2)[-2] + "." + k.rsplit(".", 1)[-1]: k for k in actor[0]}  # hidden.weight → ...
-        parts = [self._parts(lo) for lo in losses]
+        parts = [self._parts(mb) for mb in members]
         self.stacks = {name: _Stacked([p[name] for p in parts], not name.startswith("t_")) for name in parts[0]}
         self.actor, self.critic = self.stacks["actor"], self.stacks["critic"]
         self.t_critic, self.log_alpha = self.stacks["t_critic"], self.stacks["log_alpha"]
+        self.t_actor = self.stacks.get("t_actor")  # the actors' Polyak averages (algo.average_actor)
         self.opt = StackedAdam([(self.actor.tensors(), t.lr_actor), (self.critic.tensors(), t.lr_critic),
                                 (self.log_alpha.tensors(), a.lr_alpha)], len(members))
         self.opts = [self.opt]
@@ -310,9 +316,13 @@ class EnsembleSACUpdate(EnsembleDDPGUpdate):
         self.m = members[0].env.action_spec.shape[-1]
         self.gamma, self.tau = t.gamma, t.tau
 
-    def _parts(self, loss) -> dict[str, dict[str, Tensor]]:
-        return {"actor": _named(loss.actor_network_params), "critic": _named(loss.qvalue_network_params),
-                "t_critic": _named(loss.target_qvalue_network_params), "log_alpha": {"log_alpha": loss.log_alpha}}
+    def _parts(self, member: _Member) -> dict[str, dict[str, Tensor]]:
+        loss, average = member.loss, member.agent.state.get("actor_average")
+        out = {"actor": _named(loss.actor_network_params), "critic": _named(loss.qvalue_network_params),
+               "t_critic": _named(loss.target_qvalue_network_params), "log_alpha": {"log_alpha": loss.log_alpha}}
+        if average is not None:  # named as the trunk is (hidden.weight, ..., out.bias)
+            out["t_actor"] = dict(average.named_parameters())
+        return out
 
     def _trunk(self) -> dict[str, Tensor]:
         return {k: self.actor.stacked[v] for k, v in self.names.items()}
@@ -322,8 +332,12 @@ class EnsembleSACUpdate(EnsembleDDPGUpdate):
         p = self._trunk()
         return {**p, "out.weight": p["out.weight"][:, : self.m], "out.bias": p["out.bias"][:, : self.m]}
 
-    def target_params(self) -> None:
-        return None
+    def target_params(self) -> dict[str, Tensor] | None:
+        """The averaged actors' deterministic policies (the head's loc rows), or None without them."""
+        if self.t_actor is None:
+            return None
+        p = self.t_actor.stacked
+        return {**p, "out.weight": p["out.weight"][:, : self.m], "out.bias": p["out.bias"][:, : self.m]}
 
     def _sample(self, x: Tensor, members: list[_Member]) -> tuple[Tensor, Tensor]:
         p = self._trunk()
@@ -362,6 +376,10 @@ class EnsembleSACUpdate(EnsembleDDPGUpdate):
         self.opt.step()
         with torch.no_grad():
             torch._foreach_lerp_(self.target, self.online, self.tau)
+            if self.t_actor is not None:
+                trunk = self._trunk()
+                torch._foreach_lerp_(list(self.t_actor.stacked.values()), [trunk[k] for k in self.t_actor.stacked],
+                                     self.tau)
         return {"loss_value": loss_value.detach(), "loss_actor": loss_actor.detach(),
                 "loss_alpha": loss_alpha.detach(), "alpha": alpha.squeeze(-1)}
 
@@ -371,12 +389,14 @@ UPDATES = {"ddpg": EnsembleDDPGUpdate, "td3": EnsembleTD3Update, "sac": Ensemble
 
 def train_ensemble(cfg: RunConfig, design: AQCDesign, seeds: tuple[int, ...],
                    on_batch: Callable[[int, _Member], None] | None = None,
-                   stop_after_batches: int | None = None) -> list[TrainResult]:
+                   stop_after_batches: int | None = None, log_dirs: list[Path | None] | None = None,
+                   progress_bar: bool = False) -> list[TrainResult]:
     """Train the learner ``cfg.algo`` for every seed in ``seeds`` at once (same ``cfg.train`` for
     all); returns each member's result as :func:`~rl_vs_aqc.training.loop.train_learner` does (the
-    best actor kept over its attempts). A member whose attempt the restart rule abandons
-    (:meth:`Progress.judge_attempt`) restarts in its slot: fresh machinery for its next attempt,
-    on the frames left."""
+    best actor kept over its attempts, the curve with a row per batch). A member whose attempt the
+    restart rule abandons (:meth:`Progress.judge_attempt`) restarts in its slot: fresh machinery
+    for its next attempt, on the frames left. ``log_dirs[s]``: member s's TensorBoard curves
+    (the single-seed tags)."""
     t = cfg.train
     torch.set_num_threads(t.threads)
     cfgs = [dataclasses.replace(cfg, seed=s) for s in seeds]
@@ -387,22 +407,24 @@ def train_ensemble(cfg: RunConfig, design: AQCDesign, seeds: tuple[int, ...],
     policy = StackedActorPolicy(upd.actor_params(), t.u_max, t.obs_scale, key=key)
     tp = upd.target_params() if t.eval_target else None
     targets = StackedActorPolicy(tp, t.u_max, t.obs_scale, key=key) if tp is not None else None
+    loggers = [TensorboardLogger(exp_name="train", log_dir=str(d)) if d else None for d in log_dirs or []]
+    bar = tqdm(total=t.frames, unit="frame", desc=f"{cfg.algo.name.upper()} ×{len(seeds)}",
+               disable=not progress_bar, mininterval=2.0)
     start = time.perf_counter()
     K_g = design.K_g[0].flatten().tolist()
     n_batches = 0
     while members[0].prog.frames < t.frames:
-        n_upd = 0
-        earned = set()
+        earned, batches = set(), []
         for mb in members:
-            batch = mb.run(lambda mb=mb: next(mb.batches))
-            f0, n_upd = mb.prog.take_batch(mb.cfg, batch, mb.buffer, mb.agent.step_noise)
+            batches.append(mb.run(lambda mb=mb: next(mb.batches)))
+            f0, n_upd = mb.prog.take_batch(mb.cfg, batches[-1], mb.buffer, mb.agent.step_noise)
             earned.add(n_upd)
         if len(earned) > 1:  # a fresh attempt's buffer below one sample: not in lockstep any more
             raise RuntimeError(f"ensemble members earned different update counts {sorted(earned)}; "
                                "train.batch_size must not exceed one batch's frames")
-        i0 = members[0].prog.updates
+        i0, losses = members[0].prog.updates, {}
         for j in range(n_upd):
-            upd.update([mb.sample() for mb in members], i0 + j, members)
+            losses.update(upd.update([mb.sample() for mb in members], i0 + j, members))
         lead = members[0]
         evs = evs_t = None
         if lead.prog.frames // t.eval_every > f0 // t.eval_every or lead.prog.frames >= t.frames:
@@ -412,18 +434,24 @@ def train_ensemble(cfg: RunConfig, design: AQCDesign, seeds: tuple[int, ...],
         for s, mb in enumerate(members):
             mb.prog.updates += n_upd
             mb.prog.seconds = time.perf_counter() - start
+            ret, length, diverged = _episode_stats(batches[s])
+            row = {"frames": mb.prog.frames, "updates": mb.prog.updates, "seconds": mb.prog.seconds,
+                   "attempt": mb.prog.attempt, "episode_return": ret, "episode_length": length,
+                   "diverged": diverged, "loss_value": math.nan, "loss_actor": math.nan,
+                   **{k: float(v[s]) for k, v in losses.items()}, "noise_scale": mb.agent.noise_scale()}
             if evs is not None:
-                mb.prog.curve.append({"frames": mb.prog.frames, "updates": mb.prog.updates,
-                                      "seconds": mb.prog.seconds, "attempt": mb.prog.attempt,
-                                      **mb.prog.evaluate(evs[s], mb.agent.actor(), n_state)})
+                row.update(mb.prog.evaluate(evs[s], mb.agent.actor(), n_state))
                 tails = [_nominal_tail(evs[s])]
                 if evs_t is not None:  # the target actor (Polyak average), kept when it scores better
                     mb.prog.evaluate(evs_t[s], mb.agent.target_actor(), n_state, candidate="target")
-                    mb.prog.curve[-1].update(eval_target_n_stable=evs_t[s]["n_stable"],
-                                             eval_target_worst_tail=evs_t[s]["worst_tail"])
+                    row.update(eval_target_n_stable=evs_t[s]["n_stable"],
+                               eval_target_worst_tail=evs_t[s]["worst_tail"])
                     tails.append(_nominal_tail(evs_t[s]))
                 if mb.prog.judge_attempt(t, min(tails)):
                     restarts.append(s)
+            mb.prog.curve.append(row)
+            if s < len(loggers) and loggers[s]:
+                _log_row(loggers[s], row, K_g)
             if on_batch is not None:
                 on_batch(s, mb)
         for s in restarts:  # a fresh attempt in slot s; the others go on
@@ -431,9 +459,16 @@ def train_ensemble(cfg: RunConfig, design: AQCDesign, seeds: tuple[int, ...],
             members[s].prog.next_attempt()
             members[s] = _Member(cfgs[s], design, members[s].prog)
             upd.adopt(s, members[s])
+        bar.update(batches[0].numel())
+        n_full = sum(mb.prog.best.get("n_stable", 0) == evaluator.n_rollouts for mb in members)
+        bar.set_postfix(all_stable=f"{n_full}/{len(members)}", attempts=sum(mb.prog.attempt for mb in members))
         n_batches += 1
         if stop_after_batches is not None and n_batches >= stop_after_batches:
             break
+    bar.close()
+    for lg in loggers:
+        if lg:
+            lg.experiment.flush()
     for mb in members:
         mb.collector.shutdown()
     return [mb.prog.result(t, mb.agent.actor(), K_g, n_state) for mb in members]

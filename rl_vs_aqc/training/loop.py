@@ -40,7 +40,7 @@ from rl_vs_aqc.envs.transforms import SWITCH_STEPS, EpisodeConditions
 from rl_vs_aqc.evaluation.grid import make_grid
 from rl_vs_aqc.evaluation.rollout import METRIC_KEYS, rollout
 from rl_vs_aqc.training.algorithms import BUILDERS
-from rl_vs_aqc.training.algorithms.base import obs_key
+from rl_vs_aqc.training.algorithms.base import Agent, obs_key
 from rl_vs_aqc.training.algorithms.ddpg import make_ddpg_agent
 from rl_vs_aqc.verdicts import rollout_metrics, tail_length
 
@@ -84,6 +84,7 @@ class NominalEvaluator:
             base = nominal if t.alpha2 is None else cfg
             self.parts.append((base, make_grid(alpha2, p_bar, t_d, x0, 2 if p_bar[0] > 0 else 1)))
         self.plants = [make_plants(c, g) for c, g in self.parts]
+        self.n_rollouts = sum(len(g) for _, g in self.parts)  # n_stable of a policy stable on all
         self.cfg, self.design, self.n_state = nominal, design, len(x0[0])
 
     def __call__(self, actor: Actor) -> dict[str, float]:
@@ -306,7 +307,7 @@ def _start_attempt(cfg: RunConfig, design: AQCDesign, attempt: int, prog: Progre
 def train_learner(cfg: RunConfig, design: AQCDesign, work_dir: Path, log_dir: Path | None = None,
                   progress_bar: bool = True, stop_after_batches: int | None = None,
                   on_checkpoint: Callable[[int], None] | None = None,
-                  on_batch: Callable[[Progress, object], None] | None = None) -> TrainResult:
+                  on_batch: Callable[[Progress, Agent], None] | None = None) -> TrainResult:
     """Train the learner ``cfg.algo`` per ``cfg.train``; checkpoints go to ``work_dir/checkpoint.zip``
     (resumed when ``train.resume``; a damaged one raises :class:`CheckpointDamaged`).
 
@@ -317,7 +318,7 @@ def train_learner(cfg: RunConfig, design: AQCDesign, work_dir: Path, log_dir: Pa
     seed) trains on the frames left, up to ``train.attempts`` in all. With
     ``train.eval_target`` the target actor (the Polyak average of the actor) is evaluated and kept
     on the same terms as the actor. The policy kept is the best evaluated over every attempt.
-    ``stop_after_batches`` ends early (as an interruption would); ``on_batch(progress, loss)`` sees
+    ``stop_after_batches`` ends early (as an interruption would); ``on_batch(progress, agent)`` sees
     each batch's result."""
     t = cfg.train
     torch.set_num_threads(t.threads)
@@ -360,7 +361,7 @@ def train_learner(cfg: RunConfig, design: AQCDesign, work_dir: Path, log_dir: Pa
                 losses.update(agent.update(run.buffer.sample(), prog.updates + j))
             prog.updates += n_upd
             if on_batch is not None:
-                on_batch(prog, agent.loss)
+                on_batch(prog, agent)
             prog.seconds = t0 + time.perf_counter() - start
             ret, length, diverged = _episode_stats(batch)
             row = {"frames": prog.frames, "updates": prog.updates, "seconds": prog.seconds, "attempt": prog.attempt,

@@ -145,8 +145,10 @@ def _store(dest: Path, fp: dict, res) -> None:
     _write_entry(dest, res.actor, meta, res.curve)
 
 
-def _train_ensemble_entries(cfgs: list[RunConfig], design: AQCDesign) -> None:
-    """Train the seeds of ``cfgs`` as one ensemble and store each member's entry (each under its lock)."""
+def _train_ensemble_entries(cfgs: list[RunConfig], design: AQCDesign, log_dirs: list[Path | None] | None = None,
+                            progress_bar: bool = False) -> None:
+    """Train the seeds of ``cfgs`` as one ensemble and store each member's entry (each under its
+    lock); ``log_dirs[i]``: the TensorBoard curves of ``cfgs[i]``'s member."""
     from rl_vs_aqc.training.ensemble import train_ensemble
 
     root = Path(cfgs[0].policy_cache)
@@ -158,10 +160,13 @@ def _train_ensemble_entries(cfgs: list[RunConfig], design: AQCDesign) -> None:
     for lock in locks:
         lock.acquire()
     try:
-        todo = [(c, fp, key) for c, fp, key in zip(cfgs, fps, keys, strict=True) if not (root / key).is_dir()]
+        logs = log_dirs or [None] * len(cfgs)
+        todo = [(c, fp, key, lg) for c, fp, key, lg in zip(cfgs, fps, keys, logs, strict=True)
+                if not (root / key).is_dir()]
         if todo:
-            results = train_ensemble(todo[0][0], design, tuple(c.seed for c, _, _ in todo))
-            for (_, fp, key), res in zip(todo, results, strict=True):
+            results = train_ensemble(todo[0][0], design, tuple(c.seed for c, *_ in todo),
+                                     log_dirs=[lg for *_, lg in todo], progress_bar=progress_bar)
+            for (_, fp, key, _), res in zip(todo, results, strict=True):
                 _store(root / key, fp, res)
     finally:
         for lock in locks:
@@ -230,10 +235,12 @@ def train_missing(cfgs: list[RunConfig], design: AQCDesign, log_dirs: list[Path 
     if any(c.train.ensemble for c, _ in todo):
         # with train.ensemble the seeds of each training config are one ensemble, the ensembles
         # spread over the jobs
-        groups: dict[str, list[RunConfig]] = {}
-        for c, _ in todo:
-            groups.setdefault(fingerprint_hash(training_fingerprint(dataclasses.replace(c, seed=0))), []).append(c)
-        tasks = [delayed(_train_ensemble_entries)(g, design) for g in groups.values()]
+        groups: dict[str, list[tuple[RunConfig, Path | None]]] = {}
+        for c, lg in todo:
+            group = fingerprint_hash(training_fingerprint(dataclasses.replace(c, seed=0)))
+            groups.setdefault(group, []).append((c, lg))
+        tasks = [delayed(_train_ensemble_entries)([c for c, _ in g], design, [lg for _, lg in g])
+                 for g in groups.values()]
     else:
         tasks = [delayed(_train_in_child)(c, design, lg) for c, lg in todo]
     n = min(len(tasks), jobs or usable_cores())
@@ -259,7 +266,8 @@ def get_policies(cfg: RunConfig, design: AQCDesign, seeds: tuple[int, ...], log_
     name = cfg.algo.name.upper()
     if cfg.train.ensemble and missing:
         print(f"training {len(missing)} {name} seeds ({', '.join(str(c.seed) for c in missing)}) as one ensemble")
-        _train_ensemble_entries(missing, design)
+        _train_ensemble_entries(missing, design, [None if log_dir is None else Path(log_dir) / f"seed{c.seed}"
+                                                  for c in missing], progress_bar=progress_bar)
     elif jobs > 1:
         print(f"training {len(missing)} {name} seeds ({', '.join(str(c.seed) for c in missing)}), {jobs} at a time")
         train_missing(missing, design, [None if log_dir is None else Path(log_dir) / f"seed{c.seed}" for c in missing],

@@ -6,9 +6,16 @@ state-value net, the temperature α tuned to ``algo.target_entropy``), TD(0) tar
 Its noise-free policy is u_max·tanh(loc(x)), TanhNormal's deterministic sample (the median action):
 the paper's :class:`Actor` whose output layer is the head's loc rows, so it is evaluated, kept and
 cached as DDPG's is. ``train.update="fast"`` runs the same mathematics on plain tensors
-(:class:`FastSACUpdate`)."""
+(:class:`FastSACUpdate`).
+
+SACLoss keeps no target actor; with ``algo.average_actor`` a Polyak average of the actor
+(θ̄ ← (1 − τ) θ̄ + τ θ after every update, τ = ``train.tau``, as DDPG's target actor) is kept beside
+it, outside the learning, and ``train.eval_target`` evaluates its deterministic policy as a candidate
+(:func:`average_actor`)."""
 
 from __future__ import annotations
+
+import copy
 
 import torch
 from tensordict import TensorDictBase
@@ -71,8 +78,27 @@ def build(cfg: RunConfig, env: EnvBase) -> Agent:
         update = FastSACUpdate(loss, seq, opt, t.gamma, t.tau, t.u_max, key=obs_key(cfg)).update
     else:
         update = _stock_update(loss, opt, target)
-    return Agent(policy=actor, loss=loss, update=update, actor=net.deterministic,
-                 state={"loss": loss, "opt": opt})
+    state = {"loss": loss, "opt": opt}
+    if not a.average_actor:
+        return Agent(policy=actor, loss=loss, update=update, actor=net.deterministic, state=state)
+    average = average_actor(net)
+    online, averaged = list(net.parameters()), list(average.parameters())
+
+    def update_and_average(batch: TensorDictBase, i: int) -> dict[str, Tensor]:
+        out = update(batch, i)
+        with torch.no_grad():
+            torch._foreach_lerp_(averaged, online, t.tau)
+        return out
+    return Agent(policy=actor, loss=loss, update=update_and_average, actor=net.deterministic,
+                 state={**state, "actor_average": average}, target_actor=average.deterministic)
+
+
+def average_actor(net: GaussianActor) -> GaussianActor:
+    """The Polyak average's module: a frozen copy of ``net`` (its parameters start equal)."""
+    average = copy.deepcopy(net)
+    for p in average.parameters():
+        p.requires_grad_(False)
+    return average
 
 
 def _stock_update(loss: SACLoss, opt: torch.optim.Optimizer, target: SoftUpdate):

@@ -172,3 +172,24 @@ def test_learners_report_is_recomputed_from_its_records(tmp_path):
     assert cells  # the map's panel data is the run's records
     md = (out / "learners.md").read_text()
     assert "## Learners against AQC" in md and "experiment=learners" in md
+
+
+def test_seed_table_counts_x0_stable_over_every_t_d():
+    """Hand-made records: seed 0 is stable from x0 a over both t_d and from b over one only (1 of 2
+    x0), seed 1 from both; AQC's records (no train_seed) do not count."""
+    from rl_vs_aqc.report.seed_table import markdown, seed_rows
+
+    def rec(seed, x0, t_d, stable, controller="td3"):
+        return {"controller": controller, "train_seed": seed, "x0": x0, "t_d": t_d, "stable": stable}
+
+    records = [rec(0, [1, -1], 10, True), rec(0, [1, -1], 30, True), rec(0, [2, 1], 10, True),
+               rec(0, [2, 1], 30, False), rec(1, [1, -1], 10, True), rec(1, [1, -1], 30, True),
+               rec(1, [2, 1], 10, True), rec(1, [2, 1], 30, True), rec(None, [2, 1], 30, False, "aqc")]
+    policy = {"best_eval": {"frames": 4000, "attempt": 1, "candidate": "target", "worst_tail": 0.05},
+              "at_origin": {"J0": [3.0, -1.0], "mu0": [0.01]}, "train_seconds": 60.0}
+    metrics = {"records": records, "policies": [{"algo": "td3", "train_seed": s, **policy} for s in (0, 1)]}
+    rows = seed_rows(metrics)
+    assert [(r["seed"], r["stable_x0"], r["n_x0"]) for r in rows] == [(0, 1, 2), (1, 2, 2)]
+    text = markdown(rows)
+    assert "**TD3**: 1 of 2 seeds meet the verdict from every x0." in text
+    assert "| 0 | 1/2 | 4,000 | 1, target | 0.05 | [3.00, -1.00] | +0.010 | 60 s |" in text

@@ -157,6 +157,8 @@ class DDPGConfig:
 
     name: str = "ddpg"
     updates_per_frame: float | None = None   # null: train.updates_per_frame
+    quick_frames: int = 80_000     # the quick preset's train.frames for this learner
+    quick_restart_at: int = 24_000  # and its train.restart_at
 
 
 @dataclass(frozen=True)
@@ -170,6 +172,8 @@ class TD3Config:
     expl_sigma: float = 0.3        # std of the Gaussian exploration noise
     policy_noise: float = 0.1      # std of the target-policy smoothing noise
     noise_clip: float = 0.3        # its clip
+    quick_frames: int = 120_000    # the quick preset's train.frames: the delayed actor learns at half DDPG's pace
+    quick_restart_at: int = 36_000  # and its train.restart_at
 
 
 @dataclass(frozen=True)
@@ -185,6 +189,8 @@ class SACConfig:
     init_scale: float = 0.05       # the Gaussian's initial std before the tanh (×u_max in action units)
     average_actor: bool = True     # keep a Polyak average of the actor (τ = train.tau): the target-actor
                                    # candidate of train.eval_target (SACLoss keeps no target actor)
+    quick_frames: int = 80_000     # the quick preset's train.frames for this learner
+    quick_restart_at: int = 24_000  # and its train.restart_at
 
 
 ALGORITHMS = {"ddpg": DDPGConfig, "td3": TD3Config, "sac": SACConfig}
@@ -222,7 +228,11 @@ class RunConfig:
         names that learner, else the learner's defaults (conf/algo/<name>.yaml equals them)."""
         if self.algo.name == name:
             return self
-        return dataclasses.replace(self, algo=ALGORITHMS[name]())
+        algo, t = ALGORITHMS[name](), self.train
+        if t.preset == "quick" and (t.frames, t.restart_at) == (self.algo.quick_frames, self.algo.quick_restart_at):
+            # the quick preset's length and restart horizon are the learner's own, unless overridden
+            t = dataclasses.replace(t, frames=algo.quick_frames, restart_at=algo.quick_restart_at)
+        return dataclasses.replace(self, algo=algo, train=t)
 
 
 # ---------------------------------------------------------------------- schemas

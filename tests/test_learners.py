@@ -460,3 +460,20 @@ def test_keep_best_keeps_the_best_evaluation_not_the_last(tmp_path, monkeypatch)
     for k, v in seen[1].items():
         assert torch.equal(res.actor.state_dict()[k], v), k
     assert not torch.equal(res.actor.state_dict()["out.weight"], seen[3]["out.weight"])  # not the last
+
+
+def test_quick_preset_length_and_restart_horizon_are_the_learners_own(tmp_path):
+    """TD3's delayed actor learns at half DDPG's pace: its quick preset trains 120k frames with
+    restarts after 36k (DDPG and SAC 80k, 24k); a learner beside the one algo= names gets its own,
+    unless train.frames or train.restart_at was set."""
+    ddpg, _ = compose_cfg(tmp_path)
+    td3, _ = compose_cfg(tmp_path, "algo=td3")
+    assert (ddpg.train.frames, ddpg.train.restart_at) == (80_000, 24_000)
+    assert (td3.train.frames, td3.train.restart_at) == (120_000, 36_000)
+    side = ddpg.for_learner("td3")
+    assert (side.algo.name, side.train.frames, side.train.restart_at) == ("td3", 120_000, 36_000)
+    assert ddpg.for_learner("sac").train.frames == 80_000 and td3.for_learner("ddpg").train.frames == 80_000
+    set_by_user, _ = compose_cfg(tmp_path, "train.frames=4000")
+    assert set_by_user.for_learner("td3").train.frames == 4000
+    paper, _ = compose_cfg(tmp_path, "train=paper", "algo=td3")
+    assert paper.train.frames == 750_000 and paper.for_learner("sac").train.frames == 750_000

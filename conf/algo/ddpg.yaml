@@ -5,3 +5,5 @@ defaults:
 
 name: ddpg
 updates_per_frame: null    # null: train.updates_per_frame
+quick_frames: 80000        # the quick preset's train.frames for this learner
+quick_restart_at: 24000     # and its train.restart_at

@@ -12,3 +12,5 @@ target_entropy: null       # null: −m (TorchRL's "auto")
 init_scale: 0.05           # initial std before the tanh: ≈ 5 action units at u_max = 100
 average_actor: true        # keep a Polyak average of the actor (τ = train.tau), evaluated and kept like
                            # DDPG's target actor with train.eval_target (SACLoss keeps no target actor)
+quick_frames: 80000        # the quick preset's train.frames for this learner
+quick_restart_at: 24000     # and its train.restart_at

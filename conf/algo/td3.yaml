@@ -10,3 +10,5 @@ policy_delay: 2            # Fujimoto et al.: one actor (and target) update per 
 expl_sigma: 0.3            # exploration std (DDPG's OU σ); the stabilizing commands are |u| ≈ |K_g x| ≤ 10
 policy_noise: 0.1          # target-policy smoothing std: small, near x = 0 the commands are ≈ 0.1–1
 noise_clip: 0.3            # its clip
+quick_frames: 120000        # the quick preset's train.frames for this learner (the delayed actor learns at half DDPG's pace)
+quick_restart_at: 36000     # and its train.restart_at

@@ -11,6 +11,8 @@ scenario:
 p_bar: [0.0, 0.15, 0.3, 0.6]
 alpha2: [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20]
 ddpg_seeds: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]   # the learners' training seeds
+train:
+  ensemble: true       # each row's seeds train as one fused ensemble (restarts per member), two rows at a time
 eval:
   n_seeds: 10
   trajectories: false

@@ -6,7 +6,7 @@ defaults:
   - _self_
 
 preset: quick
-frames: 80000            # environment steps in all (about 3.5 min on one core)
+frames: ${algo.quick_frames}  # environment steps in all: the learner's own (conf/algo/: DDPG, SAC 80k, TD3 120k)
 n_envs: 8                # training plants stepped together (one episode each per collector batch)
 episode_len: 200         # T: an episode is truncated after T steps
 batch_size: 256          # SPEC §4: 256 converged where 64 did not
@@ -39,7 +39,7 @@ ensemble: false          # true: train missing seeds as one ensemble in this pro
 alpha2: null             # [lo, hi]: each episode switches A → A_w(α2), α2 ~ U[lo, hi], at t_d ~ U{10,…,30}
 p_bar: null              # [lo, hi]: packet loss in training, p̄ ~ U[lo, hi] per episode (null: none)
 observe_ack: false       # true: the learner also observes η(k−1) and the applied input η v(k−1)
-restart_at: 24000        # frames after which a hopeless attempt restarts, while as many remain (0: never)
+restart_at: ${algo.quick_restart_at}  # frames after which a hopeless attempt restarts, while as many remain (0: never)
 restart_tail: 1.0        # hopeless: 3 evaluations in a row left some test x0's tail max ‖x‖ (nominal plant) above this
 attempts: 3              # attempts at most (fresh networks, buffer and seed each), sharing train.frames
 eval_target: true        # also evaluate the target actor (Polyak average) and keep it when better

@@ -1,0 +1,298 @@
+"""Stability certificates for a controller on one plant x⁺ = A x + B v, beside the simulations.
+
+Learned loop without quantizer (v = μ(x), the actor of eq:actor_compact)
+    The closed loop has an equilibrium x* = A x* + B μ(x*) near the origin (μ(0) ≠ 0 in general;
+    found by Newton's method). In δ = x − x* the network's deviations are
+    w₁ = tanh(v₁* + W₁δ) − tanh(v₁*), w₂ = tanh(v₂* + W₂w₁) − tanh(v₂*), δ⁺ = A δ + B u_max w₂.
+    On a region where |W₁δ|ᵢ ≤ Δ₁ᵢ each activation lies in a local sector,
+    (wᵢ − αᵢvᵢ)(βᵢvᵢ − wᵢ) ≥ 0 (quadratic constraints in the style of the paper's R22, Fazlyab et
+    al. / Yin, Seiler, Arcak): αᵢ is the smallest chord slope of tanh from vᵢ* over ±Δᵢ (the chord
+    slope is unimodal, so it is the smaller of the two end chords and tanh′(vᵢ*)), βᵢ the largest
+    tanh′ on the interval; layer 2's interval follows from layer 1's by interval arithmetic.
+    The S-procedure gives one LMI in P ≻ 0 and multipliers λ ≥ 0:
+        Fᵀ P F − ρ² diag(P, 0) + Σ λ-weighted sector forms ⪯ 0,   F = [A, 0, B u_max],
+    with E = {δ : δᵀPδ ≤ 1} inside the region (Wᵢ P⁻¹ Wᵢᵀ ≤ Δᵢ², a Schur complement), so E is
+    invariant and V = δᵀPδ contracts by ρ² each step: every trajectory from E converges to x*.
+    Our verdict (max ‖x‖ over the last ``tail_fraction`` of ``horizon`` steps ≤ ``tol``) then holds
+    when ‖x*‖ + ρᵏ/√λmin(P) ≤ tol from the tail's first step on; only then is it ``certified``.
+    The largest ball around x* inside E is maximised over a grid of region sizes and rates;
+    every solution is re-checked in numpy before it is believed.
+
+Learned loop with the quantizer (v = q(u), Alg. 2's trajectory rule)
+    The rule lets q(u)/u take any value in [1, M2_max] (M2_max = 1 + â μ^{j_max}). Near x* the loop
+    is x⁺ ≈ (A + g B K) x with K = ∂μ/∂x(x*) and g in that sector; a quadratic V that decreases for
+    every such loop exists only if the vertex LMI (A + gBK)ᵀP(A + gBK) ≺ P, g ∈ {1, M2_max}, is
+    feasible (it is affine in g). When it is infeasible no sector-based quadratic certificate of the
+    quantized loop exists; the entry says so with the solver's status. Using more of the
+    quantizer's structure (its finite level set, the rule's choice) is not implemented here.
+
+AQC and AC (Theorem 1, thm:aqc)
+    The design's P, K_g = −(BᵀPB)⁻¹BᵀPA and the packet-loss bound (eq:packet_bound) with
+    σ̄_A = max(‖A‖₂, ‖A_w‖₂): x(k) → 0 for every x0 (asymptotic, no bound on the transient or on
+    the time to reach tol), provided the sector condition (eq:sector_condition) holds at every step,
+    which AC (no quantizer) meets trivially and the AQC's rule enforces only when some level
+    qualifies (a run-time condition, counted by ``sector_violations``).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import torch
+
+from rl_vs_aqc.controllers.ddpg_nets import Actor
+
+RHOS = (0.99, 0.98, 0.95)                   # contraction rates tried (V shrinks by ρ² a step)
+REGIONS = tuple(np.geomspace(0.05, 20.0, 11))  # region sizes κ tried, smallest first: |W₁ᵢδ| ≤ κ‖W₁ᵢ‖
+
+
+@dataclass
+class Certificate:
+    """One certificate: ``certified`` only when an invariant, contracting E = {x : (x − x*)ᵀP(x − x*)
+    ≤ level} was found that contains the ball of ``radius`` about x* and brings every trajectory
+    from it within ``tol`` before the verdict's tail (``steps_to_tol``); else the ``reason``."""
+
+    controller: str
+    alpha2: float
+    quantized: bool
+    certified: bool
+    method: str
+    reason: str
+    P: list | None = None
+    level: float | None = None
+    center: list | None = None
+    ultimate_bound: float | None = None
+    radius: float | None = None
+    rate: float | None = None
+    steps_to_tol: int | None = None
+    train_seed: int | None = None
+    extra: dict = field(default_factory=dict)
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+# ------------------------------------------------------------------ the actor's pieces
+def _weights(actor: Actor) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
+    """W₁ = obs_scale·W_hidden, b₁, W₂, b₂ (eq:actor_compact's blocks) in float64, and u_max."""
+    N, _, (n1, m) = actor.compact_form()
+    N = N.detach().double().numpy()
+    n = N.shape[1] - n1 - m - 1
+    W1, b1 = N[m:m + n1, :n], N[m:m + n1, -1]
+    W2, b2 = N[m + n1:, n:n + n1], N[m + n1:, -1]
+    return W1, b1, W2, b2, float(actor.u_max)
+
+
+def equilibrium(actor: Actor, A: np.ndarray, B: np.ndarray, iters: int = 100) -> np.ndarray | None:
+    """x* with x* = A x* + B μ(x*), by Newton's method from 0 (None when it does not converge)."""
+    net = copy.deepcopy(actor).double()
+    x = torch.zeros(A.shape[0], dtype=torch.float64)
+    At, Bt = torch.as_tensor(A), torch.as_tensor(B)
+    eye = torch.eye(A.shape[0], dtype=torch.float64)
+    with torch.no_grad():
+        for _ in range(iters):
+            u, J = net.action_and_gain(x)
+            F = At @ x + Bt @ u - x
+            if float(F.abs().max()) < 1e-13:
+                return x.numpy()
+            try:
+                x = x - torch.linalg.solve(At + Bt @ J - eye, F)
+            except RuntimeError:
+                return None
+            if not torch.isfinite(x).all():
+                return None
+    return None
+
+
+def sector_bounds(c: np.ndarray, half: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Local sector of tanh about each centre cᵢ on [cᵢ − Δᵢ, cᵢ + Δᵢ]: (α, β, ω) with
+    α ≤ (tanh(c + d) − tanh(c))/d ≤ β for 0 < |d| ≤ Δ, and |tanh(c + d) − tanh(c)| ≤ ω."""
+    t = np.tanh(c)
+    up, down = np.tanh(c + half) - t, t - np.tanh(c - half)
+    tiny = half < 1e-9  # a unit whose input does not move (a zero row of W): its slope is tanh′(c)
+    chord = np.minimum(up, down) / np.where(tiny, 1.0, half)
+    alpha = np.where(tiny, 1 - t * t, np.minimum(chord, 1 - t * t))
+    nearest = np.where(np.abs(c) <= half, 0.0, np.abs(c) - half)  # the point of the interval nearest 0
+    beta = 1 - np.tanh(nearest) ** 2
+    return alpha, beta, np.maximum(up, down)
+
+
+# ------------------------------------------------------------------ unquantized learned loop
+def _sector_form(V: np.ndarray, E: np.ndarray, alpha: np.ndarray, beta: np.ndarray, lam) -> object:
+    """Σᵢ λᵢ (wᵢ − αᵢvᵢ)(βᵢvᵢ − wᵢ) as a symmetric matrix in z (v = V z, w = E z)."""
+    import cvxpy as cp
+
+    X = E - np.diag(alpha) @ V
+    Y = np.diag(beta) @ V - E
+    L = cp.diag(lam)
+    M = X.T @ L @ Y
+    return 0.5 * (M + M.T)
+
+
+def _solve_region(A, B, W1, W2, u_max, v1, v2, kappa: float, rho: float):
+    """The largest-ball E for region size κ and rate ρ; (P, radius, sectors) or None."""
+    import cvxpy as cp
+
+    n, n1, m = A.shape[0], W1.shape[0], W2.shape[0]
+    d1 = kappa * np.linalg.norm(W1, axis=1)
+    a1, b1, w1max = sector_bounds(v1, d1)
+    d2 = np.abs(W2) @ w1max
+    a2, b2, _ = sector_bounds(v2, np.maximum(d2, 1e-12))
+    dim = n + n1 + m
+    I = np.eye(dim)
+    F = np.hstack([A, np.zeros((n, n1)), B * u_max])
+    V1, E1 = np.hstack([W1, np.zeros((n1, n1 + m))]), I[n:n + n1, :]
+    V2, E2 = np.hstack([np.zeros((m, n)), W2, np.zeros((m, m))]), I[n + n1:, :]
+    P = cp.Variable((n, n), symmetric=True)
+    lam1, lam2, t = cp.Variable(n1, nonneg=True), cp.Variable(m, nonneg=True), cp.Variable()
+    Pz = cp.bmat([[P, np.zeros((n, n1 + m))], [np.zeros((n1 + m, n)), np.zeros((n1 + m, n1 + m))]])
+    lmi = F.T @ P @ F - rho ** 2 * Pz + _sector_form(V1, E1, a1, b1, lam1) + _sector_form(V2, E2, a2, b2, lam2)
+    cons = [0.5 * (lmi + lmi.T) << -1e-9 * I, P >> 1e-6 * np.eye(n), P << t * np.eye(n)]
+    for i in range(n1):  # E inside the region: W₁ᵢ P⁻¹ W₁ᵢᵀ ≤ Δ₁ᵢ²
+        cons.append(cp.bmat([[np.array([[d1[i] ** 2]]), W1[i:i + 1, :]], [W1[i:i + 1, :].T, P]]) >> 0)
+    prob = cp.Problem(cp.Minimize(t), cons)
+    try:
+        prob.solve(solver=cp.CLARABEL)
+    except cp.SolverError:
+        return None
+    if prob.status not in ("optimal", "optimal_inaccurate") or P.value is None:
+        return None
+    Pv = 0.5 * (P.value + P.value.T)
+    # re-check in numpy: P ≻ 0, the LMI ⪯ 0 and the region, with the solver's multipliers
+    S1 = _numeric_form(V1, E1, a1, b1, lam1.value)
+    S2 = _numeric_form(V2, E2, a2, b2, lam2.value)
+    Pzv = np.zeros((dim, dim))
+    Pzv[:n, :n] = Pv
+    big = F.T @ Pv @ F - rho ** 2 * Pzv + S1 + S2
+    if np.linalg.eigvalsh(Pv).min() <= 0 or np.linalg.eigvalsh(0.5 * (big + big.T)).max() > 1e-9 * max(
+            1.0, np.abs(big).max()):
+        return None
+    Pinv = np.linalg.inv(Pv)
+    if np.any(np.einsum("ij,jk,ik->i", W1, Pinv, W1) > d1 ** 2 * (1 + 1e-9)):
+        return None
+    radius = 1.0 / math.sqrt(np.linalg.eigvalsh(Pv).max())
+    return Pv, radius, {"kappa": kappa, "rho": rho}
+
+
+def _numeric_form(V, E, alpha, beta, lam) -> np.ndarray:
+    X = E - np.diag(alpha) @ V
+    Y = np.diag(beta) @ V - E
+    M = X.T @ np.diag(np.maximum(lam, 0)) @ Y
+    return 0.5 * (M + M.T)
+
+
+def certify_actor(actor: Actor, A, B, tol: float, horizon: int, tail: int, controller: str = "ddpg",
+                  alpha2: float = math.nan, train_seed: int | None = None, rhos: tuple = RHOS,
+                  regions: tuple = REGIONS) -> Certificate:
+    """The unquantized loop x⁺ = A x + B μ(x) (see the module's docstring); ``tail``: the verdict's
+    tail length in steps (it starts at step horizon − tail); ``rhos`` × ``regions``: the search grid."""
+    A, B = np.asarray(A, dtype=float), np.asarray(B, dtype=float)
+    base = dict(controller=controller, alpha2=alpha2, quantized=False, train_seed=train_seed,
+                method="local sector QCs of the actor's activations (eq:actor_compact), S-procedure LMI")
+    x_star = equilibrium(actor, A, B)
+    if x_star is None:
+        return Certificate(certified=False, reason="no closed-loop equilibrium found (Newton from 0 diverged)", **base)
+    bound = float(np.linalg.norm(x_star))
+    if bound >= tol:
+        return Certificate(certified=False, center=x_star.tolist(), ultimate_bound=bound,
+                           reason=f"the equilibrium ‖x*‖ = {bound:.3g} lies outside tol = {tol}", **base)
+    W1, b1, W2, b2, u_max = _weights(actor)
+    v1 = W1 @ x_star + b1
+    v2 = W2 @ np.tanh(v1) + b2
+    k_tail = horizon - tail - 1  # the tail's first step, one early to be safe about the indexing
+    best = None
+    for rho in rhos:  # (feasibility is not monotone in κ: every size is tried)
+        for kappa in regions:
+            got = _solve_region(A, B, W1, W2, u_max, v1, v2, kappa, rho)
+            if got is None:
+                continue
+            P, radius, info = got
+            lam_min = float(np.linalg.eigvalsh(P).min())
+            # ‖δ_k‖ ≤ ρᵏ / √λmin(P) from E's boundary; within tol − ‖x*‖ from step k on
+            k = math.ceil(math.log((tol - bound) * math.sqrt(lam_min)) / math.log(rho)) if (
+                tol - bound) * math.sqrt(lam_min) < 1 else 0
+            if k <= k_tail and (best is None or radius > best[1]):
+                best = (P, radius, info, k)
+    if best is None:
+        return Certificate(certified=False, center=x_star.tolist(), ultimate_bound=bound,
+                           reason="no region size and rate on the grid gave a feasible LMI that reaches tol "
+                                  "before the verdict's tail", **base)
+    P, radius, info, k = best
+    return Certificate(certified=True, P=P.tolist(), level=1.0, center=x_star.tolist(), ultimate_bound=bound,
+                       radius=radius - bound, rate=info["rho"], steps_to_tol=k,
+                       reason=f"E = {{(x − x*)ᵀP(x − x*) ≤ 1}} invariant, V contracts by ρ² = {info['rho'] ** 2:.4g}; "
+                              f"contains the ball ‖x‖ ≤ {radius - bound:.3g} about 0",
+                       extra={"kappa": info["kappa"], "ball_about_center": radius}, **base)
+
+
+def boundary_states(cert: Certificate, count: int) -> np.ndarray:
+    """``count`` states on the boundary of a certificate's E: x* + L⁻ᵀu with P = L Lᵀ, ‖u‖ = 1
+    (u at evenly spaced angles in 2-D; Gaussian directions, seeded, otherwise)."""
+    P = np.asarray(cert.P) / cert.level
+    n = P.shape[0]
+    if n == 2:
+        th = np.linspace(0, 2 * np.pi, count, endpoint=False)
+        u = np.stack([np.cos(th), np.sin(th)], 1)
+    else:
+        u = np.random.default_rng(0).standard_normal((count, n))
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+    L = np.linalg.cholesky(P)
+    return np.asarray(cert.center) + np.linalg.solve(L.T, u.T).T
+
+
+# ------------------------------------------------------------------ quantized learned loop
+def certify_actor_quantized(actor: Actor, A, B, m2_max: float, controller: str = "ddpg",
+                            alpha2: float = math.nan, train_seed: int | None = None) -> Certificate:
+    """The quantized loop's sector test (see the module's docstring): never ``certified`` here; the
+    reason says whether a sector-only certificate is impossible (vertex LMI infeasible) or whether
+    only this module's method is missing."""
+    import cvxpy as cp
+
+    A, B = np.asarray(A, dtype=float), np.asarray(B, dtype=float)
+    base = dict(controller=controller, alpha2=alpha2, quantized=True, train_seed=train_seed,
+                method="common quadratic V for x⁺ = (A + gBK)x, g ∈ [1, M2_max] (vertex LMI)")
+    x_star = equilibrium(actor, A, B)
+    at = torch.as_tensor(x_star if x_star is not None else np.zeros(A.shape[0]))
+    with torch.no_grad():
+        K = copy.deepcopy(actor).double().local_gain(at).numpy().reshape(B.shape[1], A.shape[0])
+    n = A.shape[0]
+    P = cp.Variable((n, n), symmetric=True)
+    cons = [P >> np.eye(n)]
+    for g in (1.0, m2_max):
+        Acl = A + g * B @ K
+        cons.append(cp.bmat([[P, Acl.T @ P], [P @ Acl, P]]) >> 1e-6 * np.eye(2 * n))
+    prob = cp.Problem(cp.Minimize(cp.trace(P)), cons)
+    prob.solve(solver=cp.CLARABEL)
+    evidence = {"K": K.tolist(), "m2_max": m2_max, "solver": "CLARABEL", "status": prob.status,
+                "spectral_radius": [float(max(abs(np.linalg.eigvals(A + g * B @ K)))) for g in (1.0, m2_max)]}
+    if prob.status in ("infeasible", "infeasible_inaccurate"):
+        reason = (f"no quadratic V decreases for every gain in the quantizer's sector q(u)/u ∈ [1, {m2_max:.3g}] "
+                  f"even for the linearization at x* (vertex LMI {prob.status}; ρ(A + gBK) = "
+                  f"{evidence['spectral_radius'][0]:.3g}, {evidence['spectral_radius'][1]:.3g} at g = 1, "
+                  f"{m2_max:.3g}): a sector-only certificate of the quantized loop cannot exist")
+    else:
+        reason = (f"the linearization admits a common quadratic V over the sector (vertex LMI {prob.status}); "
+                  "a certificate of the nonlinear quantized loop is not implemented")
+    return Certificate(certified=False, reason=reason, center=None if x_star is None else x_star.tolist(),
+                       extra=evidence, **base)
+
+
+# ------------------------------------------------------------------ AQC and AC (Theorem 1)
+def certify_aqc(controller: str, alpha2: float, P, p_star: float, quantized: bool) -> Certificate:
+    """The AQC's (quantized) or AC's entry from Theorem 1 at η ≡ 1, with its packet-loss bound."""
+    P = np.asarray(P, dtype=float)
+    extra = {"max_guaranteed_p_bar": p_star}
+    base = dict(controller=controller, alpha2=alpha2, quantized=quantized, P=P.tolist(), extra=extra,
+                method="Theorem 1 (thm:aqc): V = xᵀPx of the Riccati design, eq:packet_bound")
+    if quantized:
+        return Certificate(certified=False, reason=(
+            "Theorem 1 needs the sector condition (eq:sector_condition) at every step, which the rule "
+            "meets only while some level qualifies: a run-time condition (records' sector_violations), "
+            f"not an a-priori certificate; loss below p̄ = {p_star:.4g} is covered when it holds"), **base)
+    return Certificate(certified=True, ultimate_bound=0.0, radius=math.inf, reason=(
+        f"AC has no quantizer, so eq:sector_condition holds (Δ = 0); with η ≡ 1 (and p̄ < {p_star:.4g}) "
+        "Theorem 1 gives x(k) → 0 from every x0, asymptotically: it bounds neither the transient nor the "
+        "time to reach tol, so a finite-horizon verdict may still fail"), **base)

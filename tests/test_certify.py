@@ -1,0 +1,147 @@
+"""Certificates (rl_vs_aqc/certify.py): the sector bounds against dense sampling, the equilibrium
+against its fixed-point equation, a stabilizing and two destabilizing gains, soundness against
+simulation from the boundary of each certified E, and the quantized and AQC entries."""
+
+import numpy as np
+import pytest
+import torch
+
+import rl_vs_aqc
+from rl_vs_aqc.certify import (
+    boundary_states,
+    certify_actor,
+    certify_actor_quantized,
+    certify_aqc,
+    equilibrium,
+    sector_bounds,
+)
+from rl_vs_aqc.controllers.ddpg_nets import Actor
+from rl_vs_aqc.design import design_aqc, max_guaranteed_loss
+from rl_vs_aqc.plant import second_order
+from rl_vs_aqc.verdicts import tail_length
+
+H, TAIL, TOL = 300, tail_length(300, 0.1), 0.1
+FAST = {"rhos": (0.98,), "regions": (0.1, 0.5, 2.0)}  # a small search grid for the tests
+M2_MAX = 1 + 3.0 * 1.3 ** 4  # the paper's coarsest level: 9.57
+
+
+def _plant(alpha2):
+    A, B = second_order(alpha2, -0.5, 0.4)
+    return A.numpy(), B.numpy()
+
+
+def linear_actor(K, a=0.01, bias=0.0) -> Actor:
+    """An actor that is μ(x) ≈ K x near 0 (one hidden unit used, small pre-activations): v₁ = aKx,
+    μ = u_max tanh(tanh(v₁)/(a u_max) + bias)."""
+    actor = Actor(2, 1, last_init=None)
+    with torch.no_grad():
+        for p in actor.parameters():
+            p.zero_()
+        actor.hidden.weight[0] = torch.tensor(K, dtype=torch.float32) * a / actor.obs_scale
+        actor.out.weight[0, 0] = 1.0 / (a * actor.u_max)
+        actor.out.bias[0] = bias
+    return actor
+
+
+def test_sector_bounds_hold_and_are_tight_on_a_dense_grid():
+    rng = np.random.default_rng(0)
+    c, half = rng.uniform(-3, 3, 40), rng.uniform(0.01, 4, 40)
+    alpha, beta, omega = sector_bounds(c, half)
+    d = np.linspace(-1, 1, 20001)[None, :] * half[:, None]
+    d = np.where(d == 0, 1e-12, d)
+    chord = (np.tanh(c[:, None] + d) - np.tanh(c[:, None])) / d
+    assert np.all(chord >= alpha[:, None] - 1e-9) and np.all(chord <= beta[:, None] + 1e-9)
+    np.testing.assert_allclose(alpha, chord.min(1), atol=1e-6)  # the smallest chord is attained
+    np.testing.assert_allclose(omega, np.abs(np.tanh(c[:, None] + d) - np.tanh(c[:, None])).max(1), atol=1e-9)
+    assert np.all(beta <= 1) and np.all(beta >= chord.max(1) - 1e-9)
+
+
+def test_equilibrium_solves_the_fixed_point_with_an_offset():
+    A, B = _plant(1.5)
+    actor = linear_actor([3.75, -1.25], bias=0.001)  # μ(0) = u_max tanh(0.001) ≈ 0.1
+    x = equilibrium(actor, A, B)
+    net = actor.double()
+    u = net(torch.as_tensor(x)).detach().numpy()
+    np.testing.assert_allclose(A @ x + B @ u, x, atol=1e-12)
+    assert np.linalg.norm(x) > 1e-3  # the offset moves it off 0
+    # deadbeat K_g: A + B K_g = [[0, 1], [0, 0]], so x* = (A + BK_g − I)⁻¹(−B u₀) in the linear limit
+    u0 = float(actor.u_max * np.tanh(0.001))
+    lin = np.linalg.solve(A + B @ np.array([[3.75, -1.25]]) - np.eye(2), -B[:, 0] * u0)
+    np.testing.assert_allclose(x, lin, rtol=1e-3)
+
+
+def test_the_deadbeat_gain_is_certified_and_destabilizing_gains_are_not():
+    A, B = _plant(1.5)
+    good = certify_actor(linear_actor([3.75, -1.25]), A, B, TOL, H, TAIL, **FAST)
+    assert good.certified and good.radius > 1 and good.steps_to_tol <= H - TAIL
+    P = np.asarray(good.P)
+    assert np.all(np.linalg.eigvalsh(P) > 0)
+    for K in ([0.0, 0.0], [-3.75, 1.25]):  # no control on the unstable plant; the opposite sign
+        bad = certify_actor(linear_actor(K), A, B, TOL, H, TAIL, **FAST)
+        assert not bad.certified and bad.P is None and "no region size" in bad.reason
+
+
+def _simulate(actor, alpha2, x0):
+    recs = rl_vs_aqc.evaluate([f"alpha2=[{alpha2}]", "t_d=[0]", "controller.k_on=0", "quantizer.enabled=false",
+                               "x0=" + str([[float(v) for v in s] for s in x0]).replace(" ", "")],
+                              policy=actor, name="learned", controllers=[])
+    return recs
+
+
+def zoo_actor(seed: int) -> Actor:
+    """The shipped DDPG policy of a training seed (rl_vs_aqc/zoo/, the quick preset)."""
+    import json
+    from pathlib import Path
+
+    from rl_vs_aqc.training.policy_cache import load_policy
+
+    for d in sorted((Path(rl_vs_aqc.__file__).parent / "zoo").iterdir()):
+        if (d / "meta.json").is_file() and json.loads((d / "meta.json").read_text())["fingerprint"]["seed"] == seed:
+            return load_policy(d)[0]
+    raise LookupError(seed)
+
+
+@pytest.mark.parametrize("K, alpha2", [([3.75, -1.25], 1.5), ([4.0, -1.0], 2.0), ("zoo seed 0", 1.5)])
+def test_no_certificate_is_contradicted_from_its_boundary(K, alpha2):
+    """Initial states on the boundary of each certified E, simulated on the certified plant from
+    k = 0 with the controller on from k = 0 and no quantizer: every rollout is stable by the verdict.
+    The trained DDPG actor of seed 0 (25 tanh units, μ(0) ≠ 0) is certified on its training plant."""
+    A, B = _plant(alpha2)
+    actor = zoo_actor(0) if isinstance(K, str) else linear_actor(K, bias=0.0005)
+    grid = {"rhos": (0.98,), "regions": (0.5, 1.0)} if isinstance(K, str) else FAST
+    cert = certify_actor(actor, A, B, TOL, H, TAIL, alpha2=alpha2, **grid)
+    assert cert.certified, cert.reason
+    x0 = boundary_states(cert, 24)
+    P, c = np.asarray(cert.P), np.asarray(cert.center)
+    np.testing.assert_allclose(np.einsum("ij,jk,ik->i", x0 - c, P, x0 - c), 1.0, rtol=1e-9)
+    recs = _simulate(actor, alpha2, x0)
+    assert len(recs) == 24 and all(r["stable"] for r in recs), [r["final_norm"] for r in recs]
+    # the same states under no control diverge: the verdict can fail here
+    bad = _simulate(linear_actor([0.0, 0.0]), alpha2, x0)
+    assert not any(r["stable"] for r in bad)
+
+
+def test_quantized_loop_states_why_a_sector_certificate_cannot_exist():
+    A, B = _plant(1.5)
+    q = certify_actor_quantized(linear_actor([3.75, -1.25]), A, B, M2_MAX, alpha2=1.5)
+    assert not q.certified and q.extra["status"] == "infeasible" and "cannot exist" in q.reason
+    # ρ(A + gBK_g) at the sector's ends: 0 (deadbeat) at g = 1, > 1 at g = M2
+    assert q.extra["spectral_radius"][0] < 1e-2 and q.extra["spectral_radius"][1] > 1
+    # a stable plant with a small gain: the sector test passes, the nonlinear certificate is not claimed
+    stable = np.array([[0.5, 0.1], [0.0, 0.5]])
+    ok = certify_actor_quantized(linear_actor([0.01, 0.0]), stable, B, M2_MAX)
+    assert not ok.certified and "not implemented" in ok.reason and ok.extra["status"] == "optimal"
+
+
+def test_aqc_and_ac_entries_come_from_theorem_1():
+    A, B = _plant(1.5)
+    d = design_aqc(torch.as_tensor(A), torch.as_tensor(B))
+    Aw, _ = _plant(2.0)
+    sigma = max(np.linalg.norm(A, 2), np.linalg.norm(Aw, 2))
+    p_star = float(max_guaranteed_loss(d.P, d.R, d.gamma, sigma))
+    ac = certify_aqc("ac", 2.0, d.P.numpy(), p_star, quantized=False)
+    aqc = certify_aqc("aqc", 2.0, d.P.numpy(), p_star, quantized=True)
+    np.testing.assert_allclose(ac.P, [[1, 0], [0, 2]], atol=1e-9)  # the paper's P = diag(1, 2)
+    assert ac.certified and ac.radius == float("inf")
+    assert ac.extra["max_guaranteed_p_bar"] == pytest.approx(0.0613, abs=1e-4)  # SPEC: p̄ < 0.0613 at α2 = 2
+    assert not aqc.certified and "sector_condition" in aqc.reason

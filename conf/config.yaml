@@ -20,6 +20,7 @@ policy: null                    # a trained DDPG policy to load (a cache entry d
 policy_cache: outputs/policies  # trained policies, keyed by a hash of their training config
 ddpg_seeds: null                # learners' training seeds evaluated (a list; null: the run's seed)
 experiment: null                # set by experiment=...: the report artefacts this run also writes
+certify: false                  # true: stability certificates in metrics.json (rl_vs_aqc/certify.py)
 
 hydra:
   job:

@@ -27,7 +27,7 @@ from rl_vs_aqc.evaluation.rollout import METRIC_KEYS, rollout
 from rl_vs_aqc.inspect.tensorboard import trace_indices, write_tensorboard
 from rl_vs_aqc.io import RECORDS_FILE, atomic_write, write_json, write_records_parquet
 from rl_vs_aqc.training.algorithms.base import obs_key
-from rl_vs_aqc.training.policy_cache import PolicyEntry, get_policies
+from rl_vs_aqc.training.policy_cache import PolicyEntry, get_policies, load_policy
 from rl_vs_aqc.verdicts import rollout_metrics
 
 RECORDS_IN_JSON = 20_000  # larger runs keep their records in records.parquet, not metrics.json
@@ -272,6 +272,11 @@ def run(cfg: RunConfig, out_dir: Path, resolved: dict | None = None, progress_ba
         result["ddpg_policies"] = ddpg
     if ev.policies:
         result["policies"] = ev.policies
+    if cfg.certify:
+        from rl_vs_aqc.certify import for_run
+
+        learners = [(p["algo"], p["train_seed"], load_policy(p["policy"])[0]) for p in ev.policies]
+        result["certificates"] = for_run(cfg, ev.design, learners)
     out_dir.mkdir(parents=True, exist_ok=True)
     if len(records) > RECORDS_IN_JSON:
         write_records_parquet(out_dir / RECORDS_FILE, records)
@@ -295,6 +300,12 @@ def run(cfg: RunConfig, out_dir: Path, resolved: dict | None = None, progress_ba
               f"({info['frames']} frames, "
               f"{info['train_seconds']:.0f} s of training)")
     print(format_table(records))
+    for c in result.get("certificates", []):
+        seed = "" if c["train_seed"] is None else f" seed {c['train_seed']}"
+        verdict = (f"certified, ball ‖x‖ ≤ {c['radius']:.3g}" if c["certified"] else
+                   "asymptotic only" if c["asymptotic"] else "not certified")
+        print(f"certificate {c['controller']}{seed} α2={c['alpha2']:g} "
+              f"{'quantized' if c['quantized'] else 'no quantizer'}: {verdict} ({c['reason'][:90]})")
     if cfg.experiment is not None:
         from rl_vs_aqc.report.experiments import write_experiment
 

@@ -51,9 +51,12 @@ REGIONS = tuple(np.geomspace(0.05, 20.0, 11))  # region sizes κ tried, smallest
 
 @dataclass
 class Certificate:
-    """One certificate: ``certified`` only when an invariant, contracting E = {x : (x − x*)ᵀP(x − x*)
-    ≤ level} was found that contains the ball of ``radius`` about x* and brings every trajectory
-    from it within ``tol`` before the verdict's tail (``steps_to_tol``); else the ``reason``."""
+    """One certificate: ``certified`` (our verdict's meaning, practical stability within the
+    horizon) only when an invariant, contracting E = {x : (x − x*)ᵀP(x − x*) ≤ level} was found that
+    contains the ball of ``radius`` about 0 and brings every trajectory from it within ``tol``
+    before the verdict's tail (``steps_to_tol``); else the ``reason``. ``asymptotic``: a guarantee
+    that x(k) converges (to x*, from ``radius``), with no bound on the transient or its time: E's
+    for a certified learned loop, Theorem 1's for AC."""
 
     controller: str
     alpha2: float
@@ -69,6 +72,7 @@ class Certificate:
     rate: float | None = None
     steps_to_tol: int | None = None
     train_seed: int | None = None
+    asymptotic: bool = False
     extra: dict = field(default_factory=dict)
 
     def as_dict(self) -> dict:
@@ -221,8 +225,8 @@ def certify_actor(actor: Actor, A, B, tol: float, horizon: int, tail: int, contr
                            reason="no region size and rate on the grid gave a feasible LMI that reaches tol "
                                   "before the verdict's tail", **base)
     P, radius, info, k = best
-    return Certificate(certified=True, P=P.tolist(), level=1.0, center=x_star.tolist(), ultimate_bound=bound,
-                       radius=radius - bound, rate=info["rho"], steps_to_tol=k,
+    return Certificate(certified=True, asymptotic=True, P=P.tolist(), level=1.0, center=x_star.tolist(),
+                       ultimate_bound=bound, radius=radius - bound, rate=info["rho"], steps_to_tol=k,
                        reason=f"E = {{(x − x*)ᵀP(x − x*) ≤ 1}} invariant, V contracts by ρ² = {info['rho'] ** 2:.4g}; "
                               f"contains the ball ‖x‖ ≤ {radius - bound:.3g} about 0",
                        extra={"kappa": info["kappa"], "ball_about_center": radius}, **base)
@@ -292,7 +296,47 @@ def certify_aqc(controller: str, alpha2: float, P, p_star: float, quantized: boo
             "Theorem 1 needs the sector condition (eq:sector_condition) at every step, which the rule "
             "meets only while some level qualifies: a run-time condition (records' sector_violations), "
             f"not an a-priori certificate; loss below p̄ = {p_star:.4g} is covered when it holds"), **base)
-    return Certificate(certified=True, ultimate_bound=0.0, radius=math.inf, reason=(
+    return Certificate(certified=False, asymptotic=True, ultimate_bound=0.0, radius=math.inf, reason=(
         f"AC has no quantizer, so eq:sector_condition holds (Δ = 0); with η ≡ 1 (and p̄ < {p_star:.4g}) "
-        "Theorem 1 gives x(k) → 0 from every x0, asymptotically: it bounds neither the transient nor the "
-        "time to reach tol, so a finite-horizon verdict may still fail"), **base)
+        "Theorem 1 gives x(k) → 0 from every x0, asymptotically: it bounds neither the transient (the "
+        "verdict's x_div) nor the time to reach tol, so it does not certify the verdict"), **base)
+
+
+# ------------------------------------------------------------------ a run's certificates
+def for_run(cfg, design, learners: list[tuple[str, int | None, Actor]]) -> list[dict]:
+    """A run's certificates (``certify=true``): for every α2 of the grid, each learner's actor (each
+    training seed) without and with the quantizer, AC's and the AQC's entries; on the plant after
+    the switch, A_w(α2), with the controller on from k = 0."""
+    from rl_vs_aqc.design import max_guaranteed_loss
+    from rl_vs_aqc.envs.build import make_levels
+    from rl_vs_aqc.plant import second_order
+    from rl_vs_aqc.verdicts import tail_length
+
+    p, ev = cfg.plant, cfg.eval
+    tail = tail_length(ev.horizon, ev.tail_fraction)
+    m2_max = float(make_levels(cfg).m2.max())
+    if p.explicit:
+        A = np.asarray(p.A, dtype=float)
+        plants = [(math.nan, np.asarray(p.A_w if p.A_w is not None else p.A, dtype=float),
+                   np.asarray(p.B_w if p.B_w is not None else p.B, dtype=float))]
+    else:
+        A = second_order(p.alpha1, p.beta1, p.b1)[0].numpy()
+        plants = [(float(a), *(t.numpy() for t in second_order(a, p.beta2, p.b2))) for a in cfg.alpha2]
+    P = design.P[0].numpy()
+    out = []
+    for alpha2, Aw, Bw in plants:
+        sigma = max(np.linalg.norm(A, 2), np.linalg.norm(Aw, 2))
+        p_star = float(max_guaranteed_loss(design.P[0], design.R, design.gamma, sigma))
+        for name in cfg.controllers:
+            if name in ("aqc", "ac"):
+                out.append(certify_aqc(name, alpha2, P, p_star, quantized=name == "aqc").as_dict())
+        for name, seed, actor in learners:
+            if actor.hidden.in_features != Aw.shape[0]:
+                for quantized in (False, True):
+                    out.append(Certificate(name, alpha2, quantized, False, "—", train_seed=seed, reason=(
+                        "the actor observes the acknowledgement and the applied input (train.observe_ack): "
+                        "a state-feedback certificate does not apply")).as_dict())
+                continue
+            out.append(certify_actor(actor, Aw, Bw, ev.tol, ev.horizon, tail, name, alpha2, seed).as_dict())
+            out.append(certify_actor_quantized(actor, Aw, Bw, m2_max, name, alpha2, seed).as_dict())
+    return out

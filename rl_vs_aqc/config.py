@@ -217,6 +217,7 @@ class RunConfig:
     policy_cache: str = "outputs/policies"
     ddpg_seeds: tuple[int, ...] = ()   # DDPG training seeds evaluated (empty: the run's seed)
     experiment: str | None = None      # fig5 | fig6 | table1 | sensitivity | learners: the report artefacts
+    certify: bool = False              # stability certificates in metrics.json (rl_vs_aqc/certify.py)
 
     @property
     def train_seeds(self) -> tuple[int, ...]:
@@ -373,6 +374,9 @@ def validate(cfg: dict) -> RunConfig:
     if cfg.get("policy") is not None and len(ddpg_seeds) > 1:
         raise ConfigError("ddpg_seeds", list(ddpg_seeds), "must hold at most one seed when policy= names "
                           "the policy (set ddpg_seeds=null)")
+    certify = cfg.get("certify", False)
+    if not isinstance(certify, bool):
+        raise ConfigError("certify", certify, "must be true or false")
     experiment = cfg.get("experiment")
     if experiment is not None and experiment not in EXPERIMENTS:
         raise ConfigError("experiment", experiment, f"must be one of {', '.join(EXPERIMENTS)} (or null)")
@@ -517,7 +521,7 @@ def validate(cfg: dict) -> RunConfig:
         train=train, algo=algo, policy=policy, policy_cache=str(cfg.get("policy_cache", "outputs/policies")),
         p_bar=tuple(p_bar), alpha2=tuple(alpha2), t_d=tuple(t_d), x0=tuple(x0),
         plant=plant, channel=channel, quantizer=quant, controller=ctrl, ddpg_seeds=ddpg_seeds,
-        experiment=experiment,
+        experiment=experiment, certify=certify,
         eval=EvalConfig(horizon=horizon, n_seeds=n_seeds, tol=float(ev.tol), x_div=float(ev.x_div),
                         tail_fraction=float(ev.tail_fraction), tb_traces=int(ev.tb_traces),
                         trajectories=bool(trajectories), chunk=chunk, shard=shard),

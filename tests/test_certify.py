@@ -2,6 +2,8 @@
 against its fixed-point equation, a stabilizing and two destabilizing gains, soundness against
 simulation from the boundary of each certified E, and the quantized and AQC entries."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -20,6 +22,7 @@ from rl_vs_aqc.design import design_aqc, max_guaranteed_loss
 from rl_vs_aqc.plant import second_order
 from rl_vs_aqc.verdicts import tail_length
 
+ROOT = Path(__file__).resolve().parents[1]
 H, TAIL, TOL = 300, tail_length(300, 0.1), 0.1
 FAST = {"rhos": (0.98,), "regions": (0.1, 0.5, 2.0)}  # a small search grid for the tests
 M2_MAX = 1 + 3.0 * 1.3 ** 4  # the paper's coarsest level: 9.57
@@ -91,7 +94,6 @@ def _simulate(actor, alpha2, x0):
 def zoo_actor(seed: int) -> Actor:
     """The shipped DDPG policy of a training seed (rl_vs_aqc/zoo/, the quick preset)."""
     import json
-    from pathlib import Path
 
     from rl_vs_aqc.training.policy_cache import load_policy
 
@@ -142,6 +144,40 @@ def test_aqc_and_ac_entries_come_from_theorem_1():
     ac = certify_aqc("ac", 2.0, d.P.numpy(), p_star, quantized=False)
     aqc = certify_aqc("aqc", 2.0, d.P.numpy(), p_star, quantized=True)
     np.testing.assert_allclose(ac.P, [[1, 0], [0, 2]], atol=1e-9)  # the paper's P = diag(1, 2)
-    assert ac.certified and ac.radius == float("inf")
+    assert not ac.certified and ac.asymptotic and ac.radius == float("inf")
     assert ac.extra["max_guaranteed_p_bar"] == pytest.approx(0.0613, abs=1e-4)  # SPEC: p̄ < 0.0613 at α2 = 2
-    assert not aqc.certified and "sector_condition" in aqc.reason
+    assert not aqc.certified and not aqc.asymptotic and "sector_condition" in aqc.reason
+    # why AC's asymptotic guarantee is not the verdict: at α2 = 20 from x0 = [100, −100] its
+    # transient passes x_div = 1e6 before the gain adapts (the verdict says diverged)
+    far = rl_vs_aqc.evaluate(["alpha2=[20]", "t_d=[0]", "controller.k_on=0", "quantizer.enabled=false",
+                              "x0=[[100.0,-100.0]]"], controllers=["ac"])
+    assert not far[0]["stable"] and far[0]["peak_norm"] > 1e6
+
+
+@pytest.mark.slow  # two certificates on the full search grid (about a minute): .ci/run runs it after make test
+def test_cli_certify_writes_the_certificates(tmp_path):
+    """``certify=true`` on the shipped seed-0 DDPG policy at its training plant α2 = 1.5: one entry
+    per (controller, α2, quantized) with the issue's fields; the unquantized loop is certified, and
+    its E is the one certify_actor finds; a bad value is refused in one line."""
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "run"
+    p = subprocess.run([sys.executable, "train.py", "scenario=compare", "certify=true", "alpha2=[1.5]",
+                        "ddpg_seeds=[0]", "t_d=[10]", f"hydra.run.dir={out}"], cwd=ROOT, capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr[-2000:]
+    certs = json.loads((out / "metrics.json").read_text())["certificates"]
+    assert [(c["controller"], c["quantized"]) for c in certs] == [
+        ("aqc", True), ("ac", False), ("ddpg", False), ("ddpg", True)]
+    for c in certs:
+        assert {"controller", "alpha2", "quantized", "certified", "P", "level", "ultimate_bound", "radius",
+                "method", "reason"} <= set(c) and c["alpha2"] == 1.5
+    ddpg = certs[2]
+    assert ddpg["certified"] and ddpg["train_seed"] == 0 and ddpg["radius"] > 0.5
+    A, B = _plant(1.5)
+    again = certify_actor(zoo_actor(0), A, B, TOL, H, TAIL)
+    np.testing.assert_allclose(ddpg["P"], again.P, rtol=1e-6)
+    assert "certificate ddpg seed 0 α2=1.5 no quantizer: certified" in p.stdout
+    bad = subprocess.run([sys.executable, "train.py", "certify=maybe"], cwd=ROOT, capture_output=True, text=True)
+    assert bad.returncode == 2 and "certify" in bad.stderr and "true or false" in bad.stderr

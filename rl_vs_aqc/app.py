@@ -309,5 +309,5 @@ def run(cfg: RunConfig, out_dir: Path, resolved: dict | None = None, progress_ba
     if cfg.experiment is not None:
         from rl_vs_aqc.report.experiments import write_experiment
 
-        write_experiment(cfg, ev, out_dir, logger, resolved=resolved)
+        write_experiment(cfg, ev, out_dir, logger, resolved=resolved, certificates=result.get("certificates"))
     return result

@@ -45,8 +45,8 @@ import torch
 
 from rl_vs_aqc.controllers.ddpg_nets import Actor
 
-RHOS = (0.99, 0.98, 0.95)                   # contraction rates tried (V shrinks by ρ² a step)
-REGIONS = tuple(np.geomspace(0.05, 20.0, 11))  # region sizes κ tried, smallest first: |W₁ᵢδ| ≤ κ‖W₁ᵢ‖
+RHOS = (0.99, 0.98)                         # contraction rates tried (V shrinks by ρ² a step)
+REGIONS = tuple(np.geomspace(0.1, 10.0, 7))   # region sizes κ tried: |W₁ᵢδ| ≤ κ‖W₁ᵢ‖
 
 
 @dataclass
@@ -303,10 +303,12 @@ def certify_aqc(controller: str, alpha2: float, P, p_star: float, quantized: boo
 
 
 # ------------------------------------------------------------------ a run's certificates
-def for_run(cfg, design, learners: list[tuple[str, int | None, Actor]]) -> list[dict]:
+def for_run(cfg, design, learners: list[tuple[str, int | None, Actor]], give_up_after: int = 2) -> list[dict]:
     """A run's certificates (``certify=true``): for every α2 of the grid, each learner's actor (each
     training seed) without and with the quantizer, AC's and the AQC's entries; on the plant after
-    the switch, A_w(α2), with the controller on from k = 0."""
+    the switch, A_w(α2), with the controller on from k = 0. A learner seed's unquantized loop is
+    tried at the α2 in ascending order until ``give_up_after`` in a row were not certified; the
+    larger α2 are then reported not certified, untried, with that reason."""
     from rl_vs_aqc.design import max_guaranteed_loss
     from rl_vs_aqc.envs.build import make_levels
     from rl_vs_aqc.plant import second_order
@@ -324,7 +326,8 @@ def for_run(cfg, design, learners: list[tuple[str, int | None, Actor]]) -> list[
         plants = [(float(a), *(t.numpy() for t in second_order(a, p.beta2, p.b2))) for a in cfg.alpha2]
     P = design.P[0].numpy()
     out = []
-    for alpha2, Aw, Bw in plants:
+    misses: dict[tuple, list[float]] = {}  # a learner seed's α2 not certified in a row
+    for alpha2, Aw, Bw in sorted(plants, key=lambda p: p[0]):
         sigma = max(np.linalg.norm(A, 2), np.linalg.norm(Aw, 2))
         p_star = float(max_guaranteed_loss(design.P[0], design.R, design.gamma, sigma))
         for name in cfg.controllers:
@@ -337,6 +340,80 @@ def for_run(cfg, design, learners: list[tuple[str, int | None, Actor]]) -> list[
                         "the actor observes the acknowledgement and the applied input (train.observe_ack): "
                         "a state-feedback certificate does not apply")).as_dict())
                 continue
-            out.append(certify_actor(actor, Aw, Bw, ev.tol, ev.horizon, tail, name, alpha2, seed).as_dict())
+            run = misses.setdefault((name, seed), [])
+            if len(run) >= give_up_after:
+                out.append(Certificate(name, alpha2, False, False, "not tried", train_seed=seed, reason=(
+                    f"not tried: not certified at the {len(run)} smaller α2 = "
+                    f"{', '.join(f'{a:g}' for a in run)} in a row")).as_dict())
+            else:
+                cert = certify_actor(actor, Aw, Bw, ev.tol, ev.horizon, tail, name, alpha2, seed)
+                misses[(name, seed)] = [] if cert.certified else [*run, alpha2]
+                out.append(cert.as_dict())
             out.append(certify_actor_quantized(actor, Aw, Bw, m2_max, name, alpha2, seed).as_dict())
     return out
+
+
+# ------------------------------------------------------------------ certificates against simulation
+def simulate_unquantized(cfg, actor: Actor, alpha2: float, x0: np.ndarray) -> list[dict]:
+    """Records of ``actor`` on A_w(α2) from each x0, in the certificates' setting: switched at k = 0,
+    controller on from k = 0, no quantizer, η ≡ 1 (the run's plant, horizon and verdict)."""
+    import dataclasses
+
+    from rl_vs_aqc.app import evaluate
+    from rl_vs_aqc.controllers.ddpg import DDPGPolicy
+
+    sim = dataclasses.replace(
+        cfg, controllers=(), alpha2=(alpha2,), t_d=(0,), p_bar=(0.0,), x0=tuple(tuple(map(float, v)) for v in x0),
+        experiment=None, certify=False, controller=dataclasses.replace(cfg.controller, k_on=0),
+        quantizer=dataclasses.replace(cfg.quantizer, enabled=False),
+        eval=dataclasses.replace(cfg.eval, n_seeds=1, trajectories=False, tb_traces=0, shard=None))
+    policy = DDPGPolicy(actor, gain=False, n_state=len(x0[0]))
+    return evaluate(sim, progress_bar=False, extra={"learned": policy}).records
+
+
+def check_against_simulation(cfg, certs: list[dict], actors: dict[tuple, Actor], boundary: int = 24) -> dict:
+    """Soundness and agreement of a run's unquantized learner certificates: for each certified
+    entry, ``boundary`` states on its E's boundary simulated (every one must be stable, else the
+    certificate is contradicted); for every tried entry, the test x0 simulated in the same setting
+    (✓: stable from all), against certified: agree (both or neither), conservative (✓, not
+    certified), or the test x0 outside the certified ball (certified, not ✓)."""
+    out = {"boundary_rollouts": 0, "contradicted": [], "agree": 0, "conservative": [], "outside_ball": [],
+           "tried": 0}
+    for c in certs:
+        if c["quantized"] or c["controller"] in ("aqc", "ac") or c["method"] in ("—", "not tried"):
+            continue
+        actor = actors[(c["controller"], c["train_seed"])]
+        out["tried"] += 1
+        where = {"controller": c["controller"], "train_seed": c["train_seed"], "alpha2": c["alpha2"]}
+        if c["certified"]:
+            recs = simulate_unquantized(cfg, actor, c["alpha2"], boundary_states(Certificate(**c), boundary))
+            out["boundary_rollouts"] += len(recs)
+            if not all(r["stable"] for r in recs):
+                out["contradicted"].append(where)
+        ok = all(r["stable"] for r in simulate_unquantized(cfg, actor, c["alpha2"], np.asarray(cfg.x0)))
+        if ok == c["certified"]:
+            out["agree"] += 1
+        elif ok:
+            out["conservative"].append(where)
+        else:
+            out["outside_ball"].append(where)
+    return out
+
+
+def table_rows(certs: list[dict], alphas: list[float]) -> list[str]:
+    """Table 1's certified rows (markdown): per learner, the training seeds whose loop is certified
+    without and with the quantizer, and AC's Theorem-1 guarantee."""
+    lines = []
+    for name in dict.fromkeys(c["controller"] for c in certs if c["controller"] not in ("aqc", "ac")):
+        for quantized, label in ((False, "v = u"), (True, "q(u)")):
+            cells = []
+            for a in alphas:
+                mine = [c for c in certs if c["controller"] == name and c["quantized"] == quantized
+                        and c["alpha2"] == a]
+                cells.append(f"{sum(c['certified'] for c in mine)}/{len(mine)}" if mine else "")
+            lines.append(f"| {name.upper()} certified, {label} | " + " | ".join(cells) + " |")
+    ac = {c["alpha2"]: c for c in certs if c["controller"] == "ac"}
+    if ac:
+        lines.append("| AC Theorem 1 (asymptotic) | " + " | ".join(
+            ("yes" if ac[a]["asymptotic"] else "no") if a in ac else "" for a in alphas) + " |")
+    return lines

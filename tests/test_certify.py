@@ -181,3 +181,33 @@ def test_cli_certify_writes_the_certificates(tmp_path):
     assert "certificate ddpg seed 0 α2=1.5 no quantizer: certified" in p.stdout
     bad = subprocess.run([sys.executable, "train.py", "certify=maybe"], cwd=ROOT, capture_output=True, text=True)
     assert bad.returncode == 2 and "certify" in bad.stderr and "true or false" in bad.stderr
+
+
+@pytest.mark.slow  # a minute of certificates: .ci/run runs it after make test
+def test_table1_gains_certified_rows_and_none_is_contradicted(tmp_path):
+    """experiment=table1 with the shipped seeds 0 and 1 at α2 = 1, 1.5, 2: table1.md has the certified
+    rows, certificates.json the soundness check (no certified E contradicted by the 24 rollouts from
+    its boundary) and the agreement with the test x0; the summary section renders those numbers."""
+    import json
+
+    from rl_vs_aqc.api import compose_raw
+    from rl_vs_aqc.app import run
+    from rl_vs_aqc.config import validate
+    from rl_vs_aqc.report.summary import certificate_lines
+
+    raw = compose_raw(["experiment=table1", "alpha2=[1,1.5,2]", "ddpg_seeds=[0,1]", "eval.n_seeds=2",
+                       "t_d=[10,20]"])
+    run(validate(raw), tmp_path, raw, progress_bar=False)
+    md = (tmp_path / "table1.md").read_text()
+    assert "| DDPG certified, v = u | " in md and "| DDPG certified, q(u) | 0/2 | 0/2 | 0/2 |" in md
+    assert "| AC Theorem 1 (asymptotic) | yes | yes | yes |" in md
+    data = json.loads((tmp_path / "certificates.json").read_text())
+    certs, check = data["certificates"], data["check"]
+    plain = [c for c in certs if c["controller"] == "ddpg" and not c["quantized"]]
+    n_cert = sum(c["certified"] for c in plain)
+    assert n_cert >= 3 and check["boundary_rollouts"] == 24 * n_cert and check["contradicted"] == []
+    row = [ln for ln in md.splitlines() if ln.startswith("| DDPG certified, v = u")][0]
+    assert sum(int(cell.split("/")[0]) for cell in row.split("|")[2:-1]) == n_cert
+    assert check["agree"] + len(check["conservative"]) + len(check["outside_ball"]) == check["tried"]
+    text = "\n".join(certificate_lines(data))
+    assert f"{n_cert} of {len(plain)} (seed, α2) certified" in text and "0 certificates contradicted" in text

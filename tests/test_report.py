@@ -68,7 +68,7 @@ def _png(path):
 
 @pytest.mark.parametrize("name", ["fig5", "fig6", "table1"])
 def test_each_experiment_runs_on_a_reduced_grid(name, tmp_path):
-    extra = ["alpha2=[1,2,3]"] if name == "table1" else []
+    extra = ["alpha2=[1,2,3]", "certify=false"] if name == "table1" else []  # certified rows: test_certify
     raw = compose_raw(f"experiment={name}", *REDUCED, *extra, f"policy_cache={tmp_path / 'policies'}")
     cfg = validate(raw)
     assert cfg.experiment == name

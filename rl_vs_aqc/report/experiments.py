@@ -19,7 +19,7 @@ from torchrl.record.loggers import TensorboardLogger
 
 from rl_vs_aqc.config import RunConfig
 from rl_vs_aqc.inspect.tensorboard import log_figures
-from rl_vs_aqc.io import atomic_write, write_text
+from rl_vs_aqc.io import atomic_write, write_json, write_text
 from rl_vs_aqc.report import figures, stats, tables
 
 
@@ -43,17 +43,25 @@ def _save(figs: dict, out_dir: Path, logger: TensorboardLogger | None) -> dict[s
     return paths
 
 
-def write_table1(records: list[dict], out_dir: Path, logger: TensorboardLogger | None = None) -> dict[str, Path]:
+def write_table1(records: list[dict], out_dir: Path, logger: TensorboardLogger | None = None,
+                 certified_rows: list[str] | None = None) -> dict[str, Path]:
     grid = stats.cells(records)
     out: dict[str, Path] = {}
     p_bars = sorted({k[2] for k in grid})
     if 0.0 in p_bars:
         rows = tables.table1_rows(grid, 0.0)
         tables.write_table1_csv(out_dir / "table1.csv", rows)
+        cert = ""
+        if certified_rows:
+            cert = ("\n\nCertified rows (`certify=true`, rl_vs_aqc/certify.py, on A_w(α2) with the controller on "
+                    "from k = 0): training seeds whose loop is certified practically stable from a ball about "
+                    "0, without (v = u) and with the quantizer (q(u)); AC's Theorem-1 guarantee is asymptotic "
+                    "(x → 0 from every x0, no bound on the transient). certificates.json holds every entry.")
         write_text(out_dir / "table1.md",
             "# Table 1: stable for every t_d and x0 with η ≡ 1 (✓/✗), fraction of stable rollouts beside\n\n"
             "RL's ✓ asks it of every DDPG training seed; the row `RL seeds ✓` counts the seeds that alone "
-            "would earn it (the paper trained one agent).\n\n" + tables.table1_markdown(grid, 0.0) + "\n")
+            "would earn it (the paper trained one agent)." + cert + "\n\n" + tables.table1_markdown(grid, 0.0)
+            + "".join("\n" + r for r in certified_rows or []) + "\n")
         out.update(table1_md=out_dir / "table1.md", table1_csv=out_dir / "table1.csv")
     lossy = [p for p in p_bars if p > 0]
     if lossy:
@@ -104,7 +112,8 @@ def write_sensitivity(cfg: RunConfig, ev, out_dir: Path, spec_raw: dict | None,
 
 
 def write_experiment(cfg: RunConfig, ev, out_dir: Path, logger: TensorboardLogger | None = None,
-                     progress_bar: bool = True, resolved: dict | None = None) -> dict[str, Path]:
+                     progress_bar: bool = True, resolved: dict | None = None,
+                     certificates: list[dict] | None = None) -> dict[str, Path]:
     """The artefacts of ``cfg.experiment`` from the evaluation ``ev`` (:func:`rl_vs_aqc.app.evaluate`)."""
     out_dir = Path(out_dir)
     ctrls = tuple(c for c in ("aqc", "ddpg", "ac") if c in cfg.controllers)
@@ -118,7 +127,16 @@ def write_experiment(cfg: RunConfig, ev, out_dir: Path, logger: TensorboardLogge
         return _save({"fig6": figures.fig6(ev.records, ev.traj["x"], ctrls, tol=cfg.eval.tol,
                                            x_div=cfg.eval.x_div)}, out_dir, logger)
     if cfg.experiment == "table1":
-        return write_table1(ev.records, out_dir, logger)
+        rows = None
+        if certificates:
+            from rl_vs_aqc.certify import check_against_simulation, table_rows
+            from rl_vs_aqc.training.policy_cache import load_policy
+
+            actors = {(p["algo"], p["train_seed"]): load_policy(p["policy"])[0] for p in ev.policies}
+            check = check_against_simulation(cfg, certificates, actors)
+            write_json(out_dir / "certificates.json", {"certificates": certificates, "check": check})
+            rows = table_rows(certificates, sorted(cfg.alpha2))
+        return write_table1(ev.records, out_dir, logger, rows)
     if cfg.experiment == "sensitivity":
         return write_sensitivity(cfg, ev, out_dir, (resolved or {}).get("sensitivity"), logger)
     raise ValueError(f"unknown experiment {cfg.experiment!r}")

@@ -137,6 +137,7 @@ def build(report_dir: Path, meta: dict) -> dict:
         "configs": {name: mm["config"] for name, mm in m.items()},
         "meta": meta,
         "learners": learners_section(report_dir),
+        "certificates": _read_json(runs / "table1" / "certificates.json"),
         "sensitivity": _read_json(runs / "sensitivity" / "sensitivity.json"),
     }
 
@@ -185,6 +186,34 @@ def sensitivity_lines(sens: dict) -> list[str]:
         L.append(f"- RL, DDPG training seed {r['train_seed']}: {r['rl_row']} (edge {r['rl_edge']:g}), "
                  f"{r['matches']}/{r['of']} cells equal to the paper's RL row.")
     return [*L, ""]
+
+
+def certificate_lines(c: dict) -> list[str]:
+    """Certificates beside the simulations (Table 1's run with certify=true)."""
+    ch, certs = c["check"], c["certificates"]
+    learned = [e for e in certs if e["controller"] not in ("aqc", "ac")]
+    plain = [e for e in learned if not e["quantized"]]
+    quant = [e for e in learned if e["quantized"]]
+    L = ["## Certificates beside the simulations", "",
+         f"Unquantized learner loops (v = u, on A_w(α2), controller on from k = 0): "
+         f"{sum(e['certified'] for e in plain)} of {len(plain)} (seed, α2) certified "
+         f"({ch['tried']} tried); quantized loops: {sum(e['certified'] for e in quant)} of {len(quant)}.",
+         f"Soundness: {ch['boundary_rollouts']} rollouts from the boundaries of the certified E, "
+         f"{len(ch['contradicted'])} certificates contradicted"
+         + (f" ({ch['contradicted']})" if ch["contradicted"] else "") + ".",
+         f"Against the test x0 in the same setting: simulation and certificate agree in {ch['agree']} of "
+         f"{ch['tried']} tried entries; the certificate is conservative (✓ from every test x0, not certified) "
+         f"in {len(ch['conservative'])}"
+         + (" (α2 = " + ", ".join(sorted({f"{w['alpha2']:g}" for w in ch["conservative"]})) + ")"
+            if ch["conservative"] else "")
+         + f"; certified but the test x0 lie outside its ball in {len(ch['outside_ball'])}.", ""]
+    if quant:
+        infeasible = sum(e["extra"].get("status") in ("infeasible", "infeasible_inaccurate") for e in quant)
+        L += [f"Quantized loops: the vertex LMI over the quantizer's sector [1, M2_max] is infeasible for "
+              f"{infeasible} of {len(quant)}: no quadratic V decreases for every gain in the sector, so no "
+              f"sector-only certificate exists for them; the other {len(quant) - infeasible} are not certified "
+              "because a certificate using more of the quantizer's structure is not implemented.", ""]
+    return L
 
 
 def render(s: dict) -> str:
@@ -269,6 +298,8 @@ def render(s: dict) -> str:
         return "[" + "; ".join(" ".join(f"{v:.4g}" for v in row) for row in M) + "]"
     if s.get("sensitivity"):
         L += sensitivity_lines(s["sensitivity"])
+    if s.get("certificates"):
+        L += certificate_lines(s["certificates"])
     if s.get("learners"):
         from rl_vs_aqc.report.learners import LearnersSpec, render_answer
 

@@ -161,7 +161,9 @@ def _policy_info(entry: PolicyEntry, cfg: RunConfig, seed: int) -> dict:
     return {"algo": cfg.algo.name, "train_seed": seed, "policy": str(entry.path), "trained": entry.trained,
             "cache_hit": not entry.trained and not cfg.policy, "train_seconds": entry.meta["train_seconds"],
             "frames": entry.meta["frames"], "best_eval": entry.meta["best"],
-            "at_origin": entry.meta["origin"], "train": entry.meta["fingerprint"]["train"]}
+            "at_origin": entry.meta["origin"], "train": entry.meta["fingerprint"]["train"],
+            "ensemble": bool(entry.meta["fingerprint"].get("ensemble", False)),
+            "ensemble_size": entry.meta.get("ensemble_size")}
 
 
 def shard_indices(n: int, i: int, shards: int) -> torch.Tensor:

@@ -193,3 +193,16 @@ def test_seed_table_counts_x0_stable_over_every_t_d():
     text = markdown(rows)
     assert "**TD3**: 1 of 2 seeds meet the verdict from every x0." in text
     assert "| 0 | 1/2 | 4,000 | 1, target | 0.05 | [3.00, -1.00] | +0.010 | 60 s |" in text
+
+
+def test_an_ensemble_members_wall_is_its_share():
+    """A member's train_seconds is its ensemble's wall: the wall per seed divides it by the size
+    (recorded, or for older entries the row's ensemble entries ending within a second together)."""
+    from rl_vs_aqc.report.learners import _walls
+
+    pols = [{"train_seed": 0, "train_seconds": 100.0, "ensemble": True, "ensemble_size": 4},
+            {"train_seed": 1, "train_seconds": 300.0, "ensemble": False, "ensemble_size": 1}]
+    assert _walls({"policies": pols}) == {0: 25.0, 1: 300.0}
+    legacy = [{"train_seed": s, "train_seconds": t, "ensemble": True} for s, t in
+              ((0, 600.2), (1, 600.5), (2, 600.9), (3, 80.0))] + [{"train_seed": 4, "train_seconds": 70.0}]
+    assert _walls({"policies": legacy}) == pytest.approx({0: 200.07, 1: 200.17, 2: 200.3, 3: 80.0, 4: 70.0}, rel=1e-3)

@@ -10,7 +10,8 @@ A row's statistics, over its training seeds:
   with a 95 % stratified-bootstrap interval (``rliable``);
 - P(✓) at α2 = ``learners.at_alpha2`` for every p̄ > 0: successes over trials (training seed ×
   channel seed, ✓ = stable for every t_d and x0), with a 95 % Wilson interval;
-- the training wall per seed (the cache entry's ``train_seconds``): IQM with its interval, maximum.
+- the training wall per seed (the cache entry's ``train_seconds``, an ensemble's over its size): IQM
+  with its interval, maximum.
 """
 
 from __future__ import annotations
@@ -167,7 +168,18 @@ def row_stats(grid_records: list[dict], nominal_records: list[dict], walls: dict
 
 
 def _walls(metrics: dict) -> dict:
-    return {p["train_seed"]: p["train_seconds"] for p in metrics.get("policies", [])}
+    """Each training seed's share of the training wall: an ensemble member's is the ensemble's wall
+    over its size. (Entries written before ``ensemble_size`` was recorded: the members of one ensemble
+    are the row's ensemble entries that ended within a second of each other.)"""
+    pols = metrics.get("policies", [])
+    out = {}
+    for p in pols:
+        size = p.get("ensemble_size")
+        if size is None:
+            size = sum(bool(q.get("ensemble")) and abs(q["train_seconds"] - p["train_seconds"]) < 1.0
+                       for q in pols) if p.get("ensemble") else 1
+        out[p["train_seed"]] = p["train_seconds"] / max(size, 1)
+    return out
 
 
 def _load(run_dir: Path) -> tuple[list[dict], dict]:
@@ -221,7 +233,7 @@ def csv_rows(rows: list[dict], loss_levels: list[float]) -> list[dict]:
 def markdown(rows: list[dict], loss_levels: list[float], spec: LearnersSpec, meta: dict) -> str:
     head = ["| learner | training distribution | seeds meeting nominal | α2 edge median [range] | edge IQM [95 % CI] | "
             + " | ".join(f"P(✓) α2 = {spec.at_alpha2:g}, p̄ = {p:g} [95 % Wilson]" for p in loss_levels)
-            + " | training wall per seed, IQM [95 % CI] |",
+            + " | training wall per seed (an ensemble's over its size), IQM [95 % CI] |",
             "|---|---|---|---|---|" + "---|" * len(loss_levels) + "---|"]
     for r in rows:
         wall = (f"{r['wall_iqm']:.0f} s [{r['wall_iqm_low']:.0f}, {r['wall_iqm_high']:.0f}]"

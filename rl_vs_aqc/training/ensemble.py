@@ -471,4 +471,5 @@ def train_ensemble(cfg: RunConfig, design: AQCDesign, seeds: tuple[int, ...],
             lg.experiment.flush()
     for mb in members:
         mb.collector.shutdown()
-    return [mb.prog.result(t, mb.agent.actor(), K_g, n_state) for mb in members]
+    return [dataclasses.replace(mb.prog.result(t, mb.agent.actor(), K_g, n_state), ensemble_size=len(members))
+            for mb in members]

@@ -218,6 +218,7 @@ class TrainResult:
     seconds: float
     origin: dict
     resumed_from: int | None = None  # the frames at the checkpoint a resumed training loaded (None: fresh)
+    ensemble_size: int = 1           # the members trained together (``seconds`` is the ensemble's wall)
 
 
 def mirrored(data: TensorDictBase, key: str = "observation", n_state: int | None = None) -> TensorDictBase:

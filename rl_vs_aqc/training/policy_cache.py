@@ -140,7 +140,7 @@ def _store(dest: Path, fp: dict, res) -> None:
     meta = {"fingerprint": fp, "key": dest.name, "algo": _algo_name(fp),
             "n": n, "m": m, "best": res.best, "origin": res.origin,
             "frames": res.frames, "updates": res.updates, "train_seconds": res.seconds,
-            "resumed_from": res.resumed_from,
+            "resumed_from": res.resumed_from, "ensemble_size": res.ensemble_size,
             "versions": {"torch": torch.__version__}}
     _write_entry(dest, res.actor, meta, res.curve)
 

@@ -100,6 +100,17 @@ def test_cache_hit_and_explicit_policy(tmp_path):
             "train/noise_scale", "train/fps", "eval/stable_fraction", "eval/iae", "policy/J0_1",
             "policy/K_g_1"} <= tags
     assert json.loads((entry / "meta.json").read_text())["fingerprint"]["seed"] == 0
+    # the second run loaded the policy from the cache and logged its stored curve, the same numbers
+    (cached,) = (tmp_path / "run2" / "tb" / "train").glob("events.out.tfevents*")
+    acc2 = EventAccumulator(str(cached.parent), size_guidance={"scalars": 0})
+    acc2.Reload()
+    curve = json.loads((entry / "curve.json").read_text())
+    evals = [r for r in curve if "eval_worst_tail" in r]
+    assert [e.step for e in acc2.Scalars("eval/worst_tail")] == [r["frames"] for r in evals]
+    assert [e.value for e in acc2.Scalars("eval/worst_tail")] == pytest.approx(
+        [r["eval_worst_tail"] for r in evals], rel=1e-6)
+    assert [e.value for e in acc2.Scalars("train/episode_return")] == pytest.approx(
+        [r["episode_return"] for r in curve], rel=1e-6)
     # another training config is another entry; an explicit policy is loaded as it is
     other, _ = compose_cfg(tmp_path, *TINY_TRAIN, "train.tau=0.002")
     assert get_policy(other, _design(other), progress_bar=False).path != entry

@@ -408,22 +408,35 @@ def train_learner(cfg: RunConfig, design: AQCDesign, work_dir: Path, log_dir: Pa
     return dataclasses.replace(prog.result(t, run.agent.actor(), K_g, n_state), resumed_from=resumed_from)
 
 
+def _finite(v) -> bool:
+    return v is not None and math.isfinite(v)  # a curve read back from JSON has null for NaN
+
+
 def _log_row(logger: TensorboardLogger, row: dict, K_g: list[float]) -> None:
     step = row["frames"]
     for key in ("episode_return", "episode_length", "diverged", "loss_value", "loss_actor", "noise_scale",
                 "loss_alpha", "alpha"):
-        if key in row and math.isfinite(row[key]):
+        if key in row and _finite(row[key]):
             logger.log_scalar(f"train/{key}", row[key], step=step)
     logger.log_scalar("train/fps", row["frames"] / max(row["seconds"], 1e-9), step=step)
     if "eval_stable_fraction" in row:
         for key in ("stable_fraction", "worst_tail", "iae"):
             val = row[f"eval_{key}"]
-            if math.isfinite(val):
+            if _finite(val):
                 logger.log_scalar(f"eval/{key}", val, step=step)
         logger.log_scalar("policy/mu0", row["mu0"][0], step=step)
         for i, (j, k) in enumerate(zip(row["J0"], K_g, strict=True)):
             logger.log_scalar(f"policy/J0_{i + 1}", j, step=step)
             logger.log_scalar(f"policy/K_g_{i + 1}", k, step=step)
+
+
+def log_curve(curve: list[dict], K_g: list[float], log_dir: Path) -> None:
+    """A stored training curve (a cache entry's ``curve.json``) into TensorBoard under
+    ``log_dir/train``, with the tags and steps the training itself logs."""
+    logger = TensorboardLogger(exp_name="train", log_dir=str(log_dir))
+    for row in curve:
+        _log_row(logger, row, K_g)
+    logger.experiment.flush()
 
 
 def untrained_actor(cfg: RunConfig, n: int = 2, m: int = 1) -> Actor:

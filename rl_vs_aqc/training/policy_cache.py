@@ -29,7 +29,7 @@ from rl_vs_aqc.config import RunConfig
 from rl_vs_aqc.controllers.ddpg_nets import Actor
 from rl_vs_aqc.design import AQCDesign
 from rl_vs_aqc.io import write_json
-from rl_vs_aqc.training.loop import train_learner
+from rl_vs_aqc.training.loop import log_curve, train_learner
 
 CACHE_VERSION = 1
 # training settings left out of the hashed train group: those that do not change the trained policy,
@@ -277,5 +277,8 @@ def get_policies(cfg: RunConfig, design: AQCDesign, seeds: tuple[int, ...], log_
         lg = log_dir if log_dir is None or len(cfgs) == 1 else Path(log_dir) / f"seed{c.seed}"
         e = get_policy(c, design, log_dir=lg, progress_bar=progress_bar)
         e.trained = e.trained or c in missing
+        if lg is not None and not e.trained and (e.path / "curve.json").is_file():
+            # a cached or shipped policy: its stored curve, as its training would have logged it
+            log_curve(json.loads((e.path / "curve.json").read_text()), e.meta["origin"]["K_g"], lg)
         entries.append(e)
     return entries

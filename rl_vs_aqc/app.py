@@ -187,6 +187,11 @@ def evaluate(cfg: RunConfig, tb_dir: Path | None = None, progress_bar: bool = Tr
     (peak memory is bounded by the chunk unless trajectories are kept; every plant's channel stream
     and dynamics are its own, so the records do not depend on the chunk size); the trained
     policies' curves go to ``tb_dir/train``."""
+    if cfg.sb3:  # policy=sb3:PATH: the Stable-Baselines3 agent beside the scenario's controllers
+        from rl_vs_aqc.api import CallablePolicy
+        from rl_vs_aqc.sb3 import load
+
+        extra = {"sb3": CallablePolicy(load(cfg.sb3)), **(extra or {})}
     torch.manual_seed(cfg.seed)
     grid = make_grid(list(cfg.alpha2) if not cfg.plant.explicit else [math.nan], list(cfg.p_bar),
                      list(cfg.t_d), [list(v) for v in cfg.x0], cfg.eval.n_seeds, dtype=DTYPE)

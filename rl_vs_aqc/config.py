@@ -218,6 +218,7 @@ class RunConfig:
     ddpg_seeds: tuple[int, ...] = ()   # DDPG training seeds evaluated (empty: the run's seed)
     experiment: str | None = None      # fig5 | fig6 | table1 | sensitivity | learners: the report artefacts
     certify: bool = False              # stability certificates in metrics.json (rl_vs_aqc/certify.py)
+    sb3: str | None = None             # policy=sb3:PATH: a Stable-Baselines3 model, evaluated as controller "sb3"
 
     @property
     def train_seeds(self) -> tuple[int, ...]:
@@ -371,7 +372,7 @@ def validate(cfg: dict) -> RunConfig:
     ddpg_seeds = () if ddpg_seeds is None else tuple(_integer("ddpg_seeds", s) for s in _axis("ddpg_seeds", ddpg_seeds))
     if len(set(ddpg_seeds)) != len(ddpg_seeds):
         raise ConfigError("ddpg_seeds", list(ddpg_seeds), "must not repeat a seed")
-    if cfg.get("policy") is not None and len(ddpg_seeds) > 1:
+    if cfg.get("policy") is not None and not str(cfg["policy"]).startswith("sb3:") and len(ddpg_seeds) > 1:
         raise ConfigError("ddpg_seeds", list(ddpg_seeds), "must hold at most one seed when policy= names "
                           "the policy (set ddpg_seeds=null)")
     certify = cfg.get("certify", False)
@@ -506,7 +507,18 @@ def validate(cfg: dict) -> RunConfig:
             need := train.p_bar[1] / (1 - train.p_bar[1])):
         raise ConfigError("channel.burst_len", channel.burst_len,
                           f"must be ≥ p̄/(1−p̄) = {need:.3g} for train.p_bar up to {train.p_bar[1]}")
-    policy = cfg.get("policy")
+    policy, sb3 = cfg.get("policy"), None
+    if policy is not None and str(policy).startswith("sb3:"):  # an SB3 agent, evaluated as controller "sb3"
+        from rl_vs_aqc.sb3 import SB3PolicyError, algorithm, model_path
+
+        path = model_path(str(policy))
+        if not path.is_file():
+            raise ConfigError("policy", policy, f"names no file ({path})")
+        try:
+            algorithm(path)
+        except SB3PolicyError as e:
+            raise ConfigError("policy", policy, str(e).split(": ", 1)[-1]) from None
+        policy, sb3 = None, str(path)
     if policy is not None and len(learners) > 1:
         raise ConfigError("policy", policy, f"names one policy, but the scenario has {len(learners)} learners "
                           f"({', '.join(learners)})")
@@ -518,7 +530,7 @@ def validate(cfg: dict) -> RunConfig:
         _check_policy_observation(policy, train)
     return RunConfig(
         scenario=str(sc.get("name", "custom")), controllers=controllers, seed=seed,
-        train=train, algo=algo, policy=policy, policy_cache=str(cfg.get("policy_cache", "outputs/policies")),
+        train=train, algo=algo, policy=policy, sb3=sb3, policy_cache=str(cfg.get("policy_cache", "outputs/policies")),
         p_bar=tuple(p_bar), alpha2=tuple(alpha2), t_d=tuple(t_d), x0=tuple(x0),
         plant=plant, channel=channel, quantizer=quant, controller=ctrl, ddpg_seeds=ddpg_seeds,
         experiment=experiment, certify=certify,

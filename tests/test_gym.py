@@ -8,8 +8,11 @@ import numpy as np
 import pytest
 import torch
 from gymnasium.utils.env_checker import check_env
+from helpers import ROOT
 
+import rl_vs_aqc
 import rl_vs_aqc.gym  # noqa: F401  (registers the envs)
+from rl_vs_aqc.api import compose_config
 from rl_vs_aqc.envs.build import DTYPE, make_design, make_env, make_plants
 from rl_vs_aqc.evaluation.grid import make_grid
 
@@ -54,3 +57,32 @@ def test_steps_equal_the_torchrl_env_under_the_same_commands():
     a, ia = env.reset(seed=5)
     b, ib = env.reset(seed=5)
     assert a.tolist() == b.tolist() and ia == ib and env.reset(seed=6)[1] != ia
+
+
+def test_sb3_example_and_policy_adapter(tmp_path):
+    """examples/sb3_td3.py on a small budget trains SB3's TD3 on the Gymnasium plant and evaluates it
+    beside AQC; ``policy=sb3:PATH`` puts the saved agent into a run as controller "sb3", with the same
+    records as the Python call; a missing or foreign file is refused in one line."""
+    pytest.importorskip("stable_baselines3")
+    import runpy
+
+    from rl_vs_aqc.app import evaluate as evaluate_grid
+    from rl_vs_aqc.config import ConfigError
+    from rl_vs_aqc.sb3 import algorithm, load
+
+    example = runpy.run_path(str(ROOT / "examples" / "sb3_td3.py"))
+    out = tmp_path / "td3.zip"
+    stable = example["main"](["--steps", "300", "--out", str(out), "alpha2=[1.5]", "t_d=[10]"])
+    assert set(stable) == {"aqc", "sb3_td3"} and stable["aqc"] == 3
+    assert algorithm(out) == "td3"
+    cfg, _ = compose_config([f"policy=sb3:{tmp_path / 'td3'}", "scenario.controllers=[aqc]", "t_d=[10]"])
+    assert cfg.sb3 == str(out) and cfg.policy is None  # PATH without .zip, as SB3's save names it
+    recs = evaluate_grid(cfg, progress_bar=False).records
+    mine = [r for r in recs if r["controller"] == "sb3"]
+    again = rl_vs_aqc.evaluate(["t_d=[10]"], policy=load(out), name="sb3", controllers=[])
+    assert len(mine) == 3 and [r["iae"] for r in mine] == [r["iae"] for r in again]
+    with pytest.raises(ConfigError, match="names no file"):
+        compose_config([f"policy=sb3:{tmp_path / 'nope.zip'}"])
+    (tmp_path / "junk.zip").write_text("not a zip")
+    with pytest.raises(ConfigError, match="not a Stable-Baselines3 model"):
+        compose_config([f"policy=sb3:{tmp_path / 'junk.zip'}"])

@@ -135,7 +135,8 @@ def test_a_pool_with_ensembles_trains_each_configs_seeds_together(tmp_path, monk
     calls = []
     real = policy_cache._train_ensemble_entries
     monkeypatch.setattr(policy_cache, "_train_ensemble_entries",
-                        lambda cfgs, design: (calls.append([(c.algo.name, c.seed) for c in cfgs]), real(cfgs, design)))
+                        lambda cfgs, design, *rest: (calls.append([(c.algo.name, c.seed) for c in cfgs]),
+                                                     real(cfgs, design, *rest)))
     cfgs = []
     for algo in ("td3", "sac"):
         cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN, f"algo={algo}", "train.ensemble=true", "train.restart_at=0")

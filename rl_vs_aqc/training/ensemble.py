@@ -39,35 +39,28 @@ from rl_vs_aqc.config import RunConfig, TrainConfig
 from rl_vs_aqc.controllers.ddpg import StackedActorPolicy
 from rl_vs_aqc.controllers.ddpg_nets import _linear, actor_forward, critic_forward
 from rl_vs_aqc.design import AQCDesign
-from rl_vs_aqc.envs.build import make_train_env
-from rl_vs_aqc.training.algorithms import BUILDERS
 from rl_vs_aqc.training.algorithms.base import obs_key
 from rl_vs_aqc.training.fast_update import _named
 from rl_vs_aqc.training.loop import (
-    ATTEMPT_STRIDE,
     NominalEvaluator,
     Progress,
     TrainResult,
     _episode_stats,
     _log_row,
     _nominal_tail,
-    make_replay_buffer,
+    attempt_machinery,
 )
 
 
 class _Member:
-    """One seed's training machinery for one attempt, built in train_learner's order from
-    ``torch.manual_seed(seed + ATTEMPT_STRIDE · attempt)``, its collector for the frames left."""
+    """One seed's training machinery for one attempt, as train_learner builds it
+    (:func:`~rl_vs_aqc.training.loop.attempt_machinery`), its collector for the frames left."""
 
     def __init__(self, cfg: RunConfig, design: AQCDesign, prog: Progress | None = None):
         t = cfg.train
         self.prog = prog or Progress()
-        torch.manual_seed(cfg.seed + ATTEMPT_STRIDE * self.prog.attempt)
-        acfg = dataclasses.replace(cfg, seed=cfg.seed + ATTEMPT_STRIDE * self.prog.attempt)
-        self.env = make_train_env(acfg, design)
-        self.agent = BUILDERS[cfg.algo.name](acfg, self.env)
+        self.env, self.agent, self.buffer = attempt_machinery(cfg, design, self.prog.attempt)
         self.loss = self.agent.loss
-        self.buffer = make_replay_buffer(t)
         per_batch = t.n_envs * t.episode_len
         self.collector = Collector(self.env, self.agent.policy, frames_per_batch=per_batch,
                                    total_frames=math.ceil((t.frames - self.prog.frames) / per_batch) * per_batch,

@@ -290,15 +290,20 @@ class _Attempt:
     ckpt: Checkpoint
 
 
-def _start_attempt(cfg: RunConfig, design: AQCDesign, attempt: int, prog: Progress) -> _Attempt:
-    """Fresh networks, exploration, buffer and training env for ``attempt`` (its seed:
-    ``seed + ATTEMPT_STRIDE · attempt``; attempt 0 is the seed itself, built exactly as a training
-    without restarts)."""
+def attempt_machinery(cfg: RunConfig, design: AQCDesign, attempt: int) -> tuple[object, object,
+                                                                                TensorDictReplayBuffer]:
+    """Fresh training env, agent (networks, exploration) and buffer for ``attempt``, built from
+    ``torch.manual_seed(seed + ATTEMPT_STRIDE · attempt)`` (attempt 0 is the seed itself, built
+    exactly as a training without restarts); a single seed and an ensemble member build the same."""
     acfg = dataclasses.replace(cfg, seed=cfg.seed + ATTEMPT_STRIDE * attempt)
     torch.manual_seed(acfg.seed)
     env = make_train_env(acfg, design)
-    agent = BUILDERS[cfg.algo.name](acfg, env)
-    buffer = make_replay_buffer(cfg.train)
+    return env, BUILDERS[cfg.algo.name](acfg, env), make_replay_buffer(cfg.train)
+
+
+def _start_attempt(cfg: RunConfig, design: AQCDesign, attempt: int, prog: Progress) -> _Attempt:
+    """:func:`attempt_machinery` for ``attempt`` and the checkpoint that holds it with ``prog``."""
+    env, agent, buffer = attempt_machinery(cfg, design, attempt)
     # one ZIP archive, written to a temporary name and renamed: a reader sees a whole checkpoint or
     # none, and the archive's CRC-32s catch a damaged one
     ckpt = Checkpoint(format="archive", **agent.state, buffer=buffer, rng=GlobalRNGState(), progress=prog)

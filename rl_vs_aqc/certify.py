@@ -310,24 +310,20 @@ def for_run(cfg, design, learners: list[tuple[str, int | None, Actor]], give_up_
     tried at the α2 in ascending order until ``give_up_after`` in a row were not certified; the
     larger α2 are then reported not certified, untried, with that reason."""
     from rl_vs_aqc.design import max_guaranteed_loss
-    from rl_vs_aqc.envs.build import make_levels
-    from rl_vs_aqc.plant import second_order
+    from rl_vs_aqc.envs.build import make_levels, make_plants
+    from rl_vs_aqc.evaluation.grid import make_grid
     from rl_vs_aqc.verdicts import tail_length
 
-    p, ev = cfg.plant, cfg.eval
+    ev = cfg.eval
     tail = tail_length(ev.horizon, ev.tail_fraction)
     m2_max = float(make_levels(cfg).m2.max())
-    if p.explicit:
-        A = np.asarray(p.A, dtype=float)
-        plants = [(math.nan, np.asarray(p.A_w if p.A_w is not None else p.A, dtype=float),
-                   np.asarray(p.B_w if p.B_w is not None else p.B, dtype=float))]
-    else:
-        A = second_order(p.alpha1, p.beta1, p.b1)[0].numpy()
-        plants = [(float(a), *(t.numpy() for t in second_order(a, p.beta2, p.b2))) for a in cfg.alpha2]
+    alphas = [math.nan] if cfg.plant.explicit else sorted(float(a) for a in cfg.alpha2)
+    plants = make_plants(cfg, make_grid(alphas, [0.0], [0], [list(cfg.x0[0])], 1))  # (A, B) and A_w(α2), B_w
+    A = plants.A[0].numpy()
     P = design.P[0].numpy()
     out = []
     misses: dict[tuple, list[float]] = {}  # a learner seed's α2 not certified in a row
-    for alpha2, Aw, Bw in sorted(plants, key=lambda p: p[0]):
+    for alpha2, Aw, Bw in zip(alphas, plants.A_w.numpy(), plants.B_w.numpy(), strict=True):
         sigma = max(np.linalg.norm(A, 2), np.linalg.norm(Aw, 2))
         p_star = float(max_guaranteed_loss(design.P[0], design.R, design.gamma, sigma))
         for name in cfg.controllers:

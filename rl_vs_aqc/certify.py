@@ -125,13 +125,11 @@ def sector_bounds(c: np.ndarray, half: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 
 # ------------------------------------------------------------------ unquantized learned loop
-def _sector_form(V: np.ndarray, E: np.ndarray, alpha: np.ndarray, beta: np.ndarray, lam) -> object:
-    """Σᵢ λᵢ (wᵢ − αᵢvᵢ)(βᵢvᵢ − wᵢ) as a symmetric matrix in z (v = V z, w = E z)."""
-    import cvxpy as cp
-
+def _sector_form(V: np.ndarray, E: np.ndarray, alpha: np.ndarray, beta: np.ndarray, L) -> object:
+    """Σᵢ λᵢ (wᵢ − αᵢvᵢ)(βᵢvᵢ − wᵢ) as a symmetric matrix in z (v = V z, w = E z), L = diag(λ): a
+    cvxpy expression for the LMI, or a numpy array to re-check the solution."""
     X = E - np.diag(alpha) @ V
     Y = np.diag(beta) @ V - E
-    L = cp.diag(lam)
     M = X.T @ L @ Y
     return 0.5 * (M + M.T)
 
@@ -153,7 +151,8 @@ def _solve_region(A, B, W1, W2, u_max, v1, v2, kappa: float, rho: float):
     P = cp.Variable((n, n), symmetric=True)
     lam1, lam2, t = cp.Variable(n1, nonneg=True), cp.Variable(m, nonneg=True), cp.Variable()
     Pz = cp.bmat([[P, np.zeros((n, n1 + m))], [np.zeros((n1 + m, n)), np.zeros((n1 + m, n1 + m))]])
-    lmi = F.T @ P @ F - rho ** 2 * Pz + _sector_form(V1, E1, a1, b1, lam1) + _sector_form(V2, E2, a2, b2, lam2)
+    lmi = F.T @ P @ F - rho ** 2 * Pz + _sector_form(V1, E1, a1, b1, cp.diag(lam1)) + _sector_form(
+        V2, E2, a2, b2, cp.diag(lam2))
     cons = [0.5 * (lmi + lmi.T) << -1e-9 * I, P >> 1e-6 * np.eye(n), P << t * np.eye(n)]
     for i in range(n1):  # E inside the region: W₁ᵢ P⁻¹ W₁ᵢᵀ ≤ Δ₁ᵢ²
         cons.append(cp.bmat([[np.array([[d1[i] ** 2]]), W1[i:i + 1, :]], [W1[i:i + 1, :].T, P]]) >> 0)
@@ -166,8 +165,8 @@ def _solve_region(A, B, W1, W2, u_max, v1, v2, kappa: float, rho: float):
         return None
     Pv = 0.5 * (P.value + P.value.T)
     # re-check in numpy: P ≻ 0, the LMI ⪯ 0 and the region, with the solver's multipliers
-    S1 = _numeric_form(V1, E1, a1, b1, lam1.value)
-    S2 = _numeric_form(V2, E2, a2, b2, lam2.value)
+    S1 = _sector_form(V1, E1, a1, b1, np.diag(np.maximum(lam1.value, 0)))
+    S2 = _sector_form(V2, E2, a2, b2, np.diag(np.maximum(lam2.value, 0)))
     Pzv = np.zeros((dim, dim))
     Pzv[:n, :n] = Pv
     big = F.T @ Pv @ F - rho ** 2 * Pzv + S1 + S2
@@ -179,13 +178,6 @@ def _solve_region(A, B, W1, W2, u_max, v1, v2, kappa: float, rho: float):
         return None
     radius = 1.0 / math.sqrt(np.linalg.eigvalsh(Pv).max())
     return Pv, radius, {"kappa": kappa, "rho": rho}
-
-
-def _numeric_form(V, E, alpha, beta, lam) -> np.ndarray:
-    X = E - np.diag(alpha) @ V
-    Y = np.diag(beta) @ V - E
-    M = X.T @ np.diag(np.maximum(lam, 0)) @ Y
-    return 0.5 * (M + M.T)
 
 
 def certify_actor(actor: Actor, A, B, tol: float, horizon: int, tail: int, controller: str = "ddpg",

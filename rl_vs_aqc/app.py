@@ -279,11 +279,12 @@ def run(cfg: RunConfig, out_dir: Path, resolved: dict | None = None, progress_ba
         result["ddpg_policies"] = ddpg
     if ev.policies:
         result["policies"] = ev.policies
+    learned = None
     if cfg.certify:
         from rl_vs_aqc.certify import for_run
 
-        learners = [(p["algo"], p["train_seed"], load_policy(p["policy"])[0]) for p in ev.policies]
-        result["certificates"] = for_run(cfg, ev.design, learners)
+        learned = {(p["algo"], p["train_seed"]): load_policy(p["policy"])[0] for p in ev.policies}
+        result["certificates"] = for_run(cfg, ev.design, learned)
     out_dir.mkdir(parents=True, exist_ok=True)
     if len(records) > RECORDS_IN_JSON:
         write_records_parquet(out_dir / RECORDS_FILE, records)
@@ -316,5 +317,6 @@ def run(cfg: RunConfig, out_dir: Path, resolved: dict | None = None, progress_ba
     if cfg.experiment is not None:
         from rl_vs_aqc.report.experiments import write_experiment
 
-        write_experiment(cfg, ev, out_dir, logger, resolved=resolved, certificates=result.get("certificates"))
+        write_experiment(cfg, ev, out_dir, logger, resolved=resolved, certificates=result.get("certificates"),
+                         learned=learned)
     return result

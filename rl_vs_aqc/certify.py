@@ -295,9 +295,9 @@ def certify_aqc(controller: str, alpha2: float, P, p_star: float, quantized: boo
 
 
 # ------------------------------------------------------------------ a run's certificates
-def for_run(cfg, design, learners: list[tuple[str, int | None, Actor]], give_up_after: int = 2) -> list[dict]:
-    """A run's certificates (``certify=true``): for every α2 of the grid, each learner's actor (each
-    training seed) without and with the quantizer, AC's and the AQC's entries; on the plant after
+def for_run(cfg, design, learners: dict[tuple[str, int | None], Actor], give_up_after: int = 2) -> list[dict]:
+    """A run's certificates (``certify=true``): for every α2 of the grid, each learner's actor
+    (``learners[(algo, training seed)]``) without and with the quantizer, AC's and the AQC's entries; on the plant after
     the switch, A_w(α2), with the controller on from k = 0. A learner seed's unquantized loop is
     tried at the α2 in ascending order until ``give_up_after`` in a row were not certified; the
     larger α2 are then reported not certified, untried, with that reason."""
@@ -321,7 +321,7 @@ def for_run(cfg, design, learners: list[tuple[str, int | None, Actor]], give_up_
         for name in cfg.controllers:
             if name in ("aqc", "ac"):
                 out.append(certify_aqc(name, alpha2, P, p_star, quantized=name == "aqc").as_dict())
-        for name, seed, actor in learners:
+        for (name, seed), actor in learners.items():
             if actor.hidden.in_features != Aw.shape[0]:
                 for quantized in (False, True):
                     out.append(Certificate(name, alpha2, quantized, False, "—", train_seed=seed, reason=(

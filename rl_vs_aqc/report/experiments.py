@@ -113,8 +113,10 @@ def write_sensitivity(cfg: RunConfig, ev, out_dir: Path, spec_raw: dict | None,
 
 def write_experiment(cfg: RunConfig, ev, out_dir: Path, logger: TensorboardLogger | None = None,
                      progress_bar: bool = True, resolved: dict | None = None,
-                     certificates: list[dict] | None = None) -> dict[str, Path]:
-    """The artefacts of ``cfg.experiment`` from the evaluation ``ev`` (:func:`rl_vs_aqc.app.evaluate`)."""
+                     certificates: list[dict] | None = None, learned: dict | None = None) -> dict[str, Path]:
+    """The artefacts of ``cfg.experiment`` from the evaluation ``ev`` (:func:`rl_vs_aqc.app.evaluate`);
+    ``certificates`` (``certify=true``) are checked against simulations of the ``learned`` actors,
+    by (algo, training seed)."""
     out_dir = Path(out_dir)
     ctrls = tuple(c for c in ("aqc", "ddpg", "ac") if c in cfg.controllers)
     if cfg.experiment == "fig5":
@@ -130,10 +132,8 @@ def write_experiment(cfg: RunConfig, ev, out_dir: Path, logger: TensorboardLogge
         rows = None
         if certificates:
             from rl_vs_aqc.certify import check_against_simulation, table_rows
-            from rl_vs_aqc.training.policy_cache import load_policy
 
-            actors = {(p["algo"], p["train_seed"]): load_policy(p["policy"])[0] for p in ev.policies}
-            check = check_against_simulation(cfg, certificates, actors)
+            check = check_against_simulation(cfg, certificates, learned or {})
             write_json(out_dir / "certificates.json", {"certificates": certificates, "check": check})
             rows = table_rows(certificates, sorted(cfg.alpha2))
         return write_table1(ev.records, out_dir, logger, rows)

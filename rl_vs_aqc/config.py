@@ -20,6 +20,7 @@ from omegaconf import OmegaConf
 
 from rl_vs_aqc.plant import second_order
 from rl_vs_aqc.quantizer import sector_levels
+from rl_vs_aqc.sb3 import PREFIX as SB3_PREFIX
 
 LEARNERS = ("ddpg", "td3", "sac")      # trained controllers; each is an algorithm of conf/algo/
 CONTROLLERS = ("aqc", "ac", *LEARNERS)
@@ -372,7 +373,8 @@ def validate(cfg: dict) -> RunConfig:
     ddpg_seeds = () if ddpg_seeds is None else tuple(_integer("ddpg_seeds", s) for s in _axis("ddpg_seeds", ddpg_seeds))
     if len(set(ddpg_seeds)) != len(ddpg_seeds):
         raise ConfigError("ddpg_seeds", list(ddpg_seeds), "must not repeat a seed")
-    if cfg.get("policy") is not None and not str(cfg["policy"]).startswith("sb3:") and len(ddpg_seeds) > 1:
+    sb3_policy = str(cfg.get("policy")).startswith(SB3_PREFIX)  # policy=sb3:PATH is not a learner's policy
+    if cfg.get("policy") is not None and not sb3_policy and len(ddpg_seeds) > 1:
         raise ConfigError("ddpg_seeds", list(ddpg_seeds), "must hold at most one seed when policy= names "
                           "the policy (set ddpg_seeds=null)")
     certify = cfg.get("certify", False)
@@ -508,7 +510,7 @@ def validate(cfg: dict) -> RunConfig:
         raise ConfigError("channel.burst_len", channel.burst_len,
                           f"must be ≥ p̄/(1−p̄) = {need:.3g} for train.p_bar up to {train.p_bar[1]}")
     policy, sb3 = cfg.get("policy"), None
-    if policy is not None and str(policy).startswith("sb3:"):  # an SB3 agent, evaluated as controller "sb3"
+    if sb3_policy:  # an SB3 agent, evaluated as controller "sb3"
         from rl_vs_aqc.sb3 import SB3PolicyError, algorithm, model_path
 
         path = model_path(str(policy))

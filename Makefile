@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 ARGS    ?=
 TRAIN   ?= quick
 
-.PHONY: run report report-learners zoo test test-all lint install clean
+.PHONY: run report report-learners zoo test test-all lint mutation install clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -40,9 +40,17 @@ test: $(STAMP)
 test-all: $(STAMP)
 	$(BIN)/python -m pytest -m '' -n auto --maxprocesses=4
 
+# mutmut over the math core (pyproject's [tool.mutmut]) from a clean mutants/; not part of CI
+mutation: $(STAMP)
+	$(BIN)/pip install -q -e '.[mutation]'
+	rm -rf mutants
+	$(BIN)/mutmut run --max-children $$(nproc)
+	$(BIN)/mutmut export-cicd-stats
+	$(BIN)/python tools/mutation_score.py
+
 lint: $(STAMP)
 	$(BIN)/ruff check .
 
 clean:
-	rm -rf $(VENV) outputs .pytest_cache .ruff_cache
+	rm -rf $(VENV) outputs mutants .pytest_cache .ruff_cache
 	find . -name __pycache__ -type d -prune -exec rm -rf {} +

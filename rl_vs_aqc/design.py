@@ -35,7 +35,7 @@ def riccati_zero_input(A: Tensor, B: Tensor, R: Tensor, tol: float = 1e-12,
     The DARE with zero input weight, which scipy's solver rejects. Converges when (A, B) is
     stabilizable; raises ``ValueError`` otherwise. Returns P and the iterations used.
     """
-    P = R.expand(A.shape[:-2] + R.shape[-2:]).clone()
+    P = R.expand_as(A).clone()
     for it in range(1, max_iter + 1):
         PB = P @ B
         gain = torch.linalg.solve(B.mT @ PB, PB.mT @ A)  # (BᵀPB)⁻¹BᵀPA
@@ -94,8 +94,8 @@ def max_guaranteed_loss(P: Tensor, R: Tensor, gamma: float, sigma_A: Tensor | fl
     M = (lam_P * sigma_A**2)[..., None, None] * torch.eye(n, dtype=P.dtype) - P
     L_inv = torch.linalg.inv(torch.linalg.cholesky(R))
     mu = torch.linalg.eigvalsh(L_inv @ M @ L_inv.mT).amax(-1)
-    r = gamma / mu.clamp_min(torch.finfo(P.dtype).tiny)
-    return torch.where(mu > 0, r / (1 + r), torch.ones_like(mu))
+    r = gamma / mu.clamp_min(torch.finfo(P.dtype).tiny)  # μ ≤ 0: r ≈ 1e307, so p* = 1 to the last bit
+    return r / (1 + r)
 
 
 def pseudo_inverse(B: Tensor) -> Tensor:
@@ -111,10 +111,10 @@ def gain_update(K: Tensor, x_prev: Tensor, x: Tensor, q_s_prev: Tensor, eta_prev
     (..., 1). With η = 0 the gain is held.
     """
     B_pinv = pseudo_inverse(B) if B_pinv is None else B_pinv
-    eta = eta_prev.reshape(eta_prev.shape[: x.dim() - 1]).to(K.dtype)
+    eta = eta_prev.reshape(eta_prev.shape[: x.dim() - 1])
     xp = x_prev.unsqueeze(-1)
     err = x.unsqueeze(-1) - A_s @ xp - B @ q_s_prev.unsqueeze(-1)  # (..., n, 1)
-    scale = eta / (1.0 + (xp.mT @ P @ xp).squeeze(-1).squeeze(-1))
+    scale = eta / (1.0 + (xp.mT @ P @ xp)[..., 0, 0])
     return K - scale[..., None, None] * (Q @ B_pinv @ err @ xp.mT)
 
 

@@ -40,14 +40,14 @@ def sector_levels(a_hat: float, mu: float, m_phi: float, j_min: int,
     """
     if not (a_hat > 0 and mu > 0 and mu != 1 and m_phi > 1):
         raise ValueError(f"need â > 0, μ > 0, μ ≠ 1, M_φ > 1; got â={a_hat}, μ={mu}, M_φ={m_phi}")
-    base = mu if mu > 1 else 1.0 / mu
+    base = max(mu, 1.0 / mu)
     # 1 + â base^j < M_φ  ⇔  j < log((M_φ − 1)/â)/log(base)
     bound = math.log((m_phi - 1.0) / a_hat) / math.log(base)
     j_max = math.ceil(bound) - 1
     if j_max < j_min:
         raise ValueError(f"no sector level: j_max={j_max} < j_min={j_min} (â={a_hat}, μ={mu}, M_φ={m_phi})")
-    j = torch.arange(j_max, j_min - 1, -1, dtype=torch.int64)
-    m2 = 1.0 + a_hat * torch.pow(torch.tensor(base, dtype=dtype), j.to(dtype))
+    j = torch.arange(j_max, j_min - 1, -1)
+    m2 = 1.0 + a_hat * torch.tensor(base, dtype=dtype) ** j.to(dtype)
     return SectorLevels(j=j if mu > 1 else -j, m2=m2)
 
 
@@ -75,7 +75,7 @@ def log_quantize(u: Tensor, m2: Tensor | float, m1: float = 1.0, a: float = 1.0)
     l = torch.where(a * torch.exp((l + 1) * log_rho) >= safe, l + 1, l)
     q = a * torch.exp(l * log_rho)
     q = torch.where(finite, q, torch.where(torch.isinf(mag), mag, torch.zeros_like(mag)))
-    return torch.sign(torch.nan_to_num(u, nan=0.0)) * q
+    return torch.copysign(q, u)
 
 
 def quantizer_residual(v: Tensor, u: Tensor, m2: Tensor, m1: float = 1.0) -> Tensor:
@@ -90,8 +90,7 @@ def _choose(delta_max: Tensor, levels: SectorLevels) -> tuple[Tensor, Tensor]:
     reversed (increasing) array; the coarsest admissible is the last of them."""
     delta_up = levels.delta.to(delta_max.dtype).flip(0).contiguous()
     count = torch.searchsorted(delta_up, delta_max.contiguous(), right=True)  # levels with δ ≤ δ_max
-    n = len(levels.m2)
-    return torch.where(count > 0, n - count, n - 1), count == 0
+    return len(levels.m2) - count.clamp_min(1), count == 0
 
 
 def gain_rule_factors(B: Tensor, P: Tensor, R: Tensor) -> tuple[Tensor, Tensor]:
@@ -126,10 +125,8 @@ def choose_level_trajectory(u_r: Tensor, x: Tensor, B: Tensor, P: Tensor, R: Ten
 
     ``u_r`` (..., m), ``x`` (..., n). u_r = 0 gives the coarsest level.
     """
-    bpb = B.mT @ P @ B
-    num = (1.0 - gamma) * (x.unsqueeze(-2) @ R @ x.unsqueeze(-1)).squeeze(-1).squeeze(-1)
-    den = 2.0 * (u_r.unsqueeze(-2) @ bpb @ u_r.unsqueeze(-1)).squeeze(-1).squeeze(-1)
-    ratio = torch.where(den > 0, num / torch.where(den > 0, den, torch.ones_like(den)),
-                        torch.full_like(den, math.inf))
-    delta_max = torch.sqrt(torch.nan_to_num(ratio, nan=0.0, posinf=math.inf).clamp_min(0.0))
+    num = (1.0 - gamma) * torch.einsum("...i,ij,...j->...", x, R, x)
+    den = 2.0 * torch.einsum("...i,...ij,...j->...", u_r, B.mT @ P @ B, u_r)
+    ratio = torch.where(den > 0, num / den, math.inf)  # NaN (a non-finite x) → 0: the finest level
+    delta_max = torch.sqrt(torch.nan_to_num(ratio).clamp_min(0.0))
     return _choose(delta_max, levels)

@@ -49,7 +49,7 @@ def rollout_metrics(x: Tensor, v: Tensor, eta: Tensor, violation: Tensor, m2: Te
     level_mean = (m2 * ctrl_on).sum(1) / n_on.clamp_min(1)
     extra = {}
     if t_d is not None:
-        after = steps.unsqueeze(0) >= t_d.unsqueeze(-1)
+        after = steps >= t_d[:, None]
         extra["peak_after_switch"] = torch.where(after, clean, torch.zeros_like(clean)).amax(1)
     return dict(
         **extra,

@@ -290,15 +290,17 @@ def _signal_when(proc: subprocess.Popen, ready, sig: int, delay: float = 0.0, ti
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_an_interrupted_grid_run_leaves_nothing_half_written(tmp_path, sig):
-    """120,000 AQC rollouts (the Table-1 grid with loss, 100 channel seeds), interrupted while it
-    rolls out: exit 130 with one line, no metrics.json, records or trajectories, no temporary file."""
+@pytest.mark.parametrize("sig,n_seeds", [(signal.SIGINT, 100), (signal.SIGTERM, 100), (signal.SIGINT, 375)],
+                         ids=["SIGINT-120k", "SIGTERM-120k", "SIGINT-450k"])
+def test_an_interrupted_grid_run_leaves_nothing_half_written(tmp_path, sig, n_seeds):
+    """The Table-1 grid with loss (1,200 cells) × 100 or 375 channel seeds = 120,000 or 450,000 AQC
+    rollouts, interrupted while it rolls out: exit 130 with one line, no metrics.json, records or
+    trajectories, no temporary file."""
     out = tmp_path / "run"
     proc = subprocess.Popen([sys.executable, "train.py", "scenario=aqc_loss", f"alpha2={list(range(1, 21))}",
-                             "p_bar=[0.05,0.15,0.3,0.6]", "eval.n_seeds=100", f"hydra.run.dir={out}"], cwd=ROOT,
+                             "p_bar=[0.05,0.15,0.3,0.6]", f"eval.n_seeds={n_seeds}", f"hydra.run.dir={out}"], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_default_sigint)
-    _signal_when(proc, lambda: (out / "train.log").exists(), sig, delay=2.0)  # inside the rollout (~20 s)
+    _signal_when(proc, lambda: (out / "train.log").exists(), sig, delay=2.0)  # inside the rollout (≥ 10 s)
     stdout, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 130, stderr[-2000:]
     lines = stderr.strip().splitlines()

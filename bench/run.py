@@ -16,6 +16,7 @@ with their baselines.
 from __future__ import annotations
 
 import argparse
+import math
 import platform
 import resource
 import statistics
@@ -207,10 +208,98 @@ def training_wall(seeds: int | None, frames: int, algo: str = "ddpg") -> float:
     return time.perf_counter() - t
 
 
+def copy_bandwidth(gib: float = 1.0) -> float:
+    """Bytes/s of one thread copying ``gib`` GiB (``numpy.copyto``, read + write counted), best of 3."""
+    import numpy as np
+
+    src = np.ones(int(gib * 2**30) // 8)
+    dst = np.empty_like(src)
+    best = math.inf
+    for _ in range(3):
+        t = time.perf_counter()
+        np.copyto(dst, src)
+        best = min(best, time.perf_counter() - t)
+    return 2 * src.nbytes / best
+
+
+def fused_vs_env(cfg, N: int, H: int) -> tuple[float, float, float, int]:
+    """Seconds of the compiled fused step (warm: compiled or loaded beforehand), of the env path
+    recording what the metrics need, and of the raw loop, over the first N plants of the grid; and
+    the bytes the fused step reads and writes per plant-step (its state, read and written, and the
+    per-plant inputs it reads)."""
+    from rl_vs_aqc.evaluation.fused import compiled_step, fused_rollout, initial_state, problem
+
+    grid = _grid(N)
+    plants = make_plants(cfg, grid)
+    design = make_design(cfg, plants)
+    pb, st = problem(cfg, grid, plants, design, "aqc")
+    st = type(st)(**{**st.__dict__, "horizon": H, "tail_from": H + 1 - max(1, math.ceil(0.1 * H - 1e-9))})
+    s0 = initial_state(grid.x0, pb, st)
+    compiled_step(s0, pb, st)  # compile or load outside the timing
+    t = time.perf_counter()
+    fused_rollout(pb, st, grid.x0)
+    t_fused = time.perf_counter() - t
+    t_env = ours(cfg, N, H, keep=METRIC_KEYS)[0]
+    t_raw = raw(cfg, N, H)[0]
+    per_plant = [pb.A_w, pb.B_w, pb.t_d, pb.p_bar, pb.keys]
+    moved = 2 * sum(x.nbytes for x in s0) + sum(x.nbytes for x in per_plant)
+    return t_fused, t_env, t_raw, moved // N
+
+
+def cli(*overrides: str) -> tuple[float, float, float]:
+    """Wall seconds, peak resident MiB and the largest file's MiB of ``python train.py OVERRIDES``
+    run from a shell-like subprocess (start-up, compile cache, writing and memory included)."""
+    import subprocess
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        cmd = [sys.executable, "train.py", *overrides, f"hydra.run.dir={d}"]
+        t = time.perf_counter()
+        proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+        wall = time.perf_counter() - t
+        if proc.returncode != 0:
+            raise RuntimeError(proc.stderr[-2000:])
+        files = [f.stat().st_size for f in Path(d).rglob("*") if f.is_file()]
+    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024  # the largest child so far
+    return wall, peak, max(files) / 2**20
+
+
+def scale_rows(cfg, H: int, quick: bool) -> list[tuple[str, str, str, str]]:
+    """Issue #14's rows: the CLI on the 120,000 and 1,000,000 grids against their targets, the fused
+    step against the env path and the raw loop at 120,000 plants, and its distance to the
+    memory-bandwidth floor (bytes it moves per plant-step ÷ the measured copy bandwidth)."""
+    rows = []
+    a2 = "alpha2=[" + ",".join(str(a) for a in range(1, 21)) + "]"
+    grids = [("120,000", (a2, "p_bar=[0.05,0.15,0.3,0.6]", "eval.n_seeds=100"), 10.0, 1536)]
+    if not quick:
+        grids.append(("1,000,000", (a2, "p_bar=[0.05,0.15,0.3,0.45,0.6]", "x0=[[1,-1],[-1.5,0.5]]",
+                                    "eval.n_seeds=1000"), 60.0, 2048))
+    cli("scenario=aqc_loss", *grids[0][1])  # the first run fills the compile cache
+    for name, ov, wall_target, mem_target in grids:
+        wall, peak, biggest = cli("scenario=aqc_loss", *ov)
+        rows.append((f"CLI, {name}-rollout AQC grid with loss, defaults (shell-like, warm compile cache)",
+                     f"{wall:.1f} s, {peak:,.0f} MiB peak, largest file {biggest:.0f} MiB",
+                     f"target {wall_target:.0f} s, {mem_target:,} MiB, 200 MiB",
+                     f"{wall / wall_target:.2f}× time, {peak / mem_target:.2f}× memory"))
+    N = 120_000 if not quick else 12_000
+    t_fused, t_env, t_raw, per_step = fused_vs_env(cfg, N, H)
+    sps = N * H / t_fused
+    rows.append((f"fused step (compiled), AQC, N={N:,}", f"{sps:,.0f} plant-steps/s",
+                 f"env path (metrics' entries) {N * H / t_env:,.0f}/s", f"{t_env / t_fused:.1f}×"))
+    rows.append((f"fused step (compiled), AQC, N={N:,}", f"{sps:,.0f} plant-steps/s",
+                 f"raw loop (states only) {N * H / t_raw:,.0f}/s", f"{t_raw / t_fused:.1f}×"))
+    bw = copy_bandwidth(0.25 if quick else 1.0)
+    floor = N * H * per_step / bw
+    rows.append((f"fused step vs memory floor ({per_step} B/plant-step ÷ {bw / 1e9:.1f} GB/s copy)",
+                 f"{t_fused:.2f} s", f"floor {floor:.2f} s", f"{t_fused / floor:.1f}× the floor"))
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--horizon", type=int, default=300)
     ap.add_argument("--quick", action="store_true", help="smaller sizes, for a smoke run")
+    ap.add_argument("--scale", action="store_true", help="only the evaluation-at-scale rows (issue #14)")
     ap.add_argument("--threads", type=int, default=usable_cores(),
                     help="torch threads (default: the usable cores)")
     args = ap.parse_args()
@@ -221,13 +310,16 @@ def main() -> None:
     print(f"machine: {platform.machine()}, {usable_cores()} usable cores, torch {torch.__version__}, "
           f"{torch.get_num_threads()} torch threads; horizon {H}")
     reps = 5 if not args.quick else 1
-    for N in ((1, 64, 1024, 16384) if not args.quick else (1, 64, 1024)):
+    for N in () if args.scale else ((1, 64, 1024, 16384) if not args.quick else (1, 64, 1024)):
         to, tr, t1 = paired(cfg, N, H, reps if N < 16384 else 3)  # t1: one rollout of N = 1
         so, sr = N * H / to, N * H / tr
         rows.append((f"AQC env path, N={N}", f"{so:,.0f} plant-steps/s",
                      f"raw loop {sr:,.0f}/s", f"{so / sr:.2f}×"))
         rows.append((f"AQC env path, N={N}", f"{so:,.0f} plant-steps/s",
                      f"one unbatched env per rollout {H / t1:,.0f}/s", f"{so / (H / t1):.1f}×"))
+    rows += scale_rows(cfg, H, args.quick)
+    if args.scale:
+        return _print(rows)
     if not args.quick:
         n_grid = 20 * 5 * 3 * 4 * 100
         wall = {c: ours(cfg, n_grid, H, c, keep=METRIC_KEYS)[0] for c in ("aqc", "ac")}
@@ -277,19 +369,23 @@ def main() -> None:
         alone, wall = training_wall(None, frames, algo), training_wall(S, frames, algo)
         rows.append((f"{algo.upper()} seed ensemble S={S}, {frames:,} frames per seed", f"{wall:.1f} s wall",
                      f"one seed alone {alone:.1f} s", f"{wall / alone:.2f}× ({wall / alone / S:.2f}× per seed)"))
+    _print(rows)
+    big = ", 3 at N = 16384" if not args.quick else ""
+    print(f"Medians of alternating runs: env path, raw loop and one unbatched env {reps} each{big}; updates "
+          f"{reps} each; one seed alone{' and S = 8' if not args.quick else ''} {train_reps} each; other S "
+          "and the TD3/SAC rows one run.\nAgainst one unbatched env the ratio is at most N (a batch step never "
+          "costs less than a one-plant step), so 100× needs N ≥ 100;\nthe grid runs its 120,000 plants as one batch.")
+
+
+def _print(rows: list) -> None:
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    rows.append(("peak resident memory", f"{peak:,.0f} MiB", "", ""))
+    rows = [*rows, ("peak resident memory (this process)", f"{peak:,.0f} MiB", "", "")]
     w = [max(len(r[i]) for r in rows) for i in range(4)]
     head = ("what", "ours", "baseline", "ratio")
     print(" | ".join(h.ljust(w[i]) for i, h in enumerate(head)))
     print("-+-".join("-" * x for x in w))
     for r in rows:
         print(" | ".join(c.ljust(w[i]) for i, c in enumerate(r)))
-    big = ", 3 at N = 16384" if not args.quick else ""
-    print(f"Medians of alternating runs: env path, raw loop and one unbatched env {reps} each{big}; updates "
-          f"{reps} each; one seed alone{' and S = 8' if not args.quick else ''} {train_reps} each; other S "
-          "and the TD3/SAC rows one run.\nAgainst one unbatched env the ratio is at most N (a batch step never "
-          "costs less than a one-plant step), so 100× needs N ≥ 100;\nthe grid runs its 120,000 plants as one batch.")
 
 
 if __name__ == "__main__":

@@ -17,11 +17,12 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase
 
-from rl_vs_aqc.config import AUTO_TRAJECTORIES, LEARNERS, RunConfig, run_name
+from rl_vs_aqc.config import AUTO_FUSED, AUTO_TRAJECTORIES, LEARNERS, RunConfig, run_name
 from rl_vs_aqc.controllers.aqc import AQCPolicy
 from rl_vs_aqc.controllers.ddpg import DDPGPolicy
 from rl_vs_aqc.design import AQCDesign, max_guaranteed_loss
 from rl_vs_aqc.envs.build import DTYPE, Plants, make_design, make_env, make_levels, make_plants
+from rl_vs_aqc.evaluation.fused import fused_rollout, problem, supports
 from rl_vs_aqc.evaluation.grid import Grid, make_grid
 from rl_vs_aqc.evaluation.rollout import METRIC_KEYS, rollout
 from rl_vs_aqc.inspect.tensorboard import trace_indices, write_tensorboard
@@ -218,28 +219,53 @@ def evaluate(cfg: RunConfig, tb_dir: Path | None = None, progress_bar: bool = Tr
         else:
             runs = [(None, None)]  # AQC/AC: built per chunk, for its plants
         rows = trace_indices(len(grid), cfg.eval.tb_traces)
+        fused = use_fused(cfg, controller, len(grid), plants.B.shape[-1])
         for learned, seed in runs:
             trace_rows += [len(records) + i for i in rows]
+            if fused and rows:  # the traced rows' steps from the env path, on those plants alone
+                traced = torch.tensor(rows, dtype=torch.long)
+                traces.append(_env_rollout(cfg, grid.subset(traced), plants.subset(traced), design, controller,
+                                           learned, keep)[0])
             for idx in chunks(len(grid), cfg.eval.chunk):
                 g, pl = grid.subset(idx), plants.subset(idx)
-                policy = learned if learned is not None else make_aqc_policy(cfg, controller, design, pl)
-                env = make_env(cfg, g, pl, design, controller)
-                if controller in ("aqc", "ac"):
-                    env.append_transform(policy.make_tensordict_primer())
-                traj = rollout(env, policy, cfg.eval.horizon, keep=keep)
-                m = rollout_metrics(traj["x"], traj["v"], traj["eta"], traj["sector_violation"],
-                                    traj["m2"], traj["ctrl_on"], traj["diverged"], tol=cfg.eval.tol,
-                                    x_div=cfg.eval.x_div, tail_fraction=cfg.eval.tail_fraction, t_d=g.t_d)
-                traj = traj.exclude("ctrl_on", "diverged", "level", "sector_violation")
                 start = int(idx[0])
-                local = [i - start for i in rows if start <= i < start + len(idx)]
-                if local:
-                    traces.append(traj[torch.tensor(local, dtype=torch.long)])
+                local = torch.tensor([i - start for i in rows if start <= i < start + len(idx)], dtype=torch.long)
+                if fused:  # the same records as the env path
+                    m = fused_rollout(*problem(cfg, g, pl, design, controller), g.x0, pad_to=cfg.eval.chunk)
+                else:
+                    traj, m = _env_rollout(cfg, g, pl, design, controller, learned, keep)
+                    if len(local):
+                        traces.append(traj[local])
+                    if cfg.eval.trajectories:
+                        trajs.append(traj)
+                    del traj
                 records += make_records(controller, cfg, g, m, train_seed=seed)  # the chunk reduced to records
-                if cfg.eval.trajectories:
-                    trajs.append(traj)
-                del traj, env, m
+                del m
     return Evaluation(grid, plants, design, records, _cat(trajs), trace_rows, _cat(traces), infos)
+
+
+def use_fused(cfg: RunConfig, controller: str, n_rollouts: int, n_inputs: int) -> bool:
+    """Whether ``controller`` runs through the fused step: AQC or AC with one input, trajectories not
+    kept, and ``eval.fused`` true, or auto with at least ``AUTO_FUSED`` rollouts (below that, the
+    compilation is not paid back)."""
+    if cfg.eval.fused is False or cfg.eval.trajectories or not supports(controller, n_inputs):
+        return False
+    return cfg.eval.fused is True or n_rollouts >= AUTO_FUSED
+
+
+def _env_rollout(cfg: RunConfig, g: Grid, pl: Plants, design: AQCDesign, controller: str,
+                 learned: TensorDictModuleBase | None, keep) -> tuple[TensorDict, dict[str, torch.Tensor]]:
+    """The TorchRL path: env + policy rolled out, the trajectories (what the metrics need, or all
+    with ``keep=None``) and their metrics."""
+    policy = learned if learned is not None else make_aqc_policy(cfg, controller, design, pl)
+    env = make_env(cfg, g, pl, design, controller)
+    if controller in ("aqc", "ac"):
+        env.append_transform(policy.make_tensordict_primer())
+    traj = rollout(env, policy, cfg.eval.horizon, keep=keep)
+    m = rollout_metrics(traj["x"], traj["v"], traj["eta"], traj["sector_violation"], traj["m2"],
+                        traj["ctrl_on"], traj["diverged"], tol=cfg.eval.tol, x_div=cfg.eval.x_div,
+                        tail_fraction=cfg.eval.tail_fraction, t_d=g.t_d)
+    return traj.exclude("ctrl_on", "diverged", "level", "sector_violation"), m
 
 
 def _cat(tds: list[TensorDict]) -> TensorDict | None:

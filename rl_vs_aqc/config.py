@@ -29,6 +29,7 @@ LEVEL_RULES = ("auto", "trajectory", "fixed")
 PAPER_EXPERIMENTS = ("fig5", "fig6", "table1", "sensitivity")   # make report
 EXPERIMENTS = (*PAPER_EXPERIMENTS, "learners")  # learners: python report.py experiment=learners
 AUTO_TRAJECTORIES = 10_000  # eval.trajectories=auto keeps them for runs of at most this many rollouts
+AUTO_FUSED = 20_000  # eval.fused=auto compiles the fused step from this many rollouts of AQC or AC
 
 
 class ConfigError(ValueError):
@@ -105,6 +106,8 @@ class EvalConfig:
     #                                    need; auto: true up to AUTO_TRAJECTORIES rollouts
     chunk: int = 32768            # plants rolled out at once (0: the whole grid); memory is bounded by it
     shard: list | None = None     # [i, n]: only the i-th of n disjoint, balanced parts of the grid
+    fused: bool | str = "auto"    # AQC/AC through the compiled fused step (same records); auto: from
+    #                               AUTO_FUSED rollouts a controller, when trajectories are not kept
 
 
 @dataclass(frozen=True)
@@ -473,6 +476,8 @@ def validate(cfg: dict) -> RunConfig:
     trajectories = ev.trajectories
     if trajectories not in (True, False, "auto"):
         raise ConfigError("eval.trajectories", trajectories, "must be true, false or auto")
+    if ev.fused not in (True, False, "auto"):
+        raise ConfigError("eval.fused", ev.fused, "must be true, false or auto")
     chunk = _integer("eval.chunk", ev.chunk)
     if chunk < 0:
         raise ConfigError("eval.chunk", ev.chunk, "must be an integer ≥ 0 (0: the whole grid at once)")
@@ -538,7 +543,7 @@ def validate(cfg: dict) -> RunConfig:
         experiment=experiment, certify=certify,
         eval=EvalConfig(horizon=horizon, n_seeds=n_seeds, tol=float(ev.tol), x_div=float(ev.x_div),
                         tail_fraction=float(ev.tail_fraction), tb_traces=int(ev.tb_traces),
-                        trajectories=bool(trajectories), chunk=chunk, shard=shard),
+                        trajectories=bool(trajectories), chunk=chunk, shard=shard, fused=ev.fused),
     )
 
 

@@ -89,12 +89,13 @@ def csv_row(rec: dict) -> dict:
 
 
 def _checked(records: Iterable[dict], columns: tuple[str, ...]) -> Iterator[dict]:
+    """The records, each checked to have exactly ``columns`` (:class:`RecordColumnsError` otherwise)."""
     want = set(columns)
     for i, r in enumerate(records):
         if r.keys() != want:
             extra, missing = sorted(set(r) - want), sorted(want - set(r))
             raise RecordColumnsError(f"record {i} does not match the columns: unknown {extra}, missing {missing}")
-        yield csv_row(r)
+        yield r
 
 
 def write_records_csv(path: Path, records: Iterable[dict], columns: tuple[str, ...] = RECORD_COLUMNS) -> None:
@@ -107,7 +108,7 @@ def write_records_csv(path: Path, records: Iterable[dict], columns: tuple[str, .
         with opener as f:
             w = csv.DictWriter(f, fieldnames=columns)
             w.writeheader()
-            w.writerows(_checked(records, columns))
+            w.writerows(map(csv_row, _checked(records, columns)))
 
 
 def _parse(key: str, cell: str) -> Any:
@@ -165,7 +166,7 @@ def write_records_parquet(path: Path, records: list[dict], columns: tuple[str, .
 
     for _ in _checked(records, columns):
         pass
-    table = pa.Table.from_pylist(records, schema=_arrow_schema(columns))
+    table = pa.Table.from_pydict({k: [r[k] for r in records] for k in columns}, schema=_arrow_schema(columns))
     with atomic_write(Path(path)) as tmp:
         pq.write_table(table, tmp, compression="zstd")
 

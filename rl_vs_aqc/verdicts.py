@@ -17,6 +17,12 @@ def tail_length(horizon: int, tail_fraction: float) -> int:
     return max(1, math.ceil(tail_fraction * horizon - 1e-9))
 
 
+def _running_sum(t: Tensor) -> Tensor:
+    """Σ_k t(k) added in order k = 0, 1, … (``torch.sum`` reassociates), the order in which the fused
+    evaluation step accumulates it, so both give the same bits."""
+    return t.cumsum(1)[:, -1]
+
+
 def rollout_metrics(x: Tensor, v: Tensor, eta: Tensor, violation: Tensor, m2: Tensor,
                     ctrl_on: Tensor, diverged: Tensor, *, tol: float = 0.1, x_div: float = 1e6,
                     tail_fraction: float = 0.1, t_d: Tensor | None = None) -> dict[str, Tensor]:
@@ -46,7 +52,7 @@ def rollout_metrics(x: Tensor, v: Tensor, eta: Tensor, violation: Tensor, m2: Te
     settling = torch.where(above[:, -1], torch.full_like(last_above, -1), last_above + 1)
     first_div = torch.where(diverged, steps, torch.full_like(steps, x.shape[1])).amin(1)
     n_on = ctrl_on.sum(1)
-    level_mean = (m2 * ctrl_on).sum(1) / n_on.clamp_min(1)
+    level_mean = _running_sum(m2 * ctrl_on) / n_on.clamp_min(1)
     extra = {}
     if t_d is not None:
         after = steps >= t_d[:, None]
@@ -57,8 +63,8 @@ def rollout_metrics(x: Tensor, v: Tensor, eta: Tensor, violation: Tensor, m2: Te
         peak_norm=peak,
         final_norm=clean[:, -1],
         settling_step=settling,
-        iae=clean.sum(1),
-        effort=v.abs().sum((1, 2)),
+        iae=_running_sum(clean),
+        effort=_running_sum(v.abs().sum(2)),
         loss_rate=1.0 - eta.to(torch.float64).mean(1),
         sector_violations=violation.sum(1),
         mean_level=level_mean,

@@ -13,3 +13,6 @@ trajectories: auto   # save trajectories.pt with every rollout: true, false (rec
 chunk: 32768         # plants rolled out at once; peak memory is bounded by it, records do not depend on it
                      # (0: the whole grid at once)
 shard: null          # [i, n]: only the i-th of n disjoint, balanced parts of the grid (a cluster sweep)
+fused: auto          # AQC and AC through the compiled fused step (rl_vs_aqc/evaluation/fused.py), the same
+                     # records as the TorchRL env path: true, false, or auto (from 20,000 rollouts of a
+                     # controller when trajectories are not kept)

@@ -1,0 +1,74 @@
+"""The fused evaluation step (rl_vs_aqc/evaluation/fused.py) against the TorchRL env path."""
+
+import pytest
+import torch
+from helpers import compose_cfg
+
+from rl_vs_aqc.app import evaluate
+
+GRID = ["alpha2=[1,2,6,9,12,20]", "p_bar=[0,0.3,0.6]", "t_d=[10,20]", "x0=[[1,-1],[-1.5,0.5]]",
+        "eval.n_seeds=12", "eval.trajectories=false", "eval.tb_traces=0"]
+
+
+def _records(tmp_path, *overrides):
+    cfg, _ = compose_cfg(tmp_path, *GRID, *overrides)
+    return evaluate(cfg, progress_bar=False).records
+
+
+@pytest.mark.parametrize("extra", [
+    ["scenario=compare", "scenario.controllers=[aqc,ac]"],
+    pytest.param(["scenario=compare", "scenario.controllers=[aqc,ac]", "channel=gilbert_elliott"],
+                 marks=pytest.mark.slow),
+    pytest.param(["scenario=aqc_loss", "quantizer.rule=fixed", "quantizer.fixed_m2=4",
+                  "controller.K0=[[3.75,-1.25]]"], marks=pytest.mark.slow),
+    pytest.param(["scenario=aqc_loss", "eval.chunk=100", "controller.k_on=3", "eval.x_div=1e4"],
+                 marks=pytest.mark.slow),
+], ids=["aqc-ac", "gilbert-elliott", "fixed-level-K0", "chunks-k_on-x_div"])
+def test_fused_records_equal_the_env_path_bit_for_bit(tmp_path, extra, monkeypatch):
+    """Loss, switches at two t_d, divergence (α2 up to 20) and several channel seeds: every field of
+    every record equal between the TorchRL env path and the compiled fused step (which ran: its calls
+    are counted)."""
+    from rl_vs_aqc import app
+
+    monkeypatch.setenv("RL_VS_AQC_COMPILE_CACHE", str(tmp_path / "compiled"))
+    env = _records(tmp_path, *extra, "eval.fused=false")
+    calls = []
+    real = app.fused_rollout
+    monkeypatch.setattr(app, "fused_rollout", lambda *a, **k: calls.append(1) or real(*a, **k))
+    fused = _records(tmp_path, *extra, "eval.fused=true")
+    assert calls and list((tmp_path / "compiled").glob("step-*.aot"))
+    assert len(env) == len(fused) > 400
+    assert fused == env
+    stable = [r["stable"] for r in env]
+    assert any(stable) and not all(stable)
+    assert any(r["diverged_step"] is not None for r in env) and any(r["loss_rate"] > 0 for r in env)
+
+
+def test_the_eager_step_is_the_compiled_one(tmp_path, monkeypatch):
+    """The step run eagerly equals the compiled one, also on a batch padded to a larger shape."""
+    monkeypatch.setenv("RL_VS_AQC_COMPILE_CACHE", str(tmp_path / "compiled"))
+    from rl_vs_aqc.envs.build import make_design, make_plants
+    from rl_vs_aqc.evaluation.fused import fused_rollout, problem
+    from rl_vs_aqc.evaluation.grid import make_grid
+
+    cfg, _ = compose_cfg(tmp_path, "scenario=aqc_loss", *GRID)
+    grid = make_grid(list(cfg.alpha2), list(cfg.p_bar), list(cfg.t_d), [list(v) for v in cfg.x0], cfg.eval.n_seeds)
+    plants = make_plants(cfg, grid)
+    pb, st = problem(cfg, grid, plants, make_design(cfg, plants), "aqc")
+    a = fused_rollout(pb, st, grid.x0, compile_=False)
+    b = fused_rollout(pb, st, grid.x0, pad_to=len(grid) + 37)  # padded: the same numbers for the real plants
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+
+
+def test_fused_is_chosen_only_where_it_applies(tmp_path):
+    from rl_vs_aqc.app import use_fused
+
+    cfg, _ = compose_cfg(tmp_path, "scenario=compare", "eval.trajectories=false")
+    assert use_fused(cfg, "aqc", 20_000, 1) and use_fused(cfg, "ac", 50_000, 1)
+    assert not use_fused(cfg, "aqc", 19_999, 1)  # auto: too small to pay for the compilation
+    assert not use_fused(cfg, "ddpg", 50_000, 1) and not use_fused(cfg, "aqc", 50_000, 2)
+    cfg, _ = compose_cfg(tmp_path, "scenario=compare", "eval.trajectories=true", "eval.fused=true")
+    assert not use_fused(cfg, "aqc", 50_000, 1)  # trajectories kept: the env path records them
+    with pytest.raises(Exception, match="eval.fused"):
+        compose_cfg(tmp_path, "eval.fused=sometimes")

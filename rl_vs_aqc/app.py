@@ -22,11 +22,19 @@ from rl_vs_aqc.controllers.aqc import AQCPolicy
 from rl_vs_aqc.controllers.ddpg import DDPGPolicy
 from rl_vs_aqc.design import AQCDesign, max_guaranteed_loss
 from rl_vs_aqc.envs.build import DTYPE, Plants, make_design, make_env, make_levels, make_plants
-from rl_vs_aqc.evaluation.fused import fused_rollout, problem, supports
+from rl_vs_aqc.evaluation.fused import fused_rollout, preload, problem, supports
 from rl_vs_aqc.evaluation.grid import Grid, make_grid
 from rl_vs_aqc.evaluation.rollout import METRIC_KEYS, rollout
 from rl_vs_aqc.inspect.tensorboard import trace_indices, write_tensorboard
-from rl_vs_aqc.io import RECORDS_FILE, atomic_write, write_json, write_records_parquet
+from rl_vs_aqc.io import (
+    RECORDS_FILE,
+    TRAJECTORY_PARTS,
+    atomic_dir,
+    atomic_write,
+    cat_trajectories,
+    write_json,
+    write_records_parquet,
+)
 from rl_vs_aqc.training.algorithms.base import obs_key
 from rl_vs_aqc.training.policy_cache import PolicyEntry, get_policies, load_policy
 from rl_vs_aqc.verdicts import rollout_metrics
@@ -180,14 +188,16 @@ def chunks(n: int, size: int) -> list[torch.Tensor]:
 
 
 def evaluate(cfg: RunConfig, tb_dir: Path | None = None, progress_bar: bool = True,
-             extra: dict[str, TensorDictModuleBase] | None = None) -> Evaluation:
+             extra: dict[str, TensorDictModuleBase] | None = None, traj_dir: Path | None = None) -> Evaluation:
     """Every controller of ``cfg`` (a learner once per training seed), then each policy of ``extra``
     (name → a policy module reading ``"observation"``, writing ``"action"``; it acts through the
     quantizer with the trajectory rule, as a learner does), on the grid α2 × p̄ × t_d × x0 ×
     channel seed, ``eval.chunk`` plants at a time, each chunk reduced to its records as it finishes
     (peak memory is bounded by the chunk unless trajectories are kept; every plant's channel stream
     and dynamics are its own, so the records do not depend on the chunk size); the trained
-    policies' curves go to ``tb_dir/train``."""
+    policies' curves go to ``tb_dir/train``. With ``traj_dir``, kept trajectories of a run of more
+    than ``AUTO_TRAJECTORIES`` rollouts are written there chunk by chunk in float32
+    (:func:`write_trajectory_part`) instead of being kept in memory."""
     if cfg.sb3:  # policy=sb3:PATH: the Stable-Baselines3 agent beside the scenario's controllers
         from rl_vs_aqc.api import CallablePolicy
         from rl_vs_aqc.sb3 import load
@@ -201,6 +211,8 @@ def evaluate(cfg: RunConfig, tb_dir: Path | None = None, progress_bar: bool = Tr
     plants = make_plants(cfg, grid)
     design = make_design(cfg, plants)
     keep = None if cfg.eval.trajectories else METRIC_KEYS
+    n_runs = sum(len(cfg.train_seeds) if c in LEARNERS else 1 for c in cfg.controllers) + len(extra or {})
+    parts = [] if traj_dir is not None and cfg.eval.trajectories and len(grid) * n_runs > AUTO_TRAJECTORIES else None
     records: list[dict] = []
     trajs: list[TensorDict] = []
     trace_rows: list[int] = []
@@ -220,28 +232,49 @@ def evaluate(cfg: RunConfig, tb_dir: Path | None = None, progress_bar: bool = Tr
             runs = [(None, None)]  # AQC/AC: built per chunk, for its plants
         rows = trace_indices(len(grid), cfg.eval.tb_traces)
         fused = use_fused(cfg, controller, len(grid), plants.B.shape[-1])
+        size = cfg.eval.chunk
+        if fused:  # chunks of one size (the last one padded): one compiled shape, loaded meanwhile
+            size = math.ceil(len(grid) / math.ceil(len(grid) / size)) if size > 0 else len(grid)
+            first = torch.arange(min(size, len(grid)))
+            preload(*problem(cfg, grid.subset(first), plants.subset(first), design, controller), grid.x0[first])
         for learned, seed in runs:
             trace_rows += [len(records) + i for i in rows]
             if fused and rows:  # the traced rows' steps from the env path, on those plants alone
                 traced = torch.tensor(rows, dtype=torch.long)
                 traces.append(_env_rollout(cfg, grid.subset(traced), plants.subset(traced), design, controller,
                                            learned, keep)[0])
-            for idx in chunks(len(grid), cfg.eval.chunk):
+            for idx in chunks(len(grid), size):
                 g, pl = grid.subset(idx), plants.subset(idx)
                 start = int(idx[0])
                 local = torch.tensor([i - start for i in rows if start <= i < start + len(idx)], dtype=torch.long)
                 if fused:  # the same records as the env path
-                    m = fused_rollout(*problem(cfg, g, pl, design, controller), g.x0, pad_to=cfg.eval.chunk)
+                    m = fused_rollout(*problem(cfg, g, pl, design, controller), g.x0, pad_to=size)
                 else:
                     traj, m = _env_rollout(cfg, g, pl, design, controller, learned, keep)
                     if len(local):
                         traces.append(traj[local])
-                    if cfg.eval.trajectories:
+                    if parts is not None:
+                        parts.append(write_trajectory_part(traj_dir, len(parts), traj, controller, len(records)))
+                    elif cfg.eval.trajectories:
                         trajs.append(traj)
                     del traj
                 records += make_records(controller, cfg, g, m, train_seed=seed)  # the chunk reduced to records
                 del m
-    return Evaluation(grid, plants, design, records, _cat(trajs), trace_rows, _cat(traces), infos)
+    if parts is not None:
+        write_json(traj_dir / "index.json", {"dtype": "float32", "rollouts": len(records), "parts": parts})
+    return Evaluation(grid, plants, design, records, cat_trajectories(trajs), trace_rows, cat_trajectories(traces),
+                      infos)
+
+
+def write_trajectory_part(traj_dir: Path, i: int, traj: TensorDict, controller: str, first_row: int) -> dict:
+    """One chunk's trajectories as ``part-i.pt``, floating entries in float32 (half the bytes of
+    float64; states to 7 significant digits, enough to plot and inspect, while the records keep
+    float64), and its index entry: the file, the controller and the rows of the records it holds."""
+    name = f"part-{i:05d}.pt"
+    small = traj.apply(lambda t: t.to(torch.float32) if t.is_floating_point() else t)
+    with atomic_write(traj_dir / name) as tmp:
+        torch.save(small, tmp)
+    return {"file": name, "controller": controller, "rows": [first_row, first_row + traj.batch_size[0]]}
 
 
 def use_fused(cfg: RunConfig, controller: str, n_rollouts: int, n_inputs: int) -> bool:
@@ -268,26 +301,18 @@ def _env_rollout(cfg: RunConfig, g: Grid, pl: Plants, design: AQCDesign, control
     return traj.exclude("ctrl_on", "diverged", "level", "sector_violation"), m
 
 
-def _cat(tds: list[TensorDict]) -> TensorDict | None:
-    """The rollouts of several controllers in one TensorDict; an entry some policy does not write
-    (the gain K of a policy without one) is NaN for its rollouts."""
-    if not tds:
-        return None
-    if len(tds) == 1:
-        return tds[0]
-    keys = {k: td[k] for td in tds for k in td.keys()}
-    for td in tds:
-        for k, like in keys.items():
-            if k not in td.keys():
-                td.set(k, torch.full((td.batch_size[0], *like.shape[1:]), math.nan, dtype=like.dtype))
-    return torch.cat(tds, 0)
-
-
 def run(cfg: RunConfig, out_dir: Path, resolved: dict | None = None, progress_bar: bool = True) -> dict:
     """Evaluate every controller of the scenario on the grid and write the run's outputs; with
     ``cfg.experiment`` also that experiment's figure or tables (:mod:`rl_vs_aqc.report`)."""
     out_dir = Path(out_dir)
-    ev = evaluate(cfg, out_dir / "tb", progress_bar=progress_bar)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with atomic_dir(out_dir / TRAJECTORY_PARTS) as staged:  # renamed into place once the run is written
+        result = _run(cfg, out_dir, resolved, progress_bar, staged)
+    return result
+
+
+def _run(cfg: RunConfig, out_dir: Path, resolved: dict | None, progress_bar: bool, staged: Path) -> dict:
+    ev = evaluate(cfg, out_dir / "tb", progress_bar=progress_bar, traj_dir=staged if cfg.experiment is None else None)
     records = ev.records
     summary = summarize(records)
     result = {
@@ -320,6 +345,10 @@ def run(cfg: RunConfig, out_dir: Path, resolved: dict | None = None, progress_ba
     if ev.traj is not None:
         with atomic_write(out_dir / "trajectories.pt") as tmp:
             torch.save(ev.traj, tmp)
+    elif any(staged.iterdir()):
+        (out_dir / "trajectories.pt").unlink(missing_ok=True)
+        print(f"trajectories of {len(records):,} rollouts written chunk by chunk in float32 under "
+              f"{out_dir / TRAJECTORY_PARTS} (rl_vs_aqc.io.read_trajectories reads them)")
     logger = write_tensorboard(out_dir / "tb", run_name(cfg.scenario, cfg.p_bar, cfg.seed),
                                [records[i] for i in ev.trace_rows],
                                ev.traces, summary, cfg.eval.tb_traces)
@@ -345,4 +374,5 @@ def run(cfg: RunConfig, out_dir: Path, resolved: dict | None = None, progress_ba
 
         write_experiment(cfg, ev, out_dir, logger, resolved=resolved, certificates=result.get("certificates"),
                          learned=learned)
+    logger.experiment.close()  # every event on disk
     return result

@@ -55,6 +55,60 @@ def atomic_write(path: Path) -> Iterator[Path]:
         raise
 
 
+@contextmanager
+def atomic_dir(path: Path) -> Iterator[Path]:
+    """A temporary directory beside ``path`` to write into, renamed onto ``path`` (replacing it) when
+    the block ends if anything was written, and removed if the block raises or wrote nothing."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    try:
+        yield tmp
+        if any(tmp.iterdir()):
+            shutil.rmtree(path, ignore_errors=True)
+            os.replace(tmp, path)
+        else:
+            tmp.rmdir()
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+TRAJECTORY_PARTS = "trajectories"  # a large run's asked-for trajectories: float32 parts, one per chunk
+
+
+def cat_trajectories(tds: list) -> Any:
+    """The rollouts of several controllers in one TensorDict; an entry some policy does not write
+    (the gain K of a policy without one) is NaN for its rollouts."""
+    import torch
+
+    if not tds:
+        return None
+    if len(tds) == 1:
+        return tds[0]
+    keys = {k: td[k] for td in tds for k in td.keys()}
+    for td in tds:
+        for k, like in keys.items():
+            if k not in td.keys():
+                td.set(k, torch.full((td.batch_size[0], *like.shape[1:]), math.nan, dtype=like.dtype))
+    return torch.cat(tds, 0)
+
+
+def read_trajectories(run_dir: Path) -> Any:
+    """A run's trajectories as one TensorDict indexed like its records: ``trajectories.pt`` (float64,
+    runs of at most 10,000 rollouts, or an experiment's), or the float32 parts under
+    ``trajectories/`` that a large run with ``eval.trajectories=true`` writes chunk by chunk."""
+    import torch
+
+    run_dir = Path(run_dir)
+    if (run_dir / "trajectories.pt").exists():
+        return torch.load(run_dir / "trajectories.pt", weights_only=False)
+    index = json.loads((run_dir / TRAJECTORY_PARTS / "index.json").read_text())
+    parts = [torch.load(run_dir / TRAJECTORY_PARTS / p["file"], weights_only=False) for p in index["parts"]]
+    return cat_trajectories(parts)
+
+
 def write_text(path: Path, text: str) -> None:
     """Write ``text`` to ``path`` atomically."""
     with atomic_write(path) as tmp:

@@ -72,3 +72,26 @@ def test_fused_is_chosen_only_where_it_applies(tmp_path):
     assert not use_fused(cfg, "aqc", 50_000, 1)  # trajectories kept: the env path records them
     with pytest.raises(Exception, match="eval.fused"):
         compose_cfg(tmp_path, "eval.fused=sometimes")
+
+
+def test_large_runs_write_their_asked_for_trajectories_in_float32_chunks(tmp_path):
+    """More than 10,000 rollouts with eval.trajectories=true: no trajectories.pt, parts of at most
+    eval.chunk rollouts under trajectories/, float32, equal to the float64 trajectories cast."""
+    from rl_vs_aqc.app import evaluate, run
+    from rl_vs_aqc.io import read_records, read_trajectories
+
+    ov = ["scenario=aqc_loss", "alpha2=[1,2,5]", "p_bar=[0.3]", "t_d=[10]", "x0=[[1,-1],[-1.5,0.5]]",
+          "eval.n_seeds=1700", "eval.horizon=20", "eval.trajectories=true", "eval.chunk=4000", "eval.tb_traces=0"]
+    cfg, raw = compose_cfg(tmp_path, *ov)
+    out = tmp_path / "run"
+    run(cfg, out, raw, progress_bar=False)
+    assert not (out / "trajectories.pt").exists()
+    parts = sorted((out / "trajectories").glob("part-*.pt"))
+    assert len(parts) == 3 and [p for p in out.rglob(".*") if ".tmp-" in p.name] == []
+    got = read_trajectories(out)
+    ref = evaluate(cfg, progress_bar=False).traj  # the same run kept in memory, float64
+    assert got.batch_size[0] == ref.batch_size[0] == len(read_records(out)) == 10_200
+    assert got["x"].dtype == torch.float32 and got["eta"].dtype == ref["eta"].dtype
+    for k in ref.keys():
+        want = ref[k].to(torch.float32) if ref[k].is_floating_point() else ref[k]
+        assert torch.equal(got[k], want), k

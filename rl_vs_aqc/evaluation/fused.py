@@ -29,6 +29,7 @@ from __future__ import annotations
 import hashlib
 import math
 import os
+import threading
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
@@ -244,6 +245,7 @@ def finish(s: tuple[Tensor, ...], st: Settings) -> dict[str, Tensor]:
 
 
 _LOADED: dict = {}
+_LOCK = threading.Lock()
 
 
 def cache_dir() -> Path:
@@ -267,8 +269,21 @@ def compiled_step(s: tuple[Tensor, ...], pb: Problem, st: Settings):
     static shapes, which vectorize best), saved under :func:`cache_dir` and loaded from there by later
     processes without tracing again; plain ``torch.compile`` if that is not possible."""
     key = _key(s, pb, st)
-    if key in _LOADED:
+    with _LOCK:  # one load or compilation per key, also with a preload thread (:func:`preload`)
+        if key not in _LOADED:
+            _LOADED[key] = _load_or_compile(key, s, pb, st)
         return _LOADED[key]
+
+
+def preload(pb: Problem, st: Settings, x0: Tensor) -> threading.Thread:
+    """Load (or compile) the step for ``pb``'s shape in a background thread while the caller goes
+    on building the rest of the run; :func:`compiled_step` then finds it, or waits for it."""
+    thread = threading.Thread(target=compiled_step, args=(initial_state(x0, pb, st), pb, st), daemon=True)
+    thread.start()
+    return thread
+
+
+def _load_or_compile(key: str, s: tuple[Tensor, ...], pb: Problem, st: Settings):
     os.environ.setdefault("TORCHINDUCTOR_COMPILE_THREADS", "1")  # no worker pool for a cached kernel
     path = cache_dir() / f"step-{key}.aot"
     fn = None
@@ -287,7 +302,6 @@ def compiled_step(s: tuple[Tensor, ...], pb: Problem, st: Settings):
             os.replace(tmp, path)
         except Exception:
             fn = torch.compile(_step, fullgraph=True, dynamic=False)
-    _LOADED[key] = fn
     return fn
 
 
@@ -296,7 +310,7 @@ def fused_rollout(pb: Problem, st: Settings, x0: Tensor, pad_to: int = 0, compil
     is padded with copies of its first plant (dropped from the result), so that a grid's chunks
     share one compiled shape; plants are independent, so padding changes no plant's numbers."""
     N = x0.shape[0]
-    if 0 < N < pad_to:
+    if 0 < N < pad_to:  # (the grid's last chunk)
         pb, x0 = _padded(pb, N, pad_to), torch.cat([x0, x0[:1].expand(pad_to - N, -1)])
     s = initial_state(x0, pb, st)
     step = compiled_step(s, pb, st) if compile_ else _step

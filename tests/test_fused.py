@@ -95,3 +95,26 @@ def test_large_runs_write_their_asked_for_trajectories_in_float32_chunks(tmp_pat
     for k in ref.keys():
         want = ref[k].to(torch.float32) if ref[k].is_floating_point() else ref[k]
         assert torch.equal(got[k], want), k
+
+
+def test_without_a_compiler_the_step_runs_eagerly(tmp_path, monkeypatch):
+    """Compilation failing (no C++ compiler, say) is not an error: the same step runs eagerly."""
+    from rl_vs_aqc.envs.build import make_design, make_plants
+    from rl_vs_aqc.evaluation import fused
+    from rl_vs_aqc.evaluation.grid import make_grid
+
+    monkeypatch.setenv("RL_VS_AQC_COMPILE_CACHE", str(tmp_path / "compiled"))
+
+    def broken(*a, **k):
+        raise RuntimeError("no compiler")
+
+    cfg, _ = compose_cfg(tmp_path, "scenario=aqc_loss", "t_d=[10]", "eval.horizon=30")
+    grid = make_grid([2.0, 9.0], [0.3], [10], [[1.0, -1.0]], 7)  # 14 plants: a shape no other test uses
+    plants = make_plants(cfg, grid)
+    pb, st = fused.problem(cfg, grid, plants, make_design(cfg, plants), "aqc")
+    monkeypatch.setattr(torch, "compile", broken)
+    got = fused.fused_rollout(pb, st, grid.x0)
+    monkeypatch.undo()
+    assert fused._LOADED[fused._key(fused.initial_state(grid.x0, pb, st), pb, st)] is fused._step
+    want = fused.fused_rollout(pb, st, grid.x0, compile_=False)
+    assert all(torch.equal(got[k], want[k]) for k in want)

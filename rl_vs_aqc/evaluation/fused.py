@@ -300,8 +300,8 @@ def _load_or_compile(key: str, s: tuple[Tensor, ...], pb: Problem, st: Settings)
             tmp = path.with_suffix(f".{os.getpid()}.tmp")
             fn.save_compiled_function(str(tmp))
             os.replace(tmp, path)
-        except Exception:
-            fn = torch.compile(_step, fullgraph=True, dynamic=False)
+        except Exception:  # no C++ compiler, or an API this torch lacks: the same step, eagerly
+            fn = _step
     return fn
 
 

@@ -236,30 +236,35 @@ def evaluate(cfg: RunConfig, tb_dir: Path | None = None, progress_bar: bool = Tr
         if fused:  # chunks of one size (the last one padded): one compiled shape, loaded meanwhile
             size = math.ceil(len(grid) / math.ceil(len(grid) / size)) if size > 0 else len(grid)
             first = torch.arange(min(size, len(grid)))
-            preload(*problem(cfg, grid.subset(first), plants.subset(first), design, controller), grid.x0[first])
-        for learned, seed in runs:
-            trace_rows += [len(records) + i for i in rows]
-            if fused and rows:  # the traced rows' steps from the env path, on those plants alone
-                traced = torch.tensor(rows, dtype=torch.long)
-                traces.append(_env_rollout(cfg, grid.subset(traced), plants.subset(traced), design, controller,
-                                           learned, keep)[0])
-            for idx in chunks(len(grid), size):
-                g, pl = grid.subset(idx), plants.subset(idx)
-                start = int(idx[0])
-                local = torch.tensor([i - start for i in rows if start <= i < start + len(idx)], dtype=torch.long)
-                if fused:  # the same records as the env path
-                    m = fused_rollout(*problem(cfg, g, pl, design, controller), g.x0, pad_to=size)
-                else:
-                    traj, m = _env_rollout(cfg, g, pl, design, controller, learned, keep)
-                    if len(local):
-                        traces.append(traj[local])
-                    if parts is not None:
-                        parts.append(write_trajectory_part(traj_dir, len(parts), traj, controller, len(records)))
-                    elif cfg.eval.trajectories:
-                        trajs.append(traj)
-                    del traj
-                records += make_records(controller, cfg, g, m, train_seed=seed)  # the chunk reduced to records
-                del m
+            loading = preload(*problem(cfg, grid.subset(first), plants.subset(first), design, controller),
+                              grid.x0[first])
+        try:
+            for learned, seed in runs:
+                trace_rows += [len(records) + i for i in rows]
+                if fused and rows:  # the traced rows' steps from the env path, on those plants alone
+                    traced = torch.tensor(rows, dtype=torch.long)
+                    traces.append(_env_rollout(cfg, grid.subset(traced), plants.subset(traced), design, controller,
+                                               learned, keep)[0])
+                for idx in chunks(len(grid), size):
+                    g, pl = grid.subset(idx), plants.subset(idx)
+                    start = int(idx[0])
+                    local = torch.tensor([i - start for i in rows if start <= i < start + len(idx)], dtype=torch.long)
+                    if fused:  # the same records as the env path
+                        m = fused_rollout(*problem(cfg, g, pl, design, controller), g.x0, pad_to=size)
+                    else:
+                        traj, m = _env_rollout(cfg, g, pl, design, controller, learned, keep)
+                        if len(local):
+                            traces.append(traj[local])
+                        if parts is not None:
+                            parts.append(write_trajectory_part(traj_dir, len(parts), traj, controller, len(records)))
+                        elif cfg.eval.trajectories:
+                            trajs.append(traj)
+                        del traj
+                    records += make_records(controller, cfg, g, m, train_seed=seed)  # the chunk reduced to records
+                    del m
+        finally:  # never leave (an interrupt, an error) while the step still loads in C++: that aborts
+            if fused:
+                loading.join()
     if parts is not None:
         write_json(traj_dir / "index.json", {"dtype": "float32", "rollouts": len(records), "parts": parts})
     return Evaluation(grid, plants, design, records, cat_trajectories(trajs), trace_rows, cat_trajectories(traces),

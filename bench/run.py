@@ -22,6 +22,7 @@ import resource
 import statistics
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -43,6 +44,7 @@ from rl_vs_aqc.quantizer import choose_level_gain, log_quantize, quantizer_resid
 from rl_vs_aqc.random_streams import stream_keys, uniform  # noqa: E402
 from rl_vs_aqc.training.algorithms.ddpg import make_ddpg_agent, make_loss_module, make_optimizers, make_updater  # noqa: E402
 from rl_vs_aqc.training.policy_cache import usable_cores  # noqa: E402
+from rl_vs_aqc.verdicts import tail_length  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -233,7 +235,7 @@ def fused_vs_env(cfg, N: int, H: int) -> tuple[float, float, float, int]:
     plants = make_plants(cfg, grid)
     design = make_design(cfg, plants)
     pb, st = problem(cfg, grid, plants, design, "aqc")
-    st = type(st)(**{**st.__dict__, "horizon": H, "tail_from": H + 1 - max(1, math.ceil(0.1 * H - 1e-9))})
+    st = replace(st, horizon=H, tail_from=H + 1 - tail_length(H, cfg.eval.tail_fraction))
     s0 = initial_state(grid.x0, pb, st)
     compiled_step(s0, pb, st)  # compile or load outside the timing
     t = time.perf_counter()

@@ -17,11 +17,11 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase
 
-from rl_vs_aqc.config import AUTO_FUSED, AUTO_TRAJECTORIES, LEARNERS, RunConfig, run_name
+from rl_vs_aqc.config import AUTO_FUSED, AUTO_TRAJECTORIES, LEARNERS, RunConfig, evaluated_runs, run_name
 from rl_vs_aqc.controllers.aqc import AQCPolicy
 from rl_vs_aqc.controllers.ddpg import DDPGPolicy
 from rl_vs_aqc.design import AQCDesign, max_guaranteed_loss
-from rl_vs_aqc.envs.build import DTYPE, Plants, make_design, make_env, make_levels, make_plants
+from rl_vs_aqc.envs.build import DTYPE, Plants, fixed_level, make_design, make_env, make_levels, make_plants
 from rl_vs_aqc.evaluation.fused import fused_rollout, preload, problem, supports
 from rl_vs_aqc.evaluation.grid import Grid, make_grid
 from rl_vs_aqc.evaluation.rollout import METRIC_KEYS, rollout
@@ -48,9 +48,7 @@ def make_aqc_policy(cfg: RunConfig, controller: str, design: AQCDesign, plants: 
     c, q = cfg.controller, cfg.quantizer
     quantized = controller == "aqc" and q.enabled  # without the quantizer AQC's law is AC's
     levels = make_levels(cfg)
-    fixed = None
-    if quantized and q.rule == "fixed":
-        fixed = int(torch.argmin((levels.m2 - q.fixed_m2).abs()))
+    fixed = fixed_level(cfg, levels) if quantized else None
     def expand(M):
         return (M.expand(N, *M.shape[1:]))
     return AQCPolicy(
@@ -211,7 +209,7 @@ def evaluate(cfg: RunConfig, tb_dir: Path | None = None, progress_bar: bool = Tr
     plants = make_plants(cfg, grid)
     design = make_design(cfg, plants)
     keep = None if cfg.eval.trajectories else METRIC_KEYS
-    n_runs = sum(len(cfg.train_seeds) if c in LEARNERS else 1 for c in cfg.controllers) + len(extra or {})
+    n_runs = evaluated_runs(cfg.controllers, len(cfg.train_seeds)) + len(extra or {})
     parts = [] if traj_dir is not None and cfg.eval.trajectories and len(grid) * n_runs > AUTO_TRAJECTORIES else None
     records: list[dict] = []
     trajs: list[TensorDict] = []
@@ -247,12 +245,13 @@ def evaluate(cfg: RunConfig, tb_dir: Path | None = None, progress_bar: bool = Tr
                                                learned, keep)[0])
                 for idx in chunks(len(grid), size):
                     g, pl = grid.subset(idx), plants.subset(idx)
-                    start = int(idx[0])
-                    local = torch.tensor([i - start for i in rows if start <= i < start + len(idx)], dtype=torch.long)
                     if fused:  # the same records as the env path
                         m = fused_rollout(*problem(cfg, g, pl, design, controller), g.x0, pad_to=size)
                     else:
                         traj, m = _env_rollout(cfg, g, pl, design, controller, learned, keep)
+                        start = int(idx[0])
+                        local = torch.tensor([i - start for i in rows if start <= i < start + len(idx)],
+                                             dtype=torch.long)
                         if len(local):
                             traces.append(traj[local])
                         if parts is not None:
@@ -312,8 +311,7 @@ def run(cfg: RunConfig, out_dir: Path, resolved: dict | None = None, progress_ba
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     with atomic_dir(out_dir / TRAJECTORY_PARTS) as staged:  # renamed into place once the run is written
-        result = _run(cfg, out_dir, resolved, progress_bar, staged)
-    return result
+        return _run(cfg, out_dir, resolved, progress_bar, staged)
 
 
 def _run(cfg: RunConfig, out_dir: Path, resolved: dict | None, progress_bar: bool, staged: Path) -> dict:
@@ -341,7 +339,6 @@ def _run(cfg: RunConfig, out_dir: Path, resolved: dict | None, progress_bar: boo
 
         learned = {(p["algo"], p["train_seed"]): load_policy(p["policy"])[0] for p in ev.policies}
         result["certificates"] = for_run(cfg, ev.design, learned)
-    out_dir.mkdir(parents=True, exist_ok=True)
     if len(records) > RECORDS_IN_JSON:
         write_records_parquet(out_dir / RECORDS_FILE, records)
         write_json(out_dir / "metrics.json", {**result, "records": None, "records_file": RECORDS_FILE})

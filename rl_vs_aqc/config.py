@@ -32,6 +32,11 @@ AUTO_TRAJECTORIES = 10_000  # eval.trajectories=auto keeps them for runs of at m
 AUTO_FUSED = 20_000  # eval.fused=auto compiles the fused step from this many rollouts of AQC or AC
 
 
+def evaluated_runs(controllers: tuple[str, ...], n_train_seeds: int) -> int:
+    """How many evaluations of the grid a run makes: one per controller, a learner once per training seed."""
+    return sum(n_train_seeds if c in LEARNERS else 1 for c in controllers)
+
+
 class ConfigError(ValueError):
     """A configuration value that is not allowed: ``key=value: what is allowed``."""
 
@@ -490,8 +495,7 @@ def validate(cfg: dict) -> RunConfig:
     if trajectories == "auto":
         per_run = (1 if plant.explicit else len(alpha2)) * len(t_d) * len(x0) * sum(
             n_seeds if p > 0 else 1 for p in p_bar)
-        n_learners = sum(c in LEARNERS for c in controllers)
-        runs = len(controllers) - n_learners + n_learners * max(1, len(ddpg_seeds))
+        runs = evaluated_runs(controllers, max(1, len(ddpg_seeds)))
         trajectories = experiment in ("fig5", "fig6") or per_run * runs <= AUTO_TRAJECTORIES
     if experiment in ("fig5", "fig6") and not trajectories:
         raise ConfigError("eval.trajectories", ev.trajectories, f"must be true or auto for experiment={experiment} "

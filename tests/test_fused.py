@@ -5,6 +5,7 @@ import torch
 from helpers import compose_cfg
 
 from rl_vs_aqc.app import evaluate
+from rl_vs_aqc.config import ConfigError
 
 GRID = ["alpha2=[1,2,6,9,12,20]", "p_bar=[0,0.3,0.6]", "t_d=[10,20]", "x0=[[1,-1],[-1.5,0.5]]",
         "eval.n_seeds=12", "eval.trajectories=false", "eval.tb_traces=0"]
@@ -70,7 +71,7 @@ def test_fused_is_chosen_only_where_it_applies(tmp_path):
     assert not use_fused(cfg, "ddpg", 50_000, 1) and not use_fused(cfg, "aqc", 50_000, 2)
     cfg, _ = compose_cfg(tmp_path, "scenario=compare", "eval.trajectories=true", "eval.fused=true")
     assert not use_fused(cfg, "aqc", 50_000, 1)  # trajectories kept: the env path records them
-    with pytest.raises(Exception, match="eval.fused"):
+    with pytest.raises(ConfigError, match="eval.fused"):
         compose_cfg(tmp_path, "eval.fused=sometimes")
 
 

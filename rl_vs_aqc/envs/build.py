@@ -73,6 +73,13 @@ def make_levels(cfg: RunConfig, dtype: torch.dtype = DTYPE) -> SectorLevels:
     return sector_levels(q.a_hat, q.mu, q.m_phi, int(q.j_min), dtype=dtype)
 
 
+def fixed_level(cfg: RunConfig, levels: SectorLevels) -> int | None:
+    """With ``quantizer.rule=fixed``, the index of the level nearest ``quantizer.fixed_m2`` (the
+    AQC ablation that holds M2); ``None`` otherwise."""
+    q = cfg.quantizer
+    return int(torch.argmin((levels.m2 - q.fixed_m2).abs())) if q.rule == "fixed" else None
+
+
 def make_env(cfg: RunConfig, grid: Grid, plants: Plants, design: AQCDesign, controller: str,
              *, mode: str = "eval") -> TransformedEnv:
     """The evaluation env of one controller: quantizer (none for AC), packet loss with per-plant p̄

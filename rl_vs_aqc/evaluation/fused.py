@@ -246,6 +246,7 @@ def finish(s: tuple[Tensor, ...], st: Settings) -> dict[str, Tensor]:
 
 _LOADED: dict = {}
 _LOCK = threading.Lock()
+_SOURCE = Path(__file__).read_text()  # part of the compiled step's cache key
 
 
 def cache_dir() -> Path:
@@ -260,14 +261,15 @@ def _key(s: tuple[Tensor, ...], pb: Problem, st: Settings) -> str:
     shapes = [(tuple(t.shape), str(t.dtype)) for t in (*s, *(getattr(pb, f.name) for f in fields(pb)
                                                           if isinstance(getattr(pb, f.name), Tensor)))]
     scalars = [(f.name, getattr(pb, f.name)) for f in fields(pb) if not isinstance(getattr(pb, f.name), Tensor)]
-    text = repr((Path(__file__).read_text(), torch.__version__, st, scalars, shapes, torch.get_num_threads()))
+    text = repr((_SOURCE, torch.__version__, st, scalars, shapes, torch.get_num_threads()))
     return hashlib.sha256(text.encode()).hexdigest()[:24]
 
 
 def compiled_step(s: tuple[Tensor, ...], pb: Problem, st: Settings):
     """``_step`` compiled ahead of time for these shapes and settings (``torch.compile(...).aot_compile``,
     static shapes, which vectorize best), saved under :func:`cache_dir` and loaded from there by later
-    processes without tracing again; plain ``torch.compile`` if that is not possible."""
+    processes without tracing again; the eager step (the same numbers, slower) if compiling is
+    not possible."""
     key = _key(s, pb, st)
     with _LOCK:  # one load or compilation per key, also with a preload thread (:func:`preload`)
         if key not in _LOADED:
@@ -335,13 +337,13 @@ def problem(cfg, grid, plants, design, controller: str) -> tuple[Problem, Settin
     """The fused step's inputs for one chunk of the grid, from the same objects the env path uses
     (``make_env``, ``make_aqc_policy``)."""
     from rl_vs_aqc.design import pseudo_inverse
-    from rl_vs_aqc.envs.build import DTYPE, make_levels
+    from rl_vs_aqc.envs.build import DTYPE, fixed_level, make_levels
     from rl_vs_aqc.quantizer import gain_rule_factors
 
     c, q, ch = cfg.controller, cfg.quantizer, cfg.channel
     quantized = controller == "aqc" and q.enabled
     levels = make_levels(cfg)
-    fixed = int(torch.argmin((levels.m2 - q.fixed_m2).abs())) if quantized and q.rule == "fixed" else None
+    fixed = fixed_level(cfg, levels) if quantized else None
     B1, P1 = plants.B[:1], design.P[:1]
     L, R_inv = gain_rule_factors(B1, P1, design.R)
     K0 = torch.zeros(1, plants.A.shape[-1], dtype=DTYPE) if c.K0 is None else torch.tensor(c.K0, dtype=DTYPE)

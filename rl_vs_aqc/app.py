@@ -7,8 +7,11 @@ rollout, a summary per controller), ``trajectories.pt`` (a TensorDict indexed li
 
 from __future__ import annotations
 
+import gc
 import math
 import statistics
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -22,7 +25,7 @@ from rl_vs_aqc.controllers.aqc import AQCPolicy
 from rl_vs_aqc.controllers.ddpg import DDPGPolicy
 from rl_vs_aqc.design import AQCDesign, max_guaranteed_loss
 from rl_vs_aqc.envs.build import DTYPE, Plants, fixed_level, make_design, make_env, make_levels, make_plants
-from rl_vs_aqc.evaluation.fused import fused_rollout, preload, problem, supports
+from rl_vs_aqc.evaluation.fused import fused_rollout, problem, supports
 from rl_vs_aqc.evaluation.grid import Grid, make_grid
 from rl_vs_aqc.evaluation.rollout import METRIC_KEYS, rollout
 from rl_vs_aqc.inspect.tensorboard import trace_indices, write_tensorboard
@@ -65,6 +68,20 @@ def certificate(cfg: RunConfig, design: AQCDesign, plants: Plants) -> dict[str, 
     p_star = float(max_guaranteed_loss(design.P[0], design.R, design.gamma, sigma))
     return {"sigma_A": sigma, "max_guaranteed_p_bar": p_star,
             "p_bar_certified": {str(p): p < p_star for p in cfg.p_bar}}
+
+
+@contextmanager
+def gc_paused() -> Iterator[None]:
+    """Python's cyclic collector off meanwhile: building and writing 100,000s of records (dicts,
+    which form no cycles) otherwise triggers collections that scan them all again and again
+    (a third of a 120,000-rollout run's time)."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
 
 
 def make_records(controller: str, cfg: RunConfig, grid: Grid, m: dict[str, torch.Tensor],
@@ -231,39 +248,33 @@ def evaluate(cfg: RunConfig, tb_dir: Path | None = None, progress_bar: bool = Tr
         rows = trace_indices(len(grid), cfg.eval.tb_traces)
         fused = use_fused(cfg, controller, len(grid), plants.B.shape[-1])
         size = cfg.eval.chunk
-        if fused:  # chunks of one size (the last one padded): one compiled shape, loaded meanwhile
+        if fused:  # chunks of one size (the last one padded): one compiled shape
             size = math.ceil(len(grid) / math.ceil(len(grid) / size)) if size > 0 else len(grid)
-            first = torch.arange(min(size, len(grid)))
-            loading = preload(*problem(cfg, grid.subset(first), plants.subset(first), design, controller),
-                              grid.x0[first])
-        try:
-            for learned, seed in runs:
-                trace_rows += [len(records) + i for i in rows]
-                if fused and rows:  # the traced rows' steps from the env path, on those plants alone
-                    traced = torch.tensor(rows, dtype=torch.long)
-                    traces.append(_env_rollout(cfg, grid.subset(traced), plants.subset(traced), design, controller,
-                                               learned, keep)[0])
-                for idx in chunks(len(grid), size):
-                    g, pl = grid.subset(idx), plants.subset(idx)
-                    if fused:  # the same records as the env path
-                        m = fused_rollout(*problem(cfg, g, pl, design, controller), g.x0, pad_to=size)
-                    else:
-                        traj, m = _env_rollout(cfg, g, pl, design, controller, learned, keep)
-                        start = int(idx[0])
-                        local = torch.tensor([i - start for i in rows if start <= i < start + len(idx)],
-                                             dtype=torch.long)
-                        if len(local):
-                            traces.append(traj[local])
-                        if parts is not None:
-                            parts.append(write_trajectory_part(traj_dir, len(parts), traj, controller, len(records)))
-                        elif cfg.eval.trajectories:
-                            trajs.append(traj)
-                        del traj
+        for learned, seed in runs:
+            trace_rows += [len(records) + i for i in rows]
+            if fused and rows:  # the traced rows' steps from the env path, on those plants alone
+                traced = torch.tensor(rows, dtype=torch.long)
+                traces.append(_env_rollout(cfg, grid.subset(traced), plants.subset(traced), design, controller,
+                                           learned, keep)[0])
+            for idx in chunks(len(grid), size):
+                g, pl = grid.subset(idx), plants.subset(idx)
+                if fused:  # the same records as the env path
+                    m = fused_rollout(*problem(cfg, g, pl, design, controller), g.x0, pad_to=size)
+                else:
+                    traj, m = _env_rollout(cfg, g, pl, design, controller, learned, keep)
+                    start = int(idx[0])
+                    local = torch.tensor([i - start for i in rows if start <= i < start + len(idx)],
+                                         dtype=torch.long)
+                    if len(local):
+                        traces.append(traj[local])
+                    if parts is not None:
+                        parts.append(write_trajectory_part(traj_dir, len(parts), traj, controller, len(records)))
+                    elif cfg.eval.trajectories:
+                        trajs.append(traj)
+                    del traj
+                with gc_paused():
                     records += make_records(controller, cfg, g, m, train_seed=seed)  # the chunk reduced to records
-                    del m
-        finally:  # never leave (an interrupt, an error) while the step still loads in C++: that aborts
-            if fused:
-                loading.join()
+                del m
     if parts is not None:
         write_json(traj_dir / "index.json", {"dtype": "float32", "rollouts": len(records), "parts": parts})
     return Evaluation(grid, plants, design, records, cat_trajectories(trajs), trace_rows, cat_trajectories(traces),
@@ -317,7 +328,8 @@ def run(cfg: RunConfig, out_dir: Path, resolved: dict | None = None, progress_ba
 def _run(cfg: RunConfig, out_dir: Path, resolved: dict | None, progress_bar: bool, staged: Path) -> dict:
     ev = evaluate(cfg, out_dir / "tb", progress_bar=progress_bar, traj_dir=staged if cfg.experiment is None else None)
     records = ev.records
-    summary = summarize(records)
+    with gc_paused():
+        summary = summarize(records)
     result = {
         "scenario": cfg.scenario,
         "config": resolved if resolved is not None else {},
@@ -339,11 +351,12 @@ def _run(cfg: RunConfig, out_dir: Path, resolved: dict | None, progress_bar: boo
 
         learned = {(p["algo"], p["train_seed"]): load_policy(p["policy"])[0] for p in ev.policies}
         result["certificates"] = for_run(cfg, ev.design, learned)
-    if len(records) > RECORDS_IN_JSON:
-        write_records_parquet(out_dir / RECORDS_FILE, records)
-        write_json(out_dir / "metrics.json", {**result, "records": None, "records_file": RECORDS_FILE})
-    else:
-        write_json(out_dir / "metrics.json", result)
+    with gc_paused():
+        if len(records) > RECORDS_IN_JSON:
+            write_records_parquet(out_dir / RECORDS_FILE, records)
+            write_json(out_dir / "metrics.json", {**result, "records": None, "records_file": RECORDS_FILE})
+        else:
+            write_json(out_dir / "metrics.json", result)
     if ev.traj is not None:
         with atomic_write(out_dir / "trajectories.pt") as tmp:
             torch.save(ev.traj, tmp)
@@ -364,7 +377,8 @@ def _run(cfg: RunConfig, out_dir: Path, resolved: dict | None, progress_bar: boo
         print(f"{info['algo'].upper()} policy (seed {info['train_seed']}) {how}: {info['policy']} "
               f"({info['frames']} frames, "
               f"{info['train_seconds']:.0f} s of training)")
-    print(format_table(records))
+    with gc_paused():
+        print(format_table(records))
     for c in result.get("certificates", []):
         seed = "" if c["train_seed"] is None else f" seed {c['train_seed']}"
         verdict = (f"certified, ball ‖x‖ ≤ {c['radius']:.3g}" if c["certified"] else

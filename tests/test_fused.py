@@ -37,7 +37,7 @@ def test_fused_records_equal_the_env_path_bit_for_bit(tmp_path, extra, monkeypat
     real = app.fused_rollout
     monkeypatch.setattr(app, "fused_rollout", lambda *a, **k: calls.append(1) or real(*a, **k))
     fused = _records(tmp_path, *extra, "eval.fused=true")
-    assert calls and list((tmp_path / "compiled").glob("step-*.aot"))
+    assert calls and list((tmp_path / "compiled").glob("step-*.pt2"))
     assert len(env) == len(fused) > 400
     assert fused == env
     stable = [r["stable"] for r in env]
@@ -113,7 +113,7 @@ def test_without_a_compiler_the_step_runs_eagerly(tmp_path, monkeypatch):
     grid = make_grid([2.0, 9.0], [0.3], [10], [[1.0, -1.0]], 7)  # 14 plants: a shape no other test uses
     plants = make_plants(cfg, grid)
     pb, st = fused.problem(cfg, grid, plants, make_design(cfg, plants), "aqc")
-    monkeypatch.setattr(torch, "compile", broken)
+    monkeypatch.setattr(torch.export, "export", broken)
     got = fused.fused_rollout(pb, st, grid.x0)
     monkeypatch.undo()
     assert fused._LOADED[fused._key(fused.initial_state(grid.x0, pb, st), pb, st)] is fused._step

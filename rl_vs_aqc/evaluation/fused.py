@@ -39,30 +39,24 @@ from torch import Tensor
 from rl_vs_aqc.random_streams import stream_keys, uniform
 from rl_vs_aqc.verdicts import tail_length
 
-
 # log, exp and the 2-norm run as ATen's own kernels inside the compiled step: inductor's vectorized
-# log/exp (Sleef) and its norm differ from ATen's (MKL VML, FMA accumulation) by an ulp, and an ulp
-# is enough to move the quantizer to another level and a rollout near the stability edge to
-# another verdict. As custom ops they are opaque to inductor, which fuses everything between them.
-@torch.library.custom_op("rl_vs_aqc::log", mutates_args=())
-def _log(x: Tensor) -> Tensor:
-    return torch.log(x)
-
-
-@torch.library.custom_op("rl_vs_aqc::exp", mutates_args=())
-def _exp(x: Tensor) -> Tensor:
-    return torch.exp(x)
-
-
-@torch.library.custom_op("rl_vs_aqc::norm", mutates_args=())
-def _norm(x: Tensor) -> Tensor:
-    """‖x‖ of (n, N) component-major states, as the env computes it on (N, n)."""
-    return torch.linalg.vector_norm(x.T.contiguous(), dim=-1)
-
-
-for _op in (_log, _exp):
-    _op.register_fake(lambda x: torch.empty_like(x))
-_norm.register_fake(lambda x: x.new_empty(x.shape[1:]))
+# log/exp (Sleef) and its norm differ from ATen's (MKL VML; the norm accumulates with FMA) by an
+# ulp, and an ulp is enough to move the quantizer to another level and a rollout near the
+# stability edge to another verdict. As operators of their own they are opaque to inductor, which
+# fuses everything between them. They are defined with the low-level ``torch.library.Library``: a
+# ``torch.library.custom_op`` imports torch._dynamo (over a second) at its first call.
+_LIB = torch.library.Library("rl_vs_aqc", "DEF")
+_LIB.define("log(Tensor x) -> Tensor")
+_LIB.define("exp(Tensor x) -> Tensor")
+_LIB.define("norm(Tensor x) -> Tensor")
+_LIB.impl("log", lambda x: torch.log(x), "CPU")
+_LIB.impl("exp", lambda x: torch.exp(x), "CPU")
+# ‖x‖ of (n, N) component-major states, as the env computes it on (N, n)
+_LIB.impl("norm", lambda x: torch.linalg.vector_norm(x.T.contiguous(), dim=-1), "CPU")
+for _name in ("log", "exp"):
+    torch.library.register_fake(f"rl_vs_aqc::{_name}", lambda x: torch.empty_like(x), lib=_LIB)
+torch.library.register_fake("rl_vs_aqc::norm", lambda x: x.new_empty(x.shape[1:]), lib=_LIB)
+_log, _exp, _norm = torch.ops.rl_vs_aqc.log, torch.ops.rl_vs_aqc.exp, torch.ops.rl_vs_aqc.norm
 
 
 @dataclass(frozen=True)
@@ -70,7 +64,8 @@ class Problem:
     """Everything the step reads but does not change. Per plant (N last): ``A_w`` (n, n, N),
     ``B_w`` (n, N), ``t_d``, ``p_bar``, ``keys`` (N,). Shared: nominal ``A`` (n, n), ``B`` (n,),
     the design's ``A_s``, ``P``, ``R_inv`` (n, n), ``B_pinv`` (n,), ``L`` = √(BᵀPB), ``q`` (Q as a scalar), the
-    level table (``m2`` coarsest first, ``delta_up`` increasing), ``K0`` (n,)."""
+    level table (``m2`` coarsest first, ``log_rho`` = log(1/M2) of each, ``delta_up`` increasing),
+    ``K0`` (n,)."""
 
     A: Tensor
     B: Tensor
@@ -88,6 +83,7 @@ class Problem:
     gamma: float
     K0: Tensor
     m2: Tensor
+    log_rho: Tensor
     delta_up: Tensor
 
 
@@ -119,11 +115,12 @@ def _step(k: Tensor, s: tuple[Tensor, ...], pb: Problem, st: Settings) -> tuple[
 
     Per-plant vectors are stored component-major, (n, N), so that every operation runs along the
     plants (contiguous, vectorized); the n-term sums are written out in the matrix products' order."""
-    (x, xn, x_prev, K, q_s, ack, on_prev, diverged, bad,
+    (x, xn, x_prev, K, q_s, ack, diverged, bad,
      peak, tail, last_above, first_div, iae, effort, delivered, violations, level_sum, peak_after) = s
     f64 = x.dtype
     n = x.shape[0]
     on = k >= st.k_on                                                    # ctrl_on of the observation
+    on_prev = (k >= 1) & (k - 1 >= st.k_on)                              # the same for every plant
     # -- the policy (AQCPolicy.forward, gain_update)
     eta_prev = (ack & on_prev).to(f64)
     K_prev = torch.where(on_prev, K, pb.K0[:, None])
@@ -167,15 +164,17 @@ def _step(k: Tensor, s: tuple[Tensor, ...], pb: Problem, st: Settings) -> tuple[
     u = torch.where(on_env & (a == a), a, 0.0)
     if st.quantized:
         violation = violation & on_env
-        log_rho = _log(1.0 / m2)
+        log_rho = pb.log_rho[idx]  # log(1/M2), the level table's: bit for bit log_quantize's per plant
         mag = u.abs()
         finite = torch.isfinite(mag) & (mag > 0)
         safe = torch.where(finite, mag, 1.0)
         l = torch.floor(_log(safe / 1.0) / log_rho)
-        phi = 1.0 * _exp(l * log_rho)
-        l = torch.where(phi < safe, l - 1, l)
-        l = torch.where(1.0 * _exp((l + 1) * log_rho) >= safe, l + 1, l)
-        qv = 1.0 * _exp(l * log_rho)
+        # log_quantize's two corrections move l by at most one each way, so φ(l) = exp(l log ρ) is
+        # needed at l − 1, l, l + 1 only: one call (the same products of exact integers and log ρ)
+        e = _exp(torch.stack([(l - 1) * log_rho, l * log_rho, (l + 1) * log_rho]))
+        down = e[1] < safe                                # φ(l) < |u|: l → l − 1
+        up = torch.where(down, e[1], e[2]) >= safe       # φ(l + 1) ≥ |u| at the new l: l → l + 1
+        qv = torch.where(down & ~up, e[0], torch.where(~down & up, e[2], e[1]))
         qv = torch.where(finite, qv, torch.where(torch.isinf(mag), mag, 0.0))
         v = torch.copysign(qv, u)
     else:
@@ -203,7 +202,7 @@ def _step(k: Tensor, s: tuple[Tensor, ...], pb: Problem, st: Settings) -> tuple[
     violations = violations + violation.to(torch.int64)
     level_sum = level_sum + m2 * on.to(f64)
     peak_after = torch.where(k1 >= pb.t_d, torch.maximum(peak_after, clean), peak_after)
-    return (x_next, xn_next, x, K, q_s_new, eta, on.expand_as(eta).clone(), diverged, bad,
+    return (x_next, xn_next, x, K, q_s_new, eta, diverged, bad,
             peak, tail, last_above, first_div, iae, effort, delivered, violations, level_sum, peak_after)
 
 
@@ -221,7 +220,7 @@ def initial_state(x0: Tensor, pb: Problem, st: Settings) -> tuple[Tensor, ...]:
         bad = uniform(pb.keys, torch.zeros_like(pb.keys)) < pb.p_bar
     zero_i = torch.zeros(N, dtype=torch.int64)
     return (x0.clone(), xn, torch.zeros_like(x0), torch.zeros(n, N, dtype=f64), torch.zeros(N, dtype=f64),
-            torch.ones(N, dtype=torch.bool), torch.zeros(N, dtype=torch.bool), torch.zeros(N, dtype=torch.bool), bad,
+            torch.ones(N, dtype=torch.bool), torch.zeros(N, dtype=torch.bool), bad,
             clean.clone(), torch.where(torch.tensor(st.tail_from <= 0), clean, torch.zeros_like(clean)),
             torch.where(clean > st.tol, zero_i, zero_i - 1), zero_i - 1, clean.clone(), torch.zeros(N, dtype=f64),
             zero_i.clone(), zero_i.clone(), torch.zeros(N, dtype=f64),
@@ -230,7 +229,7 @@ def initial_state(x0: Tensor, pb: Problem, st: Settings) -> tuple[Tensor, ...]:
 
 def finish(s: tuple[Tensor, ...], st: Settings) -> dict[str, Tensor]:
     """The metrics of :func:`rl_vs_aqc.verdicts.rollout_metrics` from the final accumulators."""
-    (x, xn, _, _, _, _, _, diverged, _, peak, tail, last_above, first_div, iae, effort, delivered, violations,
+    (x, xn, _, _, _, _, diverged, _, peak, tail, last_above, first_div, iae, effort, delivered, violations,
      level_sum, peak_after) = s
     H = st.horizon
     finite = torch.isfinite(peak)  # held states are finite; a non-finite x0 makes peak inf
@@ -266,45 +265,68 @@ def _key(s: tuple[Tensor, ...], pb: Problem, st: Settings) -> str:
 
 
 def compiled_step(s: tuple[Tensor, ...], pb: Problem, st: Settings):
-    """``_step`` compiled ahead of time for these shapes and settings (``torch.compile(...).aot_compile``,
-    static shapes, which vectorize best), saved under :func:`cache_dir` and loaded from there by later
-    processes without tracing again; the eager step (the same numbers, slower) if compiling is
-    not possible."""
+    """``_step`` compiled ahead of time for these shapes and settings (``torch.export`` and
+    AOTInductor, static shapes, which vectorize best), kept under :func:`cache_dir` as a ``.pt2``
+    package that later processes load in milliseconds, without importing the compiler; the eager
+    step (the same numbers, slower) if compiling is not possible."""
     key = _key(s, pb, st)
-    with _LOCK:  # one load or compilation per key, also with a preload thread (:func:`preload`)
+    with _LOCK:
         if key not in _LOADED:
-            _LOADED[key] = _load_or_compile(key, s, pb, st)
+            _LOADED[key] = _load_or_compile(cache_dir() / f"step-{key}.pt2", s, pb, st)
         return _LOADED[key]
 
 
-def preload(pb: Problem, st: Settings, x0: Tensor) -> threading.Thread:
-    """Load (or compile) the step for ``pb``'s shape in a background thread while the caller goes
-    on building the rest of the run; :func:`compiled_step` then finds it, or waits for it."""
-    thread = threading.Thread(target=compiled_step, args=(initial_state(x0, pb, st), pb, st), daemon=True)
-    thread.start()
-    return thread
+def _tensors(pb: Problem) -> list[Tensor]:
+    return [getattr(pb, f.name) for f in fields(pb) if isinstance(getattr(pb, f.name), Tensor)]
 
 
-def _load_or_compile(key: str, s: tuple[Tensor, ...], pb: Problem, st: Settings):
-    os.environ.setdefault("TORCHINDUCTOR_COMPILE_THREADS", "1")  # no worker pool for a cached kernel
-    path = cache_dir() / f"step-{key}.aot"
-    fn = None
+class _Exported(torch.nn.Module):
+    """``_step`` as a module of (k, state, the problem's tensors), the settings and the problem's
+    scalars fixed: what ``torch.export`` takes."""
+
+    def __init__(self, pb: Problem, st: Settings):
+        super().__init__()
+        self.names = [f.name for f in fields(pb) if isinstance(getattr(pb, f.name), Tensor)]
+        self.scalars = {f.name: getattr(pb, f.name) for f in fields(pb) if f.name not in self.names}
+        self.st = st
+
+    def forward(self, k: Tensor, s: tuple[Tensor, ...], tensors: tuple[Tensor, ...]) -> tuple[Tensor, ...]:
+        return _step(k, s, Problem(**dict(zip(self.names, tensors, strict=True)), **self.scalars), self.st)
+
+
+class _Loaded:
+    """A compiled package's runner called like ``_step``: its inputs and outputs are the flat
+    (k, *state, *problem tensors) and the state."""
+
+    def __init__(self, path: Path):
+        self.runner = torch._C._aoti.AOTIModelPackageLoader(str(path), "model", False, 1, -1)
+
+    def __call__(self, k: Tensor, s: tuple[Tensor, ...], pb: Problem, st: Settings) -> tuple[Tensor, ...]:
+        return tuple(self.runner.run([k, *s, *_tensors(pb)]))
+
+
+def _load_or_compile(path: Path, s: tuple[Tensor, ...], pb: Problem, st: Settings):
     if path.exists():
         try:
-            with open(path, "rb") as f:
-                fn = torch.compiler.load_compiled_function(f)
-        except Exception:  # a damaged or foreign artifact: compile again
-            fn = None
-    if fn is None:
-        try:
-            fn = torch.compile(_step, fullgraph=True, dynamic=False).aot_compile(((torch.tensor(0), s, pb, st), {}))
+            return _Loaded(path)
+        except Exception:  # a damaged or foreign package: compile again
+            pass
+    try:
+        import warnings
+
+        import torch._inductor
+
+        os.environ.setdefault("TORCHINDUCTOR_COMPILE_THREADS", "1")  # no worker pool for one kernel
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # export's deprecation notices about its own internals
+            exported = torch.export.export(_Exported(pb, st), (torch.tensor(0), s, tuple(_tensors(pb))), strict=False)
             path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_suffix(f".{os.getpid()}.tmp")
-            fn.save_compiled_function(str(tmp))
-            os.replace(tmp, path)
-        except Exception:  # no C++ compiler, or an API this torch lacks: the same step, eagerly
-            fn = _step
-    return fn
+            tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.pt2")
+            torch._inductor.aoti_compile_and_package(exported, package_path=str(tmp))
+        os.replace(tmp, path)
+        return _Loaded(path)
+    except Exception:  # no C++ compiler, or an API this torch lacks: the same step, eagerly
+        return _step
 
 
 def fused_rollout(pb: Problem, st: Settings, x0: Tensor, pad_to: int = 0, compile_: bool = True) -> dict[str, Tensor]:
@@ -353,7 +375,8 @@ def problem(cfg, grid, plants, design, controller: str) -> tuple[Problem, Settin
         t_d=grid.t_d, p_bar=grid.p_bar.to(DTYPE), keys=stream_keys(cfg.seed, grid.seed),
         A_s=design.A_s[0], P=design.P[0], R_inv=R_inv, B_pinv=pseudo_inverse(B1)[0, 0],
         L=float(L[0, 0, 0]), q=float(design.Q[0, 0]), gamma=design.gamma, K0=K0[0],
-        m2=levels.m2.to(DTYPE), delta_up=levels.delta.to(DTYPE).flip(0).contiguous())
+        m2=levels.m2.to(DTYPE), log_rho=torch.log(1.0 / levels.m2.to(DTYPE)),
+        delta_up=levels.delta.to(DTYPE).flip(0).contiguous())
     H = cfg.eval.horizon
     st = Settings(quantized=quantized, fixed_level=fixed, gilbert_elliott=ch.model == "gilbert_elliott",
                   burst_len=float(ch.burst_len), k_on=c.k_on, x_div=cfg.eval.x_div, tol=cfg.eval.tol,

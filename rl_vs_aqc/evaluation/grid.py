@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import itertools
 from dataclasses import dataclass
 
 import torch
@@ -33,10 +32,10 @@ def make_grid(alpha2: list[float], p_bar: list[float], t_d: list[int], x0: list[
     every cell with that index (common random numbers across α2, t_d, x0 and controllers).
     A cell with p̄ = 0 loses no packet whatever its stream, so it keeps seed 0 only (its other
     seeds would repeat the same rollout)."""
-    cells = [(a, p, t, i, s) for a, p, t, i in itertools.product(
-                 range(len(alpha2)), range(len(p_bar)), range(len(t_d)), range(len(x0)))
-             for s in range(n_seeds if p_bar[p] > 0 else 1)]
-    a, p, t, i, s = (torch.tensor(c) for c in zip(*cells, strict=True))
+    sizes = (len(alpha2), len(p_bar), len(t_d), len(x0), n_seeds)
+    a, p, t, i, s = (c.reshape(-1) for c in torch.meshgrid(*(torch.arange(n) for n in sizes), indexing="ij"))
+    keep = (s == 0) | (torch.tensor(p_bar, dtype=torch.float64)[p] > 0)  # in the product's order
+    a, p, t, i, s = (c[keep] for c in (a, p, t, i, s))
     x0_t = torch.tensor(x0, dtype=dtype)
     return Grid(alpha2=torch.tensor(alpha2, dtype=dtype)[a], p_bar=torch.tensor(p_bar, dtype=dtype)[p],
                 t_d=torch.tensor(t_d, dtype=torch.int64)[t], x0_index=i, x0=x0_t[i], seed=s)

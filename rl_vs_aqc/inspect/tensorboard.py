@@ -10,6 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import torch
+from tensorboard.compat.proto.summary_pb2 import Summary
 from tensordict import TensorDict
 from torchrl.record.loggers import TensorboardLogger
 
@@ -45,24 +46,33 @@ def write_tensorboard(log_dir: Path, exp_name: str, records: list[dict], traj: T
     by_ctrl: dict[str, list[int]] = {}
     for i, r in enumerate(records):
         by_ctrl.setdefault(r["controller"], []).append(i)
+    series: dict[str, list[float]] = {}
     for ctrl, rows in by_ctrl.items():
         for j in trace_indices(len(rows), n_traces if traj is not None else 0):
             i = rows[j]
             tag = f"trace/{ctrl}/{rollout_label(records[i])}"
-            series = {f"x{c + 1}": traj["x"][i, :, c] for c in range(traj["x"].shape[-1])}
+            one = {f"x{c + 1}": traj["x"][i, :, c] for c in range(traj["x"].shape[-1])}
             for c in range(traj["v"].shape[-1]):
-                series[f"v{c + 1}"] = traj["v"][i, :, c]
+                one[f"v{c + 1}"] = traj["v"][i, :, c]
             if "K" in traj.keys():
                 K = traj["K"][i].flatten(1)
-                series.update({f"K{c + 1}": K[:, c] for c in range(K.shape[1])})
-            series["M2"] = traj["m2"][i]
-            series["ack"] = traj["eta"][i].to(torch.float64)
-            for name, values in series.items():
-                for k, val in enumerate(values.tolist()):
-                    logger.log_scalar(f"{tag}/{name}", val, step=k)
+                one.update({f"K{c + 1}": K[:, c] for c in range(K.shape[1])})
+            one["M2"] = traj["m2"][i]
+            one["ack"] = traj["eta"][i].to(torch.float64)
+            series.update({f"{tag}/{name}": values.tolist() for name, values in one.items()})
+    _write_steps(logger, series)
     for ctrl, stats in summary.items():
         for name, val in stats.items():
             if isinstance(val, (int, float)) and val is not None:
                 logger.log_scalar(f"summary/{ctrl}/{name}", float(val), step=0)
     logger.experiment.flush()
     return logger
+
+
+def _write_steps(logger: TensorboardLogger, series: dict[str, list[float]]) -> None:
+    """Every series' value at step k in one event per step (what ``add_scalar`` writes value by
+    value, an event each: the same tags, values and steps, in a fraction of the time)."""
+    length = max((len(v) for v in series.values()), default=0)
+    for k in range(length):
+        values = [Summary.Value(tag=tag, simple_value=v[k]) for tag, v in series.items() if k < len(v)]
+        logger.experiment.file_writer.add_summary(Summary(value=values), global_step=k)

@@ -225,27 +225,35 @@ def copy_bandwidth(gib: float = 1.0) -> float:
 
 
 def fused_vs_env(cfg, N: int, H: int) -> tuple[float, float, float, int]:
-    """Seconds of the compiled fused step (warm: compiled or loaded beforehand), of the env path
-    recording what the metrics need, and of the raw loop, over the first N plants of the grid; and
-    the bytes the fused step reads and writes per plant-step (its state, read and written, and the
-    per-plant inputs it reads)."""
+    """Seconds of the compiled fused step (warm: compiled or loaded beforehand) over the first N
+    plants of the grid in evaluate's chunks (``eval.chunk`` at most, of equal size), of the env path
+    recording what the metrics need, and of the raw loop; and the bytes the fused step reads and
+    writes per plant-step (its state, read and written, and the per-plant inputs it reads)."""
+    from rl_vs_aqc.app import chunks
     from rl_vs_aqc.evaluation.fused import compiled_step, fused_rollout, initial_state, problem
 
     grid = _grid(N)
     plants = make_plants(cfg, grid)
     design = make_design(cfg, plants)
-    pb, st = problem(cfg, grid, plants, design, "aqc")
-    st = replace(st, horizon=H, tail_from=H + 1 - tail_length(H, cfg.eval.tail_fraction))
-    s0 = initial_state(grid.x0, pb, st)
+    size = math.ceil(N / math.ceil(N / cfg.eval.chunk))
+    parts = []
+    for idx in chunks(N, size):
+        pb, st = problem(cfg, grid.subset(idx), plants.subset(idx), design, "aqc")
+        parts.append((pb, replace(st, horizon=H, tail_from=H + 1 - tail_length(H, cfg.eval.tail_fraction)),
+                      grid.x0[idx]))
+    pb, st, x0 = parts[0]
+    s0 = initial_state(x0, pb, st)
     compiled_step(s0, pb, st)  # compile or load outside the timing
     t = time.perf_counter()
-    fused_rollout(pb, st, grid.x0)
+    for pb, st, x0 in parts:
+        fused_rollout(pb, st, x0, pad_to=size)
     t_fused = time.perf_counter() - t
     t_env = ours(cfg, N, H, keep=METRIC_KEYS)[0]
     t_raw = raw(cfg, N, H)[0]
+    pb = parts[0][0]
     per_plant = [pb.A_w, pb.B_w, pb.t_d, pb.p_bar, pb.keys]
     moved = 2 * sum(x.nbytes for x in s0) + sum(x.nbytes for x in per_plant)
-    return t_fused, t_env, t_raw, moved // N
+    return t_fused, t_env, t_raw, moved // size
 
 
 def cli(*overrides: str) -> tuple[float, float, float]:
@@ -277,16 +285,19 @@ def scale_rows(cfg, H: int, quick: bool) -> list[tuple[str, str, str, str]]:
         grids.append(("1,000,000", (a2, "p_bar=[0.05,0.15,0.3,0.45,0.6]", "x0=[[1,-1],[-1.5,0.5]]",
                                     "eval.n_seeds=1000"), 60.0, 2048))
     cli("scenario=aqc_loss", *grids[0][1])  # the first run fills the compile cache
-    for name, ov, wall_target, mem_target in grids:
-        wall, peak, biggest = cli("scenario=aqc_loss", *ov)
+    for (name, ov, wall_target, mem_target), reps in zip(grids, (3, 1), strict=False):
+        runs = [cli("scenario=aqc_loss", *ov) for _ in range(reps if not quick else 1)]
+        wall, peak, biggest = sorted(r[0] for r in runs)[len(runs) // 2], runs[-1][1], max(r[2] for r in runs)
+        lo, hi = min(r[0] for r in runs), max(r[0] for r in runs)
+        spread = f" (median of {len(runs)}, {lo:.1f}–{hi:.1f})" if len(runs) > 1 else ""
         rows.append((f"CLI, {name}-rollout AQC grid with loss, defaults (shell-like, warm compile cache)",
-                     f"{wall:.1f} s, {peak:,.0f} MiB peak, largest file {biggest:.0f} MiB",
+                     f"{wall:.1f} s{spread}, {peak:,.0f} MiB peak, largest file {biggest:.0f} MiB",
                      f"target {wall_target:.0f} s, {mem_target:,} MiB, 200 MiB",
                      f"{wall / wall_target:.2f}× time, {peak / mem_target:.2f}× memory"))
     N = 120_000 if not quick else 12_000
     t_fused, t_env, t_raw, per_step = fused_vs_env(cfg, N, H)
     sps = N * H / t_fused
-    rows.append((f"fused step (compiled), AQC, N={N:,}", f"{sps:,.0f} plant-steps/s",
+    rows.append((f"fused step (compiled), AQC, N={N:,} in eval.chunk chunks", f"{sps:,.0f} plant-steps/s",
                  f"env path (metrics' entries) {N * H / t_env:,.0f}/s", f"{t_env / t_fused:.1f}×"))
     rows.append((f"fused step (compiled), AQC, N={N:,}", f"{sps:,.0f} plant-steps/s",
                  f"raw loop (states only) {N * H / t_raw:,.0f}/s", f"{t_raw / t_fused:.1f}×"))

@@ -249,3 +249,37 @@ def test_without_the_quantizer_aqc_is_ac_and_learners_apply_u(tmp_path):
     assert fingerprint_hash(training_fingerprint(on)) == fingerprint_hash(training_fingerprint(off))
     quantized = [r for r in evaluate(on, progress_bar=False).records if r["controller"] == "aqc"]
     assert [r["peak_norm"] for r in quantized] != [r["peak_norm"] for r in by["aqc"]]  # the switch matters
+
+
+def test_gc_paused_restores_the_collector_also_after_an_error():
+    """Off inside; afterwards as before (on stays on after an exception, off stays off)."""
+    import gc
+
+    from rl_vs_aqc.app import gc_paused
+
+    assert gc.isenabled()
+    with pytest.raises(RuntimeError), gc_paused():
+        assert not gc.isenabled()
+        raise RuntimeError
+    assert gc.isenabled()
+    gc.disable()
+    try:
+        with gc_paused():
+            pass
+        assert not gc.isenabled()
+    finally:
+        gc.enable()
+
+
+def test_the_grid_is_the_product_in_order_with_one_seed_for_lossless_cells():
+    """make_grid against the nested loops it stands for: cells in α2, p̄, t_d, x0, seed order, and
+    a p̄ = 0 cell once (seed 0)."""
+    from rl_vs_aqc.evaluation.grid import make_grid
+
+    alpha2, p_bar, t_d, x0 = [1.0, 7.0], [0.0, 0.3, 0.0, 0.6], [10, 20, 30], [[1.0, -1.0], [-1.5, 0.5]]
+    want = [(a, p, t, x, s) for a in alpha2 for p in p_bar for t in t_d for x in x0
+            for s in range(4 if p > 0 else 1)]
+    g = make_grid(alpha2, p_bar, t_d, x0, 4)
+    got = list(zip(g.alpha2.tolist(), g.p_bar.tolist(), g.t_d.tolist(), g.x0.tolist(), g.seed.tolist(), strict=True))
+    assert got == [(a, p, t, x, s) for a, p, t, x, s in want]
+    assert g.x0_index.tolist() == [x0.index(x) for _, _, _, x, _ in want]

@@ -1,5 +1,9 @@
 """The fused evaluation step (rl_vs_aqc/evaluation/fused.py) against the TorchRL env path."""
 
+import os
+import subprocess
+import sys
+
 import pytest
 import torch
 from helpers import compose_cfg
@@ -46,7 +50,8 @@ def test_fused_records_equal_the_env_path_bit_for_bit(tmp_path, extra, monkeypat
 
 
 def test_the_eager_step_is_the_compiled_one(tmp_path, monkeypatch):
-    """The step run eagerly equals the compiled one, also on a batch padded to a larger shape."""
+    """The step run eagerly equals the compiled one, also on a batch padded to a larger shape; a later
+    process loads the compiled package without compiling again or importing the compiler."""
     monkeypatch.setenv("RL_VS_AQC_COMPILE_CACHE", str(tmp_path / "compiled"))
     from rl_vs_aqc.envs.build import make_design, make_plants
     from rl_vs_aqc.evaluation.fused import fused_rollout, problem
@@ -60,6 +65,25 @@ def test_the_eager_step_is_the_compiled_one(tmp_path, monkeypatch):
     b = fused_rollout(pb, st, grid.x0, pad_to=len(grid) + 37)  # padded: the same numbers for the real plants
     for k in a:
         assert torch.equal(a[k], b[k]), k
+    # a later process loads the kept package: no compiler imported, nothing compiled again, the same numbers
+    (package,) = (tmp_path / "compiled").glob("step-*.pt2")
+    stamp = package.stat().st_mtime_ns
+    torch.save((pb, st, grid.x0, len(grid) + 37), tmp_path / "problem.pt")
+    code = (
+        "import sys, torch\n"
+        f"torch.set_num_threads({torch.get_num_threads()})\n"  # part of the package's key
+        "from rl_vs_aqc.evaluation import fused\n"
+        f"pb, st, x0, pad = torch.load({str(tmp_path / 'problem.pt')!r}, weights_only=False)\n"
+        "m = fused.fused_rollout(pb, st, x0, pad_to=pad)\n"
+        "assert all(isinstance(f, fused._Loaded) for f in fused._LOADED.values())\n"
+        f"torch.save(m, {str(tmp_path / 'later.pt')!r})\n"
+        "print(sorted(k for k in ('torch._inductor', 'torch._dynamo') if k in sys.modules))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={**os.environ, "RL_VS_AQC_COMPILE_CACHE": str(tmp_path / "compiled")})
+    assert out.stdout.strip() == "[]", out.stdout + out.stderr
+    assert package.stat().st_mtime_ns == stamp and len(list((tmp_path / "compiled").iterdir())) == 1
+    later = torch.load(tmp_path / "later.pt")
+    assert all(torch.equal(later[k], b[k]) for k in b)
 
 
 def test_fused_is_chosen_only_where_it_applies(tmp_path):

@@ -1,6 +1,6 @@
 """The fused evaluation step: AQC or AC, the quantizer, the channel, the switch, the plant and the
-metrics' running reductions as one function of plain tensors, compiled with ``torch.compile``
-(inductor's C++ on the CPU).
+metrics' running reductions as one function of plain tensors, compiled ahead of time by inductor
+(``torch.export`` + AOTInductor: C++ on the CPU).
 
 It computes what the TorchRL path (``QuantizedPlantEnv`` + ``PacketLoss`` + ``DynamicsSwitch`` +
 ``AQCPolicy``, then :func:`rl_vs_aqc.verdicts.rollout_metrics`) computes, step by step in the same
@@ -16,12 +16,12 @@ order of operations, for single-input plants (m = 1; the paper's instance): at s
 4. the running peak, tail maximum, last step above tol, first divergence, IAE, effort, losses,
    sector violations and level sum of SPEC §6.
 
-Only the plants' state and these accumulators live between steps (the step reads and writes 368
-bytes a plant), so there is no (N, H) tensor. The step is compiled ahead of time per shape and
-settings and kept on disk (:func:`compiled_step`). Its records equal the env path's, every field bit
-for bit: the step makes the same floating-point operations in the same order, log, exp and the norm
-are ATen's own kernels (custom ops), and the metrics' sums are running sums in both
-(``tests/test_fused.py``).
+Only the plants' state and these accumulators live between steps (the step reads and writes 147
+bytes a plant and reads 72 more of per-plant inputs), so there is no (N, H) tensor. The step is
+compiled per shape and settings and kept on disk (:func:`compiled_step`). Its records equal the env
+path's, every field bit for bit: the step makes the same floating-point operations in the same
+order, log, exp and the norm are ATen's own kernels (operators of their own), and the metrics' sums
+are running sums in both (``tests/test_fused.py``).
 """
 
 from __future__ import annotations

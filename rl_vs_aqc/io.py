@@ -220,7 +220,7 @@ def write_records_parquet(path: Path, records: list[dict], columns: tuple[str, .
 
     for _ in _checked(records, columns):
         pass
-    table = pa.Table.from_pydict({k: [r[k] for r in records] for k in columns}, schema=_arrow_schema(columns))
+    table = pa.Table.from_pylist(records, schema=_arrow_schema(columns))
     with atomic_write(Path(path)) as tmp:
         pq.write_table(table, tmp, compression="zstd")
 

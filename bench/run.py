@@ -226,16 +226,16 @@ def copy_bandwidth(gib: float = 1.0) -> float:
 
 def fused_vs_env(cfg, N: int, H: int) -> tuple[float, float, float, int]:
     """Seconds of the compiled fused step (warm: compiled or loaded beforehand) over the first N
-    plants of the grid in evaluate's chunks (``eval.chunk`` at most, of equal size), of the env path
+    plants of the grid in evaluate's chunks (``eval.chunk``), of the env path
     recording what the metrics need, and of the raw loop; and the bytes the fused step reads and
     writes per plant-step (its state, read and written, and the per-plant inputs it reads)."""
     from rl_vs_aqc.app import chunks
-    from rl_vs_aqc.evaluation.fused import compiled_step, fused_rollout, initial_state, problem
+    from rl_vs_aqc.evaluation.fused import fused_rollout, initial_state, native_kernel, problem
 
     grid = _grid(N)
     plants = make_plants(cfg, grid)
     design = make_design(cfg, plants)
-    size = math.ceil(N / math.ceil(N / cfg.eval.chunk))
+    size = cfg.eval.chunk
     parts = []
     for idx in chunks(N, size):
         pb, st = problem(cfg, grid.subset(idx), plants.subset(idx), design, "aqc")
@@ -243,17 +243,17 @@ def fused_vs_env(cfg, N: int, H: int) -> tuple[float, float, float, int]:
                       grid.x0[idx]))
     pb, st, x0 = parts[0]
     s0 = initial_state(x0, pb, st)
-    compiled_step(s0, pb, st)  # compile or load outside the timing
+    native_kernel()  # build or load outside the timing
     t = time.perf_counter()
     for pb, st, x0 in parts:
-        fused_rollout(pb, st, x0, pad_to=size)
+        fused_rollout(pb, st, x0)
     t_fused = time.perf_counter() - t
     t_env = ours(cfg, N, H, keep=METRIC_KEYS)[0]
     t_raw = raw(cfg, N, H)[0]
     pb = parts[0][0]
     per_plant = [pb.A_w, pb.B_w, pb.t_d, pb.p_bar, pb.keys]
     moved = 2 * sum(x.nbytes for x in s0) + sum(x.nbytes for x in per_plant)
-    return t_fused, t_env, t_raw, moved // size
+    return t_fused, t_env, t_raw, moved // parts[0][2].shape[0]
 
 
 def cli(*overrides: str) -> tuple[float, float, float]:

@@ -248,8 +248,6 @@ def evaluate(cfg: RunConfig, tb_dir: Path | None = None, progress_bar: bool = Tr
         rows = trace_indices(len(grid), cfg.eval.tb_traces)
         fused = use_fused(cfg, controller, len(grid), plants.B.shape[-1])
         size = cfg.eval.chunk
-        if fused:  # chunks of one size (the last one padded): one compiled shape
-            size = math.ceil(len(grid) / math.ceil(len(grid) / size)) if size > 0 else len(grid)
         for learned, seed in runs:
             trace_rows += [len(records) + i for i in rows]
             if fused and rows:  # the traced rows' steps from the env path, on those plants alone
@@ -259,7 +257,7 @@ def evaluate(cfg: RunConfig, tb_dir: Path | None = None, progress_bar: bool = Tr
             for idx in chunks(len(grid), size):
                 g, pl = grid.subset(idx), plants.subset(idx)
                 if fused:  # the same records as the env path
-                    m = fused_rollout(*problem(cfg, g, pl, design, controller), g.x0, pad_to=size)
+                    m = fused_rollout(*problem(cfg, g, pl, design, controller), g.x0)
                 else:
                     traj, m = _env_rollout(cfg, g, pl, design, controller, learned, keep)
                     start = int(idx[0])

@@ -41,7 +41,7 @@ def test_fused_records_equal_the_env_path_bit_for_bit(tmp_path, extra, monkeypat
     real = app.fused_rollout
     monkeypatch.setattr(app, "fused_rollout", lambda *a, **k: calls.append(1) or real(*a, **k))
     fused = _records(tmp_path, *extra, "eval.fused=true")
-    assert calls and list((tmp_path / "compiled").glob("step-*.pt2"))
+    assert calls and list((tmp_path / "compiled").glob("kernel-*.so"))
     assert len(env) == len(fused) > 400
     assert fused == env
     stable = [r["stable"] for r in env]
@@ -49,41 +49,48 @@ def test_fused_records_equal_the_env_path_bit_for_bit(tmp_path, extra, monkeypat
     assert any(r["diverged_step"] is not None for r in env) and any(r["loss_rate"] > 0 for r in env)
 
 
-def test_the_eager_step_is_the_compiled_one(tmp_path, monkeypatch):
-    """The step run eagerly equals the compiled one, also on a batch padded to a larger shape; a later
-    process loads the compiled package without compiling again or importing the compiler."""
+def test_the_eager_step_is_the_compiled_kernel(tmp_path, monkeypatch):
+    """The step run eagerly (``_step``, the kernel's specification) equals the compiled kernel, with
+    one thread and two, in blocks of 512 and of 96 (the last ones partial); a later process loads
+    the kept kernel without building it again or importing a compiler, and gets the same numbers."""
     monkeypatch.setenv("RL_VS_AQC_COMPILE_CACHE", str(tmp_path / "compiled"))
     from rl_vs_aqc.envs.build import make_design, make_plants
-    from rl_vs_aqc.evaluation.fused import fused_rollout, problem
+    from rl_vs_aqc.evaluation import fused
     from rl_vs_aqc.evaluation.grid import make_grid
 
     cfg, _ = compose_cfg(tmp_path, "scenario=aqc_loss", *GRID)
     grid = make_grid(list(cfg.alpha2), list(cfg.p_bar), list(cfg.t_d), [list(v) for v in cfg.x0], cfg.eval.n_seeds)
     plants = make_plants(cfg, grid)
-    pb, st = problem(cfg, grid, plants, make_design(cfg, plants), "aqc")
-    a = fused_rollout(pb, st, grid.x0, compile_=False)
-    b = fused_rollout(pb, st, grid.x0, pad_to=len(grid) + 37)  # padded: the same numbers for the real plants
-    for k in a:
-        assert torch.equal(a[k], b[k]), k
-    # a later process loads the kept package: no compiler imported, nothing compiled again, the same numbers
-    (package,) = (tmp_path / "compiled").glob("step-*.pt2")
-    stamp = package.stat().st_mtime_ns
-    torch.save((pb, st, grid.x0, len(grid) + 37), tmp_path / "problem.pt")
+    pb, st = fused.problem(cfg, grid, plants, make_design(cfg, plants), "aqc")
+    want = fused.fused_rollout(pb, st, grid.x0, compile_=False)
+    assert len(grid) % 96 and len(grid) % 512 and len(grid) > 512
+    threads = torch.get_num_threads()
+    for n, block in ((1, 512), (2, 512), (2, 96)):
+        monkeypatch.setattr(fused, "BLOCK", block)
+        torch.set_num_threads(n)
+        try:
+            got = fused.fused_rollout(pb, st, grid.x0)
+        finally:
+            torch.set_num_threads(threads)
+        for k in want:
+            assert torch.equal(got[k], want[k]), (n, block, k)
+    assert fused.native_kernel() is not None
+    (kernel,) = (tmp_path / "compiled").glob("kernel-*.so")
+    stamp = kernel.stat().st_mtime_ns
+    torch.save((pb, st, grid.x0), tmp_path / "problem.pt")
     code = (
         "import sys, torch\n"
-        f"torch.set_num_threads({torch.get_num_threads()})\n"  # part of the package's key
         "from rl_vs_aqc.evaluation import fused\n"
-        f"pb, st, x0, pad = torch.load({str(tmp_path / 'problem.pt')!r}, weights_only=False)\n"
-        "m = fused.fused_rollout(pb, st, x0, pad_to=pad)\n"
-        "assert all(isinstance(f, fused._Loaded) for f in fused._LOADED.values())\n"
-        f"torch.save(m, {str(tmp_path / 'later.pt')!r})\n"
+        f"pb, st, x0 = torch.load({str(tmp_path / 'problem.pt')!r}, weights_only=False)\n"
+        "assert fused.native_kernel() is not None\n"
+        f"torch.save(fused.fused_rollout(pb, st, x0), {str(tmp_path / 'later.pt')!r})\n"
         "print(sorted(k for k in ('torch._inductor', 'torch._dynamo') if k in sys.modules))\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                          env={**os.environ, "RL_VS_AQC_COMPILE_CACHE": str(tmp_path / "compiled")})
     assert out.stdout.strip() == "[]", out.stdout + out.stderr
-    assert package.stat().st_mtime_ns == stamp and len(list((tmp_path / "compiled").iterdir())) == 1
+    assert kernel.stat().st_mtime_ns == stamp and len(list((tmp_path / "compiled").iterdir())) == 1
     later = torch.load(tmp_path / "later.pt")
-    assert all(torch.equal(later[k], b[k]) for k in b)
+    assert all(torch.equal(later[k], want[k]) for k in want)
 
 
 def test_fused_is_chosen_only_where_it_applies(tmp_path):
@@ -123,23 +130,19 @@ def test_large_runs_write_their_asked_for_trajectories_in_float32_chunks(tmp_pat
 
 
 def test_without_a_compiler_the_step_runs_eagerly(tmp_path, monkeypatch):
-    """Compilation failing (no C++ compiler, say) is not an error: the same step runs eagerly."""
+    """No working C++ compiler is not an error: nothing is kept, and the same step runs eagerly."""
     from rl_vs_aqc.envs.build import make_design, make_plants
     from rl_vs_aqc.evaluation import fused
     from rl_vs_aqc.evaluation.grid import make_grid
 
     monkeypatch.setenv("RL_VS_AQC_COMPILE_CACHE", str(tmp_path / "compiled"))
-
-    def broken(*a, **k):
-        raise RuntimeError("no compiler")
-
+    monkeypatch.setenv("CXX", str(tmp_path / "no-such-compiler"))
     cfg, _ = compose_cfg(tmp_path, "scenario=aqc_loss", "t_d=[10]", "eval.horizon=30")
-    grid = make_grid([2.0, 9.0], [0.3], [10], [[1.0, -1.0]], 7)  # 14 plants: a shape no other test uses
+    grid = make_grid([2.0, 9.0], [0.3], [10], [[1.0, -1.0]], 7)
     plants = make_plants(cfg, grid)
     pb, st = fused.problem(cfg, grid, plants, make_design(cfg, plants), "aqc")
-    monkeypatch.setattr(torch.export, "export", broken)
+    assert fused.native_kernel() is None
     got = fused.fused_rollout(pb, st, grid.x0)
-    monkeypatch.undo()
-    assert fused._LOADED[fused._key(fused.initial_state(grid.x0, pb, st), pb, st)] is fused._step
+    assert not list((tmp_path / "compiled").glob("kernel-*"))
     want = fused.fused_rollout(pb, st, grid.x0, compile_=False)
     assert all(torch.equal(got[k], want[k]) for k in want)

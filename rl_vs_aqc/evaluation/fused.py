@@ -1,6 +1,6 @@
 """The fused evaluation step: AQC or AC, the quantizer, the channel, the switch, the plant and the
-metrics' running reductions as one function of plain tensors, compiled ahead of time by inductor
-(``torch.export`` + AOTInductor: C++ on the CPU).
+metrics' running reductions as one function of plain tensors (``_step``, the specification, run
+eagerly), and the same step compiled from C++ (``fused_kernel.cpp``) over the whole horizon.
 
 It computes what the TorchRL path (``QuantizedPlantEnv`` + ``PacketLoss`` + ``DynamicsSwitch`` +
 ``AQCPolicy``, then :func:`rl_vs_aqc.verdicts.rollout_metrics`) computes, step by step in the same
@@ -16,21 +16,26 @@ order of operations, for single-input plants (m = 1; the paper's instance): at s
 4. the running peak, tail maximum, last step above tol, first divergence, IAE, effort, losses,
    sector violations and level sum of SPEC §6.
 
-Only the plants' state and these accumulators live between steps (the step reads and writes 147
-bytes a plant and reads 72 more of per-plant inputs), so there is no (N, H) tensor. The step is
-compiled per shape and settings and kept on disk (:func:`compiled_step`). Its records equal the env
-path's, every field bit for bit: the step makes the same floating-point operations in the same
-order, log, exp and the norm are ATen's own kernels (operators of their own), and the metrics' sums
-are running sums in both (``tests/test_fused.py``).
+Only the plants' state and these accumulators live between steps (147 bytes a plant), so there is
+no (N, H) tensor. The kernel (two-state plants) carries a block of ``BLOCK`` plants through all H
+steps while their state stays in the core's cache, the blocks spread over torch's threads; it is
+built once with the system's C++ compiler and kept on disk (:func:`native_kernel`). Its records
+equal the env path's, every field bit for bit: it makes the same floating-point operations in the
+same order without contraction, calls the MKL routines behind ATen's log and exp, and computes the
+norm as ATen does (``tests/test_fused.py``).
 """
 
 from __future__ import annotations
 
+import ctypes
 import hashlib
 import math
 import os
+import platform
+import shutil
+import subprocess
 import threading
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
@@ -39,24 +44,10 @@ from torch import Tensor
 from rl_vs_aqc.random_streams import stream_keys, uniform
 from rl_vs_aqc.verdicts import tail_length
 
-# log, exp and the 2-norm run as ATen's own kernels inside the compiled step: inductor's vectorized
-# log/exp (Sleef) and its norm differ from ATen's (MKL VML; the norm accumulates with FMA) by an
-# ulp, and an ulp is enough to move the quantizer to another level and a rollout near the
-# stability edge to another verdict. As operators of their own they are opaque to inductor, which
-# fuses everything between them. They are defined with the low-level ``torch.library.Library``: a
-# ``torch.library.custom_op`` imports torch._dynamo (over a second) at its first call.
-_LIB = torch.library.Library("rl_vs_aqc", "DEF")
-_LIB.define("log(Tensor x) -> Tensor")
-_LIB.define("exp(Tensor x) -> Tensor")
-_LIB.define("norm(Tensor x) -> Tensor")
-_LIB.impl("log", lambda x: torch.log(x), "CPU")
-_LIB.impl("exp", lambda x: torch.exp(x), "CPU")
-# ‖x‖ of (n, N) component-major states, as the env computes it on (N, n)
-_LIB.impl("norm", lambda x: torch.linalg.vector_norm(x.T.contiguous(), dim=-1), "CPU")
-for _name in ("log", "exp"):
-    torch.library.register_fake(f"rl_vs_aqc::{_name}", lambda x: torch.empty_like(x), lib=_LIB)
-torch.library.register_fake("rl_vs_aqc::norm", lambda x: x.new_empty(x.shape[1:]), lib=_LIB)
-_log, _exp, _norm = torch.ops.rl_vs_aqc.log, torch.ops.rl_vs_aqc.exp, torch.ops.rl_vs_aqc.norm
+
+def _norm(x: Tensor) -> Tensor:
+    """‖x‖ of (n, N) component-major states, as the env computes it on (N, n)."""
+    return torch.linalg.vector_norm(x.T.contiguous(), dim=-1)
 
 
 @dataclass(frozen=True)
@@ -168,10 +159,10 @@ def _step(k: Tensor, s: tuple[Tensor, ...], pb: Problem, st: Settings) -> tuple[
         mag = u.abs()
         finite = torch.isfinite(mag) & (mag > 0)
         safe = torch.where(finite, mag, 1.0)
-        l = torch.floor(_log(safe / 1.0) / log_rho)
+        l = torch.floor(torch.log(safe / 1.0) / log_rho)
         # log_quantize's two corrections move l by at most one each way, so φ(l) = exp(l log ρ) is
         # needed at l − 1, l, l + 1 only: one call (the same products of exact integers and log ρ)
-        e = _exp(torch.stack([(l - 1) * log_rho, l * log_rho, (l + 1) * log_rho]))
+        e = torch.exp(torch.stack([(l - 1) * log_rho, l * log_rho, (l + 1) * log_rho]))
         down = e[1] < safe                                # φ(l) < |u|: l → l − 1
         up = torch.where(down, e[1], e[2]) >= safe       # φ(l + 1) ≥ |u| at the new l: l → l + 1
         qv = torch.where(down & ~up, e[0], torch.where(~down & up, e[2], e[1]))
@@ -243,111 +234,85 @@ def finish(s: tuple[Tensor, ...], st: Settings) -> dict[str, Tensor]:
         sector_violations=violations, mean_level=level_sum / max(n_on, 1), diverged_step=first_div)
 
 
+BLOCK = 512  # plants a thread carries through the whole horizon at once (their state stays in its cache)
+_KERNEL = Path(__file__).with_name("fused_kernel.cpp")
 _LOADED: dict = {}
 _LOCK = threading.Lock()
-_SOURCE = Path(__file__).read_text()  # part of the compiled step's cache key
 
 
 def cache_dir() -> Path:
-    """Where compiled steps are kept between processes (``RL_VS_AQC_COMPILE_CACHE``, default
+    """Where the compiled kernel is kept between processes (``RL_VS_AQC_COMPILE_CACHE``, default
     ``~/.cache/rl_vs_aqc/fused``)."""
     return Path(os.environ.get("RL_VS_AQC_COMPILE_CACHE", Path.home() / ".cache" / "rl_vs_aqc" / "fused"))
 
 
-def _key(s: tuple[Tensor, ...], pb: Problem, st: Settings) -> str:
-    """What a compiled step is specialized on: this module's code, torch, the settings, the problem's
-    scalars and every input's shape and dtype (its guards are not kept in the saved artifact)."""
-    shapes = [(tuple(t.shape), str(t.dtype)) for t in (*s, *(getattr(pb, f.name) for f in fields(pb)
-                                                          if isinstance(getattr(pb, f.name), Tensor)))]
-    scalars = [(f.name, getattr(pb, f.name)) for f in fields(pb) if not isinstance(getattr(pb, f.name), Tensor)]
-    text = repr((_SOURCE, torch.__version__, st, scalars, shapes, torch.get_num_threads()))
-    return hashlib.sha256(text.encode()).hexdigest()[:24]
+def _build_command(source: Path, out: Path) -> list[str]:
+    """The C++ compiler's command: optimized for this CPU, no floating-point contraction (an FMA the
+    env path does not make would change the last bit; errno is not kept, which changes no value),
+    OpenMP for the blocks, and torch's own libtorch_cpu for MKL's vmdLn/vmdExp (the calls behind
+    torch.log and torch.exp)."""
+    lib = Path(torch.__file__).parent / "lib"
+    cxx = os.environ.get("CXX") or shutil.which("c++") or "g++"
+    return [cxx, "-O3", "-march=native", "-ffp-contract=off", "-fno-math-errno", "-fopenmp", "-fPIC", "-shared",
+            str(source), "-o", str(out), f"-L{lib}", "-ltorch_cpu", f"-Wl,-rpath,{lib}"]
 
 
-def compiled_step(s: tuple[Tensor, ...], pb: Problem, st: Settings):
-    """``_step`` compiled ahead of time for these shapes and settings (``torch.export`` and
-    AOTInductor, static shapes, which vectorize best), kept under :func:`cache_dir` as a ``.pt2``
-    package that later processes load in milliseconds, without importing the compiler; the eager
-    step (the same numbers, slower) if compiling is not possible."""
-    key = _key(s, pb, st)
-    with _LOCK:
-        if key not in _LOADED:
-            _LOADED[key] = _load_or_compile(cache_dir() / f"step-{key}.pt2", s, pb, st)
-        return _LOADED[key]
-
-
-def _tensors(pb: Problem) -> list[Tensor]:
-    return [getattr(pb, f.name) for f in fields(pb) if isinstance(getattr(pb, f.name), Tensor)]
-
-
-class _Exported(torch.nn.Module):
-    """``_step`` as a module of (k, state, the problem's tensors), the settings and the problem's
-    scalars fixed: what ``torch.export`` takes."""
-
-    def __init__(self, pb: Problem, st: Settings):
-        super().__init__()
-        self.names = [f.name for f in fields(pb) if isinstance(getattr(pb, f.name), Tensor)]
-        self.scalars = {f.name: getattr(pb, f.name) for f in fields(pb) if f.name not in self.names}
-        self.st = st
-
-    def forward(self, k: Tensor, s: tuple[Tensor, ...], tensors: tuple[Tensor, ...]) -> tuple[Tensor, ...]:
-        return _step(k, s, Problem(**dict(zip(self.names, tensors, strict=True)), **self.scalars), self.st)
-
-
-class _Loaded:
-    """A compiled package's runner called like ``_step``: its inputs and outputs are the flat
-    (k, *state, *problem tensors) and the state."""
-
-    def __init__(self, path: Path):
-        self.runner = torch._C._aoti.AOTIModelPackageLoader(str(path), "model", False, 1, -1)
-
-    def __call__(self, k: Tensor, s: tuple[Tensor, ...], pb: Problem, st: Settings) -> tuple[Tensor, ...]:
-        return tuple(self.runner.run([k, *s, *_tensors(pb)]))
-
-
-def _load_or_compile(path: Path, s: tuple[Tensor, ...], pb: Problem, st: Settings):
-    if path.exists():
-        try:
-            return _Loaded(path)
-        except Exception:  # a damaged or foreign package: compile again
-            pass
+def _cpu() -> str:
     try:
-        import warnings
+        return next((ln for ln in Path("/proc/cpuinfo").read_text().splitlines() if ln.startswith("flags")), "")
+    except OSError:
+        return platform.processor()
 
-        import torch._inductor
 
-        os.environ.setdefault("TORCHINDUCTOR_COMPILE_THREADS", "1")  # no worker pool for one kernel
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # export's deprecation notices about its own internals
-            exported = torch.export.export(_Exported(pb, st), (torch.tensor(0), s, tuple(_tensors(pb))), strict=False)
+def native_kernel():
+    """The kernel of ``fused_kernel.cpp`` (ctypes), compiled once per source, torch and CPU and kept
+    under :func:`cache_dir` (a second or two with the system's C++ compiler); None if it cannot be
+    built or loaded (no compiler), and the step then runs eagerly: the same numbers, slower."""
+    source = _KERNEL.read_text()
+    key = hashlib.sha256(repr((source, torch.__version__, _build_command(_KERNEL, Path("x")), _cpu())).encode())
+    path = cache_dir() / f"kernel-{key.hexdigest()[:24]}.so"
+    with _LOCK:
+        if path not in _LOADED:
+            _LOADED[path] = _load_or_build(path)
+        return _LOADED[path]
+
+
+def _load_or_build(path: Path):
+    try:
+        if not path.exists():
             path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.pt2")
-            torch._inductor.aoti_compile_and_package(exported, package_path=str(tmp))
-        os.replace(tmp, path)
-        return _Loaded(path)
-    except Exception:  # no C++ compiler, or an API this torch lacks: the same step, eagerly
-        return _step
+            tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.so")
+            subprocess.run(_build_command(_KERNEL, tmp), check=True, capture_output=True)
+            os.replace(tmp, path)
+        fn = ctypes.CDLL(str(path)).rl_vs_aqc_fused
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    fn.restype = None
+    return fn
 
 
-def fused_rollout(pb: Problem, st: Settings, x0: Tensor, pad_to: int = 0, compile_: bool = True) -> dict[str, Tensor]:
-    """Every plant of ``pb`` for the horizon; the metrics per plant. A batch smaller than ``pad_to``
-    is padded with copies of its first plant (dropped from the result), so that a grid's chunks
-    share one compiled shape; plants are independent, so padding changes no plant's numbers."""
-    N = x0.shape[0]
-    if 0 < N < pad_to:  # (the grid's last chunk)
-        pb, x0 = _padded(pb, N, pad_to), torch.cat([x0, x0[:1].expand(pad_to - N, -1)])
+def fused_rollout(pb: Problem, st: Settings, x0: Tensor, compile_: bool = True) -> dict[str, Tensor]:
+    """Every plant of ``pb`` for the horizon; the metrics per plant. Two-state plants run through the
+    compiled kernel (``fused_kernel.cpp``: ``_step`` over the horizon, a block of plants at a time);
+    other plants, ``compile_=False`` or no compiler: ``_step`` eagerly, step by step."""
     s = initial_state(x0, pb, st)
-    step = compiled_step(s, pb, st) if compile_ else _step
-    for k in range(st.horizon):
-        s = step(torch.tensor(k), s, pb, st)
-    return {name: v[:N] for name, v in finish(s, st).items()}
-
-
-def _padded(pb: Problem, N: int, size: int) -> Problem:
-    """``pb`` with its per-plant fields (N last) padded to ``size`` plants by repeating plant 0."""
-    def pad(t: Tensor) -> Tensor:
-        return torch.cat([t, t[..., :1].expand(*t.shape[:-1], size - N)], -1)
-    return replace(pb, A_w=pad(pb.A_w), B_w=pad(pb.B_w), t_d=pad(pb.t_d), p_bar=pad(pb.p_bar), keys=pad(pb.keys))
+    kernel = native_kernel() if compile_ and x0.shape[1] == 2 else None
+    if kernel is None:
+        for k in range(st.horizon):
+            s = _step(torch.tensor(k), s, pb, st)
+        return finish(s, st)
+    ptr = ctypes.c_void_p
+    tensors = [*s, pb.A_w, pb.B_w, pb.t_d, pb.p_bar, pb.keys, pb.A, pb.B, pb.A_s, pb.P, pb.R_inv, pb.B_pinv, pb.K0,
+               pb.m2, pb.log_rho, pb.delta_up]
+    tensors = [t.contiguous() for t in tensors]
+    s = tuple(tensors[:len(s)])
+    f64, i64 = ctypes.c_double, ctypes.c_int64
+    kernel(i64(x0.shape[0]), i64(st.horizon), i64(BLOCK), ctypes.c_int(torch.get_num_threads()),
+           *(ptr(t.data_ptr()) for t in tensors), i64(pb.m2.shape[0]),
+           f64(pb.L), f64(pb.q), f64(pb.gamma), f64(st.x_div), f64(st.tol), f64(st.burst_len),
+           i64(st.k_on), i64(st.tail_from), i64(-1 if st.fixed_level is None else st.fixed_level),
+           ctypes.c_int(st.quantized), ctypes.c_int(st.gilbert_elliott))
+    return finish(s, st)
 
 
 def supports(controller: str, n_inputs: int) -> bool:

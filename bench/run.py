@@ -290,16 +290,16 @@ def scale_rows(cfg, H: int, quick: bool) -> list[tuple[str, str, str, str]]:
         wall, peak, biggest = sorted(r[0] for r in runs)[len(runs) // 2], runs[-1][1], max(r[2] for r in runs)
         lo, hi = min(r[0] for r in runs), max(r[0] for r in runs)
         spread = f" (median of {len(runs)}, {lo:.1f}–{hi:.1f})" if len(runs) > 1 else ""
-        rows.append((f"CLI, {name}-rollout AQC grid with loss, defaults (shell-like, warm compile cache)",
+        rows.append((f"CLI, {name}-rollout AQC grid with loss, defaults (shell-like, kernel built)",
                      f"{wall:.1f} s{spread}, {peak:,.0f} MiB peak, largest file {biggest:.0f} MiB",
                      f"target {wall_target:.0f} s, {mem_target:,} MiB, 200 MiB",
                      f"{wall / wall_target:.2f}× time, {peak / mem_target:.2f}× memory"))
     N = 120_000 if not quick else 12_000
     t_fused, t_env, t_raw, per_step = fused_vs_env(cfg, N, H)
     sps = N * H / t_fused
-    rows.append((f"fused step (compiled), AQC, N={N:,} in eval.chunk chunks", f"{sps:,.0f} plant-steps/s",
+    rows.append((f"fused step (C++ kernel), AQC, N={N:,} in eval.chunk chunks", f"{sps:,.0f} plant-steps/s",
                  f"env path (metrics' entries) {N * H / t_env:,.0f}/s", f"{t_env / t_fused:.1f}×"))
-    rows.append((f"fused step (compiled), AQC, N={N:,}", f"{sps:,.0f} plant-steps/s",
+    rows.append((f"fused step (C++ kernel), AQC, N={N:,}", f"{sps:,.0f} plant-steps/s",
                  f"raw loop (states only) {N * H / t_raw:,.0f}/s", f"{t_raw / t_fused:.1f}×"))
     bw = copy_bandwidth(0.25 if quick else 1.0)
     floor = N * H * per_step / bw

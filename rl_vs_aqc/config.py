@@ -29,7 +29,7 @@ LEVEL_RULES = ("auto", "trajectory", "fixed")
 PAPER_EXPERIMENTS = ("fig5", "fig6", "table1", "sensitivity")   # make report
 EXPERIMENTS = (*PAPER_EXPERIMENTS, "learners")  # learners: python report.py experiment=learners
 AUTO_TRAJECTORIES = 10_000  # eval.trajectories=auto keeps them for runs of at most this many rollouts
-AUTO_FUSED = 20_000  # eval.fused=auto compiles the fused step from this many rollouts of AQC or AC
+AUTO_FUSED = 20_000  # eval.fused=auto runs AQC or AC through the fused step from this many rollouts
 
 
 def evaluated_runs(controllers: tuple[str, ...], n_train_seeds: int) -> int:
@@ -111,7 +111,7 @@ class EvalConfig:
     #                                    need; auto: true up to AUTO_TRAJECTORIES rollouts
     chunk: int = 32768            # plants rolled out at once (0: the whole grid); memory is bounded by it
     shard: list | None = None     # [i, n]: only the i-th of n disjoint, balanced parts of the grid
-    fused: bool | str = "auto"    # AQC/AC through the compiled fused step (same records); auto: from
+    fused: bool | str = "auto"    # AQC/AC through the fused C++ step (same records); auto: from
     #                               AUTO_FUSED rollouts a controller, when trajectories are not kept
 
 

@@ -28,6 +28,7 @@ norm as ATen does (``tests/test_fused.py``).
 from __future__ import annotations
 
 import ctypes
+import functools
 import hashlib
 import math
 import os
@@ -80,7 +81,7 @@ class Problem:
 
 @dataclass(frozen=True)
 class Settings:
-    """The step's compile-time constants."""
+    """The step's constants (the kernel's scalar arguments)."""
 
     quantized: bool
     fixed_level: int | None
@@ -127,7 +128,7 @@ def _step(k: Tensor, s: tuple[Tensor, ...], pb: Problem, st: Settings) -> tuple[
         KR = [_dot([LK[i] * pb.R_inv[i, j] for i in range(n)]) for j in range(n)]
         lam = (_dot([KR[j] * K[j] for j in range(n)]) * pb.L).clamp_min(0.0)
         delta_max = torch.sqrt((1.0 - pb.gamma) / (2.0 * lam))
-        # the levels with δ ≤ δ_max (_choose's searchsorted), one comparison per level: vectorizes
+        # the levels with δ ≤ δ_max (_choose's searchsorted), one comparison per level, as the kernel counts
         count = _dot([(pb.delta_up[l] <= delta_max).to(torch.int64) for l in range(pb.delta_up.shape[0])])
         idx = pb.m2.shape[0] - count.clamp_min(1)
         violation = count == 0
@@ -212,7 +213,7 @@ def initial_state(x0: Tensor, pb: Problem, st: Settings) -> tuple[Tensor, ...]:
     zero_i = torch.zeros(N, dtype=torch.int64)
     return (x0.clone(), xn, torch.zeros_like(x0), torch.zeros(n, N, dtype=f64), torch.zeros(N, dtype=f64),
             torch.ones(N, dtype=torch.bool), torch.zeros(N, dtype=torch.bool), bad,
-            clean.clone(), torch.where(torch.tensor(st.tail_from <= 0), clean, torch.zeros_like(clean)),
+            clean.clone(), clean.clone() if st.tail_from <= 0 else torch.zeros_like(clean),
             torch.where(clean > st.tol, zero_i, zero_i - 1), zero_i - 1, clean.clone(), torch.zeros(N, dtype=f64),
             zero_i.clone(), zero_i.clone(), torch.zeros(N, dtype=f64),
             torch.where(pb.t_d <= 0, clean, torch.zeros_like(clean)))
@@ -257,20 +258,23 @@ def _build_command(source: Path, out: Path) -> list[str]:
             str(source), "-o", str(out), f"-L{lib}", "-ltorch_cpu", f"-Wl,-rpath,{lib}"]
 
 
-def _cpu() -> str:
+@functools.cache
+def _kernel_name(command: tuple[str, ...]) -> str:
+    """The kept kernel's file name: a hash of its source, torch's version, the build command and the
+    CPU's flags (read once a process, not once a chunk)."""
     try:
-        return next((ln for ln in Path("/proc/cpuinfo").read_text().splitlines() if ln.startswith("flags")), "")
+        cpu = next((ln for ln in Path("/proc/cpuinfo").read_text().splitlines() if ln.startswith("flags")), "")
     except OSError:
-        return platform.processor()
+        cpu = platform.processor()
+    key = hashlib.sha256(repr((_KERNEL.read_text(), torch.__version__, command, cpu)).encode())
+    return f"kernel-{key.hexdigest()[:24]}.so"
 
 
 def native_kernel():
     """The kernel of ``fused_kernel.cpp`` (ctypes), compiled once per source, torch and CPU and kept
     under :func:`cache_dir` (a second or two with the system's C++ compiler); None if it cannot be
     built or loaded (no compiler), and the step then runs eagerly: the same numbers, slower."""
-    source = _KERNEL.read_text()
-    key = hashlib.sha256(repr((source, torch.__version__, _build_command(_KERNEL, Path("x")), _cpu())).encode())
-    path = cache_dir() / f"kernel-{key.hexdigest()[:24]}.so"
+    path = cache_dir() / _kernel_name(tuple(_build_command(_KERNEL, Path("x"))))
     with _LOCK:
         if path not in _LOADED:
             _LOADED[path] = _load_or_build(path)

@@ -130,16 +130,13 @@ void exponents(int64_t n, int64_t row, const double* __restrict__ lg, const doub
 void env(int64_t n, Shared c, int64_t k, double on_f, int64_t row, const double* __restrict__ u,
          const double* __restrict__ safe, const double* __restrict__ ex, const double* __restrict__ m2,
          const double* __restrict__ eta, const int64_t* __restrict__ viol, const int64_t* __restrict__ t_d,
-         const double* __restrict__ A, const double* __restrict__ Bv, const double* __restrict__ A_w,
-         const double* __restrict__ B_w, int64_t N,
+         const double* __restrict__ A_w, const double* __restrict__ B_w, int64_t N,
          double* __restrict__ x0, double* __restrict__ x1, double* __restrict__ xp0, double* __restrict__ xp1,
          double* __restrict__ xn, double* __restrict__ qs, double* __restrict__ div, double* __restrict__ ack,
          double* __restrict__ peak, double* __restrict__ tail, int64_t* __restrict__ last_above,
          int64_t* __restrict__ first_div, double* __restrict__ iae, double* __restrict__ effort,
          int64_t* __restrict__ delivered, int64_t* __restrict__ violations, double* __restrict__ level_sum,
          double* __restrict__ peak_after) {
-  (void)A;
-  (void)Bv;
   const int64_t k1 = k + 1;
   const bool in_tail = k1 >= c.tail_from;
   for (int64_t i = 0; i < n; ++i) {
@@ -240,7 +237,7 @@ extern "C" void rl_vs_aqc_fused(
           exponents(nb, block, lg, lrho, arg);
           for (int r = 0; r < 3; ++r) vmdExp(static_cast<int>(nb), arg + r * block, ex + r * block, VML_MODE);
         }
-        env(nb, c, k, on ? 1.0 : 0.0, block, u, safe, ex, m2, eta, viol, t_d + p0, A, B, A_w + p0, B_w + p0, N,
+        env(nb, c, k, on ? 1.0 : 0.0, block, u, safe, ex, m2, eta, viol, t_d + p0, A_w + p0, B_w + p0, N,
             x0, x1, xp0, xp1, xn + p0, q_s + p0, divd, ackd, peak + p0, tail + p0, last_above + p0, first_div + p0,
             iae + p0, effort + p0, delivered + p0, violations + p0, level_sum + p0, peak_after + p0);
       }

@@ -158,6 +158,8 @@ class TrainConfig:
     restart_tail: float = 1.0      # hopeless: three evaluations in a row left an x0's tail above this
     attempts: int = 3              # attempts at most (fresh networks and seed each), within train.frames
     eval_target: bool = True       # also evaluate (and maybe keep) the target actor, the Polyak average
+    selection_states: int = 8      # keep-best and restart rule judge a policy from this many held-out x0 ...
+    selection_seed: int = 7919     # ... a Latin hypercube of the training box drawn with this seed, not the test x0
 
 
 @dataclass(frozen=True)
@@ -639,6 +641,8 @@ def validate_train(raw: dict, plant: PlantConfig | None = None) -> TrainConfig:
         raise ConfigError("train.noise_end", t.noise_end, "must lie in [0, 1]")
     if _number("train.x0_high", t.x0_high) < _number("train.x0_low", t.x0_low):
         raise ConfigError("train.x0_high", t.x0_high, f"must be ≥ train.x0_low={t.x0_low}")
+    if _integer("train.selection_states", t.selection_states) < 1:
+        raise ConfigError("train.selection_states", t.selection_states, "must be ≥ 1")
     if t.ensemble and t.resume:
         raise ConfigError("train.resume", t.resume, "must be false with train.ensemble=true "
                           "(ensembles keep no checkpoints)")

@@ -40,6 +40,6 @@ alpha2: null             # [lo, hi]: each episode switches A → A_w(α2), α2 ~
 p_bar: null              # [lo, hi]: packet loss in training, p̄ ~ U[lo, hi] per episode (null: none)
 observe_ack: false       # true: the learner also observes η(k−1) and the applied input η v(k−1)
 restart_at: ${algo.quick_restart_at}  # frames after which a hopeless attempt restarts, while as many remain (0: never)
-restart_tail: 1.0        # hopeless: 3 evaluations in a row left some test x0's tail max ‖x‖ (nominal plant) above this
+restart_tail: 1.0        # hopeless: 3 evaluations in a row left some selection state's tail max ‖x‖ (nominal plant) above this
 attempts: 3              # attempts at most (fresh networks, buffer and seed each), sharing train.frames
 eval_target: true        # also evaluate the target actor (Polyak average) and keep it when better

@@ -5,8 +5,9 @@ every ``train.eval_every`` frames a frozen, noise-free evaluation with keep-best
 Each collector batch is one episode of every training plant (``reset_at_each_iter``), so a
 checkpoint at a batch boundary (``torchrl.checkpoint``: networks, optimizers, buffer, RNG states,
 progress) holds the whole training state and ``train.resume=true`` continues exactly.
-The evaluation runs the policy on the nominal plant (η ≡ 1, no switch) from the test initial
-states and, when the training distribution is randomized (``train.alpha2``, ``train.p_bar``), also
+The evaluation runs the policy on the nominal plant (η ≡ 1, no switch) from held-out initial
+states of the training box (:func:`selection_states`, never the run's test x0) and, when the
+training distribution is randomized (``train.alpha2``, ``train.p_bar``), also
 on fixed plants of that distribution; the best policy is kept (the final one may have drifted).
 """
 
@@ -21,6 +22,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
@@ -64,17 +66,30 @@ def make_replay_buffer(t: TrainConfig) -> TensorDictReplayBuffer:
 
 
 # ------------------------------------------------------------------ evaluation
-class NominalEvaluator:
-    """Noise-free rollouts of an actor from the test x0: on the nominal plant (η ≡ 1, no switch)
-    and, for a randomized training distribution, on its corner plants: α2 ∈ {lo, mid, hi} of
-    ``train.alpha2`` switched at t_d ∈ {10, 30}, and p̄ = the top of ``train.p_bar`` over two
-    channel seeds. A policy is kept for the stable rollouts it has on all of them."""
+def selection_states(t: TrainConfig, n: int) -> list[list[float]]:
+    """The training's own held-out initial states, on which keep-best and the restart rule judge a
+    policy: ``t.selection_states`` points of a Latin hypercube of the training box
+    [x0_low, x0_high]ⁿ drawn with ``t.selection_seed`` (one per stratum of each axis, so the box's
+    edges are covered). They depend on the train group alone, never on the run's test ``x0``, so
+    the test x0 are states the selection never saw and a run with other x0 reuses the policy."""
+    from scipy.stats import qmc
 
-    def __init__(self, cfg: RunConfig, design: AQCDesign):
+    u = qmc.LatinHypercube(d=n, seed=np.random.default_rng(t.selection_seed)).random(t.selection_states)
+    return (t.x0_low + (t.x0_high - t.x0_low) * u).tolist()
+
+
+class NominalEvaluator:
+    """Noise-free rollouts of an actor from the selection states (:func:`selection_states`, or the
+    given ``x0``): on the nominal plant (η ≡ 1, no switch) and, for a randomized training
+    distribution, on its corner plants: α2 ∈ {lo, mid, hi} of ``train.alpha2`` switched at
+    t_d ∈ {10, 30}, and p̄ = the top of ``train.p_bar`` over two channel seeds. A policy is kept for
+    the stable rollouts it has on all of them."""
+
+    def __init__(self, cfg: RunConfig, design: AQCDesign, x0: list[list[float]] | None = None):
         p, t = cfg.plant, cfg.train
         H = cfg.eval.horizon
         nominal = dataclasses.replace(cfg, plant=p.without_switch())
-        x0 = [list(v) for v in cfg.x0]
+        x0 = [list(map(float, v)) for v in x0] if x0 is not None else selection_states(t, len(cfg.x0[0]))
         self.parts = [(nominal, make_grid([math.nan if p.explicit else p.alpha1], [0.0], [H + 1], x0, 1))]
         if t.alpha2 is not None or t.p_bar is not None:
             lo, hi = t.alpha2 or (p.alpha1, p.alpha1)
@@ -318,7 +333,7 @@ def train_learner(cfg: RunConfig, design: AQCDesign, work_dir: Path, log_dir: Pa
     (resumed when ``train.resume``; a damaged one raises :class:`CheckpointDamaged`).
 
     With ``train.restart_at`` > 0, an attempt at least ``restart_at`` frames old whose last three
-    evaluations all left some test x0 outside ``train.restart_tail`` over the tail on the nominal
+    evaluations all left some selection state outside ``train.restart_tail`` over the tail on the nominal
     plant (a policy that has not learned, or no longer, to stabilize it) is abandoned while
     ``restart_at`` frames remain, and a new attempt (fresh networks, buffer and exploration, another
     seed) trains on the frames left, up to ``train.attempts`` in all. With

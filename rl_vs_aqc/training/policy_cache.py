@@ -31,7 +31,7 @@ from rl_vs_aqc.design import AQCDesign
 from rl_vs_aqc.io import write_json
 from rl_vs_aqc.training.loop import log_curve, train_learner
 
-CACHE_VERSION = 1
+CACHE_VERSION = 2  # 2: keep-best and restarts judge on held-out selection states, not the test x0
 # training settings left out of the hashed train group: those that do not change the trained policy,
 # and ``threads``/``ensemble``, which enter the fingerprint only when not at their defaults (so the
 # keys of default trainings stay what they were)
@@ -78,7 +78,8 @@ def training_fingerprint(cfg: RunConfig) -> dict:
         # the evaluation-only switch stays out, so default keys are unchanged (training keeps the quantizer)
         "quantizer": {k: v for k, v in dataclasses.asdict(cfg.quantizer).items() if k != "enabled"},
         "design": {"gamma": cfg.controller.gamma, "R": cfg.controller.R},
-        "selection": {"x0": [list(v) for v in cfg.x0], "horizon": ev.horizon, "tol": ev.tol,
+        # the selection states are the train group's (selection_states, selection_seed), not the run's x0
+        "selection": {"n_state": len(cfg.x0[0]), "horizon": ev.horizon, "tol": ev.tol,
                       "x_div": ev.x_div, "tail_fraction": ev.tail_fraction},
     }
 

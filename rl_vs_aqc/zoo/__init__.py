@@ -17,7 +17,7 @@ import shutil
 from pathlib import Path
 
 ZOO = Path(__file__).resolve().parent
-SEEDS = (0, 1, 2, 3, 4)
+SEEDS = (0, 1, 2, 3, 4)  # seed 0 for make run, 0–4 for make report
 FILES = ("actor.pt", "meta.json", "curve.json")
 
 

@@ -33,8 +33,8 @@ from rl_vs_aqc.io import (
     RECORDS_FILE,
     TRAJECTORY_PARTS,
     atomic_dir,
-    atomic_write,
     cat_trajectories,
+    save_tensordict,
     write_json,
     write_records_parquet,
 )
@@ -217,7 +217,7 @@ def evaluate(cfg: RunConfig, tb_dir: Path | None = None, progress_bar: bool = Tr
         from rl_vs_aqc.api import CallablePolicy
         from rl_vs_aqc.sb3 import load
 
-        extra = {"sb3": CallablePolicy(load(cfg.sb3)), **(extra or {})}
+        extra = {"sb3": CallablePolicy(load(cfg.sb3, trusted=cfg.sb3_trusted)), **(extra or {})}
     torch.manual_seed(cfg.seed)
     grid = make_grid(list(cfg.alpha2) if not cfg.plant.explicit else [math.nan], list(cfg.p_bar),
                      list(cfg.t_d), [list(v) for v in cfg.x0], cfg.eval.n_seeds, dtype=DTYPE)
@@ -284,9 +284,7 @@ def write_trajectory_part(traj_dir: Path, i: int, traj: TensorDict, controller: 
     float64; states to 7 significant digits, enough to plot and inspect, while the records keep
     float64), and its index entry: the file, the controller and the rows of the records it holds."""
     name = f"part-{i:05d}.pt"
-    small = traj.apply(lambda t: t.to(torch.float32) if t.is_floating_point() else t)
-    with atomic_write(traj_dir / name) as tmp:
-        torch.save(small, tmp)
+    save_tensordict(traj_dir / name, traj.apply(lambda t: t.to(torch.float32) if t.is_floating_point() else t))
     return {"file": name, "controller": controller, "rows": [first_row, first_row + traj.batch_size[0]]}
 
 
@@ -356,8 +354,7 @@ def _run(cfg: RunConfig, out_dir: Path, resolved: dict | None, progress_bar: boo
         else:
             write_json(out_dir / "metrics.json", result)
     if ev.traj is not None:
-        with atomic_write(out_dir / "trajectories.pt") as tmp:
-            torch.save(ev.traj, tmp)
+        save_tensordict(out_dir / "trajectories.pt", ev.traj)
     elif any(staged.iterdir()):
         (out_dir / "trajectories.pt").unlink(missing_ok=True)
         print(f"trajectories of {len(records):,} rollouts written chunk by chunk in float32 under "

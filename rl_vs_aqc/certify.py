@@ -13,18 +13,23 @@ Learned loop without quantizer (v = μ(x), the actor of eq:actor_compact)
         Fᵀ P F − ρ² diag(P, 0) + Σ λ-weighted sector forms ⪯ 0,   F = [A, 0, B u_max],
     with E = {δ : δᵀPδ ≤ 1} inside the region (Wᵢ P⁻¹ Wᵢᵀ ≤ Δᵢ², a Schur complement), so E is
     invariant and V = δᵀPδ contracts by ρ² each step: every trajectory from E converges to x*.
-    Our verdict (max ‖x‖ over the last ``tail_fraction`` of ``horizon`` steps ≤ ``tol``) then holds
-    when ‖x*‖ + ρᵏ/√λmin(P) ≤ tol from the tail's first step on; only then is it ``certified``.
-    The largest ball around x* inside E is maximised over a grid of region sizes and rates;
-    every solution is re-checked in numpy before it is believed.
+    Our verdict (max ‖x‖ over the last ``tail_fraction`` of ``horizon`` steps ≤ ``tol``, peak below
+    ``x_div``) then holds when ‖x*‖ + ρᵏ·√(level/λmin(P)) ≤ tol from the tail's first step on and E
+    stays inside ‖x‖ < x_div; only then, and when E holds a ball about 0 (its inner radius exceeds
+    ‖x*‖), is it ``certified``. The largest ball around 0 inside E is maximised over a grid of
+    region sizes and rates; every solution is re-checked in numpy before it is believed: the LMI's
+    largest eigenvalue at most −``LMI_MARGIN``, P ≻ 0, and E's level shrunk below 1 where the
+    solver's P leaves it a rounding error outside the region.
 
 Learned loop with the quantizer (v = q(u), Alg. 2's trajectory rule)
-    The rule lets q(u)/u take any value in [1, M2_max] (M2_max = 1 + â μ^{j_max}). Near x* the loop
-    is x⁺ ≈ (A + g B K) x with K = ∂μ/∂x(x*) and g in that sector; a quadratic V that decreases for
-    every such loop exists only if the vertex LMI (A + gBK)ᵀP(A + gBK) ≺ P, g ∈ {1, M2_max}, is
-    feasible (it is affine in g). When it is infeasible no sector-based quadratic certificate of the
-    quantized loop exists; the entry says so with the solver's status. Using more of the
-    quantizer's structure (its finite level set, the rule's choice) is not implemented here.
+    The rule lets q(u)/u take any value in [1, M2_max] (M2_max = 1 + â μ^{j_max}). Near x*, in
+    δ = x − x*, the loop is δ⁺ ≈ (A + gBK)δ + (g − 1)Bμ(x*) with K = ∂μ/∂x(x*) and g in that
+    sector; dropping the offset gives the linearized sector loop δ⁺ = (A + gBK)δ, which has a common quadratic Lyapunov
+    function only if the vertex LMI (A + gBK)ᵀP(A + gBK) ≺ P, g ∈ {1, M2_max}, is feasible (it is
+    affine in g). Its absence is stated only when proven twice over (an unstable vertex, or Clarabel
+    and SCS both infeasible), else "not found"; either way it concerns that linearization, not the
+    nonlinear quantized loop. Using more of the quantizer's structure (its finite level set, the
+    rule's choice) is not implemented here.
 
 AQC and AC (Theorem 1, thm:aqc)
     The design's P, K_g = −(BᵀPB)⁻¹BᵀPA and the packet-loss bound (eq:packet_bound) with
@@ -45,6 +50,7 @@ import torch
 
 from rl_vs_aqc.controllers.ddpg_nets import Actor
 
+LMI_MARGIN = 1e-7  # a certified LMI's largest eigenvalue is at most −LMI_MARGIN (checked in numpy)
 RHOS = (0.99, 0.98)                         # contraction rates tried (V shrinks by ρ² a step)
 REGIONS = tuple(np.geomspace(0.1, 10.0, 7))   # region sizes κ tried: |W₁ᵢδ| ≤ κ‖W₁ᵢ‖
 
@@ -134,8 +140,30 @@ def _sector_form(V: np.ndarray, E: np.ndarray, alpha: np.ndarray, beta: np.ndarr
     return 0.5 * (M + M.T)
 
 
+def lmi_holds(top: float, P: np.ndarray) -> bool:
+    """The re-check's verdict: P ≻ 0 and the LMI's largest eigenvalue ``top`` ≤ −``LMI_MARGIN``
+    (strictly negative with that margin; the solver's own ⪯ 0 may be a rounding error above 0)."""
+    return bool(np.linalg.eigvalsh(P).min() > 0 and top <= -LMI_MARGIN)
+
+
+def refusal(inner: float, outer: float, bound: float, k: int, k_tail: int, x_div: float) -> str | None:
+    """Why a feasible E (inner and outer radius about x*, ‖x*‖ = ``bound``, reaching tol at step ``k``)
+    does not certify the verdict, or None: it must hold a ball about 0, stay below ``x_div`` and
+    reach tol by the tail's first step ``k_tail``."""
+    if inner - bound <= 0:
+        return "E holds no ball about 0 (its inner radius ≤ ‖x*‖)"
+    if bound + outer >= x_div:
+        return f"E reaches past x_div = {x_div:g}"
+    if k > k_tail:
+        return "E does not reach tol before the verdict's tail"
+    return None
+
+
 def _solve_region(A, B, W1, W2, u_max, v1, v2, kappa: float, rho: float):
-    """The largest-ball E for region size κ and rate ρ; (P, radius, sectors) or None."""
+    """The largest-ball E for region size κ and rate ρ, re-checked in numpy: (P, level, info) with
+    E = {δᵀPδ ≤ level} inside the region, or None. The re-check asks the LMI's largest eigenvalue to
+    be at most −``LMI_MARGIN`` (strictly negative, not merely the solver's ⪯ 0) and shrinks the level
+    below 1 where the solver's P leaves E a rounding error outside the region."""
     import cvxpy as cp
 
     n, n1, m = A.shape[0], W1.shape[0], W2.shape[0]
@@ -153,7 +181,7 @@ def _solve_region(A, B, W1, W2, u_max, v1, v2, kappa: float, rho: float):
     Pz = cp.bmat([[P, np.zeros((n, n1 + m))], [np.zeros((n1 + m, n)), np.zeros((n1 + m, n1 + m))]])
     lmi = F.T @ P @ F - rho ** 2 * Pz + _sector_form(V1, E1, a1, b1, cp.diag(lam1)) + _sector_form(
         V2, E2, a2, b2, cp.diag(lam2))
-    cons = [0.5 * (lmi + lmi.T) << -1e-9 * I, P >> 1e-6 * np.eye(n), P << t * np.eye(n)]
+    cons = [0.5 * (lmi + lmi.T) << -2 * LMI_MARGIN * I, P >> 1e-6 * np.eye(n), P << t * np.eye(n)]
     for i in range(n1):  # E inside the region: W₁ᵢ P⁻¹ W₁ᵢᵀ ≤ Δ₁ᵢ²
         cons.append(cp.bmat([[np.array([[d1[i] ** 2]]), W1[i:i + 1, :]], [W1[i:i + 1, :].T, P]]) >> 0)
     prob = cp.Problem(cp.Minimize(t), cons)
@@ -164,27 +192,28 @@ def _solve_region(A, B, W1, W2, u_max, v1, v2, kappa: float, rho: float):
     if prob.status not in ("optimal", "optimal_inaccurate") or P.value is None:
         return None
     Pv = 0.5 * (P.value + P.value.T)
-    # re-check in numpy: P ≻ 0, the LMI ⪯ 0 and the region, with the solver's multipliers
+    # re-check in numpy: P ≻ 0, the LMI ⪯ −margin·I and the region, with the solver's multipliers
     S1 = _sector_form(V1, E1, a1, b1, np.diag(np.maximum(lam1.value, 0)))
     S2 = _sector_form(V2, E2, a2, b2, np.diag(np.maximum(lam2.value, 0)))
     Pzv = np.zeros((dim, dim))
     Pzv[:n, :n] = Pv
     big = F.T @ Pv @ F - rho ** 2 * Pzv + S1 + S2
-    if np.linalg.eigvalsh(Pv).min() <= 0 or np.linalg.eigvalsh(0.5 * (big + big.T)).max() > 1e-9 * max(
-            1.0, np.abs(big).max()):
+    top = float(np.linalg.eigvalsh(0.5 * (big + big.T)).max())
+    if not lmi_holds(top, Pv):
         return None
-    Pinv = np.linalg.inv(Pv)
-    if np.any(np.einsum("ij,jk,ik->i", W1, Pinv, W1) > d1 ** 2 * (1 + 1e-9)):
-        return None
-    radius = 1.0 / math.sqrt(np.linalg.eigvalsh(Pv).max())
-    return Pv, radius, {"kappa": kappa, "rho": rho}
+    reach = np.einsum("ij,jk,ik->i", W1, np.linalg.inv(Pv), W1)  # max of (W₁ᵢδ)² over δᵀPδ ≤ 1
+    with np.errstate(divide="ignore", invalid="ignore"):  # a zero row of W₁ (reach 0) constrains nothing
+        level = float(min(1.0, np.min(np.where(reach > 0, d1 ** 2 / reach, np.inf))))
+    return Pv, level, {"kappa": kappa, "rho": rho, "lmi_max_eig": top}
 
 
 def certify_actor(actor: Actor, A, B, tol: float, horizon: int, tail: int, controller: str = "ddpg",
                   alpha2: float = math.nan, train_seed: int | None = None, rhos: tuple = RHOS,
-                  regions: tuple = REGIONS) -> Certificate:
+                  regions: tuple = REGIONS, x_div: float = math.inf) -> Certificate:
     """The unquantized loop x⁺ = A x + B μ(x) (see the module's docstring); ``tail``: the verdict's
-    tail length in steps (it starts at step horizon − tail); ``rhos`` × ``regions``: the search grid."""
+    tail length in steps (it starts at step horizon − tail); ``rhos`` × ``regions``: the search grid.
+    A candidate E certifies only if it holds a ball about 0 (inner radius > ‖x*‖), stays inside
+    ‖x‖ < ``x_div`` (the verdict's divergence bound) and reaches tol before the tail."""
     A, B = np.asarray(A, dtype=float), np.asarray(B, dtype=float)
     base = dict(controller=controller, alpha2=alpha2, quantized=False, train_seed=train_seed,
                 method="local sector QCs of the actor's activations (eq:actor_compact), S-procedure LMI")
@@ -199,79 +228,135 @@ def certify_actor(actor: Actor, A, B, tol: float, horizon: int, tail: int, contr
     v1 = W1 @ x_star + b1
     v2 = W2 @ np.tanh(v1) + b2
     k_tail = horizon - tail - 1  # the tail's first step, one early to be safe about the indexing
-    best = None
+    best, refused = None, set()
     for rho in rhos:  # (feasibility is not monotone in κ: every size is tried)
         for kappa in regions:
             got = _solve_region(A, B, W1, W2, u_max, v1, v2, kappa, rho)
             if got is None:
                 continue
-            P, radius, info = got
-            lam_min = float(np.linalg.eigvalsh(P).min())
-            # ‖δ_k‖ ≤ ρᵏ / √λmin(P) from E's boundary; within tol − ‖x*‖ from step k on
-            k = math.ceil(math.log((tol - bound) * math.sqrt(lam_min)) / math.log(rho)) if (
-                tol - bound) * math.sqrt(lam_min) < 1 else 0
-            if k <= k_tail and (best is None or radius > best[1]):
-                best = (P, radius, info, k)
+            P, level, info = got
+            eig = np.linalg.eigvalsh(P)
+            inner, outer = math.sqrt(level / eig.max()), math.sqrt(level / eig.min())
+            # ‖δ_k‖ ≤ ρᵏ·outer from anywhere in E; within tol − ‖x*‖ from step k on
+            k = math.ceil(math.log((tol - bound) / outer) / math.log(rho)) if outer > tol - bound else 0
+            why = refusal(inner, outer, bound, k, k_tail, x_div)
+            if why:
+                refused.add(why)
+            elif best is None or inner > best[2]:
+                best = (P, level, inner, outer, info, k)
     if best is None:
+        why = "; ".join(sorted(refused)) if refused else "no feasible LMI"
         return Certificate(certified=False, center=x_star.tolist(), ultimate_bound=bound,
-                           reason="no region size and rate on the grid gave a feasible LMI that reaches tol "
-                                  "before the verdict's tail", **base)
-    P, radius, info, k = best
-    return Certificate(certified=True, asymptotic=True, P=P.tolist(), level=1.0, center=x_star.tolist(),
-                       ultimate_bound=bound, radius=radius - bound, rate=info["rho"], steps_to_tol=k,
-                       reason=f"E = {{(x − x*)ᵀP(x − x*) ≤ 1}} invariant, V contracts by ρ² = {info['rho'] ** 2:.4g}; "
-                              f"contains the ball ‖x‖ ≤ {radius - bound:.3g} about 0",
-                       extra={"kappa": info["kappa"], "ball_about_center": radius}, **base)
+                           reason=f"no region size and rate on the grid certifies ({why})", **base)
+    P, level, inner, outer, info, k = best
+    return Certificate(certified=True, asymptotic=True, P=P.tolist(), level=level, center=x_star.tolist(),
+                       ultimate_bound=bound, radius=inner - bound, rate=info["rho"], steps_to_tol=k,
+                       reason=f"E = {{(x − x*)ᵀP(x − x*) ≤ {level:.6g}}} invariant, V contracts by ρ² = "
+                              f"{info['rho'] ** 2:.4g} (LMI ⪯ {info['lmi_max_eig']:.3g}·I < −{LMI_MARGIN:g}·I); "
+                              f"contains the ball ‖x‖ ≤ {inner - bound:.3g} about 0",
+                       extra={"kappa": info["kappa"], "ball_about_center": inner, "outer_reach": bound + outer,
+                              "lmi_max_eig": info["lmi_max_eig"], "lmi_margin": LMI_MARGIN}, **base)
 
 
-def boundary_states(cert: Certificate, count: int) -> np.ndarray:
-    """``count`` states on the boundary of a certificate's E: x* + L⁻ᵀu with P = L Lᵀ, ‖u‖ = 1
-    (u at evenly spaced angles in 2-D; Gaussian directions, seeded, otherwise)."""
-    P = np.asarray(cert.P) / cert.level
+def _in_ellipsoid(center: np.ndarray, P: np.ndarray, count: int, rng: np.random.Generator,
+                  surface: bool) -> np.ndarray:
+    """``count`` states of {x : (x − c)ᵀP(x − c) ≤ 1}: on its boundary (evenly spaced angles in 2-D,
+    Gaussian directions otherwise) or uniform in its volume (a direction times U^{1/n})."""
     n = P.shape[0]
-    if n == 2:
+    if surface and n == 2:
         th = np.linspace(0, 2 * np.pi, count, endpoint=False)
         u = np.stack([np.cos(th), np.sin(th)], 1)
     else:
-        u = np.random.default_rng(0).standard_normal((count, n))
+        u = rng.standard_normal((count, n))
         u /= np.linalg.norm(u, axis=1, keepdims=True)
+        if not surface:
+            u *= rng.uniform(size=(count, 1)) ** (1.0 / n)
     L = np.linalg.cholesky(P)
-    return np.asarray(cert.center) + np.linalg.solve(L.T, u.T).T
+    return np.asarray(center) + np.linalg.solve(L.T, u.T).T
+
+
+def boundary_states(cert: Certificate, count: int) -> np.ndarray:
+    """``count`` states on the boundary of a certificate's E: x* + L⁻ᵀu with P/level = L Lᵀ, ‖u‖ = 1
+    (u at evenly spaced angles in 2-D; Gaussian directions, seeded, otherwise)."""
+    return _in_ellipsoid(np.asarray(cert.center), np.asarray(cert.P) / cert.level, count,
+                         np.random.default_rng(0), surface=True)
+
+
+def sample_states(cert: Certificate, boundary: int, interior: int, ball: int, seed: int = 0) -> dict[str, np.ndarray]:
+    """The states a certificate claims, by where they lie: ``boundary`` on E's boundary, ``interior``
+    uniform inside E, ``ball`` uniform in the ball ‖x‖ ≤ ``radius`` about 0 (seeded)."""
+    rng = np.random.default_rng(seed)
+    n = len(cert.center)
+    return {"boundary": boundary_states(cert, boundary),
+            "interior": _in_ellipsoid(np.asarray(cert.center), np.asarray(cert.P) / cert.level, interior, rng, False),
+            "ball": _in_ellipsoid(np.zeros(n), np.eye(n) / cert.radius ** 2, ball, rng, False)}
+
+
+def inside(cert: Certificate | dict, x: np.ndarray) -> np.ndarray:
+    """Whether each state of ``x`` lies in a certified E: (x − x*)ᵀP(x − x*) ≤ level."""
+    c = cert if isinstance(cert, dict) else asdict(cert)
+    d = np.asarray(x, dtype=float) - np.asarray(c["center"])
+    return np.einsum("ij,jk,ik->i", d, np.asarray(c["P"]), d) <= c["level"]
 
 
 # ------------------------------------------------------------------ quantized learned loop
-def certify_actor_quantized(actor: Actor, A, B, m2_max: float, controller: str = "ddpg",
-                            alpha2: float = math.nan, train_seed: int | None = None) -> Certificate:
-    """The quantized loop's sector test (see the module's docstring): never ``certified`` here; the
-    reason says whether a sector-only certificate is impossible (vertex LMI infeasible) or whether
-    only this module's method is missing."""
+def _vertex_lmi_status(A: np.ndarray, B: np.ndarray, K: np.ndarray, gains: tuple[float, ...], solver: str) -> str:
+    """The status of the vertex LMI P ⪰ I, (A + gBK)ᵀP(A + gBK) ≺ P for each g of ``gains`` (as
+    [[P, AclᵀP], [P·Acl, P]] ≻ 0), solved by ``solver``."""
     import cvxpy as cp
 
+    n = A.shape[0]
+    P = cp.Variable((n, n), symmetric=True)
+    cons = [P >> np.eye(n)]
+    for g in gains:
+        Acl = A + g * B @ K
+        cons.append(cp.bmat([[P, Acl.T @ P], [P @ Acl, P]]) >> 1e-6 * np.eye(2 * n))
+    prob = cp.Problem(cp.Minimize(cp.trace(P)), cons)
+    try:
+        prob.solve(solver=solver)
+    except cp.SolverError as e:
+        return f"solver error ({e})"
+    return str(prob.status)
+
+
+def certify_actor_quantized(actor: Actor, A, B, m2_max: float, controller: str = "ddpg",
+                            alpha2: float = math.nan, train_seed: int | None = None) -> Certificate:
+    """The quantized loop's sector test (see the module's docstring), never ``certified`` here. It
+    says "no common quadratic Lyapunov function of the linearized sector loop" only when that is
+    proven twice over: a vertex A + gBK with spectral radius ≥ 1 (then no V exists at all), or
+    Clarabel and, independently, SCS both finding the vertex LMI infeasible (status ``infeasible``,
+    not ``infeasible_inaccurate``); otherwise "not found". The linearization is x⁺ = (A + gBK)x: it
+    drops the (g − 1)Bμ(x*) offset, so it says nothing of the nonlinear quantized loop."""
     A, B = np.asarray(A, dtype=float), np.asarray(B, dtype=float)
     base = dict(controller=controller, alpha2=alpha2, quantized=True, train_seed=train_seed,
-                method="common quadratic V for x⁺ = (A + gBK)x, g ∈ [1, M2_max] (vertex LMI)")
+                method="common quadratic V for the linearized sector loop x⁺ = (A + gBK)x, g ∈ [1, M2_max] "
+                       "(vertex LMI; the (g − 1)Bμ(x*) offset dropped)")
     x_star = equilibrium(actor, A, B)
     at = torch.as_tensor(x_star if x_star is not None else np.zeros(A.shape[0]))
     with torch.no_grad():
         K = copy.deepcopy(actor).double().local_gain(at).numpy().reshape(B.shape[1], A.shape[0])
-    n = A.shape[0]
-    P = cp.Variable((n, n), symmetric=True)
-    cons = [P >> np.eye(n)]
-    for g in (1.0, m2_max):
-        Acl = A + g * B @ K
-        cons.append(cp.bmat([[P, Acl.T @ P], [P @ Acl, P]]) >> 1e-6 * np.eye(2 * n))
-    prob = cp.Problem(cp.Minimize(cp.trace(P)), cons)
-    prob.solve(solver=cp.CLARABEL)
-    evidence = {"K": K.tolist(), "m2_max": m2_max, "solver": "CLARABEL", "status": prob.status,
-                "spectral_radius": [float(max(abs(np.linalg.eigvals(A + g * B @ K)))) for g in (1.0, m2_max)]}
-    if prob.status in ("infeasible", "infeasible_inaccurate"):
-        reason = (f"no quadratic V decreases for every gain in the quantizer's sector q(u)/u ∈ [1, {m2_max:.3g}] "
-                  f"even for the linearization at x* (vertex LMI {prob.status}; ρ(A + gBK) = "
-                  f"{evidence['spectral_radius'][0]:.3g}, {evidence['spectral_radius'][1]:.3g} at g = 1, "
-                  f"{m2_max:.3g}): a sector-only certificate of the quantized loop cannot exist")
+    gains = (1.0, m2_max)
+    radii = [float(max(abs(np.linalg.eigvals(A + g * B @ K)))) for g in gains]
+    clarabel = _vertex_lmi_status(A, B, K, gains, "CLARABEL")
+    scs = _vertex_lmi_status(A, B, K, gains, "SCS") if clarabel.startswith("infeasible") else None
+    evidence = {"K": K.tolist(), "m2_max": m2_max, "status": clarabel, "status_scs": scs, "spectral_radius": radii}
+    sector = f"q(u)/u ∈ [1, {m2_max:.3g}]"
+    if max(radii) > 1 + 1e-9:
+        g = gains[int(np.argmax(radii))]
+        evidence["proof"] = "unstable vertex"
+        reason = (f"no common quadratic Lyapunov function of the linearized sector loop ({sector}): its vertex "
+                  f"g = {g:.3g} is itself unstable, ρ(A + gBK) = {max(radii):.3g} (vertex LMI: Clarabel {clarabel})")
+    elif clarabel == "infeasible" and scs == "infeasible":
+        evidence["proof"] = "Clarabel and SCS infeasible"
+        reason = (f"no common quadratic Lyapunov function of the linearized sector loop ({sector}): the vertex LMI "
+                  f"is infeasible for Clarabel and for SCS, although each vertex is stable (ρ = "
+                  f"{radii[0]:.3g}, {radii[1]:.3g})")
     else:
-        reason = (f"the linearization admits a common quadratic V over the sector (vertex LMI {prob.status}); "
-                  "a certificate of the nonlinear quantized loop is not implemented")
+        evidence["proof"] = None
+        found = "admits a common quadratic V" if clarabel in ("optimal", "optimal_inaccurate") else (
+            f"is {clarabel} for Clarabel" + (f", {scs} for SCS" if scs else "") + ", unconfirmed")
+        reason = (f"not found: the linearized sector loop ({sector}) {found}; a certificate of the nonlinear "
+                  "quantized loop is not implemented")
     return Certificate(certified=False, reason=reason, center=None if x_star is None else x_star.tolist(),
                        extra=evidence, **base)
 
@@ -334,7 +419,7 @@ def for_run(cfg, design, learners: dict[tuple[str, int | None], Actor], give_up_
                     f"not tried: not certified at the {len(run)} smaller α2 = "
                     f"{', '.join(f'{a:g}' for a in run)} in a row")).as_dict())
             else:
-                cert = certify_actor(actor, Aw, Bw, ev.tol, ev.horizon, tail, name, alpha2, seed)
+                cert = certify_actor(actor, Aw, Bw, ev.tol, ev.horizon, tail, name, alpha2, seed, x_div=ev.x_div)
                 misses[(name, seed)] = [] if cert.certified else [*run, alpha2]
                 out.append(cert.as_dict())
             out.append(certify_actor_quantized(actor, Aw, Bw, m2_max, name, alpha2, seed).as_dict())
@@ -342,9 +427,11 @@ def for_run(cfg, design, learners: dict[tuple[str, int | None], Actor], give_up_
 
 
 # ------------------------------------------------------------------ certificates against simulation
-def simulate_unquantized(cfg, actor: Actor, alpha2: float, x0: np.ndarray) -> list[dict]:
-    """Records of ``actor`` on A_w(α2) from each x0, in the certificates' setting: switched at k = 0,
-    controller on from k = 0, no quantizer, η ≡ 1 (the run's plant, horizon and verdict)."""
+def simulate_unquantized(cfg, actor: Actor, alpha2: float, x0: np.ndarray, dtype: torch.dtype = torch.float32
+                         ) -> list[dict]:
+    """Records of ``actor`` (run in ``dtype``: float32 as the evaluation runs it, or float64) on
+    A_w(α2) from each x0, in the certificates' setting: switched at k = 0, controller on from k = 0,
+    no quantizer, η ≡ 1 (the run's plant, horizon and verdict)."""
     import dataclasses
 
     from rl_vs_aqc.app import evaluate
@@ -354,37 +441,61 @@ def simulate_unquantized(cfg, actor: Actor, alpha2: float, x0: np.ndarray) -> li
         cfg, controllers=(), alpha2=(alpha2,), t_d=(0,), p_bar=(0.0,), x0=tuple(tuple(map(float, v)) for v in x0),
         experiment=None, certify=False, controller=dataclasses.replace(cfg.controller, k_on=0),
         quantizer=dataclasses.replace(cfg.quantizer, enabled=False),
-        eval=dataclasses.replace(cfg.eval, n_seeds=1, trajectories=False, tb_traces=0, shard=None))
-    policy = DDPGPolicy(actor, gain=False, n_state=len(x0[0]))
+        eval=dataclasses.replace(cfg.eval, n_seeds=1, trajectories=False, tb_traces=0, shard=None, fused=False))
+    policy = DDPGPolicy(copy.deepcopy(actor).to(dtype), gain=False, n_state=len(x0[0]))
     return evaluate(sim, progress_bar=False, extra={"learned": policy}).records
 
 
-def check_against_simulation(cfg, certs: list[dict], actors: dict[tuple, Actor], boundary: int = 24) -> dict:
-    """Soundness and agreement of a run's unquantized learner certificates: for each certified
-    entry, ``boundary`` states on its E's boundary simulated (every one must be stable, else the
-    certificate is contradicted); for every tried entry, the test x0 simulated in the same setting
-    (✓: stable from all), against certified: agree (both or neither), conservative (✓, not
-    certified), or the test x0 outside the certified ball (certified, not ✓)."""
-    out = {"boundary_rollouts": 0, "contradicted": [], "agree": 0, "conservative": [], "outside_ball": [],
-           "tried": 0}
+SAMPLES = {"boundary": 256, "interior": 1000, "ball": 1000}  # states simulated per certified E, by where
+PRECISIONS = {"float32": torch.float32, "float64": torch.float64}
+
+
+def check_against_simulation(cfg, certs: list[dict], actors: dict[tuple, Actor], samples: dict | None = None) -> dict:
+    """Soundness and agreement of a run's unquantized learner certificates.
+
+    Soundness: for each certified entry, the states it claims (``samples``: so many on E's boundary,
+    uniform inside E and uniform in the certified ball about 0) simulated with the actor in float32
+    (as the evaluation runs it) and in float64; any unstable rollout contradicts the certificate.
+    Agreement: the test x0 simulated in the same setting, each judged by where it lies. A test x0
+    inside a certified E must be stable (``agree``; unstable: a contradiction); one outside E (or
+    of an entry not certified) claims nothing and is counted apart, stable or not. ``conservative``:
+    the entries not certified yet stable from every test x0."""
+    samples = SAMPLES if samples is None else samples
+    sampled = {k: {p: {"rollouts": 0, "unstable": 0} for p in PRECISIONS} for k in samples}
+    out = {"tried": 0, "certified": 0, "sampled": sampled, "contradicted": [], "agree": 0,
+           "test_x0": {"inside": 0, "inside_unstable": 0, "outside": 0, "outside_stable": 0}, "conservative": []}
+    x0 = np.asarray(cfg.x0, dtype=float)
     for c in certs:
         if c["quantized"] or c["controller"] in ("aqc", "ac") or c["method"] in ("—", "not tried"):
             continue
         actor = actors[(c["controller"], c["train_seed"])]
         out["tried"] += 1
         where = {"controller": c["controller"], "train_seed": c["train_seed"], "alpha2": c["alpha2"]}
+        bad = []
         if c["certified"]:
-            recs = simulate_unquantized(cfg, actor, c["alpha2"], boundary_states(Certificate(**c), boundary))
-            out["boundary_rollouts"] += len(recs)
-            if not all(r["stable"] for r in recs):
-                out["contradicted"].append(where)
-        ok = all(r["stable"] for r in simulate_unquantized(cfg, actor, c["alpha2"], np.asarray(cfg.x0)))
-        if ok == c["certified"]:
-            out["agree"] += 1
-        elif ok:
+            out["certified"] += 1
+            for kind, states in sample_states(Certificate(**c), **samples).items():
+                for prec, dtype in PRECISIONS.items():
+                    n_bad = sum(not r["stable"] for r in simulate_unquantized(cfg, actor, c["alpha2"], states, dtype))
+                    sampled[kind][prec]["rollouts"] += len(states)
+                    sampled[kind][prec]["unstable"] += n_bad
+                    if n_bad:
+                        bad.append({"states": kind, "precision": prec, "unstable": n_bad, "of": len(states)})
+        stable = np.array([r["stable"] for r in simulate_unquantized(cfg, actor, c["alpha2"], x0)])
+        within = inside(c, x0) if c["certified"] else np.zeros(len(x0), dtype=bool)
+        tx = out["test_x0"]
+        tx["inside"] += int(within.sum())
+        tx["inside_unstable"] += int((within & ~stable).sum())
+        tx["outside"] += int((~within).sum())
+        tx["outside_stable"] += int((~within & stable).sum())
+        out["agree"] += int((within & stable).sum())
+        if (within & ~stable).any():
+            bad.append({"states": "test x0", "precision": "float32", "unstable": int((within & ~stable).sum()),
+                        "of": int(within.sum())})
+        if bad:
+            out["contradicted"].append({**where, "by": bad})
+        if not c["certified"] and stable.all():
             out["conservative"].append(where)
-        else:
-            out["outside_ball"].append(where)
     return out
 
 

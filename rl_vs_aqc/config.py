@@ -230,6 +230,7 @@ class RunConfig:
     experiment: str | None = None      # fig5 | fig6 | table1 | sensitivity | learners: the report artefacts
     certify: bool = False              # stability certificates in metrics.json (rl_vs_aqc/certify.py)
     sb3: str | None = None             # policy=sb3:PATH: a Stable-Baselines3 model, evaluated as controller "sb3"
+    sb3_trusted: bool = False          # true: load it with SB3's own load, which unpickles it (runs its code)
 
     @property
     def train_seeds(self) -> tuple[int, ...]:
@@ -387,9 +388,10 @@ def validate(cfg: dict) -> RunConfig:
     if cfg.get("policy") is not None and not sb3_policy and len(ddpg_seeds) > 1:
         raise ConfigError("ddpg_seeds", list(ddpg_seeds), "must hold at most one seed when policy= names "
                           "the policy (set ddpg_seeds=null)")
-    certify = cfg.get("certify", False)
-    if not isinstance(certify, bool):
-        raise ConfigError("certify", certify, "must be true or false")
+    certify, sb3_trusted = cfg.get("certify", False), cfg.get("sb3_trusted", False)
+    for key, flag in (("certify", certify), ("sb3_trusted", sb3_trusted)):
+        if not isinstance(flag, bool):
+            raise ConfigError(key, flag, "must be true or false")
     experiment = cfg.get("experiment")
     if experiment is not None and experiment not in EXPERIMENTS:
         raise ConfigError("experiment", experiment, f"must be one of {', '.join(EXPERIMENTS)} (or null)")
@@ -522,13 +524,13 @@ def validate(cfg: dict) -> RunConfig:
                           f"must be ≥ p̄/(1−p̄) = {need:.3g} for train.p_bar up to {train.p_bar[1]}")
     policy, sb3 = cfg.get("policy"), None
     if sb3_policy:  # an SB3 agent, evaluated as controller "sb3"
-        from rl_vs_aqc.sb3 import SB3PolicyError, algorithm, model_path
+        from rl_vs_aqc.sb3 import SB3PolicyError, algorithm, model_path, read_policy
 
         path = model_path(str(policy))
         if not path.is_file():
             raise ConfigError("policy", policy, f"names no file ({path})")
         try:
-            algorithm(path)
+            algorithm(path) if sb3_trusted else read_policy(path)  # read as data, unless trusted
         except SB3PolicyError as e:
             raise ConfigError("policy", policy, str(e).split(": ", 1)[-1]) from None
         policy, sb3 = None, str(path)
@@ -546,7 +548,7 @@ def validate(cfg: dict) -> RunConfig:
         train=train, algo=algo, policy=policy, sb3=sb3, policy_cache=str(cfg.get("policy_cache", "outputs/policies")),
         p_bar=tuple(p_bar), alpha2=tuple(alpha2), t_d=tuple(t_d), x0=tuple(x0),
         plant=plant, channel=channel, quantizer=quant, controller=ctrl, ddpg_seeds=ddpg_seeds,
-        experiment=experiment, certify=certify,
+        experiment=experiment, certify=certify, sb3_trusted=sb3_trusted,
         eval=EvalConfig(horizon=horizon, n_seeds=n_seeds, tol=float(ev.tol), x_div=float(ev.x_div),
                         tail_fraction=float(ev.tail_fraction), tb_traces=int(ev.tb_traces),
                         trajectories=bool(trajectories), chunk=chunk, shard=shard, fused=ev.fused),

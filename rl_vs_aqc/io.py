@@ -95,18 +95,60 @@ def cat_trajectories(tds: list) -> Any:
     return torch.cat(tds, 0)
 
 
+class UntrustedFileError(ValueError):
+    """A file from a run directory that could run code when read, or a name that leaves its directory."""
+
+
+def save_tensordict(path: Path, td: Any) -> None:
+    """A TensorDict as plain tensors (``{"batch_size", "tensors"}``, nested dicts of tensors), written
+    atomically, so :func:`load_tensordict` reads it with ``weights_only=True``: no unpickling."""
+    import torch
+
+    with atomic_write(Path(path)) as tmp:
+        torch.save({"batch_size": list(td.batch_size), "tensors": td.to_dict()}, tmp)
+
+
+def load_tensordict(path: Path) -> Any:
+    """The TensorDict :func:`save_tensordict` wrote, read with ``weights_only=True`` (a file that needs
+    unpickling, such as a pickled TensorDict, raises :class:`UntrustedFileError` and runs nothing)."""
+    import pickle
+
+    import torch
+    from tensordict import TensorDict
+
+    try:
+        d = torch.load(path, weights_only=True)
+        return TensorDict(d["tensors"], batch_size=d["batch_size"])
+    except (pickle.UnpicklingError, RuntimeError, KeyError, TypeError, ValueError, EOFError) as e:
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise UntrustedFileError(f"{path}: not a plain-tensor trajectory file; refused without unpickling "
+                                 f"it ({first[:160]})") from None
+
+
+def inside_dir(root: Path, name: str) -> Path:
+    """``root/name`` when it names a file directly inside ``root`` (no separator, no '..', no link out
+    of it); else :class:`UntrustedFileError`."""
+    root = Path(root)
+    path = root / name
+    if not isinstance(name, str) or Path(name).name != name or name in ("", ".", "..") or (
+            path.resolve().parent != root.resolve()):
+        raise UntrustedFileError(f"{root}: the file name {name!r} leaves its directory; refused")
+    return path
+
+
 def read_trajectories(run_dir: Path) -> Any:
     """A run's trajectories as one TensorDict indexed like its records: ``trajectories.pt`` (float64,
     runs of at most 10,000 rollouts, or an experiment's), or the float32 parts under
-    ``trajectories/`` that a large run with ``eval.trajectories=true`` writes chunk by chunk."""
-    import torch
-
+    ``trajectories/`` that a large run with ``eval.trajectories=true`` writes chunk by chunk. Every
+    file is read as plain tensors (``weights_only=True``) and every part's name must stay inside
+    ``trajectories/``: a run directory someone sends runs no code and reads nothing outside itself
+    (:class:`UntrustedFileError`)."""
     run_dir = Path(run_dir)
     if (run_dir / "trajectories.pt").exists():
-        return torch.load(run_dir / "trajectories.pt", weights_only=False)
-    index = json.loads((run_dir / TRAJECTORY_PARTS / "index.json").read_text())
-    parts = [torch.load(run_dir / TRAJECTORY_PARTS / p["file"], weights_only=False) for p in index["parts"]]
-    return cat_trajectories(parts)
+        return load_tensordict(run_dir / "trajectories.pt")
+    parts_dir = run_dir / TRAJECTORY_PARTS
+    index = json.loads((parts_dir / "index.json").read_text())
+    return cat_trajectories([load_tensordict(inside_dir(parts_dir, p["file"])) for p in index["parts"]])
 
 
 def write_text(path: Path, text: str) -> None:

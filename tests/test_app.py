@@ -11,6 +11,7 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 
 from rl_vs_aqc.app import run
 from rl_vs_aqc.config import ConfigError, validate
+from rl_vs_aqc.io import read_trajectories
 
 SCENARIOS = sorted(p.stem for p in (ROOT / "conf" / "scenario").glob("*.yaml"))
 RECORD_KEYS = {"controller", "p_bar", "alpha2", "t_d", "x0", "seed", "stable", "peak_norm", "final_norm",
@@ -55,7 +56,7 @@ def test_outputs_schema_and_tensorboard(tmp_path):
     assert 0.15 < sum(lossy) / len(lossy) < 0.45
     assert all(r["loss_rate"] == 0 for r in m["records"] if r["p_bar"] == 0.0)
 
-    traj = torch.load(tmp_path / "trajectories.pt", weights_only=False)
+    traj = read_trajectories(tmp_path)
     assert traj.batch_size[0] == len(m["records"])
     for k in ("x", "u", "v", "applied", "eta", "K", "m2"):
         assert k in traj.keys()

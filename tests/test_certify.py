@@ -9,12 +9,19 @@ import pytest
 import torch
 
 import rl_vs_aqc
+from rl_vs_aqc import certify
 from rl_vs_aqc.certify import (
+    LMI_MARGIN,
     boundary_states,
     certify_actor,
     certify_actor_quantized,
     certify_aqc,
+    check_against_simulation,
     equilibrium,
+    inside,
+    lmi_holds,
+    refusal,
+    sample_states,
     sector_bounds,
 )
 from rl_vs_aqc.controllers.ddpg_nets import Actor
@@ -115,7 +122,7 @@ def test_no_certificate_is_contradicted_from_its_boundary(K, alpha2):
     assert cert.certified, cert.reason
     x0 = boundary_states(cert, 24)
     P, c = np.asarray(cert.P), np.asarray(cert.center)
-    np.testing.assert_allclose(np.einsum("ij,jk,ik->i", x0 - c, P, x0 - c), 1.0, rtol=1e-9)
+    np.testing.assert_allclose(np.einsum("ij,jk,ik->i", x0 - c, P, x0 - c), cert.level, rtol=1e-9)
     recs = _simulate(actor, alpha2, x0)
     assert len(recs) == 24 and all(r["stable"] for r in recs), [r["final_norm"] for r in recs]
     # the same states under no control diverge: the verdict can fail here
@@ -123,16 +130,122 @@ def test_no_certificate_is_contradicted_from_its_boundary(K, alpha2):
     assert not any(r["stable"] for r in bad)
 
 
-def test_quantized_loop_states_why_a_sector_certificate_cannot_exist():
+def test_quantized_loop_says_no_common_V_only_when_proven_twice():
     A, B = _plant(1.5)
     q = certify_actor_quantized(linear_actor([3.75, -1.25]), A, B, M2_MAX, alpha2=1.5)
-    assert not q.certified and q.extra["status"] == "infeasible" and "cannot exist" in q.reason
-    # ρ(A + gBK_g) at the sector's ends: 0 (deadbeat) at g = 1, > 1 at g = M2
+    # ρ(A + gBK_g) at the sector's ends: 0 (deadbeat) at g = 1, > 1 at g = M2: an unstable vertex proves it
     assert q.extra["spectral_radius"][0] < 1e-2 and q.extra["spectral_radius"][1] > 1
-    # a stable plant with a small gain: the sector test passes, the nonlinear certificate is not claimed
+    assert not q.certified and q.extra["proof"] == "unstable vertex"
+    assert "no common quadratic Lyapunov function of the linearized sector loop" in q.reason
+    assert "cannot exist" not in q.reason
+    # both vertices stable, yet no common V (found by a random search): Clarabel and SCS must both say so
+    A2, K2 = np.array([[0.803, -0.494], [1.458, -1.056]]), [-0.331, 0.468]
+    both = certify_actor_quantized(linear_actor(K2), A2, B, M2_MAX)
+    assert max(both.extra["spectral_radius"]) < 1
+    assert (both.extra["status"], both.extra["status_scs"], both.extra["proof"]) == (
+        "infeasible", "infeasible", "Clarabel and SCS infeasible")
+    assert "no common quadratic Lyapunov function" in both.reason
+    # a stable plant with a small gain: the sector test passes, nothing is claimed
     stable = np.array([[0.5, 0.1], [0.0, 0.5]])
     ok = certify_actor_quantized(linear_actor([0.01, 0.0]), stable, B, M2_MAX)
-    assert not ok.certified and "not implemented" in ok.reason and ok.extra["status"] == "optimal"
+    assert not ok.certified and ok.reason.startswith("not found") and ok.extra["status"] == "optimal"
+    assert ok.extra["proof"] is None
+
+
+@pytest.mark.parametrize("clarabel, scs", [("infeasible_inaccurate", "infeasible"), ("infeasible", "optimal"),
+                                           ("infeasible", "infeasible_inaccurate")])
+def test_one_solvers_infeasibility_alone_is_not_found(monkeypatch, clarabel, scs):
+    """Stable vertices and a solver's word that a second one does not confirm: "not found"."""
+    monkeypatch.setattr(certify, "_vertex_lmi_status", lambda A, B, K, g, solver: clarabel if solver == "CLARABEL"
+                        else scs)
+    A2, K2 = np.array([[0.803, -0.494], [1.458, -1.056]]), [-0.331, 0.468]
+    q = certify_actor_quantized(linear_actor(K2), A2, _plant(1.5)[1], M2_MAX)
+    assert q.extra["proof"] is None and q.reason.startswith("not found") and "no common" not in q.reason
+
+
+def test_the_re_check_wants_a_strictly_negative_lmi_with_margin():
+    P = np.eye(2)
+    assert lmi_holds(-2 * LMI_MARGIN, P) and lmi_holds(-LMI_MARGIN, P)
+    for top in (-0.5 * LMI_MARGIN, 0.0, 1e-12):  # what the solver's ⪯ 0 can return
+        assert not lmi_holds(top, P)
+    assert not lmi_holds(-1.0, np.diag([1.0, -1e-12]))  # P not positive definite
+
+
+def test_an_ellipsoid_certifies_only_with_a_ball_about_0_inside_x_div_before_the_tail():
+    assert refusal(1.0, 2.0, 0.01, 10, 269, 1e6) is None
+    assert "no ball about 0" in refusal(0.05, 2.0, 0.05, 10, 269, 1e6)  # inner radius = ‖x*‖
+    assert "x_div" in refusal(1.0, 2.0, 0.01, 10, 269, 2.01)             # ‖x*‖ + outer = x_div
+    assert "tail" in refusal(1.0, 2.0, 0.01, 270, 269, 1e6)
+    A, B = _plant(1.5)
+    good = certify_actor(linear_actor([3.75, -1.25]), A, B, TOL, H, TAIL, **FAST)
+    reach = good.extra["outer_reach"]
+    assert good.certified and good.extra["lmi_max_eig"] <= -LMI_MARGIN and good.radius > 0
+    # the verdict's divergence bound inside that E: a smaller region's E, inside x_div, or none at all
+    smaller = certify_actor(linear_actor([3.75, -1.25]), A, B, TOL, H, TAIL, x_div=0.99 * reach, **FAST)
+    assert smaller.certified and smaller.extra["outer_reach"] < 0.99 * reach
+    none = certify_actor(linear_actor([3.75, -1.25]), A, B, TOL, H, TAIL, x_div=0.1, **FAST)
+    assert not none.certified and "x_div" in none.reason
+
+
+@pytest.mark.parametrize("K, alpha2", [([3.75, -1.25], 1.5), ("zoo seed 0", 1.5)])
+def test_a_certified_E_contracts_by_rho_in_one_step_of_the_true_loop(K, alpha2):
+    """An independent check of the LMI: 4,000 states of E, one step of the actual (tanh) closed
+    loop in float64: V(δ⁺) ≤ ρ²V(δ) and δ⁺ stays in E."""
+    A, B = _plant(alpha2)
+    actor = zoo_actor(0) if isinstance(K, str) else linear_actor(K, bias=0.0005)
+    grid = {"rhos": (0.98,), "regions": (0.5, 1.0)} if isinstance(K, str) else FAST
+    cert = certify_actor(actor, A, B, TOL, H, TAIL, alpha2=alpha2, **grid)
+    assert cert.certified, cert.reason
+    s = sample_states(cert, boundary=1000, interior=3000, ball=0)
+    x = np.concatenate([s["boundary"], s["interior"]])
+    net = actor.double()
+    with torch.no_grad():
+        u = net(torch.as_tensor(x)).numpy()
+    xn = x @ A.T + u @ B.T
+    P, c = np.asarray(cert.P), np.asarray(cert.center)
+    V, Vn = (np.einsum("ij,jk,ik->i", y - c, P, y - c) for y in (x, xn))
+    assert np.all(Vn <= cert.rate ** 2 * V + 1e-12) and np.all(inside(cert, xn))
+    assert np.all(inside(cert, s["boundary"] + 0.999 * (c - s["boundary"])))
+
+
+def _check_cfg(tmp_path, x0):
+    from helpers import compose_cfg
+
+    return compose_cfg(tmp_path, "x0=" + str(x0).replace(" ", ""), "alpha2=[1.5]")[0]
+
+
+def test_a_certificate_enlarged_by_hand_is_contradicted_and_x0_outside_claim_nothing(tmp_path):
+    """The honest deadbeat certificate: every sampled state (boundary, interior, ball; float32 and
+    float64) stable, the test x0 inside E counted as agreeing, the one outside counted apart. The
+    same E enlarged by hand (level × 10⁶) claims states from which the saturated actor diverges:
+    the sampled states and the test x0 now inside it contradict it."""
+    A, B = _plant(1.5)
+    actor = linear_actor([3.75, -1.25])
+    cert = certify_actor(actor, A, B, TOL, H, TAIL, controller="ddpg", alpha2=1.5, train_seed=0, **FAST)
+    assert cert.certified
+    far = [300.0, -300.0]  # saturates the actor: diverges
+    near = (np.asarray(cert.center) + 0.5 * (boundary_states(cert, 4)[0] - np.asarray(cert.center))).tolist()
+    cfg = _check_cfg(tmp_path, [near, far])
+    samples = {"boundary": 16, "interior": 32, "ball": 32}
+    honest = check_against_simulation(cfg, [cert.as_dict()], {("ddpg", 0): actor}, samples)
+    assert honest["contradicted"] == [] and honest["certified"] == honest["tried"] == 1
+    for kind, n in samples.items():
+        assert honest["sampled"][kind] == {"float32": {"rollouts": n, "unstable": 0},
+                                           "float64": {"rollouts": n, "unstable": 0}}
+    assert honest["test_x0"] == {"inside": 1, "inside_unstable": 0, "outside": 1, "outside_stable": 0}
+    assert honest["agree"] == 1
+    fake = {**cert.as_dict(), "level": cert.level * 1e6, "radius": cert.radius * 1e3}
+    assert inside(fake, np.array([far]))[0]
+    bad = check_against_simulation(cfg, [fake], {("ddpg", 0): actor}, samples)
+    (entry,) = bad["contradicted"]
+    by = {(b["states"], b["precision"]) for b in entry["by"]}
+    assert ("test x0", "float32") in by and ("interior", "float64") in by and ("ball", "float32") in by
+    assert bad["test_x0"]["inside_unstable"] == 1 and bad["agree"] == 1
+    # a tried entry that is not certified claims nothing: its test x0 all count as outside
+    none = {**cert.as_dict(), "certified": False}
+    quiet = check_against_simulation(cfg, [none], {("ddpg", 0): actor}, samples)
+    assert quiet["contradicted"] == [] and quiet["test_x0"]["outside"] == 2 and quiet["agree"] == 0
+    assert quiet["sampled"]["ball"]["float32"]["rollouts"] == 0
 
 
 def test_aqc_and_ac_entries_come_from_theorem_1():
@@ -205,9 +318,12 @@ def test_table1_gains_certified_rows_and_none_is_contradicted(tmp_path):
     certs, check = data["certificates"], data["check"]
     plain = [c for c in certs if c["controller"] == "ddpg" and not c["quantized"]]
     n_cert = sum(c["certified"] for c in plain)
-    assert n_cert >= 3 and check["boundary_rollouts"] == 24 * n_cert and check["contradicted"] == []
+    assert n_cert >= 3 and check["certified"] == n_cert and check["contradicted"] == []
+    for kind, n in certify.SAMPLES.items():
+        assert all(check["sampled"][kind][p] == {"rollouts": n * n_cert, "unstable": 0} for p in ("float32", "float64"))
     row = [ln for ln in md.splitlines() if ln.startswith("| DDPG certified, v = u")][0]
     assert sum(int(cell.split("/")[0]) for cell in row.split("|")[2:-1]) == n_cert
-    assert check["agree"] + len(check["conservative"]) + len(check["outside_ball"]) == check["tried"]
+    tx = check["test_x0"]
+    assert tx["inside"] + tx["outside"] == 3 * check["tried"] and check["agree"] == tx["inside"] - tx["inside_unstable"]
     text = "\n".join(certificate_lines(data))
     assert f"{n_cert} of {len(plain)} (seed, α2) certified" in text and "0 certificates contradicted" in text

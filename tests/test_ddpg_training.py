@@ -14,6 +14,7 @@ from tensordict import TensorDict
 from rl_vs_aqc.app import run
 from rl_vs_aqc.envs.build import make_design, make_plants
 from rl_vs_aqc.evaluation.grid import make_grid
+from rl_vs_aqc.io import read_trajectories
 from rl_vs_aqc.training.algorithms.ddpg import make_ddpg_agent, make_loss_module, make_optimizers, make_updater
 from rl_vs_aqc.training.loop import CheckpointDamaged, NominalEvaluator, train_learner, untrained_actor
 from rl_vs_aqc.training.policy_cache import PolicyCacheError, get_policy, load_policy
@@ -140,7 +141,7 @@ def test_ddpg_scenarios_end_to_end(tmp_path, scenario):
     assert all(r["p_bar"] == (0.3 if scenario == "ddpg_loss" else 0.0) for r in res["records"])
     ddpg = [r for r in res["records"] if r["controller"] == "ddpg"]
     assert len(ddpg) == 6 and all(r["effort"] is not None for r in ddpg)
-    traj = torch.load(tmp_path / "run" / "trajectories.pt", weights_only=False)
+    traj = read_trajectories(tmp_path / "run")
     assert traj["K"].shape[0] == len(res["records"])  # DDPG's K is its local gain ∂μ/∂x
     assert math.isfinite(res["ddpg"]["train_seconds"])
 

@@ -19,6 +19,7 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 from rl_vs_aqc.app import run
 from rl_vs_aqc.design import gain_update
 from rl_vs_aqc.envs import QuantizedPlantEnv
+from rl_vs_aqc.io import read_trajectories
 from rl_vs_aqc.quantizer import choose_level_gain, choose_level_trajectory, sector_delta, sector_levels
 
 F64 = torch.float64
@@ -39,7 +40,7 @@ def test_divergence_is_a_verdict_not_a_nan(tmp_path):
     assert all(r["stable"] and r["diverged_step"] is None for r in res["records"] if r["alpha2"] == 2)
     json.loads((tmp_path / "run" / "metrics.json").read_text(),
                parse_constant=lambda c: pytest.fail(f"non-finite {c} in metrics.json"))
-    traj = torch.load(tmp_path / "run" / "trajectories.pt", weights_only=False)
+    traj = read_trajectories(tmp_path / "run")
     for key in ("x", "u", "v", "applied", "K", "m2"):
         assert torch.isfinite(traj[key]).all(), key
     (events,) = (tmp_path / "run" / "tb").rglob("events.out.tfevents*")

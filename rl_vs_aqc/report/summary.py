@@ -188,9 +188,15 @@ def sensitivity_lines(sens: dict) -> list[str]:
     return [*L, ""]
 
 
+def _sampled(check: dict) -> int:
+    """The rollouts a certificate check simulated from the certified sets, every kind and precision."""
+    return sum(p["rollouts"] for kind in check["sampled"].values() for p in kind.values())
+
+
 def certificate_lines(c: dict) -> list[str]:
     """Certificates beside the simulations (Table 1's run with certify=true)."""
     ch, certs = c["check"], c["certificates"]
+    tx = ch["test_x0"]
     learned = [e for e in certs if e["controller"] not in ("aqc", "ac")]
     plain = [e for e in learned if not e["quantized"]]
     quant = [e for e in learned if e["quantized"]]
@@ -198,21 +204,23 @@ def certificate_lines(c: dict) -> list[str]:
          f"Unquantized learner loops (v = u, on A_w(α2), controller on from k = 0): "
          f"{sum(e['certified'] for e in plain)} of {len(plain)} (seed, α2) certified "
          f"({ch['tried']} tried); quantized loops: {sum(e['certified'] for e in quant)} of {len(quant)}.",
-         f"Soundness: {ch['boundary_rollouts']} rollouts from the boundaries of the certified E, "
+         f"Soundness: {_sampled(ch)} rollouts from the states the certified E claim (its boundary, its "
+         f"interior and the certified ball about 0; the actor in float32 and in float64), "
          f"{len(ch['contradicted'])} certificates contradicted"
          + (f" ({ch['contradicted']})" if ch["contradicted"] else "") + ".",
-         f"Against the test x0 in the same setting: simulation and certificate agree in {ch['agree']} of "
-         f"{ch['tried']} tried entries; the certificate is conservative (✓ from every test x0, not certified) "
-         f"in {len(ch['conservative'])}"
+         f"Against the test x0 in the same setting ({ch['tried']} tried entries): {tx['inside']} (entry, x0) "
+         f"lie inside a certified E, {ch['agree']} of them stable as certified; {tx['outside']} lie outside "
+         f"every certified E (nothing claimed), {tx['outside_stable']} of them stable; the certificate is "
+         f"conservative (not certified, ✓ from every test x0) in {len(ch['conservative'])} entries"
          + (" (α2 = " + ", ".join(sorted({f"{w['alpha2']:g}" for w in ch["conservative"]})) + ")"
-            if ch["conservative"] else "")
-         + f"; certified but the test x0 lie outside its ball in {len(ch['outside_ball'])}.", ""]
+            if ch["conservative"] else "") + ".", ""]
     if quant:
-        infeasible = sum(e["extra"].get("status") in ("infeasible", "infeasible_inaccurate") for e in quant)
-        L += [f"Quantized loops: the vertex LMI over the quantizer's sector [1, M2_max] is infeasible for "
-              f"{infeasible} of {len(quant)}: no quadratic V decreases for every gain in the sector, so no "
-              f"sector-only certificate exists for them; the other {len(quant) - infeasible} are not certified "
-              "because a certificate using more of the quantizer's structure is not implemented.", ""]
+        proven = sum(bool(e["extra"].get("proof")) for e in quant)
+        L += [f"Quantized loops: no common quadratic Lyapunov function of the linearized sector loop "
+              f"(q(u)/u ∈ [1, M2_max], the (g − 1)Bμ(x*) offset dropped) for {proven} of {len(quant)}, each "
+              "proven by an unstable vertex or by two solvers; for the other "
+              f"{len(quant) - proven} none was found. A certificate using more of the quantizer's structure "
+              "is not implemented.", ""]
     return L
 
 

@@ -1,0 +1,141 @@
+"""Files someone sends you are data: a run directory's trajectories and an SB3 model file are read
+without unpickling (``weights_only=True``), a name that leaves the run directory is refused, and a
+payload that would write a marker file when unpickled is refused in one line, having run nothing."""
+
+import json
+import os
+import subprocess
+import sys
+import zipfile
+
+import numpy as np
+import pytest
+import torch
+from helpers import ROOT
+from tensordict import TensorDict
+
+from rl_vs_aqc.io import UntrustedFileError, load_tensordict, read_trajectories, save_tensordict
+from rl_vs_aqc.sb3 import SB3PolicyError, read_policy
+
+
+class Payload:
+    """Unpickling this creates ``path`` (a stand-in for any code a pickle can run)."""
+
+    def __init__(self, path):
+        self.path = str(path)
+
+    def __reduce__(self):
+        return (open, (self.path, "w"))
+
+
+def test_trajectories_round_trip_as_plain_tensors(tmp_path):
+    td = TensorDict({"x": torch.randn(4, 7, 2, dtype=torch.float64), "eta": torch.rand(4, 7) < 0.5,
+                     "K": torch.randn(4, 7, 1, 2)}, batch_size=[4])
+    save_tensordict(tmp_path / "trajectories.pt", td)
+    torch.load(tmp_path / "trajectories.pt", weights_only=True)  # loadable as weights alone
+    back = read_trajectories(tmp_path)
+    assert back.batch_size == td.batch_size and set(back.keys()) == set(td.keys())
+    assert all(torch.equal(back[k], td[k]) and back[k].dtype == td[k].dtype for k in td.keys())
+
+
+def test_a_malicious_run_directory_runs_no_code_and_reads_nothing_outside(tmp_path):
+    marker = tmp_path / "pwned"
+    run = tmp_path / "run"
+    run.mkdir()
+    torch.save(Payload(marker), run / "trajectories.pt")
+    with pytest.raises(UntrustedFileError) as e:
+        read_trajectories(run)
+    assert "\n" not in str(e.value) and "refused" in str(e.value) and not marker.exists()
+    with pytest.raises(UntrustedFileError):
+        load_tensordict(run / "trajectories.pt")
+    assert not marker.exists()
+    # parts named by index.json: one outside the run directory, one through a link out of it
+    secret = tmp_path / "secret.pt"
+    save_tensordict(secret, TensorDict({"x": torch.zeros(1, 2)}, batch_size=[1]))
+    (run / "trajectories.pt").unlink()
+    parts = run / "trajectories"
+    parts.mkdir()
+    for name in ("../../secret.pt", "/etc/passwd", "..", "link.pt"):
+        if name == "link.pt":
+            os.symlink(secret, parts / "link.pt")
+        (parts / "index.json").write_text(json.dumps({"parts": [{"file": name, "rows": [0, 1]}]}))
+        with pytest.raises(UntrustedFileError, match="leaves its directory"):
+            read_trajectories(run)
+
+
+def _td3_zip(tmp_path, **kw):
+    sb3 = pytest.importorskip("stable_baselines3")
+    import gymnasium as gym
+
+    import rl_vs_aqc.gym  # noqa: F401
+
+    model = sb3.TD3("MlpPolicy", gym.make("rl_vs_aqc/QuantizedPlant-v0"), seed=0, device="cpu",
+                    policy_kwargs={"net_arch": [16, 8]}, **kw)
+    path = tmp_path / "td3.zip"
+    model.save(path)
+    return model, path
+
+
+def _rewrite(src, dst, **members):
+    """A copy of the zip ``src`` with the given members replaced."""
+    with zipfile.ZipFile(src) as z, zipfile.ZipFile(dst, "w") as out:
+        for item in z.namelist():
+            out.writestr(item, members.get(item.replace(".", "_"), z.read(item)))
+
+
+@pytest.mark.parametrize("algo, kw", [
+    ("TD3", {"policy_kwargs": {"net_arch": [16, 8]}}), ("DDPG", {}), ("SAC", {"policy_kwargs": {"net_arch": [32]}}),
+    ("PPO", {"policy_kwargs": {"net_arch": [16], "activation_fn": torch.nn.ReLU}}), ("A2C", {})])
+def test_an_sb3_file_read_as_data_acts_as_sb3s_own_predict(tmp_path, algo, kw):
+    """The policy rebuilt from policy.pth and the readable JSON equals SB3's deterministic
+    ``predict`` (loaded by SB3, i.e. unpickled) on states large enough to saturate the action."""
+    sb3 = pytest.importorskip("stable_baselines3")
+    import gymnasium as gym
+
+    import rl_vs_aqc.gym  # noqa: F401
+
+    model = getattr(sb3, algo)("MlpPolicy", gym.make("rl_vs_aqc/QuantizedPlant-v0"), seed=1, device="cpu", **kw)
+    with torch.no_grad():  # weights large enough that tanh saturates and PPO's clip at ±100 binds
+        for p in model.policy.parameters():
+            p.mul_(8.0)
+        if hasattr(model.policy, "action_net"):  # PPO's and A2C's head starts at gain 0.01
+            model.policy.action_net.weight.mul_(1000.0)
+    model.save(tmp_path / "m.zip")
+    x = np.random.default_rng(0).normal(scale=300.0, size=(300, 2))
+    want, _ = getattr(sb3, algo).load(tmp_path / "m.zip", device="cpu").predict(x, deterministic=True)
+    got = read_policy(tmp_path / "m.zip")(torch.as_tensor(x)).numpy()
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+    assert np.abs(want).max() > 50  # the saturated or clipped range is exercised
+
+
+def test_a_malicious_sb3_zip_is_refused_in_one_line_and_runs_nothing(tmp_path):
+    _, good = _td3_zip(tmp_path)
+    marker = tmp_path / "pwned"
+    # 1. policy.pth is a pickle whose loading would run code: refused, nothing run
+    torch.save(Payload(marker), tmp_path / "evil.pth")
+    evil = tmp_path / "evil.zip"
+    _rewrite(good, evil, policy_pth=(tmp_path / "evil.pth").read_bytes())
+    with pytest.raises(SB3PolicyError) as e:
+        read_policy(evil)
+    assert "\n" not in str(e.value) and "without unpickling" in str(e.value) and not marker.exists()
+    p = subprocess.run([sys.executable, "train.py", "scenario=aqc", f"policy=sb3:{evil}", "t_d=[10]",
+                        f"hydra.run.dir={tmp_path / 'run'}"], cwd=ROOT, capture_output=True, text=True)
+    lines = p.stderr.strip().splitlines()
+    assert p.returncode == 2 and len(lines) == 1 and lines[0].startswith("error: policy="), p.stderr[-800:]
+    assert not marker.exists() and not (tmp_path / "run" / "metrics.json").exists()
+    # 2. the JSON's cloudpickled fields carry the payload: never unpickled, the weights read as data
+    import base64
+    import pickle
+
+    data = json.loads(zipfile.ZipFile(good).read("data"))
+    for key in ("policy_class", "observation_space", "action_space"):
+        data[key][":serialized:"] = base64.b64encode(pickle.dumps(Payload(marker))).decode()
+    sneaky = tmp_path / "sneaky.zip"
+    _rewrite(good, sneaky, data=json.dumps(data).encode())
+    assert read_policy(sneaky)(torch.ones(2, 2)).shape == (2, 1) and not marker.exists()
+    # 3. a policy class outside the known MlpPolicies is refused, naming the trust flag
+    data["policy_class"]["__module__"] = "somebody.policies"
+    _rewrite(good, tmp_path / "other.zip", data=json.dumps(data).encode())
+    with pytest.raises(SB3PolicyError, match="sb3_trusted=true"):
+        read_policy(tmp_path / "other.zip")
+    assert not marker.exists()

@@ -31,7 +31,7 @@ def main(argv: list[str] | None = None) -> dict[str, int]:
     ap.add_argument("overrides", nargs="*", default=["alpha2=[1.5,2]", "t_d=[10,20,30]"],
                     help="Hydra overrides of the evaluation grid")
     args = ap.parse_args(argv)
-    env = gym.make("rl_vs_aqc/QuantizedPlant-v0", horizon=200)
+    env = gym.make("rl_vs_aqc/QuantizedPlant-v0")  # the training task: episodes of train.episode_len = 200
     noise = NormalActionNoise(np.zeros(1), 3.0 * np.ones(1))  # action units: |u| ≤ 100, stabilizing |u| ≲ 10
     model = TD3("MlpPolicy", env, action_noise=noise, learning_starts=min(1000, args.steps // 2),
                 seed=args.seed, verbose=0, device="cpu")

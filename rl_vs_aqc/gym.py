@@ -1,21 +1,28 @@
-"""The plant as a Gymnasium env, for any RL library (Stable-Baselines3, CleanRL, your own).
+"""The plant as Gymnasium envs, for any RL library (Stable-Baselines3, CleanRL, your own).
 
-``import rl_vs_aqc.gym`` registers
+``import rl_vs_aqc.gym`` registers two tasks, each the very TorchRL env this framework uses, for one
+plant, configured by Hydra ``overrides`` as on the command line (``overrides=["train.T_h=50"]``):
 
-- ``rl_vs_aqc/QuantizedPlant-v0``: the nominal plant (α2 = α1, η ≡ 1), the paper's training task;
-- ``rl_vs_aqc/QuantizedPlantLoss-v0``: the lossy channel (p̄ = 0.3);
-- ``rl_vs_aqc/QuantizedPlantSwitch-v0``: the switch A → A_w(α2 = 2) at t_d = 10;
-- ``rl_vs_aqc/QuantizedPlantLossSwitch-v0``: both,
+- ``rl_vs_aqc/QuantizedPlant-v0``, the **training task** (:class:`TrainingTask`): the env our
+  learners train on (:func:`rl_vs_aqc.envs.build.make_train_env`, SPEC §4): the nominal plant in
+  float32 behind the quantizer with Alg. 2's trajectory rule, the controller on from k = 0 (the first
+  action acts), x0 uniform in the training box [x0_low, x0_high]ⁿ, reward eq:reward
+  (1/(‖x(k+1)‖ + ψ), −100 past ``train.T_h``), terminated when ‖x(k+1)‖ > ``train.T_h`` and truncated
+  after ``train.episode_len`` steps. ``train.alpha2``, ``train.p_bar`` and ``train.observe_ack`` give
+  the randomized training distributions and the ack observation, as in training; ``reset`` returns
+  the episode's drawn α2, t_d and p̄ in ``info``.
+- ``rl_vs_aqc/QuantizedPlantEval-v0``, the **evaluation task** (:class:`EvaluationTask`): the env
+  every controller is evaluated on (:func:`rl_vs_aqc.envs.build.make_env`): float64, the controller
+  on from ``controller.k_on`` (1: u(0) is not applied), terminated only when the plant diverges
+  (‖x‖ ≥ ``eval.x_div`` or non-finite), truncated at ``eval.horizon``, with the loss ``p_bar``, the
+  switch to A_w(``alpha2``) at ``t_d`` and the reward of eq:reward (not used by the verdicts);
+  ``…EvalLoss-v0`` (p̄ = 0.3), ``…EvalSwitch-v0`` (α2 = 2 at t_d = 10) and ``…EvalLossSwitch-v0``
+  (both) are its variants.
 
-each the very TorchRL env of the evaluation (:func:`rl_vs_aqc.envs.build.make_env`: the logarithmic
-quantizer with Alg. 2's trajectory rule, the channel, the switch), for one plant. Keyword
-arguments (``p_bar``, ``alpha2``, ``t_d``, ``horizon``) or Hydra ``overrides`` (as on the command
-line: ``overrides=["quantizer.m_phi=20"]``) configure it. Observations are the true state x(k) in
-float64 (a learner's scaling belongs to the learner); the action is the commanded input u(k) in
-[−u_max, u_max]; the reward is eq:reward (1/(‖x(k+1)‖ + ψ), −100 past T_h); an episode terminates
-when the plant diverges (‖x‖ ≥ x_div or non-finite) and is truncated at the horizon.
-``reset(seed=…)`` seeds the channel stream and the x0 draw (uniform in [x0_low, x0_high]ⁿ, the
-training box); ``reset(options={"x0": [...]})`` sets the initial state.
+Observations are the true state x(k) (a learner's scaling belongs to the learner), or
+[x, η(k−1), (ηv)(k−1)] with ``train.observe_ack``; the action is the commanded input u(k) in
+[−u_max, u_max]. ``reset(seed=…)`` seeds the x0 draws and the channel; ``reset(options={"x0": […]})``
+sets the initial state.
 """
 
 from __future__ import annotations
@@ -27,70 +34,116 @@ import gymnasium as gym
 import numpy as np
 import torch
 from gymnasium import spaces
+from torchrl.envs.utils import step_mdp
 
-from rl_vs_aqc.envs.build import DTYPE, make_design, make_env, make_plants
+from rl_vs_aqc.envs.build import DTYPE, make_design, make_env, make_plants, make_train_env, nominal_design
+from rl_vs_aqc.envs.transforms import LEARNER_OBS, EpisodeConditions
 from rl_vs_aqc.evaluation.grid import make_grid
 
-CONTROLLER = "gym"  # the evaluation env of a quantized controller that is not AQC's
+LEARNER = "ddpg"  # the evaluation env's controller kind for an outside learner: bounded action, quantized
 
 
-class QuantizedPlantGym(gym.Env):
+class _PlantTask(gym.Env):
+    """What both tasks share: the config, the spaces and a step of the TorchRL env for one plant."""
+
     metadata = {"render_modes": []}
+    dtype: torch.dtype = DTYPE
 
-    def __init__(self, p_bar: float = 0.0, alpha2: float | None = None, t_d: int | None = None,
-                 horizon: int | None = None, overrides: Sequence[str] = ()):
+    def __init__(self, overrides: Sequence[str]):
         from rl_vs_aqc.api import compose_config
 
-        over = list(overrides)
-        if horizon is not None:
-            over.append(f"eval.horizon={horizon}")
-        self.cfg, _ = compose_config(over)
-        self.p_bar = float(p_bar)
-        self.alpha2 = self.cfg.plant.alpha1 if alpha2 is None else float(alpha2)
-        self.t_d = self.cfg.eval.horizon + 1 if t_d is None else int(t_d)  # no switch within the horizon
-        n, m = len(self.cfg.x0[0]), 1
+        self.cfg, _ = compose_config(list(overrides))
         t = self.cfg.train
-        self.observation_space = spaces.Box(-np.inf, np.inf, (n,), np.float64)
+        n, m = len(self.cfg.x0[0]), 1
+        self.key = LEARNER_OBS if t.observe_ack else "observation"
+        width = n + 1 + m if t.observe_ack else n
+        np_dtype = np.float32 if self.dtype == torch.float32 else np.float64
+        self.observation_space = spaces.Box(-np.inf, np.inf, (width,), np_dtype)
         self.action_space = spaces.Box(-t.u_max, t.u_max, (m,), np.float64)
         self._env = self._td = None
 
-    def _build(self, x0: list[float], stream: int) -> None:
-        grid = make_grid([self.alpha2], [self.p_bar], [self.t_d], [x0], 1, dtype=DTYPE)
-        grid = dataclasses.replace(grid, seed=torch.tensor([stream]))  # the episode's channel stream
-        plants = make_plants(self.cfg, grid)
-        self._env = make_env(self.cfg, grid, plants, make_design(self.cfg, plants), CONTROLLER)
-
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
-        t = self.cfg.train
-        n = self.observation_space.shape[0]
-        x0 = (options or {}).get("x0")
-        if x0 is None:
-            x0 = self.np_random.uniform(t.x0_low, t.x0_high, n).tolist()
-        stream = int(self.np_random.integers(0, 2**31 - 1)) if self.p_bar > 0 else 0
-        self._build([float(v) for v in x0], stream)
-        self._td = self._env.reset()
-        return self._obs(self._td), {"channel_stream": stream}
-
-    @staticmethod
-    def _obs(td) -> np.ndarray:
-        return td["observation"][0].numpy().astype(np.float64)
+    def _obs(self, td) -> np.ndarray:
+        return td[self.key][0].numpy().astype(self.observation_space.dtype)
 
     def step(self, action):
         td = self._td
-        td["action"] = torch.as_tensor(np.asarray(action, dtype=np.float64).reshape(1, -1))
+        td["action"] = torch.as_tensor(np.asarray(action, dtype=np.float64).reshape(1, -1), dtype=self.dtype)
         td = self._env.step(td)
         nxt = td["next"]
         info = {k: float(nxt[k][0].reshape(-1)[0]) for k in ("v", "applied", "m2")}
         info["eta"] = bool(nxt["ack"][0].reshape(-1)[0]) if "ack" in nxt.keys() else True
-        self._td = self._env._step_mdp(td)
-        return (self._obs(nxt), float(nxt["reward"][0, 0]), bool(nxt["terminated"][0, 0]),
-                bool(nxt["truncated"][0, 0]) and not bool(nxt["terminated"][0, 0]), info)
+        terminated = bool(nxt["terminated"][0, 0])
+        truncated = bool(nxt["truncated"][0, 0]) and not terminated
+        self._td = step_mdp(td)
+        return self._obs(nxt), float(nxt["reward"][0, 0]), terminated, truncated, info
 
 
-VARIANTS = {"QuantizedPlant-v0": {}, "QuantizedPlantLoss-v0": {"p_bar": 0.3},
-            "QuantizedPlantSwitch-v0": {"alpha2": 2.0, "t_d": 10},
-            "QuantizedPlantLossSwitch-v0": {"p_bar": 0.3, "alpha2": 2.0, "t_d": 10}}
-for _name, _kwargs in VARIANTS.items():
+class TrainingTask(_PlantTask):
+    """The learners' training env for one plant (see the module docstring); ``episode_len`` sets
+    ``train.episode_len``."""
+
+    dtype = torch.float32
+
+    def __init__(self, episode_len: int | None = None, overrides: Sequence[str] = ()):
+        over = list(overrides) + ([f"train.episode_len={episode_len}"] if episode_len is not None else [])
+        super().__init__(over)
+        self.cfg = dataclasses.replace(self.cfg, train=dataclasses.replace(self.cfg.train, n_envs=1))
+        self._design = nominal_design(self.cfg)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        if self._env is None or seed is not None:  # a fresh env: its generator and channel from the seed
+            s = int(self.np_random.integers(0, 2**31 - 1))
+            self._env = make_train_env(dataclasses.replace(self.cfg, seed=s), self._design)
+        x0 = (options or {}).get("x0")
+        base = self._env.base_env
+        if x0 is not None:  # this episode from x0 instead of a draw from the training box
+            base.x0 = torch.tensor([x0], dtype=self.dtype)
+        try:
+            self._td = self._env.reset()
+        finally:
+            base.x0 = None
+        cond = [tr for tr in self._env.transform if isinstance(tr, EpisodeConditions)]
+        info = {"alpha2": self.cfg.plant.alpha1, "t_d": None, "p_bar": 0.0}
+        if cond and cond[0].switch is not None:
+            info.update(alpha2=float(cond[0].alpha2[0]), t_d=int(cond[0].t_d[0]))
+        if cond and cond[0].loss is not None:
+            info["p_bar"] = float(cond[0].p_bar[0])
+        return self._obs(self._td), info
+
+
+class EvaluationTask(_PlantTask):
+    """The evaluation env for one plant (see the module docstring): loss ``p_bar``, the switch to
+    A_w(``alpha2``) at ``t_d`` (none within the horizon by default), ``horizon`` steps."""
+
+    def __init__(self, p_bar: float = 0.0, alpha2: float | None = None, t_d: int | None = None,
+                 horizon: int | None = None, overrides: Sequence[str] = ()):
+        super().__init__(list(overrides) + ([f"eval.horizon={horizon}"] if horizon is not None else []))
+        self.p_bar = float(p_bar)
+        self.alpha2 = self.cfg.plant.alpha1 if alpha2 is None else float(alpha2)
+        self.t_d = self.cfg.eval.horizon + 1 if t_d is None else int(t_d)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        t = self.cfg.train
+        n = len(self.cfg.x0[0])
+        x0 = (options or {}).get("x0")
+        if x0 is None:
+            x0 = self.np_random.uniform(t.x0_low, t.x0_high, n).tolist()
+        stream = int(self.np_random.integers(0, 2**31 - 1)) if self.p_bar > 0 else 0
+        grid = make_grid([self.alpha2], [self.p_bar], [self.t_d], [[float(v) for v in x0]], 1, dtype=DTYPE)
+        grid = dataclasses.replace(grid, seed=torch.tensor([stream]))  # the episode's channel stream
+        plants = make_plants(self.cfg, grid)
+        self._env = make_env(self.cfg, grid, plants, make_design(self.cfg, plants), LEARNER)
+        self._td = self._env.reset()
+        return self._obs(self._td), {"channel_stream": stream}
+
+
+TASKS = {"QuantizedPlant-v0": (TrainingTask, {}),
+         "QuantizedPlantEval-v0": (EvaluationTask, {}),
+         "QuantizedPlantEvalLoss-v0": (EvaluationTask, {"p_bar": 0.3}),
+         "QuantizedPlantEvalSwitch-v0": (EvaluationTask, {"alpha2": 2.0, "t_d": 10}),
+         "QuantizedPlantEvalLossSwitch-v0": (EvaluationTask, {"p_bar": 0.3, "alpha2": 2.0, "t_d": 10})}
+for _name, (_cls, _kwargs) in TASKS.items():
     if f"rl_vs_aqc/{_name}" not in gym.registry:
-        gym.register(f"rl_vs_aqc/{_name}", entry_point=QuantizedPlantGym, kwargs=_kwargs)
+        gym.register(f"rl_vs_aqc/{_name}", entry_point=_cls, kwargs=_kwargs)

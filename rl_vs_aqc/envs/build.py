@@ -84,7 +84,8 @@ def make_env(cfg: RunConfig, grid: Grid, plants: Plants, design: AQCDesign, cont
              *, mode: str = "eval") -> TransformedEnv:
     """The evaluation env of one controller: quantizer (none for AC), packet loss with per-plant p̄
     and channel streams, the switch at t_d, and the horizon as the env's own truncation (a
-    ``StepCounter`` would cost two more tensordict passes a step). A learner's action space is
+    ``StepCounter`` would cost two more tensordict passes a step). The reward is eq:reward with
+    ``train.T_h`` and ``train.psi`` (the verdicts do not read it). A learner's action space is
     bounded by ``train.u_max``; with ``train.observe_ack`` it observes ``"learner_obs"``."""
     q = cfg.quantizer
     quantized = controller != "ac" and q.enabled
@@ -92,7 +93,7 @@ def make_env(cfg: RunConfig, grid: Grid, plants: Plants, design: AQCDesign, cont
     base = QuantizedPlantEnv(
         plants.A, plants.B, grid.x0, levels=make_levels(cfg) if quantized else None,
         level_rule=rule, fixed_m2=q.fixed_m2, P=design.P, R=design.R, gamma=design.gamma,
-        k_on=cfg.controller.k_on, mode=mode, x_div=cfg.eval.x_div,
+        k_on=cfg.controller.k_on, mode=mode, x_div=cfg.eval.x_div, T_h=cfg.train.T_h, psi=cfg.train.psi,
         action_bound=cfg.train.u_max if controller in LEARNERS else None, seed=cfg.seed,
         max_steps=cfg.eval.horizon)
     loss = PacketLoss(grid.p_bar, grid.seed, model=cfg.channel.model,

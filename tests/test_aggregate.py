@@ -36,7 +36,7 @@ def test_slurm_launcher_config_composes():
     assert "SlurmLauncher" in p.stdout and "partition: cpu" in p.stdout and "cpus_per_task: 1" in p.stdout
 
 
-def test_two_shards_aggregated_are_the_unsharded_records(tmp_path):
+def test_two_shards_aggregated_are_the_unsharded_records(tmp_path, capsys):
     """eval.shard=[0,2] and [1,2] as a Hydra multirun, gathered by the aggregator: the same records
     as the unsharded run (grid with loss, two controllers, a switch), in the same order."""
     import json
@@ -62,3 +62,43 @@ def test_two_shards_aggregated_are_the_unsharded_records(tmp_path):
     key = ("controller", "alpha2", "p_bar", "t_d", "x0", "channel_seed")
     assert sorted(parts[0] + parts[1], key=lambda r: [str(r[k]) for k in key]) == sorted(
         whole, key=lambda r: [str(r[k]) for k in key])
+    # a failed shard (no metrics.json), a rerun one (its directory twice), both: exit 2 in one line
+    import shutil
+
+    shard1 = next(p for p in (tmp_path / "sweep").iterdir() if p.name.startswith("1_"))
+    shutil.copytree(shard1, tmp_path / "sweep" / "2_rerun")
+    (tmp_path / "sweep" / "records.csv").unlink()
+    capsys.readouterr()
+    assert main([str(tmp_path / "sweep")]) == 2 and not (tmp_path / "sweep" / "records.csv").exists()
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "shard 1 of 2 doubled" in err[0] and "2_rerun" in err[0]
+    shutil.rmtree(tmp_path / "sweep" / "2_rerun")
+    shutil.move(shard1 / "metrics.json", tmp_path / "failed.json")
+    assert main([str(tmp_path / "sweep")]) == 2 and not (tmp_path / "sweep" / "records.csv").exists()
+    assert "shard 1 of 2 missing" in capsys.readouterr().err
+    assert main([str(tmp_path / "sweep"), "--partial"]) == 0  # half the grid, marked so
+    mark = json.loads((tmp_path / "sweep" / "aggregate.json").read_text())
+    assert mark["partial"] and "shard 1 of 2 missing" in mark["problems"][0] and len(mark["jobs"]) == 1
+
+
+def _job(shard=None, **cfg):
+    config = {"p_bar": 0.3, "seed": 0, "eval": {"horizon": 40, "shard": shard}, **cfg}
+    return {"config": config, "scenario": "aqc", "records": []}
+
+
+def test_shards_must_be_0_to_n_minus_1_once_each_per_configuration(capsys):
+    from rl_vs_aqc.aggregate import shard_problems
+
+    whole = {"0_a": _job([0, 2]), "1_a": _job([1, 2]), "2_b": _job([0, 2], p_bar=0.6), "3_b": _job([1, 2], p_bar=0.6),
+             "4_c": _job(None, seed=1)}
+    assert shard_problems(whole) == []  # two sharded grids (p̄ = 0.3, 0.6) and an unsharded run
+    missing = {k: v for k, v in whole.items() if k != "3_b"}
+    assert shard_problems(missing) == ["jobs 2_b: shard 1 of 2 missing"]
+    assert shard_problems({**whole, "5_a": _job([1, 2])}) == ["jobs 0_a, 1_a, 5_a: shard 1 of 2 doubled"]
+    assert shard_problems({**whole, "5_c": _job(None, seed=1)}) == [
+        "jobs 4_c, 5_c: shard 0 of 1 doubled (a job run twice)"]
+    mixed = {"0_a": _job([0, 2]), "1_a": _job([1, 3]), "2_a": _job([2, 3])}
+    assert shard_problems(mixed) == ["jobs 0_a, 1_a, 2_a split one grid into 2 and 3 shards"]
+    # a shard run with another configuration is not that grid's shard: both grids then lack shards
+    other = {"0_a": _job([0, 2]), "1_a": _job([1, 2], seed=7)}
+    assert shard_problems(other) == ["jobs 0_a: shard 1 of 2 missing", "jobs 1_a: shard 0 of 2 missing"]

@@ -67,7 +67,7 @@ def test_two_shards_aggregated_are_the_unsharded_records(tmp_path, capsys):
 
     shard1 = next(p for p in (tmp_path / "sweep").iterdir() if p.name.startswith("1_"))
     shutil.copytree(shard1, tmp_path / "sweep" / "2_rerun")
-    (tmp_path / "sweep" / "records.csv").unlink()
+    (tmp_path / "sweep" / "records.csv").unlink(missing_ok=True)
     capsys.readouterr()
     assert main([str(tmp_path / "sweep")]) == 2 and not (tmp_path / "sweep" / "records.csv").exists()
     err = capsys.readouterr().err.strip().splitlines()

@@ -27,13 +27,13 @@ import time
 from pathlib import Path
 
 import torch
-from filelock import FileLock
+from filelock import FileLock, Timeout
 from hydra.errors import HydraException
 from omegaconf.errors import OmegaConfBaseException
 
 from rl_vs_aqc.api import compose_raw
 from rl_vs_aqc.app import run
-from rl_vs_aqc.cli import guarded
+from rl_vs_aqc.cli import guarded, resume_hint
 from rl_vs_aqc.config import PAPER_EXPERIMENTS, ConfigError, RunConfig, validate
 from rl_vs_aqc.envs.build import nominal_design
 from rl_vs_aqc.io import copy_file, write_json, write_text
@@ -149,12 +149,25 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
         return 2
     out.mkdir(parents=True, exist_ok=True)
-    # one report at a time per output directory: a second `make report` on the same outputs/ waits
-    # for the first, then writes its own complete report
-    with FileLock(str(out / ".report.lock")):
-        if plan is not None:
-            return guarded(lambda: run_learners(plan, out, argv, t0))
-        return guarded(lambda: paper_report(exps, out, argv, t0))
+    if plan is not None:
+        return guarded(lambda: one_at_a_time(out, lambda: run_learners(plan, out, argv, t0)),
+                       resume_hint(plan[1].train.ensemble))
+    return guarded(lambda: one_at_a_time(out, lambda: paper_report(exps, out, argv, t0)), resume_hint(False))
+
+
+def one_at_a_time(out: Path, write) -> int:
+    """``write()`` holding ``out/.report.lock``: a second report on the same outputs/ says it waits,
+    waits for the first (an interrupt while waiting is one line, as any), then writes its own."""
+    lock = FileLock(str(out / ".report.lock"))
+    try:
+        lock.acquire(timeout=0)
+    except Timeout:
+        print(f"waiting for the report already writing {out}/ ({lock.lock_file})", flush=True)
+        lock.acquire()
+    try:
+        return write()
+    finally:
+        lock.release()
 
 
 def paper_report(exps: dict, out: Path, argv: list[str] | None, t0: float) -> int:

@@ -10,7 +10,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from rl_vs_aqc.app import run
-from rl_vs_aqc.cli import guarded
+from rl_vs_aqc.cli import guarded, resume_hint
 from rl_vs_aqc.config import ConfigError, validate
 
 
@@ -26,7 +26,8 @@ def main(cfg: DictConfig) -> None:
         print("error: experiment='learners' runs from the report: python report.py experiment=learners "
               "(make report-learners)", file=sys.stderr)
         sys.exit(2)
-    code = guarded(lambda: run(run_cfg, Path(HydraConfig.get().runtime.output_dir), resolved))
+    code = guarded(lambda: run(run_cfg, Path(HydraConfig.get().runtime.output_dir), resolved),
+                   resume_hint(run_cfg.train.ensemble))
     if code:
         sys.exit(code)
 

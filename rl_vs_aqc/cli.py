@@ -31,9 +31,22 @@ def _close_progress_bars() -> None:
         bar.close()
 
 
-def guarded(fn: Callable[[], Any]) -> int:
-    """Run ``fn``; SIGTERM is handled as Ctrl-C. An interrupt prints ``interrupted: …`` and returns
-    130; a full disk prints ``error: no space left on device …`` and returns 1; no traceback."""
+# what an interrupted training leaves, and how to go on: a single seed's checkpoint, or an ensemble's nothing
+RESUME = "a training keeps its last checkpoint: rerun with train.resume=true to continue it"
+RESUME_ENSEMBLE = ("an ensemble training (train.ensemble=true) keeps no checkpoint: rerun the same command, which "
+                   "reuses every seed already cached and trains the interrupted ensemble from its start, or set "
+                   "train.ensemble=false to train seed by seed with checkpoints and train.resume=true")
+
+
+def resume_hint(ensemble: bool) -> str:
+    """The interrupt message's advice for a run whose trainings are ensembles or single seeds."""
+    return RESUME_ENSEMBLE if ensemble else RESUME
+
+
+def guarded(fn: Callable[[], Any], hint: str = RESUME) -> int:
+    """Run ``fn``; SIGTERM is handled as Ctrl-C. An interrupt prints ``interrupted: …`` with ``hint``
+    (how to continue an interrupted training) and returns 130; a full disk prints ``error: no space
+    left on device …`` and returns 1; no traceback."""
     previous = signal.signal(signal.SIGTERM, _interrupt)
     try:
         out = fn()
@@ -41,8 +54,8 @@ def guarded(fn: Callable[[], Any]) -> int:
     except KeyboardInterrupt as e:
         _close_progress_bars()
         how = str(e) or "SIGINT"
-        print(f"interrupted: {how}; every output written so far is complete, none half-written (a training "
-              "keeps its last checkpoint: rerun with train.resume=true to continue it)", file=sys.stderr)
+        print(f"interrupted: {how}; every output written so far is complete, none half-written ({hint})",
+              file=sys.stderr)
         return INTERRUPTED
     except OSError as e:
         if e.errno != errno.ENOSPC:

@@ -367,3 +367,51 @@ def test_two_reports_at_once_both_finish_complete(tmp_path):
     assert j["meta"]["command"] in md and f"seed={1 - seed}" not in md
     csv_text = (out / "learners.csv").read_text()
     assert csv_text.count("\n") == 1 + len(j["rows"]) and _tmp_files(out) == []
+
+
+def test_ctrl_c_while_a_report_waits_for_another_is_one_line(tmp_path):
+    """A second report on the same outputs/ says that it waits for the first; Ctrl-C while it waits
+    ends it with one line and exit 130, no traceback (the lock is taken inside the guard)."""
+    from filelock import FileLock
+
+    out = tmp_path / "report"
+    out.mkdir()
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    with FileLock(str(out / ".report.lock")):  # the first report, writing
+        proc = subprocess.Popen([sys.executable, "report.py", "--out", str(out), "experiment=learners", *TINY_TRAIN,
+                                 "ddpg_seeds=[0]", "learners.algos=[ddpg]", "learners.distributions=[nominal]"],
+                                cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                preexec_fn=_default_sigint)
+        line = proc.stdout.readline()
+        assert line.startswith("waiting for the report already writing"), line + proc.stderr.read()[-2000:]
+        proc.send_signal(signal.SIGINT)
+        _, stderr = proc.communicate(timeout=60)
+    lines = stderr.strip().splitlines()
+    assert proc.returncode == 130 and len(lines) == 1 and lines[0].startswith("interrupted: "), stderr[-2000:]
+    assert "keeps no checkpoint" in lines[0]  # the learners experiment trains ensembles: no resume to offer
+
+
+def test_the_interrupt_line_says_how_to_continue_single_seed_and_ensemble_trainings(capsys):
+    from rl_vs_aqc.cli import guarded, resume_hint
+
+    def stop():
+        raise KeyboardInterrupt("SIGINT")
+
+    assert guarded(stop, resume_hint(False)) == 130
+    single = capsys.readouterr().err
+    assert guarded(stop, resume_hint(True)) == 130
+    ensemble = capsys.readouterr().err
+    assert "rerun with train.resume=true" in single and "keeps no checkpoint" not in single
+    assert "keeps no checkpoint" in ensemble and "rerun with train.resume=true to continue" not in ensemble
+    assert single.count("\n") == ensemble.count("\n") == 1
+
+
+@pytest.mark.slow
+def test_an_interrupted_ensemble_training_says_it_keeps_no_checkpoint(tmp_path):
+    cache = tmp_path / "c"
+    proc = subprocess.Popen(_train_cmd(cache, tmp_path / "r", "train.ensemble=true", "ddpg_seeds=[0,1]"), cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_default_sigint)
+    _signal_when(proc, lambda: bool(list(cache.glob("*.lock"))), signal.SIGINT, delay=1.0)
+    _, stderr = proc.communicate(timeout=120)
+    last = stderr.strip().replace("\r", "\n").splitlines()[-1]
+    assert proc.returncode == 130 and last.startswith("interrupted: ") and "keeps no checkpoint" in last, stderr[-2000:]

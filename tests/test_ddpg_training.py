@@ -149,11 +149,12 @@ def test_ddpg_scenarios_end_to_end(tmp_path, scenario):
 @pytest.mark.slow  # 50 s: make test stays under 4 minutes; .ci/run runs the slow tests after it
 def test_short_training_stabilizes_from_one_x0(tmp_path):
     """A fixed-seed training of well under a minute (the quick preset cut at 19,200 frames, every
-    batch evaluated) stabilizes the nominal plant from [1, −1] and beats the untrained actor on IAE."""
+    batch evaluated on the selection states) stabilizes the nominal plant from the test x0 [1, −1]
+    and beats the untrained actor on IAE."""
     cfg, _ = compose_cfg(tmp_path, "x0=[[1.0,-1.0]]", "train.frames=19200", "train.eval_every=1600", "seed=0")
     design = _design(cfg)
     res = train_learner(cfg, design, tmp_path / "w", progress_bar=False)
-    ev = NominalEvaluator(cfg, design)
+    ev = NominalEvaluator(cfg, design, x0=cfg.x0)  # the test x0, which the selection never saw
     trained, untrained = ev(res.actor), ev(untrained_actor(cfg))
     assert trained["n_stable"] == 1, trained
     assert trained["iae"] < untrained["iae"]
@@ -247,3 +248,35 @@ def test_mirrored_transitions_are_transitions_of_the_plant(tmp_path):
     torch.testing.assert_close(back["next", "reward"], mir["next", "reward"])
     assert torch.equal(back["next", "terminated"], mir["next", "terminated"])
     assert torch.equal(back["next", "m2"], fwd["next", "m2"])
+
+
+def test_selection_states_are_held_out_from_the_test_x0_and_the_cache_key_ignores_x0(tmp_path):
+    """Keep-best and the restart rule judge on the training box's own states: none is (or is near)
+    a test x0, they do not move with the run's x0, and neither does the cache key, so a run with
+    other x0 reuses the policy; the states cover the box (a Latin hypercube: one per stratum)."""
+    import numpy as np
+
+    from rl_vs_aqc.training.loop import selection_states
+    from rl_vs_aqc.training.policy_cache import fingerprint_hash, training_fingerprint
+
+    cfg, _ = compose_cfg(tmp_path)
+    other, _ = compose_cfg(tmp_path, "x0=[[0.5,0.5],[-1.0,2.0]]")
+    states = np.asarray(selection_states(cfg.train, 2))
+    test = np.asarray(cfg.x0)
+    assert states.shape == (cfg.train.selection_states, 2) == (8, 2)
+    assert np.linalg.norm(states[:, None] - test[None], axis=-1).min() > 0.1  # no test x0 among them
+    assert np.all((states >= cfg.train.x0_low) & (states <= cfg.train.x0_high))
+    strata = np.floor((states - cfg.train.x0_low) / (cfg.train.x0_high - cfg.train.x0_low) * 8)
+    assert all(sorted(strata[:, i]) == list(range(8)) for i in range(2))
+    for c in (cfg, other):
+        ev = NominalEvaluator(c, _design(c))
+        assert ev.parts[0][1].x0.tolist() == states.tolist()  # the same states whatever the test x0
+    assert fingerprint_hash(training_fingerprint(cfg)) == fingerprint_hash(training_fingerprint(other))
+    assert "x0" not in json.dumps(training_fingerprint(cfg)["selection"])
+    reseeded, _ = compose_cfg(tmp_path, "train.selection_seed=1")
+    assert selection_states(reseeded.train, 2) != states.tolist()
+    assert fingerprint_hash(training_fingerprint(reseeded)) != fingerprint_hash(training_fingerprint(cfg))
+    # the shipped seed-0 policy serves a run with other test x0 without training
+    shipped, _ = compose_cfg(tmp_path, "scenario=ddpg", "x0=[[0.5,0.5]]")
+    got = get_policy(shipped, None)
+    assert not got.trained and got.path.parent.name == "zoo"

@@ -1,8 +1,10 @@
 """The fused evaluation step (rl_vs_aqc/evaluation/fused.py) against the TorchRL env path."""
 
+import math
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 import torch
@@ -10,6 +12,7 @@ from helpers import compose_cfg
 
 from rl_vs_aqc.app import evaluate
 from rl_vs_aqc.config import ConfigError
+from rl_vs_aqc.evaluation import fused
 
 GRID = ["alpha2=[1,2,6,9,12,20]", "p_bar=[0,0.3,0.6]", "t_d=[10,20]", "x0=[[1,-1],[-1.5,0.5]]",
         "eval.n_seeds=12", "eval.trajectories=false", "eval.tb_traces=0"]
@@ -146,3 +149,65 @@ def test_without_a_compiler_the_step_runs_eagerly(tmp_path, monkeypatch):
     assert not list((tmp_path / "compiled").glob("kernel-*"))
     want = fused.fused_rollout(pb, st, grid.x0, compile_=False)
     assert all(torch.equal(got[k], want[k]) for k in want)
+
+
+def _vml():
+    """MKL's vmdLn and vmdExp from torch's libtorch_cpu, the calls fused_kernel.cpp makes (None without MKL)."""
+    import ctypes
+
+    try:
+        lib = ctypes.CDLL(str(Path(torch.__file__).parent / "lib" / "libtorch_cpu.so"))
+        fns = lib.vmdLn, lib.vmdExp
+    except (OSError, AttributeError):
+        return None
+    for f in fns:
+        f.restype = None
+        f.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_longlong]
+    return fns
+
+
+def test_the_kernels_log_and_exp_are_torchs_on_2_million_values():
+    """vmdLn/vmdExp with the kernel's VML_MODE (read from fused_kernel.cpp) equal torch.log/torch.exp
+    bit for bit on 2,000,000 values: zeros of both signs, subnormals, ±inf, NaN, negatives, tiny and
+    huge magnitudes, and the range the quantizer's levels and exponents take."""
+    import re
+
+    fns = _vml()
+    if fns is None:
+        pytest.skip("this torch build has no MKL VML (the kernel then is not built from it either)")
+    src = (Path(fused.__file__).parent / "fused_kernel.cpp").read_text()
+    mode = sum(int(h, 16) for h in re.search(r"VML_MODE = ([^;]+);", src).group(1).split("|"))
+    g = torch.Generator().manual_seed(0)
+    n = 2_000_000
+    special = torch.tensor([0.0, -0.0, 5e-324, 2.2e-308, 1e-310, math.inf, -math.inf, math.nan, -1.0, 1.0,
+                            1.7976931348623157e308], dtype=torch.float64)
+    mags = torch.exp(torch.empty(n - 2 * len(special), dtype=torch.float64).uniform_(-745, 709, generator=g))
+    signs = torch.where(torch.rand(len(mags), generator=g) < 0.05, -1.0, 1.0)
+    x = torch.cat([special, special, mags * signs])
+    for fn, ref, arg in ((fns[0], torch.log, x), (fns[1], torch.exp, torch.log(x.abs()) * signs.new_ones(1))):
+        arg = arg.contiguous()
+        out = torch.empty_like(arg)
+        fn(len(arg), arg.data_ptr(), out.data_ptr(), mode)
+        want = ref(arg)
+        same = (out == want) | (out.isnan() & want.isnan())
+        assert bool(same.all()), f"{fn.__name__}: {int((~same).sum())} of {len(arg)} differ"
+        assert bool((torch.signbit(out) == torch.signbit(want))[~want.isnan()].all())
+
+
+def test_the_kernels_norm_is_atens_two_component_norm_by_exact_rationals():
+    """torch.linalg.vector_norm of two components is √fma(x₂, x₂, x₁²) rounded as IEEE says, which
+    the kernel computes: checked on 3,000 draws (and extreme magnitudes) against exact rational
+    arithmetic (Fraction), so neither the kernel's formula nor a plain √(x₁² + x₂²) is assumed."""
+    from fractions import Fraction
+
+    g = torch.Generator().manual_seed(1)
+    x = torch.randn(3000, 2, dtype=torch.float64, generator=g) * torch.exp(
+        torch.empty(3000, 1, dtype=torch.float64).uniform_(-30, 30, generator=g))
+    got = torch.linalg.vector_norm(x, dim=-1)
+    plain_differs = 0
+    for (a, b), n in zip(x.tolist(), got.tolist(), strict=True):
+        sq = float(Fraction(a) ** 2)  # x₁², rounded
+        fma = float(Fraction(b) ** 2 + Fraction(sq))  # fma(x₂, x₂, x₁²): one rounding
+        assert n == math.sqrt(fma), (a, b)
+        plain_differs += math.sqrt(sq + float(Fraction(b) ** 2)) != n
+    assert plain_differs > 0  # the two formulas do differ somewhere, so the check has teeth

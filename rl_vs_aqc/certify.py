@@ -48,9 +48,19 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 import torch
 
+from rl_vs_aqc.certificates import (
+    LMI_MARGIN,
+    actor_weights,
+    equilibrium,
+    in_ellipsoid,
+    inside,
+    recheck,
+    refusal,
+    sector_form,
+    sector_loop,
+)
 from rl_vs_aqc.controllers.ddpg_nets import Actor
 
-LMI_MARGIN = 1e-7  # a certified LMI's largest eigenvalue is at most −LMI_MARGIN (checked in numpy)
 RHOS = (0.99, 0.98)                         # contraction rates tried (V shrinks by ρ² a step)
 REGIONS = tuple(np.geomspace(0.1, 10.0, 7))   # region sizes κ tried: |W₁ᵢδ| ≤ κ‖W₁ᵢ‖
 
@@ -85,105 +95,23 @@ class Certificate:
         return asdict(self)
 
 
-# ------------------------------------------------------------------ the actor's pieces
-def _weights(actor: Actor) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
-    """W₁ = obs_scale·W_hidden, b₁, W₂, b₂ (eq:actor_compact's blocks) in float64, and u_max."""
-    N, _, (n1, m) = actor.compact_form()
-    N = N.detach().double().numpy()
-    n = N.shape[1] - n1 - m - 1
-    W1, b1 = N[m:m + n1, :n], N[m:m + n1, -1]
-    W2, b2 = N[m + n1:, n:n + n1], N[m + n1:, -1]
-    return W1, b1, W2, b2, float(actor.u_max)
-
-
-def equilibrium(actor: Actor, A: np.ndarray, B: np.ndarray, iters: int = 100) -> np.ndarray | None:
-    """x* with x* = A x* + B μ(x*), by Newton's method from 0 (None when it does not converge)."""
-    net = copy.deepcopy(actor).double()
-    x = torch.zeros(A.shape[0], dtype=torch.float64)
-    At, Bt = torch.as_tensor(A), torch.as_tensor(B)
-    eye = torch.eye(A.shape[0], dtype=torch.float64)
-    with torch.no_grad():
-        for _ in range(iters):
-            u, J = net.action_and_gain(x)
-            F = At @ x + Bt @ u - x
-            if float(F.abs().max()) < 1e-13:
-                return x.numpy()
-            try:
-                x = x - torch.linalg.solve(At + Bt @ J - eye, F)
-            except RuntimeError:
-                return None
-            if not torch.isfinite(x).all():
-                return None
-    return None
-
-
-def sector_bounds(c: np.ndarray, half: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Local sector of tanh about each centre cᵢ on [cᵢ − Δᵢ, cᵢ + Δᵢ]: (α, β, ω) with
-    α ≤ (tanh(c + d) − tanh(c))/d ≤ β for 0 < |d| ≤ Δ, and |tanh(c + d) − tanh(c)| ≤ ω."""
-    t = np.tanh(c)
-    up, down = np.tanh(c + half) - t, t - np.tanh(c - half)
-    tiny = half < 1e-9  # a unit whose input does not move (a zero row of W): its slope is tanh′(c)
-    chord = np.minimum(up, down) / np.where(tiny, 1.0, half)
-    alpha = np.where(tiny, 1 - t * t, np.minimum(chord, 1 - t * t))
-    nearest = np.where(np.abs(c) <= half, 0.0, np.abs(c) - half)  # the point of the interval nearest 0
-    beta = 1 - np.tanh(nearest) ** 2
-    return alpha, beta, np.maximum(up, down)
-
-
 # ------------------------------------------------------------------ unquantized learned loop
-def _sector_form(V: np.ndarray, E: np.ndarray, alpha: np.ndarray, beta: np.ndarray, L) -> object:
-    """Σᵢ λᵢ (wᵢ − αᵢvᵢ)(βᵢvᵢ − wᵢ) as a symmetric matrix in z (v = V z, w = E z), L = diag(λ): a
-    cvxpy expression for the LMI, or a numpy array to re-check the solution."""
-    X = E - np.diag(alpha) @ V
-    Y = np.diag(beta) @ V - E
-    M = X.T @ L @ Y
-    return 0.5 * (M + M.T)
-
-
-def lmi_holds(top: float, P: np.ndarray) -> bool:
-    """The re-check's verdict: P ≻ 0 and the LMI's largest eigenvalue ``top`` ≤ −``LMI_MARGIN``
-    (strictly negative with that margin; the solver's own ⪯ 0 may be a rounding error above 0)."""
-    return bool(np.linalg.eigvalsh(P).min() > 0 and top <= -LMI_MARGIN)
-
-
-def refusal(inner: float, outer: float, bound: float, k: int, k_tail: int, x_div: float) -> str | None:
-    """Why a feasible E (inner and outer radius about x*, ‖x*‖ = ``bound``, reaching tol at step ``k``)
-    does not certify the verdict, or None: it must hold a ball about 0, stay below ``x_div`` and
-    reach tol by the tail's first step ``k_tail``."""
-    if inner - bound <= 0:
-        return "E holds no ball about 0 (its inner radius ≤ ‖x*‖)"
-    if bound + outer >= x_div:
-        return f"E reaches past x_div = {x_div:g}"
-    if k > k_tail:
-        return "E does not reach tol before the verdict's tail"
-    return None
-
-
 def _solve_region(A, B, W1, W2, u_max, v1, v2, kappa: float, rho: float):
-    """The largest-ball E for region size κ and rate ρ, re-checked in numpy: (P, level, info) with
-    E = {δᵀPδ ≤ level} inside the region, or None. The re-check asks the LMI's largest eigenvalue to
-    be at most −``LMI_MARGIN`` (strictly negative, not merely the solver's ⪯ 0) and shrinks the level
-    below 1 where the solver's P leaves E a rounding error outside the region."""
+    """The largest-ball E for region size κ and rate ρ (Clarabel), re-checked in numpy
+    (:func:`rl_vs_aqc.certificates.recheck`): (P, level, info) with E = {δᵀPδ ≤ level} inside the
+    region, or None."""
     import cvxpy as cp
 
+    loop = sector_loop(A, B, W1, W2, u_max, v1, v2, kappa)
     n, n1, m = A.shape[0], W1.shape[0], W2.shape[0]
-    d1 = kappa * np.linalg.norm(W1, axis=1)
-    a1, b1, w1max = sector_bounds(v1, d1)
-    d2 = np.abs(W2) @ w1max
-    a2, b2, _ = sector_bounds(v2, np.maximum(d2, 1e-12))
-    dim = n + n1 + m
-    I = np.eye(dim)
-    F = np.hstack([A, np.zeros((n, n1)), B * u_max])
-    V1, E1 = np.hstack([W1, np.zeros((n1, n1 + m))]), I[n:n + n1, :]
-    V2, E2 = np.hstack([np.zeros((m, n)), W2, np.zeros((m, m))]), I[n + n1:, :]
     P = cp.Variable((n, n), symmetric=True)
     lam1, lam2, t = cp.Variable(n1, nonneg=True), cp.Variable(m, nonneg=True), cp.Variable()
     Pz = cp.bmat([[P, np.zeros((n, n1 + m))], [np.zeros((n1 + m, n)), np.zeros((n1 + m, n1 + m))]])
-    lmi = F.T @ P @ F - rho ** 2 * Pz + _sector_form(V1, E1, a1, b1, cp.diag(lam1)) + _sector_form(
-        V2, E2, a2, b2, cp.diag(lam2))
-    cons = [0.5 * (lmi + lmi.T) << -2 * LMI_MARGIN * I, P >> 1e-6 * np.eye(n), P << t * np.eye(n)]
+    lmi = loop.F.T @ P @ loop.F - rho ** 2 * Pz + sector_form(loop.V1, loop.E1, loop.a1, loop.b1, cp.diag(lam1)) \
+        + sector_form(loop.V2, loop.E2, loop.a2, loop.b2, cp.diag(lam2))
+    cons = [0.5 * (lmi + lmi.T) << -2 * LMI_MARGIN * np.eye(n + n1 + m), P >> 1e-6 * np.eye(n), P << t * np.eye(n)]
     for i in range(n1):  # E inside the region: W₁ᵢ P⁻¹ W₁ᵢᵀ ≤ Δ₁ᵢ²
-        cons.append(cp.bmat([[np.array([[d1[i] ** 2]]), W1[i:i + 1, :]], [W1[i:i + 1, :].T, P]]) >> 0)
+        cons.append(cp.bmat([[np.array([[loop.d1[i] ** 2]]), W1[i:i + 1, :]], [W1[i:i + 1, :].T, P]]) >> 0)
     prob = cp.Problem(cp.Minimize(t), cons)
     try:
         prob.solve(solver=cp.CLARABEL)
@@ -191,20 +119,11 @@ def _solve_region(A, B, W1, W2, u_max, v1, v2, kappa: float, rho: float):
         return None
     if prob.status not in ("optimal", "optimal_inaccurate") or P.value is None:
         return None
-    Pv = 0.5 * (P.value + P.value.T)
-    # re-check in numpy: P ≻ 0, the LMI ⪯ −margin·I and the region, with the solver's multipliers
-    S1 = _sector_form(V1, E1, a1, b1, np.diag(np.maximum(lam1.value, 0)))
-    S2 = _sector_form(V2, E2, a2, b2, np.diag(np.maximum(lam2.value, 0)))
-    Pzv = np.zeros((dim, dim))
-    Pzv[:n, :n] = Pv
-    big = F.T @ Pv @ F - rho ** 2 * Pzv + S1 + S2
-    top = float(np.linalg.eigvalsh(0.5 * (big + big.T)).max())
-    if not lmi_holds(top, Pv):
+    checked = recheck(loop, P.value, lam1.value, lam2.value, rho)
+    if checked is None:
         return None
-    reach = np.einsum("ij,jk,ik->i", W1, np.linalg.inv(Pv), W1)  # max of (W₁ᵢδ)² over δᵀPδ ≤ 1
-    with np.errstate(divide="ignore", invalid="ignore"):  # a zero row of W₁ (reach 0) constrains nothing
-        level = float(min(1.0, np.min(np.where(reach > 0, d1 ** 2 / reach, np.inf))))
-    return Pv, level, {"kappa": kappa, "rho": rho, "lmi_max_eig": top}
+    top, level = checked
+    return 0.5 * (P.value + P.value.T), level, {"kappa": kappa, "rho": rho, "lmi_max_eig": top}
 
 
 def certify_actor(actor: Actor, A, B, tol: float, horizon: int, tail: int, controller: str = "ddpg",
@@ -224,7 +143,7 @@ def certify_actor(actor: Actor, A, B, tol: float, horizon: int, tail: int, contr
     if bound >= tol:
         return Certificate(certified=False, center=x_star.tolist(), ultimate_bound=bound,
                            reason=f"the equilibrium ‖x*‖ = {bound:.3g} lies outside tol = {tol}", **base)
-    W1, b1, W2, b2, u_max = _weights(actor)
+    W1, b1, W2, b2, u_max = actor_weights(actor)
     v1 = W1 @ x_star + b1
     v2 = W2 @ np.tanh(v1) + b2
     k_tail = horizon - tail - 1  # the tail's first step, one early to be safe about the indexing
@@ -258,27 +177,10 @@ def certify_actor(actor: Actor, A, B, tol: float, horizon: int, tail: int, contr
                               "lmi_max_eig": info["lmi_max_eig"], "lmi_margin": LMI_MARGIN}, **base)
 
 
-def _in_ellipsoid(center: np.ndarray, P: np.ndarray, count: int, rng: np.random.Generator,
-                  surface: bool) -> np.ndarray:
-    """``count`` states of {x : (x − c)ᵀP(x − c) ≤ 1}: on its boundary (evenly spaced angles in 2-D,
-    Gaussian directions otherwise) or uniform in its volume (a direction times U^{1/n})."""
-    n = P.shape[0]
-    if surface and n == 2:
-        th = np.linspace(0, 2 * np.pi, count, endpoint=False)
-        u = np.stack([np.cos(th), np.sin(th)], 1)
-    else:
-        u = rng.standard_normal((count, n))
-        u /= np.linalg.norm(u, axis=1, keepdims=True)
-        if not surface:
-            u *= rng.uniform(size=(count, 1)) ** (1.0 / n)
-    L = np.linalg.cholesky(P)
-    return np.asarray(center) + np.linalg.solve(L.T, u.T).T
-
-
 def boundary_states(cert: Certificate, count: int) -> np.ndarray:
     """``count`` states on the boundary of a certificate's E: x* + L⁻ᵀu with P/level = L Lᵀ, ‖u‖ = 1
     (u at evenly spaced angles in 2-D; Gaussian directions, seeded, otherwise)."""
-    return _in_ellipsoid(np.asarray(cert.center), np.asarray(cert.P) / cert.level, count,
+    return in_ellipsoid(np.asarray(cert.center), np.asarray(cert.P) / cert.level, count,
                          np.random.default_rng(0), surface=True)
 
 
@@ -288,15 +190,14 @@ def sample_states(cert: Certificate, boundary: int, interior: int, ball: int, se
     rng = np.random.default_rng(seed)
     n = len(cert.center)
     return {"boundary": boundary_states(cert, boundary),
-            "interior": _in_ellipsoid(np.asarray(cert.center), np.asarray(cert.P) / cert.level, interior, rng, False),
-            "ball": _in_ellipsoid(np.zeros(n), np.eye(n) / cert.radius ** 2, ball, rng, False)}
+            "interior": in_ellipsoid(np.asarray(cert.center), np.asarray(cert.P) / cert.level, interior, rng, False),
+            "ball": in_ellipsoid(np.zeros(n), np.eye(n) / cert.radius ** 2, ball, rng, False)}
 
 
-def inside(cert: Certificate | dict, x: np.ndarray) -> np.ndarray:
-    """Whether each state of ``x`` lies in a certified E: (x − x*)ᵀP(x − x*) ≤ level."""
+def within(cert: Certificate | dict, x: np.ndarray) -> np.ndarray:
+    """Whether each state of ``x`` lies in a certificate's E."""
     c = cert if isinstance(cert, dict) else asdict(cert)
-    d = np.asarray(x, dtype=float) - np.asarray(c["center"])
-    return np.einsum("ij,jk,ik->i", d, np.asarray(c["P"]), d) <= c["level"]
+    return inside(c["center"], c["P"], c["level"], x)
 
 
 # ------------------------------------------------------------------ quantized learned loop
@@ -482,16 +383,16 @@ def check_against_simulation(cfg, certs: list[dict], actors: dict[tuple, Actor],
                     if n_bad:
                         bad.append({"states": kind, "precision": prec, "unstable": n_bad, "of": len(states)})
         stable = np.array([r["stable"] for r in simulate_unquantized(cfg, actor, c["alpha2"], x0)])
-        within = inside(c, x0) if c["certified"] else np.zeros(len(x0), dtype=bool)
+        inner = within(c, x0) if c["certified"] else np.zeros(len(x0), dtype=bool)
         tx = out["test_x0"]
-        tx["inside"] += int(within.sum())
-        tx["inside_unstable"] += int((within & ~stable).sum())
-        tx["outside"] += int((~within).sum())
-        tx["outside_stable"] += int((~within & stable).sum())
-        out["agree"] += int((within & stable).sum())
-        if (within & ~stable).any():
-            bad.append({"states": "test x0", "precision": "float32", "unstable": int((within & ~stable).sum()),
-                        "of": int(within.sum())})
+        tx["inside"] += int(inner.sum())
+        tx["inside_unstable"] += int((inner & ~stable).sum())
+        tx["outside"] += int((~inner).sum())
+        tx["outside_stable"] += int((~inner & stable).sum())
+        out["agree"] += int((inner & stable).sum())
+        if (inner & ~stable).any():
+            bad.append({"states": "test x0", "precision": "float32", "unstable": int((inner & ~stable).sum()),
+                        "of": int(inner.sum())})
         if bad:
             out["contradicted"].append({**where, "by": bad})
         if not c["certified"] and stable.all():

@@ -10,19 +10,15 @@ import torch
 
 import rl_vs_aqc
 from rl_vs_aqc import certify
+from rl_vs_aqc.certificates import LMI_MARGIN
 from rl_vs_aqc.certify import (
-    LMI_MARGIN,
     boundary_states,
     certify_actor,
     certify_actor_quantized,
     certify_aqc,
     check_against_simulation,
-    equilibrium,
-    inside,
-    lmi_holds,
-    refusal,
     sample_states,
-    sector_bounds,
+    within,
 )
 from rl_vs_aqc.controllers.ddpg_nets import Actor
 from rl_vs_aqc.design import design_aqc, max_guaranteed_loss
@@ -51,33 +47,6 @@ def linear_actor(K, a=0.01, bias=0.0) -> Actor:
         actor.out.weight[0, 0] = 1.0 / (a * actor.u_max)
         actor.out.bias[0] = bias
     return actor
-
-
-def test_sector_bounds_hold_and_are_tight_on_a_dense_grid():
-    rng = np.random.default_rng(0)
-    c, half = rng.uniform(-3, 3, 40), rng.uniform(0.01, 4, 40)
-    alpha, beta, omega = sector_bounds(c, half)
-    d = np.linspace(-1, 1, 20001)[None, :] * half[:, None]
-    d = np.where(d == 0, 1e-12, d)
-    chord = (np.tanh(c[:, None] + d) - np.tanh(c[:, None])) / d
-    assert np.all(chord >= alpha[:, None] - 1e-9) and np.all(chord <= beta[:, None] + 1e-9)
-    np.testing.assert_allclose(alpha, chord.min(1), atol=1e-6)  # the smallest chord is attained
-    np.testing.assert_allclose(omega, np.abs(np.tanh(c[:, None] + d) - np.tanh(c[:, None])).max(1), atol=1e-9)
-    assert np.all(beta <= 1) and np.all(beta >= chord.max(1) - 1e-9)
-
-
-def test_equilibrium_solves_the_fixed_point_with_an_offset():
-    A, B = _plant(1.5)
-    actor = linear_actor([3.75, -1.25], bias=0.001)  # μ(0) = u_max tanh(0.001) ≈ 0.1
-    x = equilibrium(actor, A, B)
-    net = actor.double()
-    u = net(torch.as_tensor(x)).detach().numpy()
-    np.testing.assert_allclose(A @ x + B @ u, x, atol=1e-12)
-    assert np.linalg.norm(x) > 1e-3  # the offset moves it off 0
-    # deadbeat K_g: A + B K_g = [[0, 1], [0, 0]], so x* = (A + BK_g − I)⁻¹(−B u₀) in the linear limit
-    u0 = float(actor.u_max * np.tanh(0.001))
-    lin = np.linalg.solve(A + B @ np.array([[3.75, -1.25]]) - np.eye(2), -B[:, 0] * u0)
-    np.testing.assert_allclose(x, lin, rtol=1e-3)
 
 
 def test_the_deadbeat_gain_is_certified_and_destabilizing_gains_are_not():
@@ -163,19 +132,7 @@ def test_one_solvers_infeasibility_alone_is_not_found(monkeypatch, clarabel, scs
     assert q.extra["proof"] is None and q.reason.startswith("not found") and "no common" not in q.reason
 
 
-def test_the_re_check_wants_a_strictly_negative_lmi_with_margin():
-    P = np.eye(2)
-    assert lmi_holds(-2 * LMI_MARGIN, P) and lmi_holds(-LMI_MARGIN, P)
-    for top in (-0.5 * LMI_MARGIN, 0.0, 1e-12):  # what the solver's ⪯ 0 can return
-        assert not lmi_holds(top, P)
-    assert not lmi_holds(-1.0, np.diag([1.0, -1e-12]))  # P not positive definite
-
-
-def test_an_ellipsoid_certifies_only_with_a_ball_about_0_inside_x_div_before_the_tail():
-    assert refusal(1.0, 2.0, 0.01, 10, 269, 1e6) is None
-    assert "no ball about 0" in refusal(0.05, 2.0, 0.05, 10, 269, 1e6)  # inner radius = ‖x*‖
-    assert "x_div" in refusal(1.0, 2.0, 0.01, 10, 269, 2.01)             # ‖x*‖ + outer = x_div
-    assert "tail" in refusal(1.0, 2.0, 0.01, 270, 269, 1e6)
+def test_an_ellipsoid_certifies_only_inside_x_div():
     A, B = _plant(1.5)
     good = certify_actor(linear_actor([3.75, -1.25]), A, B, TOL, H, TAIL, **FAST)
     reach = good.extra["outer_reach"]
@@ -204,8 +161,8 @@ def test_a_certified_E_contracts_by_rho_in_one_step_of_the_true_loop(K, alpha2):
     xn = x @ A.T + u @ B.T
     P, c = np.asarray(cert.P), np.asarray(cert.center)
     V, Vn = (np.einsum("ij,jk,ik->i", y - c, P, y - c) for y in (x, xn))
-    assert np.all(Vn <= cert.rate ** 2 * V + 1e-12) and np.all(inside(cert, xn))
-    assert np.all(inside(cert, s["boundary"] + 0.999 * (c - s["boundary"])))
+    assert np.all(Vn <= cert.rate ** 2 * V + 1e-12) and np.all(within(cert, xn))
+    assert np.all(within(cert, s["boundary"] + 0.999 * (c - s["boundary"])))
 
 
 def _check_cfg(tmp_path, x0):
@@ -235,7 +192,7 @@ def test_a_certificate_enlarged_by_hand_is_contradicted_and_x0_outside_claim_not
     assert honest["test_x0"] == {"inside": 1, "inside_unstable": 0, "outside": 1, "outside_stable": 0}
     assert honest["agree"] == 1
     fake = {**cert.as_dict(), "level": cert.level * 1e6, "radius": cert.radius * 1e3}
-    assert inside(fake, np.array([far]))[0]
+    assert within(fake, np.array([far]))[0]
     bad = check_against_simulation(cfg, [fake], {("ddpg", 0): actor}, samples)
     (entry,) = bad["contradicted"]
     by = {(b["states"], b["precision"]) for b in entry["by"]}

@@ -107,6 +107,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: no metrics.json below {args.multirun_dir}", file=sys.stderr)
         return 2
     out = args.out or args.multirun_dir / "records.csv"
+    out.parent.mkdir(parents=True, exist_ok=True)
     write_csv(rows, out)
     write_json(out.with_name("aggregate.json"), {"records": out.name, "jobs": sorted(found),
                                                  "partial": bool(problems), "problems": problems})

@@ -23,11 +23,6 @@ def test_joblib_multirun_aggregates_both_jobs(tmp_path):
     assert all(r["controller"] == "aqc" and r["stable"] in ("true", "false") for r in rows)
 
 
-def test_aggregate_refuses_an_empty_dir(tmp_path, capsys):
-    assert main([str(tmp_path)]) == 2
-    assert "no metrics.json" in capsys.readouterr().err
-
-
 def test_slurm_launcher_config_composes():
     p = subprocess.run([sys.executable, "train.py", "hydra/launcher=slurm", "hydra.launcher.partition=cpu",
                         "--cfg", "hydra", "-p", "hydra.launcher"], cwd=ROOT, capture_output=True, text=True,
@@ -79,26 +74,3 @@ def test_two_shards_aggregated_are_the_unsharded_records(tmp_path, capsys):
     assert main([str(tmp_path / "sweep"), "--partial"]) == 0  # half the grid, marked so
     mark = json.loads((tmp_path / "sweep" / "aggregate.json").read_text())
     assert mark["partial"] and "shard 1 of 2 missing" in mark["problems"][0] and len(mark["jobs"]) == 1
-
-
-def _job(shard=None, **cfg):
-    config = {"p_bar": 0.3, "seed": 0, "eval": {"horizon": 40, "shard": shard}, **cfg}
-    return {"config": config, "scenario": "aqc", "records": []}
-
-
-def test_shards_must_be_0_to_n_minus_1_once_each_per_configuration(capsys):
-    from rl_vs_aqc.aggregate import shard_problems
-
-    whole = {"0_a": _job([0, 2]), "1_a": _job([1, 2]), "2_b": _job([0, 2], p_bar=0.6), "3_b": _job([1, 2], p_bar=0.6),
-             "4_c": _job(None, seed=1)}
-    assert shard_problems(whole) == []  # two sharded grids (p̄ = 0.3, 0.6) and an unsharded run
-    missing = {k: v for k, v in whole.items() if k != "3_b"}
-    assert shard_problems(missing) == ["jobs 2_b: shard 1 of 2 missing"]
-    assert shard_problems({**whole, "5_a": _job([1, 2])}) == ["jobs 0_a, 1_a, 5_a: shard 1 of 2 doubled"]
-    assert shard_problems({**whole, "5_c": _job(None, seed=1)}) == [
-        "jobs 4_c, 5_c: shard 0 of 1 doubled (a job run twice)"]
-    mixed = {"0_a": _job([0, 2]), "1_a": _job([1, 3]), "2_a": _job([2, 3])}
-    assert shard_problems(mixed) == ["jobs 0_a, 1_a, 2_a split one grid into 2 and 3 shards"]
-    # a shard run with another configuration is not that grid's shard: both grids then lack shards
-    other = {"0_a": _job([0, 2]), "1_a": _job([1, 2], seed=7)}
-    assert shard_problems(other) == ["jobs 0_a: shard 1 of 2 missing", "jobs 1_a: shard 0 of 2 missing"]

@@ -1,0 +1,96 @@
+"""The aggregator on job directories written here (fast; the real multiruns are in test_aggregate.py):
+the table it writes, and its check that a multirun is whole."""
+
+import csv
+import json
+
+from rl_vs_aqc.aggregate import collect, format_summary, main, shard_problems
+from rl_vs_aqc.io import RECORD_COLUMNS
+
+
+def _record(controller="aqc", p_bar=0.3, stable=True, settle=12, iae=2.5, peak=3.0):
+    rec = {k: 0 for k in RECORD_COLUMNS}
+    return rec | {"controller": controller, "p_bar": p_bar, "alpha2": 2.0, "x0": [1.0, -1.0], "stable": stable,
+                  "settling_step": settle, "iae": iae, "peak_norm": peak, "train_seed": None}
+
+
+def test_aggregate_refuses_an_empty_dir(tmp_path, capsys):
+    assert main([str(tmp_path)]) == 2
+    assert "no metrics.json" in capsys.readouterr().err
+
+
+def _job(shard=None, **cfg):
+    config = {"p_bar": 0.3, "seed": 0, "eval": {"horizon": 40, "shard": shard}, **cfg}
+    return {"config": config, "scenario": "aqc", "records": []}
+
+
+def test_shards_must_be_0_to_n_minus_1_once_each_per_configuration(capsys):
+    from rl_vs_aqc.aggregate import shard_problems
+
+    whole = {"0_a": _job([0, 2]), "1_a": _job([1, 2]), "2_b": _job([0, 2], p_bar=0.6), "3_b": _job([1, 2], p_bar=0.6),
+             "4_c": _job(None, seed=1)}
+    assert shard_problems(whole) == []  # two sharded grids (p̄ = 0.3, 0.6) and an unsharded run
+    missing = {k: v for k, v in whole.items() if k != "3_b"}
+    assert shard_problems(missing) == ["jobs 2_b: shard 1 of 2 missing"]
+    assert shard_problems({**whole, "5_a": _job([1, 2])}) == ["jobs 0_a, 1_a, 5_a: shard 1 of 2 doubled"]
+    assert shard_problems({**whole, "5_c": _job(None, seed=1)}) == [
+        "jobs 4_c, 5_c: shard 0 of 1 doubled (a job run twice)"]
+    mixed = {"0_a": _job([0, 2]), "1_a": _job([1, 3]), "2_a": _job([2, 3])}
+    assert shard_problems(mixed) == ["jobs 0_a, 1_a, 2_a split one grid into 2 and 3 shards"]
+    # a shard run with another configuration is not that grid's shard: both grids then lack shards
+    other = {"0_a": _job([0, 2]), "1_a": _job([1, 2], seed=7)}
+    assert shard_problems(other) == ["jobs 0_a: shard 1 of 2 missing", "jobs 1_a: shard 0 of 2 missing"]
+
+
+def _write(root, name, m):
+    (root / name).mkdir(parents=True)
+    (root / name / "metrics.json").write_text(json.dumps(m))
+
+
+def test_main_writes_one_table_of_every_jobs_records(tmp_path, capsys):
+    a = _job([0, 2]) | {"records": [_record(iae=1.0), _record(stable=False, settle=None, iae=4.0, peak=1e7)]}
+    b = _job([1, 2]) | {"records": [_record(controller="ac", p_bar=0.3, iae=3.0)], "scenario": "ac"}
+    _write(tmp_path, "0_x", a)
+    _write(tmp_path, "sub/1_x", b)
+    assert main([str(tmp_path)]) == 0
+    with open(tmp_path / "records.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["job"] for r in rows] == ["0_x", "0_x", "sub/1_x"] and [r["scenario"] for r in rows] == [
+        "aqc", "aqc", "ac"]
+    assert list(rows[0]) == ["job", "scenario", *RECORD_COLUMNS] and rows[1]["stable"] == "false"
+    mark = json.loads((tmp_path / "aggregate.json").read_text())
+    assert mark == {"records": "records.csv", "jobs": ["0_x", "sub/1_x"], "partial": False, "problems": []}
+    out = capsys.readouterr().out
+    assert "3 records from 2 jobs" in out and "PARTIAL" not in out
+    assert collect(tmp_path) == [{"job": "0_x", "scenario": "aqc", **a["records"][0]},
+                                 {"job": "0_x", "scenario": "aqc", **a["records"][1]},
+                                 {"job": "sub/1_x", "scenario": "ac", **b["records"][0]}]
+    # the summary: per controller/p̄/α2, n, the stable fraction, median settling, max peak, median IAE
+    table = format_summary(collect(tmp_path)).splitlines()
+    aqc = next(ln for ln in table if ln.startswith("aqc/0.3/2.0")).split()
+    assert aqc[1:] == ["2", "0.500", "12", "1e+07", "2.5"]
+    ac = next(ln for ln in table if ln.startswith("ac/0.3/2.0")).split()
+    assert ac[1:] == ["1", "1.000", "12", "3", "3"]
+    # --out elsewhere (a directory not there yet): the CSV and its aggregate.json there
+    assert main([str(tmp_path), "--out", str(tmp_path / "elsewhere" / "all.csv")]) == 0
+    assert (tmp_path / "elsewhere" / "all.csv").read_text() == (tmp_path / "records.csv").read_text()
+    assert json.loads((tmp_path / "elsewhere" / "aggregate.json").read_text())["records"] == "all.csv"
+
+
+def test_main_refuses_a_multirun_that_is_not_whole_unless_partial(tmp_path, capsys):
+    _write(tmp_path, "0_x", _job([0, 3]) | {"records": [_record()]})
+    _write(tmp_path, "2_x", _job([2, 3]) | {"records": [_record()]})
+    assert main([str(tmp_path)]) == 2 and not (tmp_path / "records.csv").exists()
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ") and "shard 1 of 3 missing" in err[0]
+    assert "--partial" in err[0]
+    assert main([str(tmp_path), "--partial"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("PARTIAL aggregate (--partial): jobs 0_x, 2_x: shard 1 of 3 missing")
+    mark = json.loads((tmp_path / "aggregate.json").read_text())
+    assert mark["partial"] is True and mark["problems"] == ["jobs 0_x, 2_x: shard 1 of 3 missing"]
+    assert main([str(tmp_path / "nope")]) == 2 and "is not a directory" in capsys.readouterr().err
+    # several shards missing, and several doubled, are named together
+    more = {"0_x": _job([0, 4]), "1_x": _job([0, 4]), "2_x": _job([3, 4]), "3_x": _job([3, 4])}
+    assert shard_problems(more) == ["jobs 0_x, 1_x, 2_x, 3_x: shards 1, 2 of 4 missing",
+                                    "jobs 0_x, 1_x, 2_x, 3_x: shards 0, 3 of 4 doubled"]

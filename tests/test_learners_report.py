@@ -185,14 +185,14 @@ def test_seed_table_counts_x0_stable_over_every_t_d():
     records = [rec(0, [1, -1], 10, True), rec(0, [1, -1], 30, True), rec(0, [2, 1], 10, True),
                rec(0, [2, 1], 30, False), rec(1, [1, -1], 10, True), rec(1, [1, -1], 30, True),
                rec(1, [2, 1], 10, True), rec(1, [2, 1], 30, True), rec(None, [2, 1], 30, False, "aqc")]
-    policy = {"best_eval": {"frames": 4000, "attempt": 1, "candidate": "target", "worst_tail": 0.05},
+    policy = {"best_eval": {"frames": 4000, "attempt": 1, "candidate": "target", "worst_tail": 0.05, "n_stable": 7},
               "at_origin": {"J0": [3.0, -1.0], "mu0": [0.01]}, "train_seconds": 60.0}
     metrics = {"records": records, "policies": [{"algo": "td3", "train_seed": s, **policy} for s in (0, 1)]}
     rows = seed_rows(metrics)
     assert [(r["seed"], r["stable_x0"], r["n_x0"]) for r in rows] == [(0, 1, 2), (1, 2, 2)]
     text = markdown(rows)
-    assert "**TD3**: 1 of 2 seeds meet the verdict from every x0." in text
-    assert "| 0 | 1/2 | 4,000 | 1, target | 0.05 | [3.00, -1.00] | +0.010 | 60 s |" in text
+    assert "**TD3**: 1 of 2 seeds meet the verdict from every test x0 (0.50, 95 % Wilson [0.09, 0.91])." in text
+    assert "| 0 | 1/2 | 4,000 | 1, target | 7 | 0.05 | [3.00, -1.00] | +0.010 | 60 s |" in text
 
 
 def test_an_ensemble_members_wall_is_its_share():

@@ -257,3 +257,106 @@ def test_bernoulli_losses_are_not_bursts():
     lost = ~rollout(env, pol, H)["eta"]
     starts = (lost[:, 1:] & ~lost[:, :-1]).sum() + lost[:, 0].sum()
     assert abs(float(lost.sum()) / float(starts) - 1 / (1 - p)) < 0.05
+
+
+def test_learner_observation_is_x_the_last_ack_and_the_applied_input():
+    """[x(k), η(k−1), (ηv)(k−1)] after each step, [x0, 1, 0] at a reset, with and without a
+    PacketLoss before it; its spec has n + 1 + m entries."""
+    from rl_vs_aqc.envs.transforms import LEARNER_OBS, LearnerObservation
+
+    for loss in (True, False):
+        A, B, base = _base(N=3, k_on=0)
+        ts = [PacketLoss(torch.full((3,), 0.5), seed=4)] if loss else []
+        env = TransformedEnv(base, Compose(*ts, LearnerObservation()))
+        assert env.observation_spec[LEARNER_OBS].shape == (3, 4)
+        assert env.observation_spec[LEARNER_OBS].dtype == F64
+        td = env.reset()
+        torch.testing.assert_close(td[LEARNER_OBS], torch.cat([td["observation"], torch.ones(3, 1, dtype=F64),
+                                                               torch.zeros(3, 1, dtype=F64)], -1))
+        lost = 0
+        for k in range(12):
+            td["action"] = torch.full((3, 1), 0.5 * (k + 1), dtype=F64)
+            nxt = env.step(td)["next"]
+            ack = nxt["ack"].to(F64) if loss else torch.ones(3, 1, dtype=F64)
+            want = torch.cat([nxt["observation"], ack, nxt["applied"]], -1)
+            assert torch.equal(nxt[LEARNER_OBS], want), k
+            assert torch.equal(nxt["applied"], nxt["v"] * ack)  # what the plant got: 0 when lost
+            lost += int((ack == 0).sum())
+            td = env._step_mdp(env.step(td))
+        assert (lost > 0) == loss
+
+
+def test_episode_conditions_draw_each_reset_plants_conditions_from_the_generator():
+    """α2 ~ U[lo, hi] and t_d ~ U{10..30} into the switch (A_w = A(α2)), p̄ ~ U[lo, hi] and a fresh
+    channel stream into the loss, only for the plants reset; the draws come from the generator in
+    that order (α2, t_d, then p̄), so a second generator with the same seed gives the same draws."""
+    from rl_vs_aqc.envs.transforms import EpisodeConditions
+
+    N = 6
+    A, B = second_order(torch.full((N,), 1.5), -0.5, 0.4)
+    switch = DynamicsSwitch(A.clone(), B, torch.full((N,), 1 << 62), A, B)
+    loss = PacketLoss(torch.zeros(N), seed=3)
+    gen = torch.Generator().manual_seed(7)
+    cond = EpisodeConditions(gen, alpha2=(2.0, 4.0), plant=(-0.5, 0.4), switch=switch, p_bar=(0.1, 0.3), loss=loss)
+    assert torch.isnan(cond.alpha2).all() and (cond.t_d == -1).all() and (cond.p_bar == 0).all()
+    from tensordict import TensorDict
+
+    reset = TensorDict({}, batch_size=[N])
+    cond._reset(None, reset)
+    ref = torch.Generator().manual_seed(7)
+    a2 = 2.0 + 2.0 * torch.rand(N, generator=ref, dtype=torch.float64)
+    t_d = torch.randint(10, 31, (N,), generator=ref)
+    p = 0.1 + 0.2 * torch.rand(N, generator=ref, dtype=torch.float64)
+    assert torch.equal(cond.alpha2, a2) and torch.equal(cond.t_d, t_d) and torch.equal(cond.p_bar, p)
+    torch.testing.assert_close(switch.A_w, second_order(a2, -0.5, 0.4)[0])
+    assert torch.equal(switch.t_d[:, 0], t_d) and torch.equal(loss.p_bar[:, 0], p)
+    assert torch.equal(loss.stream_index[:, 0], torch.arange(N)) and cond.episodes == N
+    # a masked reset: only plants 1 and 4 get new conditions, streams N and N + 1
+    before = (cond.alpha2.clone(), cond.t_d.clone(), cond.p_bar.clone(), switch.A_w.clone())
+    mask = torch.zeros(N, 1, dtype=torch.bool)
+    mask[[1, 4]] = True
+    cond._reset(TensorDict({"_reset": mask}, batch_size=[N]), reset)
+    a2b = 2.0 + 2.0 * torch.rand(2, generator=ref, dtype=torch.float64)
+    tdb = torch.randint(10, 31, (2,), generator=ref)
+    pb = 0.1 + 0.2 * torch.rand(2, generator=ref, dtype=torch.float64)
+    keep = torch.tensor([0, 2, 3, 5])
+    assert torch.equal(cond.alpha2[[1, 4]], a2b) and torch.equal(cond.alpha2[keep], before[0][keep])
+    assert torch.equal(cond.t_d[[1, 4]], tdb) and torch.equal(cond.t_d[keep], before[1][keep])
+    assert torch.equal(cond.p_bar[[1, 4]], pb) and torch.equal(cond.p_bar[keep], before[2][keep])
+    assert torch.equal(switch.A_w[keep], before[3][keep]) and torch.equal(switch.t_d[[1, 4], 0], tdb)
+    assert loss.stream_index[:, 0].tolist() == [0, N, 2, 3, N + 1, 5] and cond.episodes == N + 2
+    torch.testing.assert_close(loss.p_bar[[1, 4], 0], pb)
+    # an empty mask changes nothing and draws nothing
+    state = ref.get_state()
+    cond._reset(TensorDict({"_reset": torch.zeros(N, 1, dtype=torch.bool)}, batch_size=[N]), reset)
+    assert cond.episodes == N + 2 and torch.equal(gen.get_state(), state)
+    # a switch without its transform, or a loss range without one, is refused
+    with pytest.raises(ValueError, match="needs a switch"):
+        EpisodeConditions(gen, alpha2=(1.0, 2.0), p_bar=(0.0, 0.1), loss=loss)
+    with pytest.raises(ValueError, match="needs a switch"):
+        EpisodeConditions(gen, switch=switch, p_bar=(0.0, 0.1), loss=loss)
+    with pytest.raises(ValueError, match="needs a switch"):
+        EpisodeConditions(gen, alpha2=(1.0, 2.0), plant=(-0.5, 0.4), switch=switch, p_bar=(0.0, 0.1))
+    only_loss = EpisodeConditions(torch.Generator().manual_seed(1), p_bar=(0.2, 0.2), loss=PacketLoss(torch.zeros(2)))
+    only_loss._reset(None, TensorDict({}, batch_size=[2]))
+    assert only_loss.p_bar.tolist() == [0.2, 0.2] and torch.isnan(only_loss.alpha2).all()
+
+
+def test_a_restreamed_channel_draws_from_its_new_streams_with_its_new_rate():
+    """restream: the plants named get new stream indices (so their draws are the ones a fresh
+    PacketLoss on those streams makes) and new p̄; the others keep theirs; Gilbert–Elliott's
+    good→bad probability follows the new p̄."""
+    from tensordict import TensorDict
+
+    loss = PacketLoss(torch.tensor([0.2, 0.2, 0.2], dtype=F64), torch.tensor([0, 1, 2]), seed=5)
+    loss.restream(torch.tensor([1]), torch.tensor([40]), torch.tensor([0.6], dtype=torch.float64))
+    fresh = PacketLoss(torch.tensor([0.2, 0.6, 0.2], dtype=F64), torch.tensor([0, 40, 2]), seed=5)
+    assert loss.stream_index[:, 0].tolist() == [0, 40, 2] and loss.p_bar[:, 0].tolist() == [0.2, 0.6, 0.2]
+    for k in range(20):
+        kk = torch.full((3, 1), k)
+        a = loss._inv_call(TensorDict({"k": kk}, batch_size=[3]))["eta"]
+        b = fresh._inv_call(TensorDict({"k": kk}, batch_size=[3]))["eta"]
+        assert torch.equal(a, b), k
+    ge = PacketLoss(torch.tensor([0.2, 0.2], dtype=F64), model="gilbert_elliott", burst_len=4.0)
+    ge.restream(torch.tensor([0]), torch.tensor([9]), torch.tensor([0.5], dtype=torch.float64))
+    torch.testing.assert_close(ge.p_gb[:, 0], torch.tensor([0.5 / (0.5 * 4.0), 0.2 / (0.8 * 4.0)], dtype=torch.float64))

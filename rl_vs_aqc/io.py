@@ -126,14 +126,12 @@ def load_tensordict(path: Path) -> Any:
 
 
 def inside_dir(root: Path, name: str) -> Path:
-    """``root/name`` when it names a file directly inside ``root`` (no separator, no '..', no link out
-    of it); else :class:`UntrustedFileError`."""
+    """``root/name`` when ``name`` is a plain file name (no separator) that resolves directly inside
+    ``root`` (not '', '.', '..', nor a link out of it); else :class:`UntrustedFileError`."""
     root = Path(root)
-    path = root / name
-    if not isinstance(name, str) or Path(name).name != name or name in ("", ".", "..") or (
-            path.resolve().parent != root.resolve()):
+    if not isinstance(name, str) or Path(name).name != name or (root / name).resolve().parent != root.resolve():
         raise UntrustedFileError(f"{root}: the file name {name!r} leaves its directory; refused")
-    return path
+    return root / name
 
 
 def read_trajectories(run_dir: Path) -> Any:

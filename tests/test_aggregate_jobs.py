@@ -94,3 +94,42 @@ def test_main_refuses_a_multirun_that_is_not_whole_unless_partial(tmp_path, caps
     more = {"0_x": _job([0, 4]), "1_x": _job([0, 4]), "2_x": _job([3, 4]), "3_x": _job([3, 4])}
     assert shard_problems(more) == ["jobs 0_x, 1_x, 2_x, 3_x: shards 1, 2 of 4 missing",
                                     "jobs 0_x, 1_x, 2_x, 3_x: shards 0, 3 of 4 doubled"]
+
+
+def test_the_summary_table_and_the_lines_main_prints_by_hand(tmp_path, capsys):
+    """Every character of format_summary and of main's lines, worked out by hand: the header, the
+    rule, per group n, the stable fraction, the median settling step of the stable rollouts, the
+    largest peak and the median IAE ("-" where there is none)."""
+    rows = [_record(iae=1.0, settle=10, peak=2.0), _record(iae=3.0, settle=20, peak=5.0),
+            _record(stable=False, settle=None, iae=8.0, peak=7.5),
+            _record(controller="ac", p_bar=0.0, stable=False, settle=None, iae=None, peak=None)]
+    head = "controller/p̄/α2               n  stable  settle       peak        IAE"
+    assert format_summary(rows).splitlines() == [
+        head, "-" * len(head),
+        "aqc/0.3/2.0                    3   0.667      15        7.5          3",
+        "ac/0.0/2.0                     1   0.000       -          -          -"]
+    _write(tmp_path, "0_x", _job() | {"records": rows})
+    assert main([str(tmp_path)]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0] == f"4 records from 1 jobs → {tmp_path / 'records.csv'}" and out[1:] == format_summary(
+        rows).splitlines()
+    (tmp_path / "0_x" / "metrics.json").unlink()
+    assert main([str(tmp_path)]) == 2
+    assert capsys.readouterr().err == f"error: no metrics.json below {tmp_path}\n"
+    assert main([str(tmp_path / "x")]) == 2
+    assert capsys.readouterr().err == f"error: {tmp_path / 'x'} is not a directory\n"
+    _write(tmp_path, "1_y", _job([0, 2]) | {"records": rows})
+    assert main([str(tmp_path)]) == 2
+    assert capsys.readouterr().err == (f"error: {tmp_path} is not whole: jobs 1_y: shard 1 of 2 missing "
+                                       "(--partial aggregates it anyway)\n")
+    assert main([str(tmp_path), "--partial"]) == 0
+    assert capsys.readouterr().out.splitlines()[:2] == [
+        "PARTIAL aggregate (--partial): jobs 1_y: shard 1 of 2 missing",
+        f"4 records from 1 jobs → {tmp_path / 'records.csv'}"]
+    doubled = {"0_a": _job(), "1_a": _job(), "2_b": _job([1, 2], seed=1), "3_b": _job([1, 2], seed=1)}
+    assert shard_problems(doubled) == ["jobs 0_a, 1_a: shard 0 of 1 doubled (a job run twice)",
+                                       "jobs 2_b, 3_b: shard 0 of 2 missing", "jobs 2_b, 3_b: shard 1 of 2 doubled"]
+    # the whole grid run unsharded beside its shards would count it twice
+    assert shard_problems({"0_a": _job(), "1_a": _job([0, 2]), "2_a": _job([1, 2])}) == [
+        "jobs 0_a, 1_a, 2_a split one grid into 1 and 2 shards"]
+    assert shard_problems({"0_a": {"scenario": "aqc", "records": []}}) == []  # no config: one unsharded job

@@ -139,3 +139,39 @@ def test_a_malicious_sb3_zip_is_refused_in_one_line_and_runs_nothing(tmp_path):
     with pytest.raises(SB3PolicyError, match="sb3_trusted=true"):
         read_policy(tmp_path / "other.zip")
     assert not marker.exists()
+
+
+def test_part_names_must_be_plain_names_inside_the_directory(tmp_path):
+    from rl_vs_aqc.io import inside_dir
+
+    (tmp_path / "part-00000.pt").write_bytes(b"")
+    assert inside_dir(tmp_path, "part-00000.pt") == tmp_path / "part-00000.pt"
+    assert inside_dir(tmp_path, "not-there-yet.pt") == tmp_path / "not-there-yet.pt"
+    for name in ("", ".", "..", "../x.pt", "sub/../part-00000.pt", "/etc/passwd", str(tmp_path / "part-00000.pt"),
+                 5, None, ["part-00000.pt"]):
+        with pytest.raises(UntrustedFileError) as e:
+            inside_dir(tmp_path, name)
+        assert str(e.value) == f"{tmp_path}: the file name {name!r} leaves its directory; refused"
+
+
+def test_a_file_that_is_not_plain_tensors_is_refused_with_its_reason(tmp_path):
+    torch.save({"batch_size": [2]}, tmp_path / "no_tensors.pt")        # no "tensors" entry
+    torch.save({"tensors": {"x": torch.zeros(2)}}, tmp_path / "no_size.pt")
+    torch.save([1, 2], tmp_path / "a_list.pt")
+    (tmp_path / "empty.pt").write_bytes(b"")
+    torch.save({"batch_size": [3], "tensors": {"x": torch.zeros(2)}}, tmp_path / "bad_size.pt")
+    for name in ("no_tensors.pt", "no_size.pt", "a_list.pt", "empty.pt", "bad_size.pt"):
+        with pytest.raises(UntrustedFileError) as e:
+            load_tensordict(tmp_path / name)
+        msg = str(e.value)
+        assert msg.startswith(f"{tmp_path / name}: not a plain-tensor trajectory file; refused without unpickling it (")
+        assert msg.endswith(")") and "\n" not in msg and len(msg) < len(str(tmp_path / name)) + 240
+    torch.save(Payload(tmp_path / "m"), tmp_path / "evil.pt")
+    with pytest.raises(UntrustedFileError, match="Weights only load failed|Unsupported global"):
+        load_tensordict(tmp_path / "evil.pt")
+    save_tensordict(tmp_path / "ok.pt", TensorDict({"a": {"b": torch.ones(2, 3)}}, batch_size=[2, 3]))
+    raw = torch.load(tmp_path / "ok.pt", weights_only=True)
+    assert raw["batch_size"] == [2, 3] and torch.equal(raw["tensors"]["a"]["b"], torch.ones(2, 3))
+    back = load_tensordict(tmp_path / "ok.pt")
+    assert back.batch_size == (2, 3) and torch.equal(back["a", "b"], torch.ones(2, 3))
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []  # no temporary file left

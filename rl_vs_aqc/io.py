@@ -92,7 +92,7 @@ def cat_trajectories(tds: list) -> Any:
         for k, like in keys.items():
             if k not in td.keys():
                 td.set(k, torch.full((td.batch_size[0], *like.shape[1:]), math.nan, dtype=like.dtype))
-    return torch.cat(tds, 0)
+    return torch.cat(tds)
 
 
 class UntrustedFileError(ValueError):
@@ -120,7 +120,7 @@ def load_tensordict(path: Path) -> Any:
         d = torch.load(path, weights_only=True)
         return TensorDict(d["tensors"], batch_size=d["batch_size"])
     except (pickle.UnpicklingError, RuntimeError, KeyError, TypeError, ValueError, EOFError) as e:
-        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        first = (str(e).strip().splitlines() or [type(e).__name__])[0]
         raise UntrustedFileError(f"{path}: not a plain-tensor trajectory file; refused without unpickling "
                                  f"it ({first[:160]})") from None
 

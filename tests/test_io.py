@@ -187,3 +187,32 @@ def test_any_override_gives_a_config_or_one_line_naming_a_key(overrides):
 @given(overrides=OVERRIDES)
 def test_any_override_gives_a_config_or_one_line_naming_a_key_many(overrides):
     _config_or_one_line(overrides)
+
+
+def test_file_formats_by_hand(tmp_path):
+    """What the files hold, byte for byte where it is a choice: JSON indented by one space, CSV rows
+    that keep a field's \\r and \\n, Parquet's typed columns (float64, int64, bool, list<double>) with
+    zstd compression, and an empty records frame that still has the columns."""
+    import pyarrow.parquet as pq
+
+    io.write_json(tmp_path / "a.json", {"a": [1, math.inf], "b": "x"})
+    assert (tmp_path / "a.json").read_text() == '{\n "a": [\n  1,\n  null\n ],\n "b": "x"\n}'
+    io.write_json(tmp_path / "b.json", {"a": [1]}, indent=None)
+    assert (tmp_path / "b.json").read_text() == '{"a": [1]}'
+    rec = {k: 0 for k in RECORD_COLUMNS} | {"x0": [0.1, -2.0], "stable": True, "controller": "a\r\nb\rc\n",
+                                            "p_bar": 0.0, "train_seed": None}
+    for name in ("r.csv", "r.csv.gz"):
+        io.write_records_csv(tmp_path / name, [rec])
+        assert io.read_records_csv(tmp_path / name) == [rec]
+    io.write_records_parquet(tmp_path / "r.parquet", [rec, {**rec, "p_bar": 1}])
+    schema = pq.read_schema(tmp_path / "r.parquet")
+    types = {f.name: str(f.type) for f in schema}
+    assert types["p_bar"] == "double" and types["t_d"] == "int64" and types["train_seed"] == "int64"
+    assert types["stable"] == "bool" and types["x0"] == "list<element: double>" and types["controller"] == "string"
+    back = io.read_records_parquet(tmp_path / "r.parquet")
+    assert isinstance(back[1]["p_bar"], float) and back[1]["p_bar"] == 1.0
+    meta = pq.ParquetFile(tmp_path / "r.parquet").metadata
+    assert meta.row_group(0).column(0).compression == "ZSTD"
+    io.write_json(tmp_path / "metrics.json", {"records": []})
+    frame = io.read_records(tmp_path, as_frame=True)
+    assert list(frame.columns) == list(RECORD_COLUMNS) and len(frame) == 0

@@ -98,6 +98,7 @@ def test_equilibrium_solves_the_fixed_point_with_an_offset():
     A, B = _plant(1.5)
     actor = linear_actor([3.75, -1.25], bias=0.001)  # μ(0) = u_max tanh(0.001) ≈ 0.1
     x = equilibrium(actor, A, B)
+    assert all(p.dtype == torch.float32 for p in actor.parameters())  # the caller's actor is left as it was
     u = actor.double()(torch.as_tensor(x)).detach().numpy()
     np.testing.assert_allclose(A @ x + B @ u, x, atol=1e-12)
     assert np.linalg.norm(x) > 1e-3  # the offset moves it off 0
@@ -106,7 +107,6 @@ def test_equilibrium_solves_the_fixed_point_with_an_offset():
     lin = np.linalg.solve(A + B @ np.array([[3.75, -1.25]]) - np.eye(2), -B[:, 0] * u0)
     np.testing.assert_allclose(x, lin, rtol=1e-3)
     assert np.array_equal(equilibrium(linear_actor([3.75, -1.25]), A, B), np.zeros(2))  # no offset: 0 itself
-    assert all(p.dtype == torch.float32 for p in actor.parameters())  # the caller's actor is left as it was
 
 
 def test_equilibrium_is_none_when_newton_does_not_converge():

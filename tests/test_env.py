@@ -360,3 +360,89 @@ def test_a_restreamed_channel_draws_from_its_new_streams_with_its_new_rate():
     ge = PacketLoss(torch.tensor([0.2, 0.2], dtype=F64), model="gilbert_elliott", burst_len=4.0)
     ge.restream(torch.tensor([0]), torch.tensor([9]), torch.tensor([0.5], dtype=torch.float64))
     torch.testing.assert_close(ge.p_gb[:, 0], torch.tensor([0.5 / (0.5 * 4.0), 0.2 / (0.8 * 4.0)], dtype=torch.float64))
+
+
+def test_packet_loss_settings_and_their_errors():
+    """p̄ per plant as a float64 column, stream indices 0…N−1 unless given, Gilbert–Elliott's
+    good→bad probability p̄/(L(1 − p̄)); each bad setting is refused with its message."""
+    loss = PacketLoss(torch.tensor([0.0, 0.25], dtype=torch.float32))
+    assert loss.p_bar.dtype == F64 and loss.p_bar.shape == (2, 1) and loss.p_bar[1, 0] == 0.25
+    assert loss.stream_index.tolist() == [[0], [1]] and loss.model == "bernoulli" and loss.seed == 0
+    assert PacketLoss(torch.zeros(3), torch.tensor([7, 8, 9]), seed=2).stream_index.tolist() == [[7], [8], [9]]
+    ge = PacketLoss(torch.tensor([0.2, 0.5], dtype=F64), model="gilbert_elliott", burst_len=2.0)
+    torch.testing.assert_close(ge.p_gb[:, 0], torch.tensor([0.2 / (0.8 * 2.0), 0.5 / (0.5 * 2.0)], dtype=F64))
+    assert ge.burst_len == 2.0 and isinstance(ge.burst_len, float)
+    PacketLoss(torch.tensor([0.5]), model="gilbert_elliott", burst_len=1.0)  # L = p̄/(1 − p̄) = 1: allowed
+    for kw, msg in (({"model": "markov"}, "channel model must be 'bernoulli' or 'gilbert_elliott'; got 'markov'"),
+                    ({"model": "gilbert_elliott", "burst_len": 0.5}, "burst_len must be ≥ 1; got 0.5"),
+                    ({"model": "gilbert_elliott", "burst_len": 1.5},
+                     "burst_len=1.5 is too short for p_bar up to 0.75: need burst_len ≥ p̄/(1−p̄)")):
+        with pytest.raises(ValueError) as e:
+            PacketLoss(torch.tensor([0.1, 0.75], dtype=F64), **kw)
+        assert str(e.value) == msg
+    for bad in (-0.1, 1.0):
+        with pytest.raises(ValueError) as e:
+            PacketLoss(torch.tensor([0.2, bad], dtype=F64))
+        assert str(e.value) == f"p_bar must lie in [0, 1); got [0.2, {bad}]"
+    spec = TransformedEnv(_base(N=2)[2], loss).observation_spec["ack"]
+    assert spec.shape == (2, 1) and spec.dtype == torch.bool
+
+
+def test_a_reset_acks_and_draws_the_gilbert_elliott_state_from_its_stationary_law():
+    """At a reset every ack is 1; Gilbert–Elliott draws the plant's state (bad with probability p̄)
+    from the reset counter of its stream, only for the plants reset, so η(0) is lost at rate p̄."""
+    from tensordict import TensorDict
+
+    N = 4000
+    ge = PacketLoss(torch.full((N,), 0.3, dtype=F64), model="gilbert_elliott", burst_len=3.0, seed=1)
+    out = ge._reset(None, TensorDict({"k": torch.zeros(N, 1, dtype=torch.int64)}, batch_size=[N]))
+    assert torch.equal(out["ack"], torch.ones(N, 1, dtype=torch.bool))
+    bad = ge._bad.clone()
+    assert 0.27 < float(bad.double().mean()) < 0.33
+    from rl_vs_aqc.random_streams import uniform
+
+    assert torch.equal(bad, uniform(ge._keys, torch.zeros(N, 1, dtype=torch.int64)) < ge.p_bar)  # counter 2k = 0
+    # η(0) = not bad; the chain moves on
+    eta = ge._inv_call(TensorDict({"k": torch.zeros(N, 1, dtype=torch.int64)}, batch_size=[N]))["eta"]
+    assert torch.equal(eta, ~bad)
+    # a masked reset redraws only the plants reset
+    before = ge._bad.clone()
+    mask = torch.zeros(N, 1, dtype=torch.bool)
+    mask[:10] = True
+    ge._reset(TensorDict({"_reset": mask}, batch_size=[N]),
+              TensorDict({"k": torch.zeros(N, 1, dtype=torch.int64)}, batch_size=[N]))
+    assert torch.equal(ge._bad[10:], before[10:]) and torch.equal(ge._bad[:10], bad[:10])
+    # Bernoulli keeps no state: a reset only acks
+    b = PacketLoss(torch.full((3,), 0.5, dtype=F64))
+    assert torch.equal(b._reset(None, TensorDict({"k": torch.zeros(3, 1, dtype=torch.int64)}, batch_size=[3]))["ack"],
+                       torch.ones(3, 1, dtype=torch.bool)) and not b._bad.any()
+
+
+def test_switch_settings_and_the_env_seed():
+    """A switch writes plant_B only when B_w differs from B; its spec holds "switched"; the env's
+    generator is seeded by set_seed (None → 0) and draws x0 uniformly in x0_box."""
+    from tensordict import TensorDict
+
+    A, B = second_order(torch.full((2,), 1.5), -0.5, 0.4)
+    Aw, Bw = second_order(torch.full((2,), 2.0), -0.5, 0.9)
+    same = DynamicsSwitch(Aw, B.clone(), torch.tensor([1, 5]), A, B)
+    other = DynamicsSwitch(Aw, Bw, torch.tensor([1, 5]), A, B)
+    k = torch.tensor([[3], [3]])
+    assert "plant_B" not in same._inv_call(TensorDict({"k": k}, batch_size=[2])).keys()
+    td = other._inv_call(TensorDict({"k": k}, batch_size=[2]))
+    assert torch.equal(td["plant_B"][0], Bw[0]) and torch.equal(td["plant_B"][1], B[1])
+    assert torch.equal(td["plant_A"][0], Aw[0]) and torch.equal(td["plant_A"][1], A[1])
+    assert td["switched"].tolist() == [[True], [False]] and other.t_d.shape == (2, 1)
+    env = TransformedEnv(QuantizedPlantEnv(A, B, None, x0_box=(-0.5, 0.25)), other)
+    assert env.observation_spec["switched"].shape == (2, 1) and env.observation_spec["switched"].dtype == torch.bool
+    base = env.base_env
+    base.set_seed(11)
+    x = base._draw_x0(5000)
+    assert x.shape == (5000, 2) and float(x.min()) >= -0.5 and float(x.max()) <= 0.25
+    assert abs(float(x.mean()) + 0.125) < 0.01 and float(x.std()) == pytest.approx(0.75 / 12 ** 0.5, rel=0.03)
+    base.set_seed(11)
+    assert torch.equal(base._draw_x0(5000), x)
+    base.set_seed(None)
+    y = base._draw_x0(3)
+    base.set_seed(0)
+    assert torch.equal(base._draw_x0(3), y)

@@ -57,3 +57,18 @@ def compose_cfg(tmp_path: Path, *overrides: str) -> tuple[RunConfig, dict]:
     raw = compose_raw(*overrides)
     raw["policy_cache"] = str(tmp_path / "policies")
     return validate(raw), raw
+
+
+def linear_actor(K, a=0.01, bias=0.0):
+    """The paper's actor made μ(x) ≈ K x near 0 (one hidden unit used, small pre-activations):
+    v₁ = aKx, μ = u_max tanh(tanh(v₁)/(a u_max) + bias)."""
+    from rl_vs_aqc.controllers.ddpg_nets import Actor
+
+    actor = Actor(2, 1, last_init=None)
+    with torch.no_grad():
+        for p in actor.parameters():
+            p.zero_()
+        actor.hidden.weight[0] = torch.tensor(K, dtype=torch.float32) * a / actor.obs_scale
+        actor.out.weight[0, 0] = 1.0 / (a * actor.u_max)
+        actor.out.bias[0] = bias
+    return actor

@@ -6,6 +6,7 @@ margin and level, and the sampling of ellipsoids. Fast: `make mutation` runs it 
 import numpy as np
 import pytest
 import torch
+from helpers import linear_actor
 
 from rl_vs_aqc.certificates import (
     LMI_MARGIN,
@@ -35,18 +36,6 @@ def _actor(seed=0, scale=1.0, bias=0.0) -> Actor:
         a.hidden.weight.mul_(scale)
         a.out.bias.fill_(bias)
     return a
-
-
-def linear_actor(K, a=0.01, bias=0.0) -> Actor:
-    """μ(x) ≈ K x near 0 (one hidden unit, small pre-activations) plus u_max·tanh(bias)."""
-    actor = Actor(2, 1, last_init=None)
-    with torch.no_grad():
-        for p in actor.parameters():
-            p.zero_()
-        actor.hidden.weight[0] = torch.tensor(K, dtype=torch.float32) * a / actor.obs_scale
-        actor.out.weight[0, 0] = 1.0 / (a * actor.u_max)
-        actor.out.bias[0] = bias
-    return actor
 
 
 def test_sector_bounds_hold_and_are_tight_on_a_dense_grid():

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from helpers import linear_actor
 
 import rl_vs_aqc
 from rl_vs_aqc import certify
@@ -34,19 +35,6 @@ M2_MAX = 1 + 3.0 * 1.3 ** 4  # the paper's coarsest level: 9.57
 def _plant(alpha2):
     A, B = second_order(alpha2, -0.5, 0.4)
     return A.numpy(), B.numpy()
-
-
-def linear_actor(K, a=0.01, bias=0.0) -> Actor:
-    """An actor that is μ(x) ≈ K x near 0 (one hidden unit used, small pre-activations): v₁ = aKx,
-    μ = u_max tanh(tanh(v₁)/(a u_max) + bias)."""
-    actor = Actor(2, 1, last_init=None)
-    with torch.no_grad():
-        for p in actor.parameters():
-            p.zero_()
-        actor.hidden.weight[0] = torch.tensor(K, dtype=torch.float32) * a / actor.obs_scale
-        actor.out.weight[0, 0] = 1.0 / (a * actor.u_max)
-        actor.out.bias[0] = bias
-    return actor
 
 
 def test_the_deadbeat_gain_is_certified_and_destabilizing_gains_are_not():

@@ -33,13 +33,15 @@ def jobs(multirun_dir: Path) -> dict[str, dict]:
             for p in sorted(Path(multirun_dir).rglob("metrics.json"))}
 
 
-def collect(multirun_dir: Path, found: dict[str, dict] | None = None) -> list[dict]:
+def records_of(found: dict[str, dict], multirun_dir: Path) -> list[dict]:
+    """The records of the jobs ``found`` below ``multirun_dir``, each tagged with its job and scenario."""
+    return [{"job": job, "scenario": m["scenario"], **r} for job, m in found.items()
+            for r in read_records(Path(multirun_dir) / job, m)]
+
+
+def collect(multirun_dir: Path) -> list[dict]:
     """All records of all jobs below ``multirun_dir``, each tagged with its job and scenario."""
-    rows = []
-    for job, m in (jobs(multirun_dir) if found is None else found).items():
-        for r in read_records(Path(multirun_dir) / job, m):
-            rows.append({"job": job, "scenario": m["scenario"], **r})
-    return rows
+    return records_of(jobs(multirun_dir), multirun_dir)
 
 
 def shard_problems(found: dict[str, dict]) -> list[str]:
@@ -102,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {args.multirun_dir} is not whole: {'; '.join(problems)} (--partial aggregates it anyway)",
               file=sys.stderr)
         return 2
-    rows = collect(args.multirun_dir, found)
+    rows = records_of(found, args.multirun_dir)
     if not rows:
         print(f"error: no metrics.json below {args.multirun_dir}", file=sys.stderr)
         return 2

@@ -133,3 +133,48 @@ def test_the_summary_table_and_the_lines_main_prints_by_hand(tmp_path, capsys):
     assert shard_problems({"0_a": _job(), "1_a": _job([0, 2]), "2_a": _job([1, 2])}) == [
         "jobs 0_a, 1_a, 2_a split one grid into 1 and 2 shards"]
     assert shard_problems({"0_a": {"scenario": "aqc", "records": []}}) == []  # no config: one unsharded job
+
+
+def test_help_grouping_and_large_runs(tmp_path, capsys):
+    """The command's help names it and its options; configurations group whatever their key order;
+    a group of mixed shard counts does not hide the problems of the next; a large run's records come
+    from its records file; --out may name directories not there yet."""
+    import pytest
+
+    from rl_vs_aqc import io
+
+    with pytest.raises(SystemExit) as e:
+        main(["--help"])
+    assert e.value.code == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert text.startswith("usage: python -m rl_vs_aqc.aggregate [-h] [--out OUT] [--partial] multirun_dir")
+    assert "Gather a Hydra multirun: every job's ``metrics.json`` → one tidy CSV and a summary table." in text
+    assert "CSV path (default MULTIRUN_DIR/records.csv)" in text
+    assert "aggregate even when shards are missing or doubled (marked partial)" in text
+    # the same configuration written with its keys in another order is the same grid
+    a = _job([0, 2])
+    b = {"config": {"eval": {"shard": [1, 2], "horizon": 40}, "seed": 0, "p_bar": 0.3}, "scenario": "aqc",
+         "records": []}
+    assert shard_problems({"0_a": a, "1_a": b}) == []
+    mixed = {"0_a": _job([0, 2]), "1_a": _job([1, 3]), "2_b": _job([0, 2], seed=5)}
+    assert shard_problems(mixed) == ["jobs 0_a, 1_a split one grid into 2 and 3 shards",
+                                     "jobs 2_b: shard 1 of 2 missing"]
+    # a large run keeps its records in records.parquet, which metrics.json names
+    big = tmp_path / "sweep" / "0_big"
+    big.mkdir(parents=True)
+    io.write_records_parquet(big / io.RECORDS_FILE, [_record(iae=7.0)])
+    (big / "metrics.json").write_text(json.dumps({**_job(), "records": None, "records_file": io.RECORDS_FILE}))
+    assert [r["iae"] for r in collect(tmp_path / "sweep")] == [7.0]
+    out = tmp_path / "a" / "b" / "c.csv"
+    assert main([str(tmp_path / "sweep"), "--out", str(out)]) == 0 and out.is_file()
+    # two problems are joined by "; " in the error line and in the partial mark
+    (tmp_path / "sweep" / "1_s").mkdir()
+    (tmp_path / "sweep" / "1_s" / "metrics.json").write_text(json.dumps(_job([0, 2], seed=1)))
+    (tmp_path / "sweep" / "2_t").mkdir()
+    (tmp_path / "sweep" / "2_t" / "metrics.json").write_text(json.dumps(_job([1, 2], seed=2)))
+    capsys.readouterr()
+    assert main([str(tmp_path / "sweep")]) == 2
+    assert "jobs 1_s: shard 1 of 2 missing; jobs 2_t: shard 0 of 2 missing (" in capsys.readouterr().err
+    assert main([str(tmp_path / "sweep"), "--partial"]) == 0
+    assert capsys.readouterr().out.startswith(
+        "PARTIAL aggregate (--partial): jobs 1_s: shard 1 of 2 missing; jobs 2_t: shard 0 of 2 missing\n")

@@ -63,10 +63,10 @@ def sector_bounds(c: np.ndarray, half: np.ndarray) -> tuple[np.ndarray, np.ndarr
     t = np.tanh(c)
     up, down = np.tanh(c + half) - t, t - np.tanh(c - half)
     tiny = half < 1e-9  # a unit whose input does not move (a zero row of W): its slope is tanh′(c)
-    chord = np.minimum(up, down) / np.where(tiny, 1.0, half)
+    chord = np.minimum(up, down) / np.where(tiny, 1.0, half)  # the chord away from 0: the smaller one
+    # below tanh′(c) in exact arithmetic (tanh′ falls away from 0); the minimum guards its rounding
     alpha = np.where(tiny, 1 - t * t, np.minimum(chord, 1 - t * t))
-    nearest = np.where(np.abs(c) <= half, 0.0, np.abs(c) - half)  # the point of the interval nearest 0
-    beta = 1 - np.tanh(nearest) ** 2
+    beta = 1 - np.tanh(np.maximum(np.abs(c) - half, 0.0)) ** 2  # tanh′ at the interval's point nearest 0
     return alpha, beta, np.maximum(up, down)
 
 

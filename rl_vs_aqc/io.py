@@ -120,9 +120,8 @@ def load_tensordict(path: Path) -> Any:
         d = torch.load(path, weights_only=True)
         return TensorDict(d["tensors"], batch_size=d["batch_size"])
     except (pickle.UnpicklingError, RuntimeError, KeyError, TypeError, ValueError, EOFError) as e:
-        first = (str(e).strip().splitlines() or [type(e).__name__])[0]
         raise UntrustedFileError(f"{path}: not a plain-tensor trajectory file; refused without unpickling "
-                                 f"it ({first[:160]})") from None
+                                 f"it ({type(e).__name__})") from None
 
 
 def inside_dir(root: Path, name: str) -> Path:
@@ -178,7 +177,7 @@ def csv_row(rec: dict) -> dict:
             v = "true" if v else "false"
         elif isinstance(v, float):
             v = repr(v)
-        out[k] = "" if v is None else v
+        out[k] = v  # None: csv writes an empty cell
     return out
 
 

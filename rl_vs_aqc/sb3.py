@@ -155,9 +155,8 @@ def read_policy(path: str | Path) -> SB3MlpPolicy:
         with zipfile.ZipFile(path) as z:
             state = torch.load(io.BytesIO(z.read("policy.pth")), weights_only=True)
     except (KeyError, pickle.UnpicklingError, RuntimeError, EOFError, zipfile.BadZipFile) as e:
-        first = (str(e).strip().splitlines() or [type(e).__name__])[0]
         raise SB3PolicyError(f"{path}: policy.pth is not a plain-tensor state dict; refused without unpickling "
-                             f"it ({first[:160]})") from None
+                             f"it ({type(e).__name__})") from None
     if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
         raise SB3PolicyError(f"{path}: policy.pth is not a state dict of tensors")
     space = data.get("action_space") or {}

@@ -242,3 +242,42 @@ def test_states_in_and_on_an_ellipsoid():
     np.testing.assert_allclose(np.einsum("ij,jk,ik->i", on3, P3, on3), 1.0, rtol=1e-12)
     vol3 = in_ellipsoid(np.zeros(3), P3, 20000, rng, surface=False)
     assert np.mean(np.einsum("ij,jk,ik->i", vol3, P3, vol3) <= 0.25) == pytest.approx(0.125, abs=0.015)
+
+
+def test_the_small_print_of_the_mathematics():
+    """Exact refusal messages; a state exactly on E's boundary is inside; the first boundary state
+    in 2-D is x* + L⁻ᵀ[1, 0]; the re-check's division by a zero row's reach raises no warning; a
+    zero-width unit's bounds come without a division by zero; multipliers below 0 count as 0 and
+    those above are used as they are."""
+    import warnings
+
+    assert refusal(0.05, 2.0, 0.05, 10, 269, 1e6) == "E holds no ball about 0 (its inner radius ≤ ‖x*‖)"
+    assert refusal(1.0, 2.0, 0.01, 10, 269, 2.01) == "E reaches past x_div = 2.01"
+    assert refusal(1.0, 2.0, 0.01, 270, 269, 1e6) == "E does not reach tol before the verdict's tail"
+    P = np.array([[4.0, 0.0], [0.0, 1.0]])
+    assert inside([1.0, 2.0], P, 1.0, np.array([[1.5, 2.0], [1.0, 3.0], [1.0, 3.0 + 1e-12]])).tolist() == [
+        True, True, False]
+    assert inside([0, 0], np.eye(2), 25.0, [[3, 4], [3, 5]]).tolist() == [True, False]  # integer states
+    first = in_ellipsoid(np.array([1.0, 2.0]), P, 8, np.random.default_rng(0), surface=True)[0]
+    np.testing.assert_allclose(first, [1.5, 2.0], rtol=1e-15)
+    loop, W1 = _deadbeat_loop()
+    n1 = W1.shape[0]
+    lam1 = np.full(n1, 1e-3)
+    lam1[0] = 6300.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        got = recheck(loop, np.diag([1.0, 2.0]), lam1, np.array([1e4]), 0.99)
+        with np.errstate(divide="raise", invalid="raise"):
+            a, b, w = sector_bounds(np.array([0.3, 0.0]), np.array([0.0, 0.5]))
+    assert got is not None and a[0] == pytest.approx(1 - np.tanh(0.3) ** 2) and w[0] == 0.0
+    # λ₂ = 0.5 is used as 0.5 (not raised to any floor): the re-check's top is M's at 0.5
+    P2 = np.diag([1.0, 2.0])
+    for lam2 in (0.5, 3.0):
+        M = lmi_matrix(loop, P2, lam1, np.array([lam2]), 0.99)
+        got = recheck(loop, P2, lam1, np.array([lam2]), 0.99)
+        want = np.linalg.eigvalsh(M).max()
+        assert (got is None) == (want > -LMI_MARGIN)
+        if got is not None:
+            assert got[0] == pytest.approx(want, rel=1e-12)
+    tops = [np.linalg.eigvalsh(lmi_matrix(loop, P2, lam1, np.array([v]), 0.99)).max() for v in (0.0, 0.5, 1.0)]
+    assert len({round(t, 12) for t in tops}) == 3  # λ₂ matters there, so a floor would show

@@ -189,8 +189,8 @@ def test_stacked_adam_is_adam_per_member():
 def test_a_member_restarts_in_its_slot_as_its_seed_restarts_alone(tmp_path):
     """restart_at=400, attempts=2, restart_tail=1.36e6 on the tiny training: seed 0's first three
     evaluations all leave selection-state tails above 1.36e6 (it restarts at 600 frames), seed 1's
-    first does not (1.33e6: it goes on). Trained together, each member makes the same evaluations, restarts (or not) at the same
-    frames and ends with the weights of its seed trained alone."""
+    first does not (1.33e6: it goes on). Trained together, each member makes the same evaluations,
+    restarts (or not) at the same frames and ends with the weights of its seed trained alone."""
     from helpers import TINY_TRAIN
 
     cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN, "train.frames=1200", "train.eval_every=200", "train.restart_at=400",

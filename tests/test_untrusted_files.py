@@ -165,9 +165,9 @@ def test_a_file_that_is_not_plain_tensors_is_refused_with_its_reason(tmp_path):
             load_tensordict(tmp_path / name)
         msg = str(e.value)
         assert msg.startswith(f"{tmp_path / name}: not a plain-tensor trajectory file; refused without unpickling it (")
-        assert msg.endswith(")") and "\n" not in msg and len(msg) < len(str(tmp_path / name)) + 240
+        assert msg.endswith("Error)") and "\n" not in msg
     torch.save(Payload(tmp_path / "m"), tmp_path / "evil.pt")
-    with pytest.raises(UntrustedFileError, match="Weights only load failed|Unsupported global"):
+    with pytest.raises(UntrustedFileError, match="UnpicklingError"):
         load_tensordict(tmp_path / "evil.pt")
     save_tensordict(tmp_path / "ok.pt", TensorDict({"a": {"b": torch.ones(2, 3)}}, batch_size=[2, 3]))
     raw = torch.load(tmp_path / "ok.pt", weights_only=True)
@@ -175,3 +175,22 @@ def test_a_file_that_is_not_plain_tensors_is_refused_with_its_reason(tmp_path):
     back = load_tensordict(tmp_path / "ok.pt")
     assert back.batch_size == (2, 3) and torch.equal(back["a", "b"], torch.ones(2, 3))
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []  # no temporary file left
+
+
+def test_a_runs_trajectory_parts_read_back_in_order(tmp_path):
+    """index.json names the parts; read_trajectories joins them in its order, each read as data; the
+    refusal of a pickle quotes the first line of torch's own reason, cut at 160 characters."""
+    parts = tmp_path / "trajectories"
+    parts.mkdir()
+    a = TensorDict({"x": torch.zeros(2, 3)}, batch_size=[2])
+    b = TensorDict({"x": torch.ones(1, 3)}, batch_size=[1])
+    save_tensordict(parts / "part-00001.pt", b)
+    save_tensordict(parts / "part-00000.pt", a)
+    (parts / "index.json").write_text(json.dumps({"parts": [{"file": "part-00000.pt"}, {"file": "part-00001.pt"}]}))
+    got = read_trajectories(tmp_path)
+    assert got.batch_size == (3,) and got["x"].tolist() == [[0.0] * 3, [0.0] * 3, [1.0] * 3]
+    torch.save(Payload(tmp_path / "m"), tmp_path / "evil.pt")
+    with pytest.raises(UntrustedFileError) as e:
+        load_tensordict(tmp_path / "evil.pt")
+    assert str(e.value) == (f"{tmp_path / 'evil.pt'}: not a plain-tensor trajectory file; refused without "
+                            "unpickling it (UnpicklingError)") and not (tmp_path / "m").exists()

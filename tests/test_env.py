@@ -446,3 +446,86 @@ def test_switch_settings_and_the_env_seed():
     y = base._draw_x0(3)
     base.set_seed(0)
     assert torch.equal(base._draw_x0(3), y)
+
+
+def test_channel_draws_are_the_streams_odd_counters():
+    """η(k) = [uniform(key, 2k + 1) ≥ p̄] (Bernoulli); Gilbert–Elliott leaves the bad state when
+    uniform(key, 2k + 1) ≥ 1/L and enters it when below p_gb; L defaults to 4."""
+    from tensordict import TensorDict
+
+    from rl_vs_aqc.random_streams import uniform
+
+    assert PacketLoss(torch.tensor([0.1])).burst_len == 4.0
+    N = 500
+    b = PacketLoss(torch.full((N,), 0.3, dtype=F64), seed=9)
+    ge = PacketLoss(torch.full((N,), 0.3, dtype=F64), model="gilbert_elliott", burst_len=3.0, seed=9)
+    ge._reset(None, TensorDict({"k": torch.zeros(N, 1, dtype=torch.int64)}, batch_size=[N]))
+    for k in range(6):
+        kk = torch.full((N, 1), k)
+        u = uniform(b._keys, 2 * kk + 1)
+        assert torch.equal(b._inv_call(TensorDict({"k": kk}, batch_size=[N]))["eta"], u >= 0.3), k
+        bad = ge._bad.clone()
+        eta = ge._inv_call(TensorDict({"k": kk}, batch_size=[N]))["eta"]
+        assert torch.equal(eta, ~bad)
+        assert torch.equal(ge._bad, torch.where(bad, u >= 1 / 3.0, u < ge.p_gb)), k
+
+
+def test_a_masked_reset_resets_only_the_plants_it_names():
+    """A "_reset" mask resets its plants (state x0, k = 0, not diverged) and leaves the others as
+    they were; a reset reports the coarsest level and flags of shape (N, 1) in the env's dtype."""
+    A, B, env = _base(N=3, k_on=0)
+    td = env.reset()
+    assert td["m2"].dtype == F64 and torch.equal(td["m2"][:, 0], LEVELS.m2[0].expand(3).to(F64))
+    assert torch.equal(td["level"][:, 0], LEVELS.j[0].expand(3)) and td["done"].shape == (3, 1)
+    for _ in range(3):
+        td["action"] = torch.full((3, 1), 0.5, dtype=F64)
+        td = env._step_mdp(env.step(td))
+    before = td["observation"].clone()
+    mask = torch.tensor([[False], [True], [False]])
+    out = env.reset(td.clone().set("_reset", mask))
+    assert torch.equal(out["observation"][1], torch.tensor(PAPER_X0[1], dtype=F64))
+    assert torch.equal(out["observation"][[0, 2]], before[[0, 2]])
+    assert out["k"][:, 0].tolist() == [3, 0, 3]
+    bare = QuantizedPlantEnv(A, B, torch.tensor(PAPER_X0, dtype=F64)[:3], levels=None)
+    r = bare.reset()
+    assert r["m2"].dtype == F64 and torch.equal(r["m2"], torch.ones(3, 1, dtype=F64)) and (r["level"] == 0).all()
+    # a float32 command in a float64 env: quantized and applied in float64
+    td = env.reset()
+    td["action"] = torch.full((3, 1), 0.3, dtype=torch.float32)
+    nxt = env.step(td)["next"]
+    assert nxt["v"].dtype == F64 and nxt["applied"].dtype == F64
+    want = log_quantize(torch.full((3, 1), 0.3, dtype=torch.float32).to(F64), nxt["m2"])
+    assert torch.equal(nxt["v"], want)
+    # the seed moves the x0 draws
+    env.set_seed(0)
+    a = env._draw_x0(4)
+    env.set_seed(11)
+    assert not torch.equal(env._draw_x0(4), a)
+
+
+def test_a_controllers_level_command_and_its_violation_flag_are_used():
+    """With "m2_index_cmd" the env quantizes at that level; "m2_violation" is reported where the
+    controller is on, not before k_on; without the flag no violation."""
+    A, B, env = _base(N=2, k_on=1)
+    td = env.reset()
+    for k in range(2):
+        td["action"] = torch.full((2, 1), 1.7, dtype=F64)
+        td["m2_index_cmd"] = torch.tensor([[3], [7]])
+        td["m2_violation"] = torch.tensor([[True], [False]])
+        nxt = env.step(td)["next"]
+        assert torch.equal(nxt["m2"][:, 0], LEVELS.m2[[3, 7]].to(F64))
+        assert nxt["sector_violation"][:, 0].tolist() == ([True, False] if k >= 1 else [False, False])
+        td = env._step_mdp(env.step(td))
+    td["action"] = torch.full((2, 1), 1.7, dtype=F64)
+    td["m2_index_cmd"] = torch.tensor([[3], [7]])
+    del td["m2_violation"]
+    nxt = env.step(td)["next"]
+    assert not nxt["sector_violation"].any()
+    # two inputs and no quantizer: one M2 = 1 per plant
+    A2 = torch.eye(2, dtype=F64).expand(2, 2, 2) * 0.5
+    two = QuantizedPlantEnv(A2, torch.eye(2, dtype=F64).expand(2, 2, 2), torch.ones(2, 2, dtype=F64), levels=None,
+                            k_on=0)
+    t = two.reset()
+    t["action"] = torch.ones(2, 2, dtype=F64)
+    out = two.step(t)["next"]
+    assert out["m2"].shape == (2, 1) and torch.equal(out["observation"], torch.full((2, 2), 1.5, dtype=F64))

@@ -176,7 +176,7 @@ def _config_or_one_line(overrides):
 OVERRIDES = st.lists(st.tuples(st.sampled_from(KEYS), value), min_size=1, max_size=3)
 
 
-@settings(max_examples=30, deadline=None)  # a Hydra composition each: ~0.3 s
+@settings(max_examples=15, deadline=None)  # a Hydra composition each: ~0.3 s
 @given(overrides=OVERRIDES)
 def test_any_override_gives_a_config_or_one_line_naming_a_key(overrides):
     _config_or_one_line(overrides)

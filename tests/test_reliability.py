@@ -369,6 +369,7 @@ def test_two_reports_at_once_both_finish_complete(tmp_path):
     assert csv_text.count("\n") == 1 + len(j["rows"]) and _tmp_files(out) == []
 
 
+@pytest.mark.slow  # a report.py process: .ci/run runs it after make test
 def test_ctrl_c_while_a_report_waits_for_another_is_one_line(tmp_path):
     """A second report on the same outputs/ says that it waits for the first; Ctrl-C while it waits
     ends it with one line and exit 130, no traceback (the lock is taken inside the guard)."""

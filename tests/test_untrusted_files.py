@@ -118,11 +118,6 @@ def test_a_malicious_sb3_zip_is_refused_in_one_line_and_runs_nothing(tmp_path):
     with pytest.raises(SB3PolicyError) as e:
         read_policy(evil)
     assert "\n" not in str(e.value) and "without unpickling" in str(e.value) and not marker.exists()
-    p = subprocess.run([sys.executable, "train.py", "scenario=aqc", f"policy=sb3:{evil}", "t_d=[10]",
-                        f"hydra.run.dir={tmp_path / 'run'}"], cwd=ROOT, capture_output=True, text=True)
-    lines = p.stderr.strip().splitlines()
-    assert p.returncode == 2 and len(lines) == 1 and lines[0].startswith("error: policy="), p.stderr[-800:]
-    assert not marker.exists() and not (tmp_path / "run" / "metrics.json").exists()
     # 2. the JSON's cloudpickled fields carry the payload: never unpickled, the weights read as data
     import base64
     import pickle
@@ -194,3 +189,17 @@ def test_a_runs_trajectory_parts_read_back_in_order(tmp_path):
         load_tensordict(tmp_path / "evil.pt")
     assert str(e.value) == (f"{tmp_path / 'evil.pt'}: not a plain-tensor trajectory file; refused without "
                             "unpickling it (UnpicklingError)") and not (tmp_path / "m").exists()
+
+
+@pytest.mark.slow  # a train.py process: .ci/run runs it after make test
+def test_the_cli_refuses_a_malicious_sb3_zip_in_one_line_and_runs_nothing(tmp_path):
+    _, good = _td3_zip(tmp_path)
+    marker = tmp_path / "pwned"
+    torch.save(Payload(marker), tmp_path / "evil.pth")
+    evil = tmp_path / "evil.zip"
+    _rewrite(good, evil, policy_pth=(tmp_path / "evil.pth").read_bytes())
+    p = subprocess.run([sys.executable, "train.py", "scenario=aqc", f"policy=sb3:{evil}", "t_d=[10]",
+                        f"hydra.run.dir={tmp_path / 'run'}"], cwd=ROOT, capture_output=True, text=True)
+    lines = p.stderr.strip().splitlines()
+    assert p.returncode == 2 and len(lines) == 1 and lines[0].startswith("error: policy="), p.stderr[-800:]
+    assert not marker.exists() and not (tmp_path / "run" / "metrics.json").exists()

@@ -4,6 +4,7 @@ import csv
 import subprocess
 import sys
 
+import pytest
 from helpers import ROOT
 
 from rl_vs_aqc.aggregate import main
@@ -31,6 +32,7 @@ def test_slurm_launcher_config_composes():
     assert "SlurmLauncher" in p.stdout and "partition: cpu" in p.stdout and "cpus_per_task: 1" in p.stdout
 
 
+@pytest.mark.slow  # make test stays under 4 minutes; .ci/run runs the slow tests after it
 def test_two_shards_aggregated_are_the_unsharded_records(tmp_path, capsys):
     """eval.shard=[0,2] and [1,2] as a Hydra multirun, gathered by the aggregator: the same records
     as the unsharded run (grid with loss, two controllers, a switch), in the same order."""

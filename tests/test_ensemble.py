@@ -186,6 +186,7 @@ def test_stacked_adam_is_adam_per_member():
     assert all(p.grad is None for p in stacked)
 
 
+@pytest.mark.slow  # make test stays under 4 minutes; .ci/run runs the slow tests after it
 def test_a_member_restarts_in_its_slot_as_its_seed_restarts_alone(tmp_path):
     """restart_at=400, attempts=2, restart_tail=1.36e6 on the tiny training: seed 0's first three
     evaluations all leave selection-state tails above 1.36e6 (it restarts at 600 frames), seed 1's

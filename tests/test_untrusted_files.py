@@ -108,13 +108,18 @@ def test_an_sb3_file_read_as_data_acts_as_sb3s_own_predict(tmp_path, algo, kw):
     assert np.abs(want).max() > 50  # the saturated or clipped range is exercised
 
 
-def test_a_malicious_sb3_zip_is_refused_in_one_line_and_runs_nothing(tmp_path):
+def _evil_sb3_zip(tmp_path):
+    """A real TD3 zip whose policy.pth is a pickle that creates ``pwned`` when unpickled."""
     _, good = _td3_zip(tmp_path)
-    marker = tmp_path / "pwned"
-    # 1. policy.pth is a pickle whose loading would run code: refused, nothing run
-    torch.save(Payload(marker), tmp_path / "evil.pth")
+    torch.save(Payload(tmp_path / "pwned"), tmp_path / "evil.pth")
     evil = tmp_path / "evil.zip"
     _rewrite(good, evil, policy_pth=(tmp_path / "evil.pth").read_bytes())
+    return good, evil, tmp_path / "pwned"
+
+
+def test_a_malicious_sb3_zip_is_refused_in_one_line_and_runs_nothing(tmp_path):
+    # 1. policy.pth is a pickle whose loading would run code: refused, nothing run
+    good, evil, marker = _evil_sb3_zip(tmp_path)
     with pytest.raises(SB3PolicyError) as e:
         read_policy(evil)
     assert "\n" not in str(e.value) and "without unpickling" in str(e.value) and not marker.exists()
@@ -193,11 +198,7 @@ def test_a_runs_trajectory_parts_read_back_in_order(tmp_path):
 
 @pytest.mark.slow  # a train.py process: .ci/run runs it after make test
 def test_the_cli_refuses_a_malicious_sb3_zip_in_one_line_and_runs_nothing(tmp_path):
-    _, good = _td3_zip(tmp_path)
-    marker = tmp_path / "pwned"
-    torch.save(Payload(marker), tmp_path / "evil.pth")
-    evil = tmp_path / "evil.zip"
-    _rewrite(good, evil, policy_pth=(tmp_path / "evil.pth").read_bytes())
+    _, evil, marker = _evil_sb3_zip(tmp_path)
     p = subprocess.run([sys.executable, "train.py", "scenario=aqc", f"policy=sb3:{evil}", "t_d=[10]",
                         f"hydra.run.dir={tmp_path / 'run'}"], cwd=ROOT, capture_output=True, text=True)
     lines = p.stderr.strip().splitlines()

@@ -375,9 +375,12 @@ def check_against_simulation(cfg, certs: list[dict], actors: dict[tuple, Actor],
         bad = []
         if c["certified"]:
             out["certified"] += 1
-            for kind, states in sample_states(Certificate(**c), **samples).items():
-                for prec, dtype in PRECISIONS.items():
-                    n_bad = sum(not r["stable"] for r in simulate_unquantized(cfg, actor, c["alpha2"], states, dtype))
+            sets = {k: v for k, v in sample_states(Certificate(**c), **samples).items() if len(v)}
+            every = np.concatenate(list(sets.values()))  # one batched rollout per precision, split by set
+            for prec, dtype in PRECISIONS.items():
+                ok = iter([r["stable"] for r in simulate_unquantized(cfg, actor, c["alpha2"], every, dtype)])
+                for kind, states in sets.items():
+                    n_bad = sum(not next(ok) for _ in states)
                     sampled[kind][prec]["rollouts"] += len(states)
                     sampled[kind][prec]["unstable"] += n_bad
                     if n_bad:

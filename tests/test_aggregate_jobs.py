@@ -149,8 +149,8 @@ def test_help_grouping_and_large_runs(tmp_path, capsys):
     text = " ".join(capsys.readouterr().out.split())
     assert text.startswith("usage: python -m rl_vs_aqc.aggregate [-h] [--out OUT] [--partial] multirun_dir")
     assert "Gather a Hydra multirun: every job's ``metrics.json`` → one tidy CSV and a summary table." in text
-    assert "CSV path (default MULTIRUN_DIR/records.csv)" in text
-    assert "aggregate even when shards are missing or doubled (marked partial)" in text
+    assert ("--out OUT CSV path (default MULTIRUN_DIR/records.csv) --partial aggregate even when shards are "
+            "missing or doubled (marked partial)") in text
     # the same configuration written with its keys in another order is the same grid
     a = _job([0, 2])
     b = {"config": {"eval": {"shard": [1, 2], "horizon": 40}, "seed": 0, "p_bar": 0.3}, "scenario": "aqc",

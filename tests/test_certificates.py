@@ -212,6 +212,12 @@ def test_the_re_check_accepts_a_decrease_and_refuses_an_increase():
     assert recheck(loop, P, neg, lam2, 0.99) == recheck(loop, P, zero, lam2, 0.99)
     skew = np.array([[0.0, 1e-4], [-1e-4, 0.0]])
     assert recheck(loop, P + skew, lam1, lam2, 0.99) == (top, level)
+    # a certificate whose λ₂ is below 1 (the LMI scaled by 1e-5 with the other units' multipliers at
+    # 10): λ₂ = 0.1 is used as it is, the re-check's top is M's at λ₂ = 0.1 to rounding
+    lam1_s, lam2_s = 1e-5 * np.where(lam1 < 1, 10.0, lam1), np.array([0.1])
+    top_s, _ = recheck(loop, 1e-5 * P, lam1_s, lam2_s, 0.99)
+    assert top_s == pytest.approx(np.linalg.eigvalsh(lmi_matrix(loop, 1e-5 * P, lam1_s, lam2_s, 0.99)).max(), rel=1e-12)
+    assert top_s < -LMI_MARGIN
 
 
 def test_an_ellipsoid_certifies_only_with_a_ball_about_0_inside_x_div_before_the_tail():

@@ -6,6 +6,7 @@ import pytest
 import torch
 from helpers import F64, LEVELS, PAPER_X0, paper_setup
 from torchrl.collectors import Collector
+from torchrl.data import Unbounded
 from torchrl.envs import Compose, StepCounter, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
@@ -331,8 +332,9 @@ def test_episode_conditions_draw_each_reset_plants_conditions_from_the_generator
     cond._reset(TensorDict({"_reset": torch.zeros(N, 1, dtype=torch.bool)}, batch_size=[N]), reset)
     assert cond.episodes == N + 2 and torch.equal(gen.get_state(), state)
     # a switch without its transform, or a loss range without one, is refused
-    with pytest.raises(ValueError, match="needs a switch"):
+    with pytest.raises(ValueError) as e:
         EpisodeConditions(gen, alpha2=(1.0, 2.0), p_bar=(0.0, 0.1), loss=loss)
+    assert str(e.value) == "alpha2 needs a switch transform and p_bar a loss transform"
     with pytest.raises(ValueError, match="needs a switch"):
         EpisodeConditions(gen, switch=switch, p_bar=(0.0, 0.1), loss=loss)
     with pytest.raises(ValueError, match="needs a switch"):
@@ -340,6 +342,12 @@ def test_episode_conditions_draw_each_reset_plants_conditions_from_the_generator
     only_loss = EpisodeConditions(torch.Generator().manual_seed(1), p_bar=(0.2, 0.2), loss=PacketLoss(torch.zeros(2)))
     only_loss._reset(None, TensorDict({}, batch_size=[2]))
     assert only_loss.p_bar.tolist() == [0.2, 0.2] and torch.isnan(only_loss.alpha2).all()
+    # a switch alone (no loss transform): its plants are counted from the switch
+    only_switch = EpisodeConditions(torch.Generator().manual_seed(1), alpha2=(2.5, 2.5), plant=(-0.5, 0.4),
+                                    switch=DynamicsSwitch(A[:3].clone(), B[:3], torch.zeros(3), A[:3], B[:3]))
+    only_switch._reset(None, TensorDict({}, batch_size=[3]))
+    assert only_switch.alpha2.tolist() == [2.5] * 3 and only_switch.p_bar.tolist() == [0.0] * 3
+    torch.testing.assert_close(only_switch.switch.A_w, second_order(torch.full((3,), 2.5), -0.5, 0.4)[0])
 
 
 def test_a_restreamed_channel_draws_from_its_new_streams_with_its_new_rate():
@@ -486,6 +494,12 @@ def test_a_masked_reset_resets_only_the_plants_it_names():
     assert torch.equal(out["observation"][1], torch.tensor(PAPER_X0[1], dtype=F64))
     assert torch.equal(out["observation"][[0, 2]], before[[0, 2]])
     assert out["k"][:, 0].tolist() == [3, 0, 3]
+    # the env's own state: plants 0 and 2 go on from where they were, plant 1 from its x0
+    out["action"] = torch.zeros(3, 1, dtype=F64)
+    after = env.step(out)["next"]
+    torch.testing.assert_close(after["observation"][[0, 2]], torch.einsum("nij,nj->ni", A[[0, 2]], before[[0, 2]]))
+    torch.testing.assert_close(after["observation"][1], A[1] @ torch.tensor(PAPER_X0[1], dtype=F64))
+    assert after["k"][:, 0].tolist() == [4, 1, 4]
     bare = QuantizedPlantEnv(A, B, torch.tensor(PAPER_X0, dtype=F64)[:3], levels=None)
     r = bare.reset()
     assert r["m2"].dtype == F64 and torch.equal(r["m2"], torch.ones(3, 1, dtype=F64)) and (r["level"] == 0).all()
@@ -529,3 +543,101 @@ def test_a_controllers_level_command_and_its_violation_flag_are_used():
     t["action"] = torch.ones(2, 2, dtype=F64)
     out = two.step(t)["next"]
     assert out["m2"].shape == (2, 1) and torch.equal(out["observation"], torch.full((2, 2), 1.5, dtype=F64))
+
+
+def test_the_defaults_T_h_psi_x_div_seed_and_device():
+    """The documented defaults, by their effect: T_h = 50 (‖x(k+1)‖ = 50 is rewarded 1/(50 + ψ),
+    50.5 is terminated with −100), ψ = 0.1, x_div = 1e6 (‖x‖ = 1e6 exactly has diverged), the x0
+    draws of seed 0, a CPU env. A = I, controller off: x(k+1) = x(k), norms by hand."""
+    A, B = torch.eye(1, dtype=F64).expand(4, 1, 1), torch.ones(4, 1, 1, dtype=F64)
+    x0 = torch.tensor([[50.0], [50.5], [1e6], [2.0]], dtype=F64)
+    train = QuantizedPlantEnv(A, B, x0, levels=None, mode="train", k_on=10)
+    td = train.reset()
+    td["action"] = torch.zeros(4, 1, dtype=F64)
+    nxt = train.step(td)["next"]
+    assert nxt["reward"][:, 0].tolist() == [1 / 50.1, -100.0, -100.0, 1 / 2.1]
+    assert nxt["terminated"][:, 0].tolist() == [False, True, True, False]
+    ev = QuantizedPlantEnv(A, B, x0, levels=None, k_on=10)  # mode "eval" by default
+    td = ev.reset()
+    td["action"] = torch.zeros(4, 1, dtype=F64)
+    nxt = ev.step(td)["next"]
+    assert nxt["diverged"][:, 0].tolist() == [False, False, True, False]
+    assert nxt["terminated"][:, 0].tolist() == [False, False, True, False]
+    drawn = QuantizedPlantEnv(A, B, None, levels=None)
+    want = -2.0 + 4.0 * torch.rand(4, 1, generator=torch.Generator().manual_seed(0), dtype=F64)
+    assert torch.equal(drawn.reset()["observation"], want)
+    assert drawn.device == torch.device("cpu") and drawn.done_spec["done"].shape == (4, 1)
+
+
+def test_constructor_errors_name_what_is_wrong():
+    A, B, _ = _base(N=1)
+    d = design_aqc(A, B)
+    for kw, msg in [(dict(mode="test", P=d.P), "mode must be 'train' or 'eval'; got 'test'"),
+                    (dict(level_rule="best", P=d.P), "level_rule must be 'trajectory' or 'fixed'; got 'best'"),
+                    (dict(levels=LEVELS), "the trajectory level rule needs P (from the AQC design)"),
+                    (dict(levels=LEVELS, level_rule="fixed"), "the fixed level rule needs fixed_m2"),
+                    (dict(max_steps=0, P=d.P), "max_steps must be ≥ 1; got 0")]:
+        with pytest.raises(ValueError) as e:
+            QuantizedPlantEnv(A, B, **kw)
+        assert str(e.value) == msg
+    QuantizedPlantEnv(A, B, levels=LEVELS, level_rule="fixed", fixed_m2=4.0)  # no P needed
+    QuantizedPlantEnv(A, B, levels=None)  # nor without a quantizer
+    one = QuantizedPlantEnv(A, B, torch.ones(1, 2, dtype=F64), levels=None, max_steps=1)
+    td = one.reset()
+    td["action"] = torch.zeros(1, 1, dtype=F64)
+    assert one.step(td)["next", "truncated"].tolist() == [[True]]
+
+
+def test_the_fixed_rule_quantizes_at_the_level_nearest_fixed_m2():
+    A, B, env = _base(N=2, k_on=0, level_rule="fixed", fixed_m2=float(LEVELS.m2[5]) + 0.01)
+    td = env.reset()
+    td["action"] = torch.tensor([[1.7], [-0.4]], dtype=F64)
+    nxt = env.step(td)["next"]
+    assert torch.equal(nxt["m2"][:, 0], LEVELS.m2[5].expand(2))
+    assert torch.equal(nxt["level"][:, 0], LEVELS.j[5].expand(2)) and not nxt["sector_violation"].any()
+    assert torch.equal(nxt["v"], log_quantize(td["action"], LEVELS.m2[5]))
+
+
+def test_the_trajectory_rule_uses_R_and_reports_no_violation_where_the_rule_is_met():
+    """The env's level is choose_level_trajectory's with the env's R (not I), P and R given in
+    float32 are used in the plant's float64; where the rule's level is admissible, no violation."""
+    from rl_vs_aqc.quantizer import choose_level_trajectory
+
+    A, B = second_order(torch.full((2,), 1.5), -0.5, 0.4)
+    d = design_aqc(A[:1], B[:1])
+    x0 = torch.tensor([[1.0, -1.0], [0.5, 2.0]], dtype=F64)
+    u = torch.tensor([[2.0], [0.9]], dtype=F64)
+    R = torch.diag(torch.tensor([40.0, 0.2], dtype=F64))
+    with_R = choose_level_trajectory(u, x0, B, d.P.expand(2, 2, 2), R, 0.5, LEVELS)[0]
+    with_I = choose_level_trajectory(u, x0, B, d.P.expand(2, 2, 2), torch.eye(2, dtype=F64), 0.5, LEVELS)[0]
+    assert not torch.equal(with_R, with_I)  # R matters at these states
+    env = QuantizedPlantEnv(A, B, x0, levels=LEVELS, P=d.P.float(), R=R.float(), k_on=0)
+    td = env.reset()
+    td["action"] = u
+    nxt = env.step(td)["next"]
+    assert torch.equal(nxt["m2"][:, 0], LEVELS.m2[with_R]) and not nxt["sector_violation"].any()
+
+
+def test_specs_and_outputs_take_the_plants_dtype():
+    """A float32 plant with float64 levels and a float64 x0: every float output and spec is float32;
+    a bounded action spec is [−bound, bound]."""
+    A, B = second_order(torch.full((2,), 1.5), -0.5, 0.4)
+    d = design_aqc(A[:1], B[:1])
+    env = QuantizedPlantEnv(A.float(), B.float(), torch.tensor(PAPER_X0[:2], dtype=F64), levels=LEVELS,
+                            P=d.P, k_on=0, action_bound=3.0)
+    td = env.reset()
+    assert td["observation"].dtype == torch.float32
+    td["action"] = torch.full((2, 1), 0.7)
+    nxt = env.step(td)["next"]
+    assert all(nxt[k].dtype == torch.float32 for k in ("observation", "m2", "v", "applied", "q_s", "reward"))
+    spec = env.action_spec
+    assert spec.dtype == torch.float32 and spec.space.low.tolist() == [[-3.0], [-3.0]]
+    assert spec.space.high.tolist() == [[3.0], [3.0]]
+    assert env.reward_spec.dtype == torch.float32 and env.reward_spec.shape == (2, 1)
+    free = QuantizedPlantEnv(A, B, levels=None)
+    assert free.action_spec.dtype == F64 and isinstance(free.action_spec, Unbounded)
+    assert QuantizedPlantEnv(A, B, levels=None, action_bound=1.0).action_spec.dtype == F64
+    # the done flags: done and terminated, and truncated only with a horizon
+    assert set(free.done_spec.keys()) == {"done", "terminated"}
+    horizon = QuantizedPlantEnv(A, B, levels=None, max_steps=5)
+    assert set(horizon.done_spec.keys()) == {"done", "terminated", "truncated"}

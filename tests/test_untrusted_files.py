@@ -63,6 +63,17 @@ def test_a_malicious_run_directory_runs_no_code_and_reads_nothing_outside(tmp_pa
             read_trajectories(run)
 
 
+def test_the_loader_stays_safe_when_the_environment_asks_torch_for_unsafe_loads(tmp_path, monkeypatch):
+    """TORCH_FORCE_NO_WEIGHTS_ONLY_LOAD=1 turns torch.load's *default* into unpickling; the loader
+    asks for weights_only=True itself, which that variable cannot override."""
+    marker = tmp_path / "pwned"
+    torch.save(Payload(marker), tmp_path / "t.pt")
+    monkeypatch.setenv("TORCH_FORCE_NO_WEIGHTS_ONLY_LOAD", "1")
+    with pytest.raises(UntrustedFileError):
+        load_tensordict(tmp_path / "t.pt")
+    assert not marker.exists()
+
+
 def _td3_zip(tmp_path, **kw):
     sb3 = pytest.importorskip("stable_baselines3")
     import gymnasium as gym

@@ -75,7 +75,6 @@ class QuantizedPlantEnv(EnvBase):
                 if fixed_m2 is None:
                     raise ValueError("the fixed level rule needs fixed_m2")
                 self._fixed_idx = int(torch.argmin((self._m2_levels - fixed_m2).abs()))
-        self.fixed_m2 = fixed_m2
         if max_steps is not None and max_steps < 1:
             raise ValueError(f"max_steps must be ≥ 1; got {max_steps}")
         self.k_on, self.mode, self.T_h, self.psi, self.x_div = k_on, mode, T_h, psi, x_div

@@ -1,0 +1,33 @@
+"""``conf/`` composed by Hydra's compose API (for the Python API, the experiments and the tests),
+with the overrides a command line would take."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+from rl_vs_aqc.config import RunConfig, validate
+
+CONF = Path(__file__).resolve().parents[2] / "conf"
+
+
+def as_list(overrides: Sequence[str] | Mapping) -> list[str]:
+    """``{"p_bar": 0.3}`` as ``["p_bar=0.3"]``; a sequence as it is."""
+    return [f"{k}={v}" for k, v in overrides.items()] if isinstance(overrides, Mapping) else list(overrides)
+
+
+def compose_raw(overrides: Sequence[str] | Mapping = ()) -> dict:
+    """The resolved config dict of ``conf/`` with Hydra ``overrides`` (``["p_bar=0.3"]`` or
+    ``{"p_bar": 0.3}``), not yet validated; Hydra's own errors for unknown keys and groups."""
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        return OmegaConf.to_container(compose("config", overrides=as_list(overrides)), resolve=True)
+
+
+def compose_config(overrides: Sequence[str] | Mapping = ()) -> tuple[RunConfig, dict]:
+    """:func:`compose_raw` validated, and the resolved dict; a bad value raises
+    :class:`~rl_vs_aqc.config.ConfigError`."""
+    raw = compose_raw(overrides)
+    return validate(raw), raw

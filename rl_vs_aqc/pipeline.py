@@ -1,0 +1,42 @@
+"""A run, end to end: resolve the learners' policies (train what is missing) → evaluate →
+outputs → the run's certificates (``certify=true``) → the experiment's report (``experiment=``).
+
+Each step is a layer below this one (``pyproject.toml``'s import-linter contract); this module
+only orders them.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from rl_vs_aqc.config import RunConfig
+from rl_vs_aqc.io import TRAJECTORY_PARTS, atomic_dir
+from rl_vs_aqc.report.experiments import nominal_config, write_experiment
+from rl_vs_aqc.run.certify import for_run
+from rl_vs_aqc.run.evaluate import evaluate
+from rl_vs_aqc.run.outputs import run_result, write_outputs
+from rl_vs_aqc.training.policy_cache import load_policy, resolve_policies
+
+
+def run(cfg: RunConfig, out_dir: Path, resolved: dict | None = None, progress_bar: bool = True) -> dict:
+    """Evaluate every controller of the scenario on the grid and write the run's outputs into
+    ``out_dir``; with ``cfg.experiment`` also that experiment's figure or tables
+    (:mod:`rl_vs_aqc.report`; fig5's nominal panel is a run of its own in ``out_dir/nominal``)."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    policies = resolve_policies(cfg, log_dir=out_dir / "tb", progress_bar=progress_bar)
+    with atomic_dir(out_dir / TRAJECTORY_PARTS) as staged:  # renamed into place once the run is written
+        ev = evaluate(cfg, policies, traj_dir=staged if cfg.experiment is None else None)
+        result = run_result(cfg, ev, resolved)
+        learned = None
+        if cfg.certify:
+            learned = {(p["algo"], p["train_seed"]): load_policy(p["policy"])[0] for p in ev.policies}
+            result["certificates"] = for_run(cfg, ev.design, learned)
+        logger = write_outputs(cfg, ev, result, out_dir, staged, resolved)
+        if cfg.experiment is not None:
+            write_experiment(cfg, ev, out_dir, logger, resolved=resolved, certificates=result.get("certificates"),
+                             learned=learned)
+        logger.experiment.close()  # every event on disk
+    if cfg.experiment == "fig5":
+        run(nominal_config(cfg), out_dir / "nominal", progress_bar=progress_bar)
+    return result

@@ -1,0 +1,204 @@
+"""Evaluate a configuration: grid → env + policy per controller (a learner once per training seed)
+→ rollouts → records, chunk by chunk, on the env path or the fused step. The learners' policies
+are handed in (:func:`rl_vs_aqc.training.policy_cache.resolve_policies`): evaluation loads, it
+never trains."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModuleBase
+
+from rl_vs_aqc.config import AUTO_FUSED, AUTO_TRAJECTORIES, LEARNERS, RunConfig, evaluated_runs
+from rl_vs_aqc.controllers.aqc import AQCPolicy
+from rl_vs_aqc.controllers.callable import CallablePolicy
+from rl_vs_aqc.controllers.ddpg import DDPGPolicy
+from rl_vs_aqc.design import AQCDesign, max_guaranteed_loss
+from rl_vs_aqc.envs.build import DTYPE, Plants, fixed_level, make_design, make_env, make_levels, make_plants
+from rl_vs_aqc.evaluation.fused import fused_rollout, problem, supports
+from rl_vs_aqc.evaluation.grid import Grid, make_grid
+from rl_vs_aqc.evaluation.rollout import METRIC_KEYS, rollout
+from rl_vs_aqc.inspect.tensorboard import trace_indices
+from rl_vs_aqc.io import cat_trajectories, save_tensordict, write_json
+from rl_vs_aqc.run.records import gc_paused, make_records
+from rl_vs_aqc.sb3 import load
+from rl_vs_aqc.training.algorithms.base import obs_key
+from rl_vs_aqc.training.policy_cache import PolicyEntry, resolve_policies
+from rl_vs_aqc.verdicts import rollout_metrics
+
+
+def make_aqc_policy(cfg: RunConfig, controller: str, design: AQCDesign, plants: Plants) -> AQCPolicy:
+    """AQC or AC for the grid's plants."""
+    N = plants.A.shape[0]
+    c, q = cfg.controller, cfg.quantizer
+    quantized = controller == "aqc" and q.enabled  # without the quantizer AQC's law is AC's
+    levels = make_levels(cfg)
+    fixed = fixed_level(cfg, levels) if quantized else None
+    def expand(M):
+        return (M.expand(N, *M.shape[1:]))
+    return AQCPolicy(
+        expand(design.A_s), plants.B, expand(design.P), design.Q, design.R, design.gamma,
+        levels=levels if quantized else None,
+        K0=None if c.K0 is None else torch.tensor(c.K0, dtype=DTYPE),
+        quantized=quantized, fixed_level=fixed)
+
+
+def certificate(cfg: RunConfig, design: AQCDesign, plants: Plants) -> dict[str, Any]:
+    """The packet-loss certificate (eq:packet_bound) with σ̄_A = max(‖A‖₂, max ‖A_w‖₂)."""
+    sigma = max(float(torch.linalg.matrix_norm(plants.A, 2).max()),
+                float(torch.linalg.matrix_norm(plants.A_w, 2).max()))
+    p_star = float(max_guaranteed_loss(design.P[0], design.R, design.gamma, sigma))
+    return {"sigma_A": sigma, "max_guaranteed_p_bar": p_star,
+            "p_bar_certified": {str(p): p < p_star for p in cfg.p_bar}}
+
+
+@dataclass
+class Evaluation:
+    """What :func:`evaluate` computed: the grid, its plants and AQC design, one record per rollout,
+    the trajectories indexed like the records (None with ``eval.trajectories=false``), the traced
+    subset (``trace_rows`` into the records, ``traces`` their trajectories) and the learners' policies
+    used (``policies``: every learner's, in controller order)."""
+
+    grid: Grid
+    plants: Plants
+    design: AQCDesign
+    records: list[dict]
+    traj: TensorDict | None
+    trace_rows: list[int]
+    traces: TensorDict | None
+    policies: list[dict]
+
+
+def _policy_info(entry: PolicyEntry, cfg: RunConfig, seed: int) -> dict:
+    return {"algo": cfg.algo.name, "train_seed": seed, "policy": str(entry.path), "trained": entry.trained,
+            "cache_hit": not entry.trained and not cfg.policy, "train_seconds": entry.meta["train_seconds"],
+            "frames": entry.meta["frames"], "best_eval": entry.meta["best"],
+            "at_origin": entry.meta["origin"], "train": entry.meta["fingerprint"]["train"],
+            "ensemble": bool(entry.meta["fingerprint"].get("ensemble", False)),
+            "ensemble_size": entry.meta.get("ensemble_size")}
+
+
+def shard_indices(n: int, i: int, shards: int) -> torch.Tensor:
+    """The i-th of ``shards`` disjoint, contiguous parts of 0..n−1, their sizes within one of each
+    other; the parts in order are the whole grid in order."""
+    return torch.arange(i * n // shards, (i + 1) * n // shards)
+
+
+def chunks(n: int, size: int) -> list[torch.Tensor]:
+    """The plant indices 0..n−1 in consecutive chunks of ``size`` (one chunk when size is 0)."""
+    size = n if size <= 0 else size
+    return [torch.arange(a, min(n, a + size)) for a in range(0, n, size)]
+
+
+def evaluate(cfg: RunConfig, policies: dict[str, list[PolicyEntry]] | None = None,
+             extra: dict[str, TensorDictModuleBase] | None = None, traj_dir: Path | None = None) -> Evaluation:
+    """Every controller of ``cfg`` (a learner once per training seed, with ``policies[learner]``
+    resolved beforehand; ``None``: loaded from the cache or the zoo, a missing one refused), then
+    each policy of ``extra`` (name → a policy module reading ``"observation"``, writing
+    ``"action"``; it acts through the quantizer with the trajectory rule, as a learner does), on the
+    grid α2 × p̄ × t_d × x0 × channel seed, ``eval.chunk`` plants at a time, each chunk reduced to
+    its records as it finishes (peak memory is bounded by the chunk unless trajectories are kept;
+    every plant's channel stream and dynamics are its own, so the records do not depend on the
+    chunk size). With ``traj_dir``, kept trajectories of a run of more than ``AUTO_TRAJECTORIES``
+    rollouts are written there chunk by chunk in float32 (:func:`write_trajectory_part`) instead of
+    being kept in memory."""
+    if cfg.sb3:  # policy=sb3:PATH: the Stable-Baselines3 agent beside the scenario's controllers
+        extra = {"sb3": CallablePolicy(load(cfg.sb3, trusted=cfg.sb3_trusted)), **(extra or {})}
+    if policies is None:
+        policies = resolve_policies(cfg, train=False)
+    torch.manual_seed(cfg.seed)
+    grid = make_grid(list(cfg.alpha2) if not cfg.plant.explicit else [math.nan], list(cfg.p_bar),
+                     list(cfg.t_d), [list(v) for v in cfg.x0], cfg.eval.n_seeds, dtype=DTYPE)
+    if cfg.eval.shard is not None:
+        grid = grid.subset(shard_indices(len(grid), *cfg.eval.shard))
+    plants = make_plants(cfg, grid)
+    design = make_design(cfg, plants)
+    keep = None if cfg.eval.trajectories else METRIC_KEYS
+    n_runs = evaluated_runs(cfg.controllers, len(cfg.train_seeds)) + len(extra or {})
+    parts = [] if traj_dir is not None and cfg.eval.trajectories and len(grid) * n_runs > AUTO_TRAJECTORIES else None
+    records: list[dict] = []
+    trajs: list[TensorDict] = []
+    trace_rows: list[int] = []
+    traces: list[TensorDict] = []
+    infos: list[dict] = []
+    for controller in (*cfg.controllers, *(extra or {})):
+        if extra and controller in extra:
+            runs = [(extra[controller], None)]
+        elif controller in LEARNERS:
+            lcfg = cfg.for_learner(controller)
+            entries = policies[controller]
+            infos += [_policy_info(e, lcfg, s) for e, s in zip(entries, cfg.train_seeds, strict=True)]
+            runs = [(DDPGPolicy(e.actor, gain=cfg.eval.trajectories, key=obs_key(lcfg), n_state=plants.A.shape[-1]), s)
+                    for e, s in zip(entries, cfg.train_seeds, strict=True)]
+        else:
+            runs = [(None, None)]  # AQC/AC: built per chunk, for its plants
+        rows = trace_indices(len(grid), cfg.eval.tb_traces)
+        fused = use_fused(cfg, controller, len(grid), plants.B.shape[-1])
+        size = cfg.eval.chunk
+        for learned, seed in runs:
+            trace_rows += [len(records) + i for i in rows]
+            if fused and rows:  # the traced rows' steps from the env path, on those plants alone
+                traced = torch.tensor(rows, dtype=torch.long)
+                traces.append(_env_rollout(cfg, grid.subset(traced), plants.subset(traced), design, controller,
+                                           learned, keep)[0])
+            for idx in chunks(len(grid), size):
+                g, pl = grid.subset(idx), plants.subset(idx)
+                if fused:  # the same records as the env path
+                    m = fused_rollout(*problem(cfg, g, pl, design, controller), g.x0)
+                else:
+                    traj, m = _env_rollout(cfg, g, pl, design, controller, learned, keep)
+                    start = int(idx[0])
+                    local = torch.tensor([i - start for i in rows if start <= i < start + len(idx)],
+                                         dtype=torch.long)
+                    if len(local):
+                        traces.append(traj[local])
+                    if parts is not None:
+                        parts.append(write_trajectory_part(traj_dir, len(parts), traj, controller, len(records)))
+                    elif cfg.eval.trajectories:
+                        trajs.append(traj)
+                    del traj
+                with gc_paused():
+                    records += make_records(controller, cfg, g, m, train_seed=seed)  # the chunk reduced to records
+                del m
+    if parts is not None:
+        write_json(traj_dir / "index.json", {"dtype": "float32", "rollouts": len(records), "parts": parts})
+    return Evaluation(grid, plants, design, records, cat_trajectories(trajs), trace_rows, cat_trajectories(traces),
+                      infos)
+
+
+def write_trajectory_part(traj_dir: Path, i: int, traj: TensorDict, controller: str, first_row: int) -> dict:
+    """One chunk's trajectories as ``part-i.pt``, floating entries in float32 (half the bytes of
+    float64; states to 7 significant digits, enough to plot and inspect, while the records keep
+    float64), and its index entry: the file, the controller and the rows of the records it holds."""
+    name = f"part-{i:05d}.pt"
+    save_tensordict(traj_dir / name, traj.apply(lambda t: t.to(torch.float32) if t.is_floating_point() else t))
+    return {"file": name, "controller": controller, "rows": [first_row, first_row + traj.batch_size[0]]}
+
+
+def use_fused(cfg: RunConfig, controller: str, n_rollouts: int, n_inputs: int) -> bool:
+    """Whether ``controller`` runs through the fused step: AQC or AC with one input, trajectories not
+    kept, and ``eval.fused`` true, or auto with at least ``AUTO_FUSED`` rollouts (below that, the
+    compilation is not paid back)."""
+    if cfg.eval.fused is False or cfg.eval.trajectories or not supports(controller, n_inputs):
+        return False
+    return cfg.eval.fused is True or n_rollouts >= AUTO_FUSED
+
+
+def _env_rollout(cfg: RunConfig, g: Grid, pl: Plants, design: AQCDesign, controller: str,
+                 learned: TensorDictModuleBase | None, keep) -> tuple[TensorDict, dict[str, torch.Tensor]]:
+    """The TorchRL path: env + policy rolled out, the trajectories (what the metrics need, or all
+    with ``keep=None``) and their metrics."""
+    policy = learned if learned is not None else make_aqc_policy(cfg, controller, design, pl)
+    env = make_env(cfg, g, pl, design, controller)
+    if controller in ("aqc", "ac"):
+        env.append_transform(policy.make_tensordict_primer())
+    traj = rollout(env, policy, cfg.eval.horizon, keep=keep)
+    m = rollout_metrics(traj["x"], traj["v"], traj["eta"], traj["sector_violation"], traj["m2"],
+                        traj["ctrl_on"], traj["diverged"], tol=cfg.eval.tol, x_div=cfg.eval.x_div,
+                        tail_fraction=cfg.eval.tail_fraction, t_d=g.t_d)
+    return traj.exclude("ctrl_on", "diverged", "level", "sector_violation"), m

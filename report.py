@@ -32,11 +32,11 @@ from hydra.errors import HydraException
 from omegaconf.errors import OmegaConfBaseException
 
 from rl_vs_aqc.api import compose_raw
-from rl_vs_aqc.app import run
 from rl_vs_aqc.cli import guarded, resume_hint
 from rl_vs_aqc.config import PAPER_EXPERIMENTS, ConfigError, RunConfig, validate
 from rl_vs_aqc.envs.build import nominal_design
 from rl_vs_aqc.io import copy_file, write_json, write_text
+from rl_vs_aqc.pipeline import run
 from rl_vs_aqc.report import learners, summary
 from rl_vs_aqc.report.experiments import nominal_config
 from rl_vs_aqc.training.policy_cache import get_policies, is_cached, train_missing, usable_cores

@@ -9,9 +9,9 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from rl_vs_aqc.app import run
 from rl_vs_aqc.cli import guarded, resume_hint
 from rl_vs_aqc.config import ConfigError, validate
+from rl_vs_aqc.pipeline import run
 
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="config")

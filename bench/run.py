@@ -33,7 +33,6 @@ from hydra import compose, initialize_config_dir  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
 
-from rl_vs_aqc.app import make_aqc_policy  # noqa: E402
 from rl_vs_aqc.config import validate  # noqa: E402
 from rl_vs_aqc.design import gain_update  # noqa: E402
 from rl_vs_aqc.envs.build import DTYPE, make_design, make_env, make_levels, make_plants  # noqa: E402
@@ -42,6 +41,7 @@ from rl_vs_aqc.evaluation.rollout import METRIC_KEYS, rollout  # noqa: E402
 from rl_vs_aqc.plant import plant_step  # noqa: E402
 from rl_vs_aqc.quantizer import choose_level_gain, log_quantize, quantizer_residual  # noqa: E402
 from rl_vs_aqc.random_streams import stream_keys, uniform  # noqa: E402
+from rl_vs_aqc.run.evaluate import make_aqc_policy  # noqa: E402
 from rl_vs_aqc.training.algorithms.ddpg import make_ddpg_agent, make_loss_module, make_optimizers, make_updater  # noqa: E402
 from rl_vs_aqc.training.policy_cache import usable_cores  # noqa: E402
 from rl_vs_aqc.verdicts import tail_length  # noqa: E402
@@ -229,8 +229,8 @@ def fused_vs_env(cfg, N: int, H: int) -> tuple[float, float, float, int]:
     plants of the grid in evaluate's chunks (``eval.chunk``), of the env path
     recording what the metrics need, and of the raw loop; and the bytes the fused step reads and
     writes per plant-step (its state, read and written, and the per-plant inputs it reads)."""
-    from rl_vs_aqc.app import chunks
     from rl_vs_aqc.evaluation.fused import fused_rollout, initial_state, native_kernel, problem
+    from rl_vs_aqc.run.evaluate import chunks
 
     grid = _grid(N)
     plants = make_plants(cfg, grid)

@@ -20,7 +20,7 @@ policy: null                    # a trained DDPG policy to load (a cache entry d
 policy_cache: outputs/policies  # trained policies, keyed by a hash of their training config
 ddpg_seeds: null                # learners' training seeds evaluated (a list; null: the run's seed)
 experiment: null                # set by experiment=...: the report artefacts this run also writes
-certify: false                  # true: stability certificates in metrics.json (rl_vs_aqc/certify.py)
+certify: false                  # true: stability certificates in metrics.json (rl_vs_aqc/run/certify.py)
 sb3_trusted: false              # true: policy=sb3:PATH loads with SB3's own load, which unpickles (runs) the file
 
 hydra:

@@ -2,7 +2,7 @@
 
 The math core (:mod:`plant`, :mod:`quantizer`, :mod:`design`, :mod:`verdicts`,
 :mod:`random_streams`) is plain batched-tensor functions; ``envs``, ``controllers`` and
-``evaluation`` are thin TorchRL shells around it; :mod:`rl_vs_aqc.app` composes a run.
+``evaluation`` are thin TorchRL shells around it; :mod:`rl_vs_aqc.pipeline` composes a run.
 """
 
 __version__ = "0.1.0"

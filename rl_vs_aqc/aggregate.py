@@ -21,8 +21,8 @@ import sys
 from collections import Counter
 from pathlib import Path
 
-from rl_vs_aqc.app import summarize
 from rl_vs_aqc.io import RECORD_COLUMNS, read_records, write_json, write_records_csv
+from rl_vs_aqc.run.records import summarize
 
 COLUMNS = ("job", "scenario", *RECORD_COLUMNS)
 

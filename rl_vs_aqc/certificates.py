@@ -1,4 +1,4 @@
-"""The mathematics of a learned loop's certificate (:mod:`rl_vs_aqc.certify` solves and reports it):
+"""The mathematics of a learned loop's certificate (:mod:`rl_vs_aqc.run.certify` solves and reports it):
 pure functions of matrices and of the actor's weights, no solver.
 
 The actor of eq:actor_compact, u = u_max tanh(W₂ tanh(W₁x + b₁) + b₂), closes the loop
@@ -16,11 +16,13 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
-from rl_vs_aqc.controllers.ddpg_nets import Actor
+if TYPE_CHECKING:  # the actor's type only: the mathematics reads its weights, it needs no network code
+    from rl_vs_aqc.controllers.ddpg_nets import Actor
 
 LMI_MARGIN = 1e-7  # a certified LMI's largest eigenvalue is at most −LMI_MARGIN (checked in numpy)
 

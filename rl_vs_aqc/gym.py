@@ -36,6 +36,7 @@ import torch
 from gymnasium import spaces
 from torchrl.envs.utils import step_mdp
 
+from rl_vs_aqc.config.compose import compose_config
 from rl_vs_aqc.envs.build import DTYPE, make_design, make_env, make_plants, make_train_env, nominal_design
 from rl_vs_aqc.envs.transforms import LEARNER_OBS, EpisodeConditions
 from rl_vs_aqc.evaluation.grid import make_grid
@@ -50,8 +51,6 @@ class _PlantTask(gym.Env):
     dtype: torch.dtype = DTYPE
 
     def __init__(self, overrides: Sequence[str]):
-        from rl_vs_aqc.api import compose_config
-
         self.cfg, _ = compose_config(list(overrides))
         t = self.cfg.train
         n, m = len(self.cfg.x0[0]), 1

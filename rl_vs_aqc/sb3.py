@@ -188,7 +188,7 @@ class SB3Policy:
 
 def load(spec: str | Path, trusted: bool = False):
     """The SB3 agent saved at ``spec`` (``sb3:PATH`` or PATH) as a policy for
-    :func:`rl_vs_aqc.evaluate` or the ``extra`` controllers of :func:`rl_vs_aqc.app.evaluate`: read
+    :func:`rl_vs_aqc.evaluate` or the ``extra`` controllers of :func:`rl_vs_aqc.run.evaluate.evaluate`: read
     without unpickling (:func:`read_policy`), or, with ``trusted``, by SB3's own ``load``."""
     if not trusted:
         return read_policy(spec)

@@ -3,11 +3,10 @@
 from pathlib import Path
 
 import torch
-from hydra import compose, initialize_config_dir
-from omegaconf import OmegaConf
 from torchrl.envs import Compose, StepCounter, TransformedEnv
 
 from rl_vs_aqc.config import RunConfig, validate
+from rl_vs_aqc.config import compose as config_compose
 from rl_vs_aqc.controllers import AQCPolicy
 from rl_vs_aqc.design import design_aqc
 from rl_vs_aqc.envs import DynamicsSwitch, PacketLoss, QuantizedPlantEnv
@@ -48,8 +47,7 @@ def paper_setup(alpha2, t_d, x0, p_bar=0.0, controller="aqc", seeds=None, horizo
 
 def compose_raw(*overrides: str) -> dict:
     """The composed config (``conf/``, with Hydra overrides) as a plain dict."""
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        return OmegaConf.to_container(compose("config", overrides=list(overrides)), resolve=True)
+    return config_compose.compose_raw(list(overrides))
 
 
 def compose_cfg(tmp_path: Path, *overrides: str) -> tuple[RunConfig, dict]:

@@ -9,9 +9,9 @@ import torch
 from helpers import ROOT, TINY_TRAIN, compose_raw
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-from rl_vs_aqc.app import run
 from rl_vs_aqc.config import ConfigError, validate
 from rl_vs_aqc.io import read_trajectories
+from rl_vs_aqc.pipeline import run
 
 SCENARIOS = sorted(p.stem for p in (ROOT / "conf" / "scenario").glob("*.yaml"))
 RECORD_KEYS = {"controller", "p_bar", "alpha2", "t_d", "x0", "seed", "stable", "peak_norm", "final_norm",
@@ -158,7 +158,7 @@ def test_cli_aqc_loss_end_to_end(tmp_path):
 
 
 def test_side_by_side_table():
-    from rl_vs_aqc.app import format_table
+    from rl_vs_aqc.run.records import format_table
     recs = [{"controller": c, "p_bar": p, "alpha2": 2.0, "stable": st, "settling_step": 12 if st else None,
              "peak_norm": pk, "iae": 3.0, "loss_rate": 0.0, "sector_violations": 0}
             for c, p, st, pk in (("aqc", 0.0, True, 2.0), ("aqc", 0.3, True, 5.0), ("ddpg", 0.0, True, 1.5),
@@ -174,12 +174,14 @@ def test_records_do_not_depend_on_the_chunk_size(tmp_path):
     """Streaming evaluation: the same records, bit for bit, with chunks of 7 and 50 plants and the
     whole grid as one chunk, for AQC, AC and a learner, on a grid with loss, switch and divergence
     (α2 = 20 diverges); the traced rollouts are the same ones."""
-    from rl_vs_aqc.app import evaluate
+    from rl_vs_aqc.run.evaluate import evaluate
+    from rl_vs_aqc.training.policy_cache import resolve_policies
 
     base = ["scenario=compare", "scenario.controllers=[aqc,ac,ddpg]", "alpha2=[2,20]", "p_bar=[0,0.3]",
             "t_d=[10,25]", "eval.n_seeds=4", "eval.horizon=60", "eval.tb_traces=3", *TINY_TRAIN,
             f"policy_cache={tmp_path / 'policies'}"]
-    runs = {c: evaluate(validate(compose_raw(*base, f"eval.chunk={c}")), progress_bar=False) for c in (0, 7, 50)}
+    cfgs = {c: validate(compose_raw(*base, f"eval.chunk={c}")) for c in (0, 7, 50)}
+    runs = {c: evaluate(cfg, resolve_policies(cfg, progress_bar=False)) for c, cfg in cfgs.items()}
     ref = runs[0]
     assert len(ref.records) == 3 * 2 * (1 + 4) * 2 * 3 and any(r["diverged_step"] is not None for r in ref.records)
     assert any(r["stable"] for r in ref.records) and 0 < sum(r["loss_rate"] > 0 for r in ref.records)
@@ -228,13 +230,21 @@ def test_without_the_quantizer_aqc_is_ac_and_learners_apply_u(tmp_path):
     """quantizer.enabled=false (the ablation of issue #16): v = u for every controller, so AQC's
     records are AC's (its law without the quantizer), a learner's commands are applied unquantized,
     and the trained policy's cache key is the one with the quantizer (training keeps it)."""
-    from rl_vs_aqc.app import evaluate
-    from rl_vs_aqc.training.policy_cache import fingerprint_hash, training_fingerprint
+    from rl_vs_aqc.run.evaluate import evaluate
+    from rl_vs_aqc.training.policy_cache import (
+        PolicyMissingError,
+        fingerprint_hash,
+        resolve_policies,
+        training_fingerprint,
+    )
 
     over = ["scenario.controllers=[aqc,ac,ddpg]", "alpha2=[2,12]", "p_bar=[0,0.3]", "t_d=[10]", "eval.n_seeds=3",
             "eval.horizon=60", *TINY_TRAIN, f"policy_cache={tmp_path / 'policies'}"]
     off = validate(compose_raw(*over, "quantizer.enabled=false"))
-    ev = evaluate(off, progress_bar=False)
+    with pytest.raises(PolicyMissingError, match=r"DDPG seeds \[0\]: not trained"):
+        evaluate(off)  # evaluation loads, never trains
+    assert not (tmp_path / "policies").exists() or not any((tmp_path / "policies").iterdir())
+    ev = evaluate(off, resolve_policies(off, progress_bar=False))
     by = {c: [{k: v for k, v in r.items() if k != "controller"} for r in ev.records if r["controller"] == c]
           for c in ("aqc", "ac", "ddpg")}
     assert by["aqc"] == by["ac"] and any(r["stable"] for r in by["aqc"]) and not all(r["stable"] for r in by["aqc"])
@@ -248,7 +258,7 @@ def test_without_the_quantizer_aqc_is_ac_and_learners_apply_u(tmp_path):
     assert compared > 100 and all(r["mean_level"] is None for r in ev.records)
     on = validate(compose_raw(*over))
     assert fingerprint_hash(training_fingerprint(on)) == fingerprint_hash(training_fingerprint(off))
-    quantized = [r for r in evaluate(on, progress_bar=False).records if r["controller"] == "aqc"]
+    quantized = [r for r in evaluate(on).records if r["controller"] == "aqc"]
     assert [r["peak_norm"] for r in quantized] != [r["peak_norm"] for r in by["aqc"]]  # the switch matters
 
 
@@ -256,7 +266,7 @@ def test_gc_paused_restores_the_collector_also_after_an_error():
     """Off inside; afterwards as before (on stays on after an exception, off stays off)."""
     import gc
 
-    from rl_vs_aqc.app import gc_paused
+    from rl_vs_aqc.run.records import gc_paused
 
     assert gc.isenabled()
     with pytest.raises(RuntimeError), gc_paused():

@@ -1,4 +1,4 @@
-"""Certificates (rl_vs_aqc/certify.py): the sector bounds against dense sampling, the equilibrium
+"""Certificates (rl_vs_aqc/run/certify.py): the sector bounds against dense sampling, the equilibrium
 against its fixed-point equation, a stabilizing and two destabilizing gains, soundness against
 simulation from the boundary of each certified E, and the quantized and AQC entries."""
 
@@ -10,9 +10,12 @@ import torch
 from helpers import linear_actor
 
 import rl_vs_aqc
-from rl_vs_aqc import certify
 from rl_vs_aqc.certificates import LMI_MARGIN
-from rl_vs_aqc.certify import (
+from rl_vs_aqc.controllers.ddpg_nets import Actor
+from rl_vs_aqc.design import design_aqc, max_guaranteed_loss
+from rl_vs_aqc.plant import second_order
+from rl_vs_aqc.run import certify
+from rl_vs_aqc.run.certify import (
     boundary_states,
     certify_actor,
     certify_actor_quantized,
@@ -21,9 +24,6 @@ from rl_vs_aqc.certify import (
     sample_states,
     within,
 )
-from rl_vs_aqc.controllers.ddpg_nets import Actor
-from rl_vs_aqc.design import design_aqc, max_guaranteed_loss
-from rl_vs_aqc.plant import second_order
 from rl_vs_aqc.verdicts import tail_length
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -249,8 +249,8 @@ def test_table1_gains_certified_rows_and_none_is_contradicted(tmp_path):
     import json
 
     from rl_vs_aqc.api import compose_raw
-    from rl_vs_aqc.app import run
     from rl_vs_aqc.config import validate
+    from rl_vs_aqc.pipeline import run
     from rl_vs_aqc.report.summary import certificate_lines
 
     raw = compose_raw(["experiment=table1", "alpha2=[1,1.5,2]", "ddpg_seeds=[0,1]", "eval.n_seeds=2",

@@ -11,10 +11,10 @@ from helpers import ROOT, TINY_TRAIN, compose_cfg
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 from tensordict import TensorDict
 
-from rl_vs_aqc.app import run
 from rl_vs_aqc.envs.build import make_design, make_plants
 from rl_vs_aqc.evaluation.grid import make_grid
 from rl_vs_aqc.io import read_trajectories
+from rl_vs_aqc.pipeline import run
 from rl_vs_aqc.training.algorithms.ddpg import make_ddpg_agent, make_loss_module, make_optimizers, make_updater
 from rl_vs_aqc.training.loop import CheckpointDamaged, NominalEvaluator, train_learner, untrained_actor
 from rl_vs_aqc.training.policy_cache import PolicyCacheError, get_policy, load_policy

@@ -69,8 +69,8 @@ def test_ensemble_members_follow_single_seed_training(tmp_path, algo, extra, upd
 def test_ensemble_entries_are_cached_apart_from_single_seed_ones(tmp_path):
     from helpers import TINY_TRAIN, compose_raw
 
-    from rl_vs_aqc.app import run
     from rl_vs_aqc.config import ConfigError, validate
+    from rl_vs_aqc.pipeline import run
 
     raw = compose_raw("scenario=ddpg", "eval.horizon=40", "t_d=[10]", "ddpg_seeds=[0,1,2]", *TINY_TRAIN,
                       "train.ensemble=true", "train.restart_at=0", f"policy_cache={tmp_path / 'policies'}")

@@ -10,9 +10,9 @@ import pytest
 import torch
 from helpers import compose_cfg
 
-from rl_vs_aqc.app import evaluate
 from rl_vs_aqc.config import ConfigError
 from rl_vs_aqc.evaluation import fused
+from rl_vs_aqc.run.evaluate import evaluate
 
 GRID = ["alpha2=[1,2,6,9,12,20]", "p_bar=[0,0.3,0.6]", "t_d=[10,20]", "x0=[[1,-1],[-1.5,0.5]]",
         "eval.n_seeds=12", "eval.trajectories=false", "eval.tb_traces=0"]
@@ -20,7 +20,7 @@ GRID = ["alpha2=[1,2,6,9,12,20]", "p_bar=[0,0.3,0.6]", "t_d=[10,20]", "x0=[[1,-1
 
 def _records(tmp_path, *overrides):
     cfg, _ = compose_cfg(tmp_path, *GRID, *overrides)
-    return evaluate(cfg, progress_bar=False).records
+    return evaluate(cfg).records
 
 
 @pytest.mark.parametrize("extra", [
@@ -36,7 +36,7 @@ def test_fused_records_equal_the_env_path_bit_for_bit(tmp_path, extra, monkeypat
     """Loss, switches at two t_d, divergence (α2 up to 20) and several channel seeds: every field of
     every record equal between the TorchRL env path and the compiled fused step (which ran: its calls
     are counted)."""
-    from rl_vs_aqc import app
+    from rl_vs_aqc.run import evaluate as app
 
     monkeypatch.setenv("RL_VS_AQC_COMPILE_CACHE", str(tmp_path / "compiled"))
     env = _records(tmp_path, *extra, "eval.fused=false")
@@ -97,7 +97,7 @@ def test_the_eager_step_is_the_compiled_kernel(tmp_path, monkeypatch):
 
 
 def test_fused_is_chosen_only_where_it_applies(tmp_path):
-    from rl_vs_aqc.app import use_fused
+    from rl_vs_aqc.run.evaluate import use_fused
 
     cfg, _ = compose_cfg(tmp_path, "scenario=compare", "eval.trajectories=false")
     assert use_fused(cfg, "aqc", 20_000, 1) and use_fused(cfg, "ac", 50_000, 1)
@@ -112,8 +112,9 @@ def test_fused_is_chosen_only_where_it_applies(tmp_path):
 def test_large_runs_write_their_asked_for_trajectories_in_float32_chunks(tmp_path):
     """More than 10,000 rollouts with eval.trajectories=true: no trajectories.pt, parts of at most
     eval.chunk rollouts under trajectories/, float32, equal to the float64 trajectories cast."""
-    from rl_vs_aqc.app import evaluate, run
     from rl_vs_aqc.io import read_records, read_trajectories
+    from rl_vs_aqc.pipeline import run
+    from rl_vs_aqc.run.evaluate import evaluate
 
     ov = ["scenario=aqc_loss", "alpha2=[1,2,5]", "p_bar=[0.3]", "t_d=[10]", "x0=[[1,-1],[-1.5,0.5]]",
           "eval.n_seeds=1700", "eval.horizon=20", "eval.trajectories=true", "eval.chunk=4000", "eval.tb_traces=0"]
@@ -124,7 +125,7 @@ def test_large_runs_write_their_asked_for_trajectories_in_float32_chunks(tmp_pat
     parts = sorted((out / "trajectories").glob("part-*.pt"))
     assert len(parts) == 3 and [p for p in out.rglob(".*") if ".tmp-" in p.name] == []
     got = read_trajectories(out)
-    ref = evaluate(cfg, progress_bar=False).traj  # the same run kept in memory, float64
+    ref = evaluate(cfg).traj  # the same run kept in memory, float64
     assert got.batch_size[0] == ref.batch_size[0] == len(read_records(out)) == 10_200
     assert got["x"].dtype == torch.float32 and got["eta"].dtype == ref["eta"].dtype
     for k in ref.keys():

@@ -178,8 +178,8 @@ def test_sb3_example_and_policy_adapter(tmp_path):
     pytest.importorskip("stable_baselines3")
     import runpy
 
-    from rl_vs_aqc.app import evaluate as evaluate_grid
     from rl_vs_aqc.config import ConfigError
+    from rl_vs_aqc.run.evaluate import evaluate as evaluate_grid
     from rl_vs_aqc.sb3 import algorithm, load
 
     example = runpy.run_path(str(ROOT / "examples" / "sb3_td3.py"))
@@ -189,7 +189,7 @@ def test_sb3_example_and_policy_adapter(tmp_path):
     assert algorithm(out) == "td3"
     cfg, _ = compose_config([f"policy=sb3:{tmp_path / 'td3'}", "scenario.controllers=[aqc]", "t_d=[10]"])
     assert cfg.sb3 == str(out) and cfg.policy is None  # PATH without .zip, as SB3's save names it
-    recs = evaluate_grid(cfg, progress_bar=False).records
+    recs = evaluate_grid(cfg).records
     mine = [r for r in recs if r["controller"] == "sb3"]
     again = rl_vs_aqc.evaluate(["t_d=[10]"], policy=load(out), name="sb3", controllers=[])
     assert len(mine) == 3 and [r["iae"] for r in mine] == [r["iae"] for r in again]

@@ -14,11 +14,11 @@ from scipy import stats
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
-from rl_vs_aqc.app import run
 from rl_vs_aqc.config import ALGORITHMS, ConfigError, validate
 from rl_vs_aqc.envs.build import make_design, make_env, make_plants, make_train_env
 from rl_vs_aqc.envs.transforms import LEARNER_OBS, DynamicsSwitch, EpisodeConditions, PacketLoss
 from rl_vs_aqc.evaluation.grid import make_grid
+from rl_vs_aqc.pipeline import run
 from rl_vs_aqc.plant import second_order
 from rl_vs_aqc.training.algorithms import BUILDERS
 from rl_vs_aqc.training.loop import buffer_keys, mirrored, train_learner

@@ -16,10 +16,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-from rl_vs_aqc.app import run
 from rl_vs_aqc.design import gain_update
 from rl_vs_aqc.envs import QuantizedPlantEnv
 from rl_vs_aqc.io import read_trajectories
+from rl_vs_aqc.pipeline import run
 from rl_vs_aqc.quantizer import choose_level_gain, choose_level_trajectory, sector_delta, sector_levels
 
 F64 = torch.float64
@@ -219,9 +219,10 @@ def test_a_large_runs_records_come_back_exact_through_the_cli(tmp_path):
     record read back equals the in-process evaluation of the same config."""
     from helpers import compose_raw
 
-    from rl_vs_aqc.app import RECORDS_IN_JSON, evaluate
     from rl_vs_aqc.config import validate
     from rl_vs_aqc.io import read_records
+    from rl_vs_aqc.run.evaluate import evaluate
+    from rl_vs_aqc.run.outputs import RECORDS_IN_JSON
 
     over = ["scenario=aqc_loss", "p_bar=[0.3]", "alpha2=[2,12]", "t_d=[10]", MANY_DIGITS, "eval.n_seeds=5100",
             "eval.horizon=15", "eval.trajectories=false", "eval.tb_traces=0"]
@@ -230,7 +231,7 @@ def test_a_large_runs_records_come_back_exact_through_the_cli(tmp_path):
     assert p.returncode == 0, p.stderr[-2000:]
     assert (tmp_path / "run" / "records.parquet").is_file()
     back = read_records(tmp_path / "run")
-    mem = evaluate(validate(compose_raw(*over)), progress_bar=False).records
+    mem = evaluate(validate(compose_raw(*over))).records
     assert len(back) == len(mem) == 20_400 > RECORDS_IN_JSON
     assert {tuple(r["x0"]) for r in back} == {(0.123456789012, -1.0000000000001),
                                               (-2.718281828459045, 3.141592653589793)}

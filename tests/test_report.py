@@ -15,10 +15,11 @@ import torch
 from helpers import ROOT, TINY_TRAIN, compose_raw
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-from rl_vs_aqc.app import evaluate, run
 from rl_vs_aqc.config import ConfigError, validate
 from rl_vs_aqc.io import read_records
+from rl_vs_aqc.pipeline import run
 from rl_vs_aqc.report import figures, stats
+from rl_vs_aqc.run.evaluate import evaluate
 
 # a small grid every experiment accepts (t_d, horizon and seeds reduced)
 REDUCED = ["t_d=[10,20]", "eval.horizon=80", "eval.n_seeds=3", "ddpg_seeds=[0,1]", *TINY_TRAIN]

@@ -8,19 +8,19 @@ import math
 import pytest
 from helpers import TINY_TRAIN, compose_cfg, compose_raw
 
-from rl_vs_aqc.app import evaluate
-from rl_vs_aqc.config import ConfigError, validate
+from rl_vs_aqc.config import ConfigError, validate, validate_spec
 from rl_vs_aqc.envs.build import make_design, make_plants
 from rl_vs_aqc.evaluation.grid import make_grid
 from rl_vs_aqc.report import sensitivity as S
 from rl_vs_aqc.report import stats
+from rl_vs_aqc.run.evaluate import evaluate
 from rl_vs_aqc.training.policy_cache import get_policies, is_cached
 
 ALPHAS = [1, 8, 10, 12, 16, 19, 20]
 
 
 def _ev(c):
-    return evaluate(c, progress_bar=False)
+    return evaluate(c)
 
 
 def _row(cells, c):
@@ -44,7 +44,7 @@ def _cfg(tmp_path, *extra):
 def _spec(cfg, **kw):
     base = {"K0": ["zero"], "x_div": [1e6], "horizon": [300], "Q": [1.0], "gamma": [0.5], "tol": [0.1],
             "j_min": [], "m_phi": []}
-    return S.validate_spec({**base, **kw}, cfg.t_d)
+    return validate_spec({**base, **kw}, cfg.t_d)
 
 
 def test_the_default_rows_are_a_plain_runs_table1_and_the_rl_row_its_seeds(tmp_path):

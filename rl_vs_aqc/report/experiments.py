@@ -17,10 +17,14 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 from torchrl.record.loggers import TensorboardLogger
 
-from rl_vs_aqc.config import RunConfig
+from rl_vs_aqc.config import RunConfig, validate_spec
 from rl_vs_aqc.inspect.tensorboard import log_figures
 from rl_vs_aqc.io import atomic_write, write_json, write_text
 from rl_vs_aqc.report import figures, stats, tables
+from rl_vs_aqc.report import sensitivity as sens
+from rl_vs_aqc.run.certify import check_against_simulation, table_rows
+from rl_vs_aqc.run.evaluate import evaluate
+from rl_vs_aqc.training.policy_cache import is_cached
 
 
 def nominal_config(cfg: RunConfig) -> RunConfig:
@@ -53,7 +57,7 @@ def write_table1(records: list[dict], out_dir: Path, logger: TensorboardLogger |
         tables.write_table1_csv(out_dir / "table1.csv", rows)
         cert = ""
         if certified_rows:
-            cert = ("\n\nCertified rows (`certify=true`, rl_vs_aqc/certify.py, on A_w(α2) with the controller on "
+            cert = ("\n\nCertified rows (`certify=true`, rl_vs_aqc/run/certify.py, on A_w(α2) with the controller on "
                     "from k = 0): training seeds whose loop is certified practically stable from a ball about "
                     "0, without (v = u) and with the quantizer (q(u)); AC's Theorem-1 guarantee is asymptotic "
                     "(x → 0 from every x0, no bound on the transient). certificates.json holds every entry.")
@@ -80,15 +84,10 @@ def write_sensitivity(cfg: RunConfig, ev, out_dir: Path, spec_raw: dict | None,
     the default row (checked here, so a drift between the shortcut and the env path cannot pass)."""
     import pandas as pd
 
-    from rl_vs_aqc.app import evaluate
-    from rl_vs_aqc.io import write_json
-    from rl_vs_aqc.report import sensitivity as sens
-    from rl_vs_aqc.training.policy_cache import is_cached
-
     t0 = time.perf_counter()
-    spec = sens.validate_spec(spec_raw, cfg.t_d)
-    rows = sens.sweep(cfg, spec, lambda c: evaluate(c, progress_bar=False))
-    rl = sens.rl_rows(cfg, lambda c: evaluate(c, progress_bar=False), is_cached)
+    spec = validate_spec(spec_raw, cfg.t_d)
+    rows = sens.sweep(cfg, spec, evaluate)
+    rl = sens.rl_rows(cfg, evaluate, is_cached)
     seconds = time.perf_counter() - t0
     default = next((r for r in rows if r["default"]), None)
     if default is not None:  # the run's own records at the default setting
@@ -112,27 +111,21 @@ def write_sensitivity(cfg: RunConfig, ev, out_dir: Path, spec_raw: dict | None,
 
 
 def write_experiment(cfg: RunConfig, ev, out_dir: Path, logger: TensorboardLogger | None = None,
-                     progress_bar: bool = True, resolved: dict | None = None,
+                     resolved: dict | None = None,
                      certificates: list[dict] | None = None, learned: dict | None = None) -> dict[str, Path]:
-    """The artefacts of ``cfg.experiment`` from the evaluation ``ev`` (:func:`rl_vs_aqc.app.evaluate`);
+    """The artefacts of ``cfg.experiment`` from the evaluation ``ev`` (:func:`rl_vs_aqc.run.evaluate.evaluate`);
     ``certificates`` (``certify=true``) are checked against simulations of the ``learned`` actors,
     by (algo, training seed)."""
     out_dir = Path(out_dir)
     ctrls = tuple(c for c in ("aqc", "ddpg", "ac") if c in cfg.controllers)
-    if cfg.experiment == "fig5":
-        from rl_vs_aqc.app import run
-
-        paths = _save({"fig5": figures.fig5(ev.records, ev.traj["x"], ctrls)}, out_dir, logger)
-        run(nominal_config(cfg), out_dir / "nominal", progress_bar=progress_bar)
-        return paths
+    if cfg.experiment == "fig5":  # its nominal panel is a run of its own (rl_vs_aqc.pipeline)
+        return _save({"fig5": figures.fig5(ev.records, ev.traj["x"], ctrls)}, out_dir, logger)
     if cfg.experiment == "fig6":
         return _save({"fig6": figures.fig6(ev.records, ev.traj["x"], ctrls, tol=cfg.eval.tol,
                                            x_div=cfg.eval.x_div)}, out_dir, logger)
     if cfg.experiment == "table1":
         rows = None
         if certificates:
-            from rl_vs_aqc.certify import check_against_simulation, table_rows
-
             check = check_against_simulation(cfg, certificates, learned or {})
             write_json(out_dir / "certificates.json", {"certificates": certificates, "check": check})
             rows = table_rows(certificates, sorted(cfg.alpha2))

@@ -19,56 +19,16 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
-from dataclasses import dataclass
 
 import torch
 
-from rl_vs_aqc.config import ConfigError, RunConfig, check_block_keys
+from rl_vs_aqc.config import SENSITIVITY_KEYS as KEYS
+from rl_vs_aqc.config import RunConfig, SensitivitySpec
 from rl_vs_aqc.verdicts import tail_length
 
 # tab. T1 of the paper, α2 = 1..20 (its "…" columns continue the pattern: RL ✗, AQC and AC ✓)
 PAPER_ROWS = {"ddpg": "✓✓" + "✗" * 18, "aqc": "✓" * 18 + "✗✗", "ac": "✓" * 20}
 PAPER_ALPHA2 = tuple(float(a) for a in range(1, 21))
-KEYS = ("K0", "x_div", "horizon", "Q", "gamma", "tol")
-
-
-@dataclass(frozen=True)
-class SensitivitySpec:
-    """The ``sensitivity`` block of ``conf/experiment/sensitivity.yaml``: the values each key takes."""
-
-    K0: tuple[str, ...] = ("zero", "K_g")
-    x_div: tuple[float, ...] = tuple(10.0 ** e for e in range(6, 21)) + (math.inf,)
-    horizon: tuple[int, ...] = (300, 750)
-    Q: tuple[float, ...] = (0.5, 1.0, 1.9)
-    gamma: tuple[float, ...] = (0.25, 0.5, 0.75)
-    tol: tuple[float, ...] = (0.1, 0.01)
-    j_min: tuple[int, ...] = (-40, -20)
-    m_phi: tuple[float, ...] = (5.0, 20.0)
-
-
-def validate_spec(raw: dict | None, t_d: tuple[int, ...]) -> SensitivitySpec:
-    """The block's values as a spec; a bad one raises ConfigError naming ``sensitivity.<key>``."""
-    raw = dict(raw or {})
-    check_block_keys("sensitivity", raw, SensitivitySpec)
-    vals = {k: tuple(v) if isinstance(v, list | tuple) else (v,) for k, v in raw.items()}
-    vals = {k: tuple(float(x) if k not in ("K0", "horizon", "j_min") else x for x in v) for k, v in vals.items()}
-    spec = SensitivitySpec(**vals)
-    checks = (("K0", lambda v: v in ("zero", "K_g"), "each must be zero or K_g"),
-              ("x_div", lambda v: v > max(spec.tol), "each must exceed every sensitivity.tol"),
-              ("horizon", lambda v: isinstance(v, int) and v > max(t_d),
-               f"each must be an integer > max t_d = {max(t_d)}"),
-              ("Q", lambda v: 0 < v < 2, "each must lie in (0, 2) (0 ≺ Q ≺ 2I)"),
-              ("gamma", lambda v: 0 < v < 1, "each must lie in (0, 1)"),
-              ("tol", lambda v: v > 0, "each must be > 0"),
-              ("m_phi", lambda v: v > 1, "each must be > 1"))
-    for key, ok, rule in checks:
-        vs = getattr(spec, key)
-        bad = [v for v in vs if not ok(v)]
-        if bad or (not vs and key in KEYS):  # j_min and m_phi may be empty: no one-at-a-time rows
-            raise ConfigError(f"sensitivity.{key}", list(vs), rule)
-    return spec
-
-
 def _combo_config(cfg: RunConfig, design_gain: list, K0: str, Q: float, gamma: float, horizon: int,
                   quantizer: dict | None = None) -> RunConfig:
     """``cfg`` on the Table-1 grid (η ≡ 1) with one (K0, Q, γ), x_div = ∞, trajectories kept."""
@@ -149,7 +109,7 @@ def matches(cells: str, controller: str, alphas: tuple[float, ...]) -> int:
 def sweep(cfg: RunConfig, spec: SensitivitySpec, evaluate) -> list[dict]:
     """Every setting's row: the 6-key product, then j_min and m_phi one at a time at the defaults
     (K0 = 0, the longest horizon's prefix of cfg.eval.horizon, cfg's Q, γ, x_div, tol).
-    ``evaluate(cfg) -> Evaluation`` is :func:`rl_vs_aqc.app.evaluate`."""
+    ``evaluate(cfg) -> Evaluation`` is :func:`rl_vs_aqc.run.evaluate.evaluate`."""
     alphas = tuple(cfg.alpha2)
     H_max = max(spec.horizon)
     out: list[dict] = []

@@ -25,9 +25,10 @@ import torch
 from filelock import FileLock
 
 from rl_vs_aqc import zoo
-from rl_vs_aqc.config import RunConfig
+from rl_vs_aqc.config import LEARNERS, RunConfig
 from rl_vs_aqc.controllers.ddpg_nets import Actor
 from rl_vs_aqc.design import AQCDesign
+from rl_vs_aqc.envs.build import nominal_design
 from rl_vs_aqc.io import write_json
 from rl_vs_aqc.training.loop import log_curve, train_learner
 
@@ -283,3 +284,29 @@ def get_policies(cfg: RunConfig, design: AQCDesign, seeds: tuple[int, ...], log_
             log_curve(json.loads((e.path / "curve.json").read_text()), e.meta["origin"]["K_g"], lg)
         entries.append(e)
     return entries
+
+
+class PolicyMissingError(RuntimeError):
+    """A learner's policy asked to be loaded that is neither cached nor shipped."""
+
+
+def resolve_policies(cfg: RunConfig, log_dir: Path | None = None, progress_bar: bool = True,
+                     train: bool = True) -> dict[str, list[PolicyEntry]]:
+    """The policies of every learner of ``cfg.controllers``, one per training seed of
+    ``cfg.train_seeds``: ``cfg.policy``, the cache's or the zoo's entry, and where there is none,
+    trained (``train``) or refused (:class:`PolicyMissingError`). ``log_dir``: the TensorBoard curves
+    (``<log_dir>`` for DDPG, ``<log_dir>/<learner>`` for the others)."""
+    out: dict[str, list[PolicyEntry]] = {}
+    design = None
+    for learner in (c for c in cfg.controllers if c in LEARNERS):
+        lcfg = cfg.for_learner(learner)
+        if not train and not lcfg.policy:
+            missing = [s for s in cfg.train_seeds if not is_cached(dataclasses.replace(lcfg, seed=s))]
+            if missing:
+                raise PolicyMissingError(
+                    f"{learner.upper()} seeds {missing}: not trained (neither in {lcfg.policy_cache} nor shipped); "
+                    "the pipeline trains them (rl_vs_aqc.pipeline.run, python train.py), evaluation only loads")
+        design = design if design is not None else nominal_design(cfg)
+        log = log_dir if log_dir is None or learner == "ddpg" else Path(log_dir) / learner
+        out[learner] = get_policies(lcfg, design, cfg.train_seeds, log_dir=log, progress_bar=progress_bar)
+    return out

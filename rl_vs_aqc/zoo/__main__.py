@@ -1,7 +1,45 @@
-"""``python -m rl_vs_aqc.zoo`` (``make zoo``): rebuild the shipped policies."""
+"""``python -m rl_vs_aqc.zoo`` (``make zoo``): rebuild the shipped policies of :mod:`rl_vs_aqc.zoo`."""
 
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import shutil
 import sys
+from pathlib import Path
 
-from rl_vs_aqc.zoo import main
+from rl_vs_aqc.config.compose import compose_config
+from rl_vs_aqc.envs.build import nominal_design
+from rl_vs_aqc.training.policy_cache import get_policies
+from rl_vs_aqc.zoo import FILES, SEEDS, ZOO
 
-sys.exit(main())
+
+def build(seeds: tuple[int, ...] = SEEDS, cache: str = "outputs/policies") -> list[Path]:
+    """Train (or load from ``cache``) the default DDPG policy of each seed and ship its entry."""
+    cfg, _ = compose_config(["scenario=ddpg", f"policy_cache={cache}"])
+    design = nominal_design(cfg)
+    out = []
+    for e in get_policies(dataclasses.replace(cfg, ddpg_seeds=tuple(seeds)), design, tuple(seeds), progress_bar=False):
+        if e.path.parent == ZOO:
+            out.append(e.path)
+            continue
+        dest = ZOO / e.path.name
+        dest.mkdir(exist_ok=True)
+        for f in FILES:
+            shutil.copyfile(e.path / f, dest / f)
+        out.append(dest)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m rl_vs_aqc.zoo", description="Rebuild the shipped DDPG policies.")
+    ap.add_argument("--seeds", type=int, nargs="*", default=list(SEEDS))
+    ap.add_argument("--cache", default="outputs/policies", help="policy cache to train into or take from")
+    args = ap.parse_args(argv)
+    for path in build(tuple(args.seeds), args.cache):
+        print(f"shipped {path.relative_to(ZOO.parents[1])}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -6,15 +6,26 @@ STAMP   := $(VENV)/.installed
 ARGS    ?=
 TRAIN   ?= quick
 
-.PHONY: run report report-learners zoo test test-all lint mutation install clean
+.PHONY: run report report-learners zoo test test-all lint lock mutation install clean
 
-$(STAMP): pyproject.toml
+# uv (bootstrapped from pip) installs the pinned versions of requirements.lock; torch is its CPU
+# build from this machine's disk (/opt/wheels, where pip looks too; PyPI's torch pulls CUDA)
+WHEELS  := $(wildcard /opt/wheels)
+UV      := $(BIN)/uv
+UVPIP   := $(UV) pip install -q --python $(BIN)/python $(if $(WHEELS),--find-links $(WHEELS),)
+
+$(STAMP): pyproject.toml requirements.lock
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
-	$(BIN)/pip install -q --upgrade pip
-	# torch first: the CPU build on local disk (a bare `torch` pulls a multi-GB CUDA build)
-	$(BIN)/pip install -q torch==2.13.0
-	$(BIN)/pip install -q -e '.[dev]'
+	test -x $(UV) || $(BIN)/pip install -q uv==0.13.15
+	$(UVPIP) -r requirements.lock
+	$(UVPIP) --no-deps -e .
 	touch $(STAMP)
+
+# re-pin requirements.lock after a change to pyproject.toml's dependencies
+lock: $(STAMP)
+	$(UV) pip compile -q pyproject.toml --extra dev -c constraints.txt --python-version 3.11 \
+		--python-platform x86_64-manylinux_2_28 $(if $(WHEELS),--find-links $(WHEELS),) --no-emit-find-links \
+		-o requirements.lock
 
 install: $(STAMP)
 
@@ -42,7 +53,7 @@ test-all: $(STAMP)
 
 # mutmut over the math core (pyproject's [tool.mutmut]) from a clean mutants/; not part of CI
 mutation: $(STAMP)
-	$(BIN)/pip install -q -e '.[mutation]'
+	$(UVPIP) -e '.[mutation]'
 	rm -rf mutants
 	$(BIN)/mutmut run --max-children $$(nproc)
 	$(BIN)/mutmut export-cicd-stats

@@ -13,3 +13,10 @@ def evaluate(overrides=(), policy=None, name="policy", controllers=("aqc",)):
     from rl_vs_aqc.api import evaluate as _evaluate
 
     return _evaluate(overrides, policy=policy, name=name, controllers=controllers)
+
+
+def read_sweep(multirun_dir, records=False, partial=False):
+    """A Hydra multirun as a pandas DataFrame: see :func:`rl_vs_aqc.aggregate.read_sweep`."""
+    from rl_vs_aqc.aggregate import read_sweep as _read_sweep
+
+    return _read_sweep(multirun_dir, records=records, partial=partial)

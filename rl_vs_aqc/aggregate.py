@@ -1,9 +1,13 @@
-"""Gather a Hydra multirun: every job's ``metrics.json`` → one tidy CSV and a summary table.
+"""Gather a Hydra multirun: its runs and its rollouts as tables (CSV or Parquet), and a summary.
 
-``python -m rl_vs_aqc.aggregate MULTIRUN_DIR [--out FILE.csv] [--partial]`` writes ``records.csv``
-(one row per rollout, with the job's directory name, scenario and seed) into MULTIRUN_DIR unless
-told otherwise, and prints the stable fraction, median settling step, largest peak and median IAE
-per controller × p̄ × α2 over all jobs.
+:func:`read_sweep` gives the multirun as a pandas DataFrame: one row per run (job) with its
+overrides as columns beside its summary per controller (P(✓), α2 edge, stable fraction, median
+IAE), or with ``records=True`` one row per rollout. ``python -m rl_vs_aqc.aggregate MULTIRUN_DIR
+[--out FILE.csv|FILE.parquet] [--partial]`` writes the same two tables, ``records.csv`` (or the
+``--out`` file: CSV or Parquet by its suffix; :func:`rl_vs_aqc.io.read_records_csv` and
+``read_records_parquet`` read it back, labels and records typed) and ``runs.csv`` beside it (or
+``runs.parquet``), and prints the stable fraction, median settling step, largest peak and median
+IAE per controller × p̄ × α2 over all jobs.
 
 Before it writes, it checks that the multirun is whole: the jobs that share a configuration but for
 ``eval.shard = [i, n]`` must be shards 0 … n−1 of one n, each once (an unsharded job is shard 0 of
@@ -21,10 +25,23 @@ import sys
 from collections import Counter
 from pathlib import Path
 
-from rl_vs_aqc.io import RECORD_COLUMNS, read_records, write_json, write_records_csv
+import yaml
+
+from rl_vs_aqc.config.compose import parse_overrides
+from rl_vs_aqc.io import (
+    RECORD_COLUMNS,
+    TEXT_LABELS,
+    atomic_write,
+    label_text,
+    read_records,
+    write_json,
+    write_records_csv,
+    write_records_parquet,
+)
+from rl_vs_aqc.report.sweep import run_summary
 from rl_vs_aqc.run.records import summarize
 
-COLUMNS = ("job", "scenario", *RECORD_COLUMNS)
+COLUMNS = (*TEXT_LABELS, *RECORD_COLUMNS)  # an aggregate's records, before its overrides are added
 
 
 def jobs(multirun_dir: Path) -> dict[str, dict]:
@@ -37,6 +54,48 @@ def records_of(found: dict[str, dict], multirun_dir: Path) -> list[dict]:
     """The records of the jobs ``found`` below ``multirun_dir``, each tagged with its job and scenario."""
     return [{"job": job, "scenario": m["scenario"], **r} for job, m in found.items()
             for r in read_records(Path(multirun_dir) / job, m)]
+
+
+def overrides_of(multirun_dir: Path, job: str) -> dict:
+    """The job's Hydra overrides (``<job>/.hydra/overrides.yaml``: ``key=value``), values as YAML
+    (``p_bar=0.3`` → 0.3, ``alpha2=[1,2]`` → [1, 2]); ``+``/``++``/``~`` prefixes dropped."""
+    f = Path(multirun_dir) / job / ".hydra" / "overrides.yaml"
+    return parse_overrides((yaml.safe_load(f.read_text()) or []) if f.is_file() else [])
+
+
+def sweep_tables(multirun_dir: Path, found: dict[str, dict], records: bool = True
+                 ) -> tuple[list[dict], list[dict], list[str]]:
+    """One pass over the jobs: the runs' rows of :func:`read_sweep`, the rollouts' rows (with
+    ``records``; else empty) and the override keys (in first-seen order). A rollout's row holds the
+    overrides that are not record columns (an override of ``p_bar``, ``alpha2``, ``t_d`` or
+    ``seed`` is the record's own column there)."""
+    overrides = {job: overrides_of(multirun_dir, job) for job in found}
+    keys = list(dict.fromkeys(k for o in overrides.values() for k in o if k not in TEXT_LABELS))
+    per_rollout = [k for k in keys if k not in RECORD_COLUMNS]  # p_bar=…: the records' own column there
+    runs, rollouts = [], []
+    for job, m in found.items():
+        labels = {"job": job, "scenario": m["scenario"]}
+        recs = read_records(Path(multirun_dir) / job, m)
+        runs.append({**labels, **{k: overrides[job].get(k) for k in keys}, **run_summary(recs)})
+        if records:
+            mine = {**labels, **{k: overrides[job].get(k) for k in per_rollout}}
+            rollouts += [{**mine, **r} for r in recs]
+    return runs, rollouts, keys
+
+
+def read_sweep(multirun_dir: Path, records: bool = False, partial: bool = False):
+    """A Hydra multirun as a pandas DataFrame: one row per run (``job``, ``scenario``, each override,
+    then :func:`run_summary`'s columns), or with ``records`` one row per rollout (the labels, then
+    the record columns). A multirun that is not whole (:func:`shard_problems`) raises ValueError
+    unless ``partial``."""
+    import pandas as pd
+
+    found = jobs(multirun_dir)
+    problems = shard_problems(found)
+    if problems and not partial:
+        raise ValueError(f"{multirun_dir} is not whole: {'; '.join(problems)} (partial=True reads it anyway)")
+    runs, rollouts, _ = sweep_tables(multirun_dir, found, records)
+    return pd.DataFrame(rollouts if records else runs)
 
 
 def collect(multirun_dir: Path) -> list[dict]:
@@ -72,8 +131,29 @@ def shard_problems(found: dict[str, dict]) -> list[str]:
     return problems
 
 
-def write_csv(rows: list[dict], out: Path) -> None:
-    write_records_csv(out, rows, COLUMNS)
+def write_tables(multirun_dir: Path, found: dict[str, dict], out: Path) -> tuple[list[dict], Path]:
+    """The sweep's rollouts into ``out`` (CSV, or Parquet for a ``.parquet`` name; overrides as
+    YAML text, which the record readers parse back) and its runs, :func:`read_sweep`'s table, beside
+    it (``runs.csv`` / ``runs.parquet``; an override column holding lists as YAML text): the
+    rollouts' rows and the runs' path."""
+    import pandas as pd
+
+    runs, rollouts, keys = sweep_tables(multirun_dir, found)
+    parquet = out.suffix == ".parquet"
+    if rollouts:
+        labels = [k for k in keys if k not in RECORD_COLUMNS]
+        as_text = [{**r, **{k: label_text(r[k]) for k in labels}} for r in rollouts]
+        write = write_records_parquet if parquet else write_records_csv
+        write(out, as_text, (*TEXT_LABELS, *labels, *RECORD_COLUMNS))
+    table = pd.DataFrame(runs)
+    for k in keys:  # an override column of scalars stays typed; one holding lists is YAML text
+        if not all(v is None or isinstance(v, bool | int | float | str) for v in table[k]):
+            table[k] = [label_text(v) for v in table[k]]
+    path = out.with_name("runs.parquet" if parquet else "runs.csv")
+    if rollouts:
+        with atomic_write(path) as tmp:
+            table.to_parquet(tmp, index=False) if parquet else table.to_csv(tmp, index=False)
+    return rollouts, path
 
 
 def format_summary(rows: list[dict]) -> str:
@@ -91,7 +171,8 @@ def format_summary(rows: list[dict]) -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m rl_vs_aqc.aggregate", description=__doc__.splitlines()[0])
     ap.add_argument("multirun_dir", type=Path)
-    ap.add_argument("--out", type=Path, default=None, help="CSV path (default MULTIRUN_DIR/records.csv)")
+    ap.add_argument("--out", type=Path, default=None,
+                    help="the rollouts' table, CSV or .parquet (default MULTIRUN_DIR/records.csv); runs.csv beside")
     ap.add_argument("--partial", action="store_true",
                     help="aggregate even when shards are missing or doubled (marked partial)")
     args = ap.parse_args(argv)
@@ -104,14 +185,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {args.multirun_dir} is not whole: {'; '.join(problems)} (--partial aggregates it anyway)",
               file=sys.stderr)
         return 2
-    rows = records_of(found, args.multirun_dir)
+    out = args.out or args.multirun_dir / "records.csv"
+    if found:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    rows, runs = write_tables(args.multirun_dir, found, out)
     if not rows:
         print(f"error: no metrics.json below {args.multirun_dir}", file=sys.stderr)
         return 2
-    out = args.out or args.multirun_dir / "records.csv"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    write_csv(rows, out)
-    write_json(out.with_name("aggregate.json"), {"records": out.name, "jobs": sorted(found),
+    write_json(out.with_name("aggregate.json"), {"records": out.name, "runs": runs.name, "jobs": sorted(found),
                                                  "partial": bool(problems), "problems": problems})
     if problems:
         print(f"PARTIAL aggregate (--partial): {'; '.join(problems)}")

@@ -23,6 +23,7 @@ RECORD_COLUMNS = ("controller", "p_bar", "alpha2", "t_d", "x0", "seed", "train_s
                   "stable", "peak_norm", "peak_after_switch", "final_norm", "settling_step", "iae", "effort",
                   "loss_rate", "sector_violations", "mean_level", "diverged_step")
 _INT = {"t_d", "seed", "train_seed", "channel_seed", "settling_step", "sector_violations", "diverged_step"}
+TEXT_LABELS = ("job", "scenario")  # an aggregate's text labels; its other label columns are overrides
 _FLOAT = {"p_bar", "alpha2", "peak_norm", "peak_after_switch", "final_norm", "iae", "effort", "loss_rate", "mean_level"}
 
 
@@ -218,20 +219,44 @@ def _parse(key: str, cell: str) -> Any:
     return cell
 
 
+def label_text(value: Any) -> str:
+    """A sweep label's value (a Hydra override's) as YAML flow text, the form :func:`_label` reads."""
+    import yaml
+
+    return yaml.safe_dump(value, default_flow_style=True, width=math.inf).removesuffix("\n...\n").strip()
+
+
+def _label(key: str, cell: str | None) -> Any:
+    """A label cell read back: ``job`` and ``scenario`` as text, an override's value as YAML."""
+    import yaml
+
+    if cell is None or cell == "":
+        return None
+    return cell if key in TEXT_LABELS else yaml.safe_load(cell)
+
+
+def _labels(path: Path, got: tuple[str, ...], columns: tuple[str, ...]) -> tuple[str, ...]:
+    """The label columns before ``columns`` in a table's header (an aggregate's job, scenario and
+    overrides; none in a run's own records); any other header raises :class:`RecordColumnsError`."""
+    n = len(got) - len(columns)
+    if n < 0 or got[n:] != tuple(columns) or set(got[:n]) & set(columns):
+        raise RecordColumnsError(f"{path}: columns {list(got)} are not the record columns: unknown "
+                                 f"{sorted(set(got) - set(columns))}, missing {sorted(set(columns) - set(got))}")
+    return got[:n]
+
+
 def read_records_csv(path: Path, columns: tuple[str, ...] = RECORD_COLUMNS) -> list[dict]:
-    """The records of :func:`write_records_csv`, with their types back; a header other than
-    ``columns`` (an unknown or a missing column) raises :class:`RecordColumnsError`."""
+    """The records of :func:`write_records_csv`, with their types back; label columns before the
+    record columns (an aggregate's) come back by :func:`_label`; any other header (an unknown or a
+    missing column) raises :class:`RecordColumnsError`."""
     path = Path(path)
     opener = gzip.open(path, "rt", newline="") if path.suffix == ".gz" else open(path, newline="")
     with opener as f:
         reader = csv.DictReader(f)
-        if tuple(reader.fieldnames or ()) != tuple(columns):
-            got = tuple(reader.fieldnames or ())
-            raise RecordColumnsError(f"{path}: columns {list(got)} are not the record columns: unknown "
-                                     f"{sorted(set(got) - set(columns))}, missing {sorted(set(columns) - set(got))}")
-        rows = [{k: _parse(k, v) for k, v in row.items()} for row in reader]
+        labels = _labels(path, tuple(reader.fieldnames or ()), columns)
+        rows = [{k: _label(k, v) if k in labels else _parse(k, v) for k, v in row.items()} for row in reader]
     if any(None in row for row in rows):  # a row with more cells than the header
-        raise RecordColumnsError(f"{path}: a row has more cells than the {len(columns)} columns")
+        raise RecordColumnsError(f"{path}: a row has more cells than the {len(labels) + len(columns)} columns")
     return rows
 
 
@@ -265,16 +290,14 @@ def write_records_parquet(path: Path, records: list[dict], columns: tuple[str, .
 
 
 def read_records_parquet(path: Path, columns: tuple[str, ...] = RECORD_COLUMNS) -> list[dict]:
-    """The records of :func:`write_records_parquet`, exactly (a schema other than ``columns`` raises
-    :class:`RecordColumnsError`)."""
+    """The records of :func:`write_records_parquet`, exactly; label columns before the record
+    columns come back by :func:`_label`; any other schema raises :class:`RecordColumnsError`."""
     import pyarrow.parquet as pq
 
     table = pq.read_table(path)
-    if tuple(table.column_names) != tuple(columns):
-        got = tuple(table.column_names)
-        raise RecordColumnsError(f"{path}: columns {list(got)} are not the record columns: unknown "
-                                 f"{sorted(set(got) - set(columns))}, missing {sorted(set(columns) - set(got))}")
-    return table.to_pylist()
+    labels = _labels(Path(path), tuple(table.column_names), columns)
+    rows = table.to_pylist()
+    return [{k: _label(k, v) if k in labels else v for k, v in r.items()} for r in rows] if labels else rows
 
 
 def read_records(run_dir: Path, metrics: dict | None = None, as_frame: bool = False):

@@ -5,7 +5,7 @@ import csv
 import json
 
 from rl_vs_aqc.aggregate import collect, format_summary, main, shard_problems
-from rl_vs_aqc.io import RECORD_COLUMNS
+from rl_vs_aqc.io import RECORD_COLUMNS, read_records_csv
 
 
 def _record(controller="aqc", p_bar=0.3, stable=True, settle=12, iae=2.5, peak=3.0):
@@ -59,7 +59,12 @@ def test_main_writes_one_table_of_every_jobs_records(tmp_path, capsys):
         "aqc", "aqc", "ac"]
     assert list(rows[0]) == ["job", "scenario", *RECORD_COLUMNS] and rows[1]["stable"] == "false"
     mark = json.loads((tmp_path / "aggregate.json").read_text())
-    assert mark == {"records": "records.csv", "jobs": ["0_x", "sub/1_x"], "partial": False, "problems": []}
+    assert mark == {"records": "records.csv", "runs": "runs.csv", "jobs": ["0_x", "sub/1_x"], "partial": False,
+                    "problems": []}
+    # the project's own reader loads the aggregate's table: labels as text, records typed
+    assert read_records_csv(tmp_path / "records.csv") == [{"job": "0_x", "scenario": "aqc", **a["records"][0]},
+                                                         {"job": "0_x", "scenario": "aqc", **a["records"][1]},
+                                                         {"job": "sub/1_x", "scenario": "ac", **b["records"][0]}]
     out = capsys.readouterr().out
     assert "3 records from 2 jobs" in out and "PARTIAL" not in out
     assert collect(tmp_path) == [{"job": "0_x", "scenario": "aqc", **a["records"][0]},
@@ -148,9 +153,9 @@ def test_help_grouping_and_large_runs(tmp_path, capsys):
     assert e.value.code == 0
     text = " ".join(capsys.readouterr().out.split())
     assert text.startswith("usage: python -m rl_vs_aqc.aggregate [-h] [--out OUT] [--partial] multirun_dir")
-    assert "Gather a Hydra multirun: every job's ``metrics.json`` → one tidy CSV and a summary table." in text
-    assert ("--out OUT CSV path (default MULTIRUN_DIR/records.csv) --partial aggregate even when shards are "
-            "missing or doubled (marked partial)") in text
+    assert "Gather a Hydra multirun: its runs and its rollouts as tables (CSV or Parquet), and a summary." in text
+    assert ("--out OUT the rollouts' table, CSV or .parquet (default MULTIRUN_DIR/records.csv); runs.csv beside "
+            "--partial aggregate even when shards are missing or doubled (marked partial)") in text
     # the same configuration written with its keys in another order is the same grid
     a = _job([0, 2])
     b = {"config": {"eval": {"shard": [1, 2], "horizon": 40}, "seed": 0, "p_bar": 0.3}, "scenario": "aqc",
@@ -178,3 +183,66 @@ def test_help_grouping_and_large_runs(tmp_path, capsys):
     assert main([str(tmp_path / "sweep"), "--partial"]) == 0
     assert capsys.readouterr().out.startswith(
         "PARTIAL aggregate (--partial): jobs 1_s: shard 1 of 2 missing; jobs 2_t: shard 0 of 2 missing\n")
+
+
+def _sweep_job(root, job, overrides, records, scenario="aqc"):
+    _write(root, job, {"config": {"seed": 0, "set": overrides}, "scenario": scenario, "records": records})
+    (root / job / ".hydra").mkdir()
+    (root / job / ".hydra" / "overrides.yaml").write_text("".join(f"- {o}\n" for o in overrides))
+
+
+def test_read_sweep_is_one_row_per_run_with_its_overrides_and_summary(tmp_path):
+    """Two runs of a two-axis sweep (p̄ × a list-valued axis): each run's overrides as columns, per
+    controller P(✓) (trials stable for every t_d and x0), the α2 edge, the stable fraction and the
+    median IAE, by hand; records=True: one row per rollout; the aggregate writes the same tables,
+    in CSV and in Parquet, and the record readers load the rollouts' table back exactly."""
+    import pandas as pd
+    import pytest
+
+    import rl_vs_aqc
+    from rl_vs_aqc.aggregate import jobs, read_sweep, sweep_tables
+    from rl_vs_aqc.io import read_records_parquet
+
+    def rec(seed, stable, alpha2=2.0, iae=1.0, controller="aqc", p_bar=0.3, x0=(1.0, -1.0)):
+        return _record(controller=controller, p_bar=p_bar, stable=stable, iae=iae) | {
+            "channel_seed": seed, "alpha2": alpha2, "x0": list(x0)}
+
+    # run 0: AQC at α2 = 2 (seeds 0, 1: seed 1 fails from one x0) and α2 = 4 (both fail): P(✓) = 1/4,
+    # edge 2.0 only if α2 = 2 is ✓ — it is not (seed 1), so the edge is None; AC ✓ everywhere: edge 4
+    r0 = [rec(0, True, iae=1.0), rec(0, True, x0=(2.0, 1.0), iae=3.0), rec(1, True, iae=2.0),
+          rec(1, False, x0=(2.0, 1.0), iae=4.0), rec(0, False, alpha2=4.0, iae=5.0), rec(1, False, alpha2=4.0, iae=6.0),
+          rec(0, True, controller="ac", iae=7.0), rec(0, True, alpha2=4.0, controller="ac", iae=9.0)]
+    r1 = [rec(0, True, p_bar=0.6), rec(0, True, p_bar=0.0)]  # two p̄ in one run: P(✓) and edge per p̄
+    _sweep_job(tmp_path, "0", ["p_bar=0.3", "x0=[[1,-1],[2,1]]", "scenario=aqc_loss"], r0)
+    _sweep_job(tmp_path, "1", ["p_bar=[0,0.6]", "+eval.tol=0.05"], r1)
+    runs = read_sweep(tmp_path)
+    pd.testing.assert_frame_equal(rl_vs_aqc.read_sweep(tmp_path), runs)  # the package's own name for it
+    assert list(runs["job"]) == ["0", "1"] and list(runs.columns[:5]) == ["job", "scenario", "p_bar", "x0",
+                                                                          "eval.tol"]
+    first = runs.iloc[0]
+    assert first["p_bar"] == 0.3 and first["x0"] == [[1, -1], [2, 1]] and pd.isna(first["eval.tol"])
+    assert first["aqc/P_check"] == pytest.approx(1 / 4) and pd.isna(first["aqc/edge"])
+    assert first["aqc/stable_fraction"] == pytest.approx(3 / 6) and first["aqc/median_iae"] == pytest.approx(3.5)
+    assert first["ac/P_check"] == 1.0 and first["ac/edge"] == 4.0 and first["ac/median_iae"] == pytest.approx(8.0)
+    second = runs.iloc[1]
+    assert second["p_bar"] == [0, 0.6] and second["eval.tol"] == 0.05
+    assert second["aqc/P_check@p_bar=0"] == 1.0 and second["aqc/edge@p_bar=0.6"] == 2.0
+    rollouts = read_sweep(tmp_path, records=True)
+    assert len(rollouts) == 10 and "p_bar" in rollouts.columns and list(rollouts["p_bar"][-2:]) == [0.6, 0.0]
+    assert rollouts.iloc[0]["x0"] == [1.0, -1.0]  # the record's own x0, not the override's list
+    # the aggregate's tables: rollouts read back by the record readers, runs equal to read_sweep's
+    assert main([str(tmp_path)]) == 0 and main([str(tmp_path), "--out", str(tmp_path / "t" / "all.parquet")]) == 0
+    back = read_records_csv(tmp_path / "records.csv")
+    _, want, _ = sweep_tables(tmp_path, jobs(tmp_path))  # read_sweep's rows before pandas (None, not NaN)
+    assert back == read_records_parquet(tmp_path / "t" / "all.parquet") == want and len(want) == len(rollouts)
+    csv_runs = pd.read_csv(tmp_path / "runs.csv")
+    assert list(csv_runs.columns) == list(runs.columns)
+    pd.testing.assert_series_equal(csv_runs["aqc/P_check"], runs["aqc/P_check"])
+    pq_runs = pd.read_parquet(tmp_path / "t" / "runs.parquet")
+    assert pq_runs["p_bar"].tolist() == ["0.3", "[0, 0.6]"]  # a column holding a list is YAML text
+    assert pq_runs["ac/edge"].tolist()[0] == 4.0
+    # a sweep that is not whole is refused unless partial
+    _sweep_job(tmp_path, "2", ["p_bar=0.3", "x0=[[1,-1],[2,1]]", "scenario=aqc_loss"], r0)
+    with pytest.raises(ValueError, match="not whole"):
+        read_sweep(tmp_path)
+    assert len(read_sweep(tmp_path, partial=True)) == 3

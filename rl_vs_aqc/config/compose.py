@@ -19,6 +19,18 @@ def as_list(overrides: Sequence[str] | Mapping) -> list[str]:
     return [f"{k}={v}" for k, v in overrides.items()] if isinstance(overrides, Mapping) else list(overrides)
 
 
+def parse_overrides(items: Sequence[str]) -> dict:
+    """Hydra overrides ``key=value`` as a dict, values as YAML (``p_bar=0.3`` → 0.3,
+    ``alpha2=[1,2]`` → [1, 2]); the ``+``/``++``/``~`` prefixes dropped."""
+    import yaml
+
+    out = {}
+    for item in items:
+        key, _, value = str(item).partition("=")
+        out[key.lstrip("+~")] = yaml.safe_load(value) if value else None
+    return out
+
+
 def compose_raw(overrides: Sequence[str] | Mapping = ()) -> dict:
     """The resolved config dict of ``conf/`` with Hydra ``overrides`` (``["p_bar=0.3"]`` or
     ``{"p_bar": 0.3}``), not yet validated; Hydra's own errors for unknown keys and groups."""

@@ -152,7 +152,8 @@ def main(argv: list[str] | None = None) -> int:
     if plan is not None:
         return guarded(lambda: one_at_a_time(out, lambda: run_learners(plan, out, argv, t0)),
                        resume_hint(plan[1].train.ensemble))
-    return guarded(lambda: one_at_a_time(out, lambda: paper_report(exps, out, argv, t0)), resume_hint(False))
+    return guarded(lambda: one_at_a_time(out, lambda: paper_report(exps, out, argv, t0, args.overrides)),
+                   resume_hint(False))
 
 
 def one_at_a_time(out: Path, write) -> int:
@@ -170,8 +171,9 @@ def one_at_a_time(out: Path, write) -> int:
         lock.release()
 
 
-def paper_report(exps: dict, out: Path, argv: list[str] | None, t0: float) -> int:
-    """fig5, fig6, table1 and sensitivity into ``out``, then the summary."""
+def paper_report(exps: dict, out: Path, argv: list[str] | None, t0: float, overrides: list[str] = ()) -> int:
+    """fig5, fig6, table1 and sensitivity into ``out``, then the summary; each run's HParams are
+    its experiment and the report's ``overrides``."""
     runs = out / "runs"
     for name in PAPER_EXPERIMENTS:  # a report is written whole: nothing of an earlier one survives
         shutil.rmtree(runs / name, ignore_errors=True)
@@ -183,7 +185,7 @@ def paper_report(exps: dict, out: Path, argv: list[str] | None, t0: float) -> in
     t_train = time.perf_counter() - t0
     for name, (cfg, raw) in exps.items():
         print(f"== experiment={name}")
-        run(cfg, runs / name, raw, progress_bar=False)
+        run(cfg, runs / name, raw, progress_bar=False, overrides=[f"experiment={name}", *overrides])
         for f in ARTEFACTS[name]:
             if (runs / name / f).is_file():
                 copy_file(runs / name / f, out / f)

@@ -26,7 +26,8 @@ def main(cfg: DictConfig) -> None:
         print("error: experiment='learners' runs from the report: python report.py experiment=learners "
               "(make report-learners)", file=sys.stderr)
         sys.exit(2)
-    code = guarded(lambda: run(run_cfg, Path(HydraConfig.get().runtime.output_dir), resolved),
+    hc = HydraConfig.get()
+    code = guarded(lambda: run(run_cfg, Path(hc.runtime.output_dir), resolved, overrides=list(hc.overrides.task)),
                    resume_hint(run_cfg.train.ensemble))
     if code:
         sys.exit(code)

@@ -10,18 +10,29 @@ from __future__ import annotations
 from pathlib import Path
 
 from rl_vs_aqc.config import RunConfig
+from rl_vs_aqc.config.compose import parse_overrides
+from rl_vs_aqc.inspect.tensorboard import log_hparams
 from rl_vs_aqc.io import TRAJECTORY_PARTS, atomic_dir
 from rl_vs_aqc.report.experiments import nominal_config, write_experiment
+from rl_vs_aqc.report.sweep import run_summary
 from rl_vs_aqc.run.certify import for_run
 from rl_vs_aqc.run.evaluate import evaluate
 from rl_vs_aqc.run.outputs import run_result, write_outputs
 from rl_vs_aqc.training.policy_cache import load_policy, resolve_policies
 
 
-def run(cfg: RunConfig, out_dir: Path, resolved: dict | None = None, progress_bar: bool = True) -> dict:
+def run_hparams(cfg: RunConfig, overrides: list[str]) -> dict:
+    """A run's hyperparameters for HParams: its scenario and seed, and each override's value (YAML,
+    as the aggregate reads it; a list as its text)."""
+    return {"scenario": cfg.scenario, "seed": cfg.seed, **parse_overrides(overrides)}
+
+
+def run(cfg: RunConfig, out_dir: Path, resolved: dict | None = None, progress_bar: bool = True,
+        overrides: list[str] | None = None) -> dict:
     """Evaluate every controller of the scenario on the grid and write the run's outputs into
     ``out_dir``; with ``cfg.experiment`` also that experiment's figure or tables
-    (:mod:`rl_vs_aqc.report`; fig5's nominal panel is a run of its own in ``out_dir/nominal``)."""
+    (:mod:`rl_vs_aqc.report`; fig5's nominal panel is a run of its own in ``out_dir/nominal``).
+    The run's ``overrides`` (Hydra's ``key=value``) and its summary go to TensorBoard's HParams."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     policies = resolve_policies(cfg, log_dir=out_dir / "tb", progress_bar=progress_bar)
@@ -33,6 +44,7 @@ def run(cfg: RunConfig, out_dir: Path, resolved: dict | None = None, progress_ba
             learned = {(p["algo"], p["train_seed"]): load_policy(p["policy"])[0] for p in ev.policies}
             result["certificates"] = for_run(cfg, ev.design, learned)
         logger = write_outputs(cfg, ev, result, out_dir, staged, resolved)
+        log_hparams(logger, run_hparams(cfg, overrides or []), run_summary(result["records"]))
         if cfg.experiment is not None:
             write_experiment(cfg, ev, out_dir, logger, resolved=resolved, certificates=result.get("certificates"),
                              learned=learned)

@@ -1,6 +1,7 @@
 """Hydra multirun on a real launcher, gathered by ``rl_vs_aqc.aggregate``."""
 
 import csv
+import json
 import subprocess
 import sys
 
@@ -10,18 +11,39 @@ from helpers import ROOT
 from rl_vs_aqc.aggregate import main
 
 
-def test_joblib_multirun_aggregates_both_jobs(tmp_path):
+def test_a_two_axis_joblib_multirun_is_one_table_and_one_hparams_dashboard(tmp_path):
+    """p̄ × α2 (2 × 2 jobs) on the joblib launcher: the aggregate's rollouts table holds every job's
+    records; read_sweep gives one row per job with both overrides and its summary as metrics.json's
+    records give it; and each job's TensorBoard events hold its overrides as HParams and that
+    summary as HParams metrics (read back with tbparse)."""
+    from tbparse import SummaryReader
+
+    from rl_vs_aqc.aggregate import read_sweep
+    from rl_vs_aqc.report.sweep import run_summary
+
     sweep = tmp_path / "sweep"
     p = subprocess.run([sys.executable, "train.py", "-m", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2",
-                        "scenario=aqc_loss", "p_bar=0.15,0.6", "eval.horizon=40", "t_d=[10,20]",
+                        "scenario=aqc_loss", "p_bar=0.15,0.6", "alpha2=2,12", "eval.horizon=40", "t_d=[10,20]",
                         f"hydra.sweep.dir={sweep}"], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr[-2000:]
     assert main([str(sweep)]) == 0
     with open(sweep / "records.csv") as f:
         rows = list(csv.DictReader(f))
-    assert len(rows) == 2 * 2 * 3
-    assert {r["p_bar"] for r in rows} == {"0.15", "0.6"} and len({r["job"] for r in rows}) == 2
-    assert all(r["controller"] == "aqc" and r["stable"] in ("true", "false") for r in rows)
+    assert len(rows) == 4 * 2 * 3 and len({r["job"] for r in rows}) == 4
+    assert {(r["p_bar"], r["alpha2"]) for r in rows} == {("0.15", "2.0"), ("0.15", "12.0"), ("0.6", "2.0"),
+                                                         ("0.6", "12.0")}
+    runs = read_sweep(sweep)
+    assert sorted(zip(runs["p_bar"], runs["alpha2"], strict=True)) == [(0.15, 2), (0.15, 12), (0.6, 2), (0.6, 12)]
+    for _, row in runs.iterrows():
+        m = json.loads((sweep / row["job"] / "metrics.json").read_text())
+        want = run_summary(m["records"])
+        assert {k: row[k] for k in want if want[k] is not None} == {k: v for k, v in want.items() if v is not None}
+        tb = SummaryReader(str(sweep / row["job"] / "tb"))
+        hp = dict(zip(tb.hparams["tag"], tb.hparams["value"], strict=True))
+        assert hp["p_bar"] == row["p_bar"] and hp["alpha2"] == row["alpha2"] and hp["scenario"] == "aqc_loss"
+        scalars = tb.scalars[tb.scalars["tag"].str.startswith("hparams/")]
+        logged = dict(zip(scalars["tag"], scalars["value"], strict=True))
+        assert logged == pytest.approx({f"hparams/{k}": v for k, v in want.items() if v is not None})
 
 
 def test_slurm_launcher_config_composes():

@@ -38,6 +38,22 @@ def log_figures(logger: TensorboardLogger, figures: dict, step: int = 0) -> None
     logger.experiment.flush()
 
 
+def log_hparams(logger: TensorboardLogger, hparams: dict, metrics: dict[str, float | None]) -> None:
+    """The run's ``hparams`` (its overrides) and ``metrics`` for TensorBoard's HParams dashboard,
+    in the run's own event file (``add_hparams`` would open a second run); each metric also as the
+    scalar ``hparams/<name>`` the dashboard reads. Values other than bool, int, float or str are
+    logged as their text; None metrics are left out."""
+    from torch.utils.tensorboard.summary import hparams as hparams_summaries
+
+    hp = {k: v if isinstance(v, bool | int | float | str) else str(v) for k, v in hparams.items()}
+    mets = {f"hparams/{k}": float(v) for k, v in metrics.items() if v is not None}
+    for summary in hparams_summaries(hp, mets):
+        logger.experiment.file_writer.add_summary(summary)
+    for tag, v in mets.items():
+        logger.experiment.add_scalar(tag, v, global_step=0)
+    logger.experiment.flush()
+
+
 def write_tensorboard(log_dir: Path, exp_name: str, records: list[dict], traj: TensorDict | None,
                       summary: dict, n_traces: int) -> TensorboardLogger:
     """Write the traces of ``n_traces`` rollouts per controller (``traj`` indexed like ``records``)

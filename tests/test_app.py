@@ -212,7 +212,7 @@ def test_the_api_docs_run(tmp_path, monkeypatch, capsys):
 
     text = (ROOT / "docs" / "api.md").read_text()
     blocks = re.findall(r"```python\n(.*?)```", text, re.S)
-    assert len(blocks) == 2
+    assert len(blocks) == 3
     shutil.copy(ROOT / "train.py", tmp_path / "train.py")
     shutil.copytree(ROOT / "conf", tmp_path / "conf")
     monkeypatch.chdir(tmp_path)
@@ -224,6 +224,9 @@ def test_the_api_docs_run(tmp_path, monkeypatch, capsys):
     df = scope["df"]
     assert list(df.columns[:3]) == ["controller", "p_bar", "alpha2"] and len(df) == 3
     assert df["stable"].dtype == bool and set(df["controller"]) == {"aqc"}
+    exec(blocks[2], scope)  # a two-axis sweep as one table
+    assert scope["table"].shape == (2, 2) and list(scope["table"].columns) == [0.15, 0.6]
+    assert ((scope["table"] >= 0) & (scope["table"] <= 1)).all().all() and len(scope["runs"]) == 4
 
 
 def test_without_the_quantizer_aqc_is_ac_and_learners_apply_u(tmp_path):

@@ -8,11 +8,12 @@ TRAIN   ?= quick
 
 .PHONY: run report report-learners zoo test test-all lint lock mutation install clean
 
-# uv (bootstrapped from pip) installs the pinned versions of requirements.lock; torch is its CPU
+# uv (bootstrapped from pip) installs the pinned versions of requirements.lock, compiled to bytecode
+# (PYTHONDONTWRITEBYTECODE=1 machines would otherwise recompile every import); torch is its CPU
 # build from this machine's disk (/opt/wheels, where pip looks too; PyPI's torch pulls CUDA)
 WHEELS  := $(wildcard /opt/wheels)
 UV      := $(BIN)/uv
-UVPIP   := $(UV) pip install -q --python $(BIN)/python $(if $(WHEELS),--find-links $(WHEELS),)
+UVPIP   := $(UV) pip install -q --compile-bytecode --python $(BIN)/python $(if $(WHEELS),--find-links $(WHEELS),)
 
 $(STAMP): pyproject.toml requirements.lock
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)

@@ -11,6 +11,7 @@ from helpers import ROOT
 from rl_vs_aqc.aggregate import main
 
 
+@pytest.mark.slow  # four jobs: make test stays under 4 minutes (the fast tests of read_sweep: test_aggregate_jobs)
 def test_a_two_axis_joblib_multirun_is_one_table_and_one_hparams_dashboard(tmp_path):
     """p̄ × α2 (2 × 2 jobs) on the joblib launcher: the aggregate's rollouts table holds every job's
     records; read_sweep gives one row per job with both overrides and its summary as metrics.json's

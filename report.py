@@ -64,7 +64,7 @@ def train_all(cfgs: list[RunConfig], log_dir: Path | None = None) -> list:
     if not seeds:
         return []
     design = nominal_design(base)
-    return get_policies(dataclasses.replace(base, ddpg_seeds=seeds), design, seeds, log_dir=log_dir,
+    return get_policies(dataclasses.replace(base, seeds=seeds), design, seeds, log_dir=log_dir,
                         progress_bar=False)
 
 

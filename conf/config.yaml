@@ -18,7 +18,8 @@ t_d: [10, 15, 20, 25, 30]       # switch steps (SPEC §5)
 x0: [[1.0, -1.0], [-1.5, 0.5], [2.0, 1.0]]   # initial states (the paper's are not given; SPEC §5)
 policy: null                    # a trained DDPG policy to load (a cache entry dir or its actor.pt)
 policy_cache: outputs/policies  # trained policies, keyed by a hash of their training config
-ddpg_seeds: null                # learners' training seeds evaluated (a list; null: the run's seed)
+seeds: null                     # every learner's training seeds evaluated (a list; null: the run's seed)
+ddpg_seeds: null                # the old name of seeds: still read, with a one-line notice
 experiment: null                # set by experiment=...: the report artefacts this run also writes
 certify: false                  # true: stability certificates in metrics.json (rl_vs_aqc/run/certify.py)
 sb3_trusted: false              # true: policy=sb3:PATH loads with SB3's own load, which unpickles (runs) the file

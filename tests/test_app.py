@@ -106,6 +106,19 @@ def test_bad_values_name_the_key(override, key):
     assert e.value.key == key and str(e.value).startswith(key + "=")
 
 
+def test_seeds_is_every_learners_seeds_and_ddpg_seeds_its_old_name(capsys):
+    """``seeds`` (every learner's training seeds, not DDPG's alone): the old key ``ddpg_seeds`` gives
+    the same config with a one-line notice; both at once is refused naming the old key."""
+    new = validate(compose_raw("scenario=rl", "algo=td3", "seeds=[3,4]"))
+    assert new.train_seeds == (3, 4) and capsys.readouterr().err == ""
+    old = validate(compose_raw("scenario=rl", "algo=td3", "ddpg_seeds=[3,4]"))
+    assert old == new
+    assert capsys.readouterr().err == ("notice: ddpg_seeds is now seeds (every learner's training seeds): "
+                                       "read as seeds=[3, 4]\n")
+    with pytest.raises(ConfigError, match=r"^ddpg_seeds=\[4\]: is the old name of seeds: give seeds alone$"):
+        validate(compose_raw("seeds=[3]", "ddpg_seeds=[4]"))
+
+
 def test_explicit_plants(tmp_path):
     with pytest.raises(ConfigError, match="stabilizable"):
         validate(compose_raw("plant.A=[[2,0],[0,0.5]]", "plant.B=[[0],[1]]"))

@@ -223,7 +223,7 @@ def test_cli_certify_writes_the_certificates(tmp_path):
 
     out = tmp_path / "run"
     p = subprocess.run([sys.executable, "train.py", "scenario=compare", "certify=true", "alpha2=[1.5]",
-                        "ddpg_seeds=[0]", "t_d=[10]", f"hydra.run.dir={out}"], cwd=ROOT, capture_output=True, text=True)
+                        "seeds=[0]", "t_d=[10]", f"hydra.run.dir={out}"], cwd=ROOT, capture_output=True, text=True)
     assert p.returncode == 0, p.stderr[-2000:]
     certs = json.loads((out / "metrics.json").read_text())["certificates"]
     assert [(c["controller"], c["quantized"]) for c in certs] == [
@@ -253,7 +253,7 @@ def test_table1_gains_certified_rows_and_none_is_contradicted(tmp_path):
     from rl_vs_aqc.pipeline import run
     from rl_vs_aqc.report.summary import certificate_lines
 
-    raw = compose_raw(["experiment=table1", "alpha2=[1,1.5,2]", "ddpg_seeds=[0,1]", "eval.n_seeds=2",
+    raw = compose_raw(["experiment=table1", "alpha2=[1,1.5,2]", "seeds=[0,1]", "eval.n_seeds=2",
                        "t_d=[10,20]"])
     run(validate(raw), tmp_path, raw, progress_bar=False)
     md = (tmp_path / "table1.md").read_text()

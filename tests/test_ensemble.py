@@ -72,7 +72,7 @@ def test_ensemble_entries_are_cached_apart_from_single_seed_ones(tmp_path):
     from rl_vs_aqc.config import ConfigError, validate
     from rl_vs_aqc.pipeline import run
 
-    raw = compose_raw("scenario=ddpg", "eval.horizon=40", "t_d=[10]", "ddpg_seeds=[0,1,2]", *TINY_TRAIN,
+    raw = compose_raw("scenario=ddpg", "eval.horizon=40", "t_d=[10]", "seeds=[0,1,2]", *TINY_TRAIN,
                       "train.ensemble=true", "train.restart_at=0", f"policy_cache={tmp_path / 'policies'}")
     res = run(validate(raw), tmp_path / "run", raw, progress_bar=False)
     assert [p["train_seed"] for p in res["ddpg_policies"]] == [0, 1, 2]
@@ -80,7 +80,7 @@ def test_ensemble_entries_are_cached_apart_from_single_seed_ones(tmp_path):
     entries = {p["policy"] for p in res["ddpg_policies"]}
     assert len(entries) == 3 and all("ensemble" in json_meta(e)["fingerprint"] for e in entries)
     # the same seeds trained alone are other cache entries
-    raw1 = {**raw, "train": {**raw["train"], "ensemble": False}, "ddpg_seeds": [1]}
+    raw1 = {**raw, "train": {**raw["train"], "ensemble": False}, "seeds": [1]}
     alone = run(validate(raw1), tmp_path / "run1", raw1, progress_bar=False)
     assert alone["ddpg"]["trained"] and alone["ddpg"]["policy"] not in entries
     # a second ensemble run loads them

@@ -146,7 +146,7 @@ KEYS = ["p_bar", "alpha2", "t_d", "x0", "seed", "eval.horizon", "eval.n_seeds", 
         "eval.tail_fraction", "eval.chunk", "eval.shard", "eval.fused", "train.frames", "train.gamma", "train.tau",
         "train.alpha2", "train.p_bar", "train.x0_low", "train.selection_states", "quantizer.mu", "quantizer.a_hat",
         "quantizer.m_phi", "quantizer.j_min", "quantizer.rule", "controller.gamma", "controller.k_on",
-        "channel.burst_len", "channel.model", "ddpg_seeds", "certify", "sb3_trusted", "plant.A"]
+        "channel.burst_len", "channel.model", "seeds", "certify", "sb3_trusted", "plant.A"]
 scalar = st.one_of(st.integers(-10**6, 10**6).map(str), st.floats(allow_nan=True, width=64).map(
     lambda v: "nan" if v != v else ("inf" if v == math.inf else "-inf" if v == -math.inf else repr(v))),
     st.sampled_from(["null", "true", "false", "abc", "'x y'", "[]", "auto", "fixed", "bernoulli"]))

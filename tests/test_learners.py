@@ -281,7 +281,7 @@ def test_cli_bad_range_one_line_exit_2(tmp_path):
 @pytest.mark.slow  # make test stays under 4 minutes; .ci/run runs the slow tests after it
 def test_learners_side_by_side(tmp_path):
     cfg, raw = compose_cfg(tmp_path, *TINY_TRAIN, "scenario=compare", "scenario.controllers=[aqc,ddpg,td3,sac]",
-                           "eval.horizon=40", "t_d=[10]", "ddpg_seeds=[0,1]")
+                           "eval.horizon=40", "t_d=[10]", "seeds=[0,1]")
     res = run(cfg, tmp_path / "run", raw, progress_bar=False)
     by = {}
     for r in res["records"]:

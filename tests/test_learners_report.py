@@ -132,7 +132,7 @@ def test_learners_cli_bad_values_one_line_exit_2():
 def test_learners_report_is_recomputed_from_its_records(tmp_path):
     out = tmp_path / "report"
     p = subprocess.run([sys.executable, "report.py", "--out", str(out), "experiment=learners", *TINY_TRAIN,
-                        "ddpg_seeds=[0,1]", "eval.n_seeds=3", "alpha2=[1,2,3]", "p_bar=[0,0.3]", "t_d=[10,20]",
+                        "seeds=[0,1]", "eval.n_seeds=3", "alpha2=[1,2,3]", "p_bar=[0,0.3]", "t_d=[10,20]",
                         "eval.horizon=80", "learners.algos=[ddpg,sac]", "learners.distributions=[nominal,alpha2_loss]",
                         f"policy_cache={tmp_path / 'policies'}"], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-3000:]

@@ -355,7 +355,7 @@ def test_a_full_disk_is_one_line_and_leaves_no_partial_file(tmp_path, monkeypatc
 @pytest.mark.slow
 def test_two_reports_at_once_both_finish_complete(tmp_path):
     out = tmp_path / "report"
-    args = [sys.executable, "report.py", "--out", str(out), "experiment=learners", *TINY_TRAIN, "ddpg_seeds=[0]",
+    args = [sys.executable, "report.py", "--out", str(out), "experiment=learners", *TINY_TRAIN, "seeds=[0]",
             "eval.n_seeds=2", "alpha2=[1,2]", "p_bar=[0,0.3]", "t_d=[10]", "eval.horizon=60",
             "learners.algos=[ddpg]", "learners.distributions=[nominal]", f"policy_cache={tmp_path / 'policies'}"]
     procs = [subprocess.Popen([*args, f"seed={s}"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -381,7 +381,7 @@ def test_ctrl_c_while_a_report_waits_for_another_is_one_line(tmp_path):
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     with FileLock(str(out / ".report.lock")):  # the first report, writing
         proc = subprocess.Popen([sys.executable, "report.py", "--out", str(out), "experiment=learners", *TINY_TRAIN,
-                                 "ddpg_seeds=[0]", "learners.algos=[ddpg]", "learners.distributions=[nominal]"],
+                                 "seeds=[0]", "learners.algos=[ddpg]", "learners.distributions=[nominal]"],
                                 cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                 preexec_fn=_default_sigint)
         line = proc.stdout.readline()
@@ -411,7 +411,7 @@ def test_the_interrupt_line_says_how_to_continue_single_seed_and_ensemble_traini
 @pytest.mark.slow
 def test_an_interrupted_ensemble_training_says_it_keeps_no_checkpoint(tmp_path):
     cache = tmp_path / "c"
-    proc = subprocess.Popen(_train_cmd(cache, tmp_path / "r", "train.ensemble=true", "ddpg_seeds=[0,1]"), cwd=ROOT,
+    proc = subprocess.Popen(_train_cmd(cache, tmp_path / "r", "train.ensemble=true", "seeds=[0,1]"), cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_default_sigint)
     _signal_when(proc, lambda: bool(list(cache.glob("*.lock"))), signal.SIGINT, delay=1.0)
     _, stderr = proc.communicate(timeout=120)

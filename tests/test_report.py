@@ -22,7 +22,7 @@ from rl_vs_aqc.report import figures, stats
 from rl_vs_aqc.run.evaluate import evaluate
 
 # a small grid every experiment accepts (t_d, horizon and seeds reduced)
-REDUCED = ["t_d=[10,20]", "eval.horizon=80", "eval.n_seeds=3", "ddpg_seeds=[0,1]", *TINY_TRAIN]
+REDUCED = ["t_d=[10,20]", "eval.horizon=80", "eval.n_seeds=3", "seeds=[0,1]", *TINY_TRAIN]
 
 
 def test_wilson_interval_matches_closed_form():
@@ -127,9 +127,9 @@ def test_experiment_bad_values_are_one_line():
         validate(compose_raw("experiment=fig6", "p_bar=0"))
     with pytest.raises(ConfigError, match="eval.trajectories"):
         validate(compose_raw("experiment=fig5", "eval.trajectories=false"))
-    with pytest.raises(ConfigError, match="ddpg_seeds"):
-        validate(compose_raw("ddpg_seeds=[1,1]"))
-    with pytest.raises(ConfigError, match="ddpg_seeds"):
+    with pytest.raises(ConfigError, match="seeds"):
+        validate(compose_raw("seeds=[1,1]"))
+    with pytest.raises(ConfigError, match="seeds"):
         validate(compose_raw("experiment=table1", f"policy={ROOT}"))
     p = subprocess.run([sys.executable, "report.py", "p_bar=2"], cwd=ROOT, capture_output=True, text=True,
                        timeout=120)
@@ -237,7 +237,7 @@ def test_report_writes_everything_and_its_numbers_are_the_metrics(tmp_path):
     assert "## Reproduction explained" in md and f"{n_best} settings" in md
     # every value used: each experiment's resolved config
     s = json.loads((out / "summary.json").read_text())
-    assert s["configs"]["table1"]["ddpg_seeds"] == [0, 1] and "experiment=table1" in md
+    assert s["configs"]["table1"]["seeds"] == [0, 1] and "experiment=table1" in md
 
 
 def test_report_composes_the_paper_training_protocol():

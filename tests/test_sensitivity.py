@@ -48,7 +48,7 @@ def _spec(cfg, **kw):
 
 
 def test_the_default_rows_are_a_plain_runs_table1_and_the_rl_row_its_seeds(tmp_path):
-    cfg = _cfg(tmp_path, "ddpg_seeds=[0]", *TINY_TRAIN)
+    cfg = _cfg(tmp_path, "seeds=[0]", *TINY_TRAIN)
     rows = S.sweep(cfg, _spec(cfg), _ev)
     (row,) = [r for r in rows if r["default"]]
     plain = stats.cells(_ev(dataclasses.replace(cfg, experiment=None)).records)
@@ -60,7 +60,7 @@ def test_the_default_rows_are_a_plain_runs_table1_and_the_rl_row_its_seeds(tmp_p
     design = make_design(cfg, make_plants(cfg, make_grid([1.0], [0.0], [10], [[1.0, -1.0]], 1)))
     get_policies(lcfg, design, (0,), progress_bar=False)
     (rl,) = S.rl_rows(cfg, _ev, is_cached)
-    direct = dataclasses.replace(lcfg, experiment=None, controllers=("ddpg",), ddpg_seeds=(0,))
+    direct = dataclasses.replace(lcfg, experiment=None, controllers=("ddpg",), seeds=(0,))
     direct = stats.cells(_ev(direct).records)
     assert rl["rl_row"] == _row(direct, "ddpg") and rl["of"] == 7
     assert rl["matches"] == S.matches(rl["rl_row"], "ddpg", tuple(float(a) for a in ALPHAS))

@@ -2,7 +2,7 @@
 # python report.py experiment=learners (make report-learners): is RL's fragility under loss and
 # switching inherent, or an artefact of one recipe trained on the nominal plant? Every learner of
 # `learners.algos` is trained on every distribution of `learners.distributions` for each seed of
-# ddpg_seeds, then evaluated on the Table-1 grid with loss (α2 = 1..20 × p̄ × 5 t_d × 3 x0, p̄ > 0
+# seeds, then evaluated on the Table-1 grid with loss (α2 = 1..20 × p̄ × 5 t_d × 3 x0, p̄ > 0
 # over eval.n_seeds channel seeds) and on the nominal plant; AQC and AC on the same grid beside them.
 experiment: learners
 scenario:
@@ -10,7 +10,7 @@ scenario:
   controllers: [aqc, ac]
 p_bar: [0.0, 0.15, 0.3, 0.6]
 alpha2: [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20]
-ddpg_seeds: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]   # the learners' training seeds
+seeds: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]   # the learners' training seeds
 train:
   ensemble: true       # each row's seeds train as one fused ensemble (restarts per member), two rows at a time
 eval:

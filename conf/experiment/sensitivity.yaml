@@ -2,14 +2,14 @@
 # Which of the paper's unstated choices give its Table 1 (rl_vs_aqc/report/sensitivity.py): every
 # combination of the keys below on the Table-1 grid (η ≡ 1, AQC and AC), scored against the paper's
 # rows; j_min and m_phi one at a time around the defaults. The run's own evaluation is the default
-# setting; the RL row scores the cached DDPG seeds of ddpg_seeds (never trains).
+# setting; the RL row scores the cached DDPG seeds of seeds (never trains).
 experiment: sensitivity
 scenario:
   name: sensitivity
   controllers: [aqc, ac]
 p_bar: 0.0
 alpha2: [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20]
-ddpg_seeds: [0, 1, 2, 3, 4]
+seeds: [0, 1, 2, 3, 4]
 eval:
   trajectories: false
   tb_traces: 0

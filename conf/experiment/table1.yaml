@@ -9,7 +9,7 @@ scenario:
   controllers: [ddpg, aqc, ac]
 p_bar: [0.0, 0.15, 0.3, 0.6]
 alpha2: [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20]
-ddpg_seeds: [0, 1, 2, 3, 4]
+seeds: [0, 1, 2, 3, 4]
 certify: true       # certified rows beside the simulated ✓ (rl_vs_aqc/run/certify.py; certificates.json)
 eval:
   n_seeds: 100

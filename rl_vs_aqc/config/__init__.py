@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -226,7 +227,7 @@ class RunConfig:
     algo: AlgoConfig = field(default_factory=DDPGConfig)   # the algorithm of ``algo=`` (conf/algo/)
     policy: str | None = None
     policy_cache: str = "outputs/policies"
-    ddpg_seeds: tuple[int, ...] = ()   # DDPG training seeds evaluated (empty: the run's seed)
+    seeds: tuple[int, ...] = ()        # every learner's training seeds evaluated (empty: the run's seed)
     experiment: str | None = None      # fig5 | fig6 | table1 | sensitivity | learners: the report artefacts
     certify: bool = False              # stability certificates in metrics.json (rl_vs_aqc/run/certify.py)
     sb3: str | None = None             # policy=sb3:PATH: a Stable-Baselines3 model, evaluated as controller "sb3"
@@ -235,7 +236,7 @@ class RunConfig:
     @property
     def train_seeds(self) -> tuple[int, ...]:
         """The learners' training seeds this run evaluates."""
-        return self.ddpg_seeds or (self.seed,)
+        return self.seeds or (self.seed,)
 
     def for_learner(self, name: str) -> RunConfig:
         """This config with ``algo`` set to learner ``name``: the ``algo=`` group's settings when it
@@ -380,14 +381,20 @@ def validate(cfg: dict) -> RunConfig:
         raise ConfigError("eval.tail_fraction", ev.tail_fraction, "must lie in (0, 1]")
     if _integer("eval.tb_traces", ev.tb_traces) < 0:
         raise ConfigError("eval.tb_traces", ev.tb_traces, "must be an integer ≥ 0")
-    ddpg_seeds = cfg.get("ddpg_seeds")
-    ddpg_seeds = () if ddpg_seeds is None else tuple(_integer("ddpg_seeds", s) for s in _axis("ddpg_seeds", ddpg_seeds))
-    if len(set(ddpg_seeds)) != len(ddpg_seeds):
-        raise ConfigError("ddpg_seeds", list(ddpg_seeds), "must not repeat a seed")
+    seeds = cfg.get("seeds")
+    if cfg.get("ddpg_seeds") is not None:  # the old name, read as seeds
+        if seeds is not None:
+            raise ConfigError("ddpg_seeds", cfg["ddpg_seeds"], "is the old name of seeds: give seeds alone")
+        seeds = cfg["ddpg_seeds"]
+        print(f"notice: ddpg_seeds is now seeds (every learner's training seeds): read as seeds={seeds}",
+              file=sys.stderr)
+    seeds = () if seeds is None else tuple(_integer("seeds", s) for s in _axis("seeds", seeds))
+    if len(set(seeds)) != len(seeds):
+        raise ConfigError("seeds", list(seeds), "must not repeat a seed")
     sb3_policy = str(cfg.get("policy")).startswith(SB3_PREFIX)  # policy=sb3:PATH is not a learner's policy
-    if cfg.get("policy") is not None and not sb3_policy and len(ddpg_seeds) > 1:
-        raise ConfigError("ddpg_seeds", list(ddpg_seeds), "must hold at most one seed when policy= names "
-                          "the policy (set ddpg_seeds=null)")
+    if cfg.get("policy") is not None and not sb3_policy and len(seeds) > 1:
+        raise ConfigError("seeds", list(seeds), "must hold at most one seed when policy= names "
+                          "the policy (set seeds=null)")
     certify, sb3_trusted = cfg.get("certify", False), cfg.get("sb3_trusted", False)
     for key, flag in (("certify", certify), ("sb3_trusted", sb3_trusted)):
         if not isinstance(flag, bool):
@@ -499,7 +506,7 @@ def validate(cfg: dict) -> RunConfig:
     if trajectories == "auto":
         per_run = (1 if plant.explicit else len(alpha2)) * len(t_d) * len(x0) * sum(
             n_seeds if p > 0 else 1 for p in p_bar)
-        runs = evaluated_runs(controllers, max(1, len(ddpg_seeds)))
+        runs = evaluated_runs(controllers, max(1, len(seeds)))
         trajectories = experiment in ("fig5", "fig6") or per_run * runs <= AUTO_TRAJECTORIES
     if experiment in ("fig5", "fig6") and not trajectories:
         raise ConfigError("eval.trajectories", ev.trajectories, f"must be true or auto for experiment={experiment} "
@@ -545,7 +552,7 @@ def validate(cfg: dict) -> RunConfig:
         scenario=str(sc.get("name", "custom")), controllers=controllers, seed=seed,
         train=train, algo=algo, policy=policy, sb3=sb3, policy_cache=str(cfg.get("policy_cache", "outputs/policies")),
         p_bar=tuple(p_bar), alpha2=tuple(alpha2), t_d=tuple(t_d), x0=tuple(x0),
-        plant=plant, channel=channel, quantizer=quant, controller=ctrl, ddpg_seeds=ddpg_seeds,
+        plant=plant, channel=channel, quantizer=quant, controller=ctrl, seeds=seeds,
         experiment=experiment, certify=certify, sb3_trusted=sb3_trusted,
         eval=EvalConfig(horizon=horizon, n_seeds=n_seeds, tol=float(ev.tol), x_div=float(ev.x_div),
                         tail_fraction=float(ev.tail_fraction), tb_traces=int(ev.tb_traces),

@@ -148,7 +148,7 @@ def rl_rows(cfg: RunConfig, evaluate, is_cached) -> list[dict]:
         return []
     ev_cfg = dataclasses.replace(cfg.eval, trajectories=False, tb_traces=0, n_seeds=1)
     ev = evaluate(dataclasses.replace(lcfg, controllers=("ddpg",), experiment=None, p_bar=(0.0,),
-                                      ddpg_seeds=tuple(seeds), eval=ev_cfg))
+                                      seeds=tuple(seeds), eval=ev_cfg))
     alphas = tuple(cfg.alpha2)
     out = []
     for s in seeds:

@@ -19,7 +19,7 @@ def build(seeds: tuple[int, ...] = SEEDS, cache: str = "outputs/policies") -> li
     cfg, _ = compose_config(["scenario=ddpg", f"policy_cache={cache}"])
     design = nominal_design(cfg)
     out = []
-    for e in get_policies(dataclasses.replace(cfg, ddpg_seeds=tuple(seeds)), design, tuple(seeds), progress_bar=False):
+    for e in get_policies(dataclasses.replace(cfg, seeds=tuple(seeds)), design, tuple(seeds), progress_bar=False):
         if e.path.parent == ZOO:
             out.append(e.path)
             continue

@@ -63,7 +63,7 @@ def overrides_of(multirun_dir: Path, job: str) -> dict:
     return parse_overrides((yaml.safe_load(f.read_text()) or []) if f.is_file() else [])
 
 
-def sweep_tables(multirun_dir: Path, found: dict[str, dict], records: bool = True
+def sweep_tables(multirun_dir: Path, found: dict[str, dict], records: bool = False
                  ) -> tuple[list[dict], list[dict], list[str]]:
     """One pass over the jobs: the runs' rows of :func:`read_sweep`, the rollouts' rows (with
     ``records``; else empty) and the override keys (in first-seen order). A rollout's row holds the
@@ -138,7 +138,7 @@ def write_tables(multirun_dir: Path, found: dict[str, dict], out: Path) -> tuple
     rollouts' rows and the runs' path."""
     import pandas as pd
 
-    runs, rollouts, keys = sweep_tables(multirun_dir, found)
+    runs, rollouts, keys = sweep_tables(multirun_dir, found, records=True)
     parquet = out.suffix == ".parquet"
     if rollouts:
         labels = [k for k in keys if k not in RECORD_COLUMNS]

@@ -230,9 +230,7 @@ def _label(key: str, cell: str | None) -> Any:
     """A label cell read back: ``job`` and ``scenario`` as text, an override's value as YAML."""
     import yaml
 
-    if cell is None or cell == "":
-        return None
-    return cell if key in TEXT_LABELS else yaml.safe_load(cell)
+    return cell if key in TEXT_LABELS or cell is None else yaml.safe_load(cell)  # YAML reads "" as None
 
 
 def _labels(path: Path, got: tuple[str, ...], columns: tuple[str, ...]) -> tuple[str, ...]:

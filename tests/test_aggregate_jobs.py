@@ -197,11 +197,12 @@ def test_read_sweep_is_one_row_per_run_with_its_overrides_and_summary(tmp_path):
     median IAE, by hand; records=True: one row per rollout; the aggregate writes the same tables,
     in CSV and in Parquet, and the record readers load the rollouts' table back exactly."""
     import pandas as pd
+    import pyarrow.parquet as pq
     import pytest
 
     import rl_vs_aqc
     from rl_vs_aqc.aggregate import jobs, read_sweep, sweep_tables
-    from rl_vs_aqc.io import read_records_parquet
+    from rl_vs_aqc.io import label_text, read_records_parquet
 
     def rec(seed, stable, alpha2=2.0, iae=1.0, controller="aqc", p_bar=0.3, x0=(1.0, -1.0)):
         return _record(controller=controller, p_bar=p_bar, stable=stable, iae=iae) | {
@@ -228,21 +229,29 @@ def test_read_sweep_is_one_row_per_run_with_its_overrides_and_summary(tmp_path):
     assert second["p_bar"] == [0, 0.6] and second["eval.tol"] == 0.05
     assert second["aqc/P_check@p_bar=0"] == 1.0 and second["aqc/edge@p_bar=0.6"] == 2.0
     rollouts = read_sweep(tmp_path, records=True)
+    assert rollouts["eval.tol"].isna().tolist() == [True] * 8 + [False] * 2 and rollouts["eval.tol"].iloc[-1] == 0.05
     assert len(rollouts) == 10 and "p_bar" in rollouts.columns and list(rollouts["p_bar"][-2:]) == [0.6, 0.0]
     assert rollouts.iloc[0]["x0"] == [1.0, -1.0]  # the record's own x0, not the override's list
     # the aggregate's tables: rollouts read back by the record readers, runs equal to read_sweep's
     assert main([str(tmp_path)]) == 0 and main([str(tmp_path), "--out", str(tmp_path / "t" / "all.parquet")]) == 0
     back = read_records_csv(tmp_path / "records.csv")
-    _, want, _ = sweep_tables(tmp_path, jobs(tmp_path))  # read_sweep's rows before pandas (None, not NaN)
+    _, want, _ = sweep_tables(tmp_path, jobs(tmp_path), records=True)  # read_sweep's rows before pandas
     assert back == read_records_parquet(tmp_path / "t" / "all.parquet") == want and len(want) == len(rollouts)
     csv_runs = pd.read_csv(tmp_path / "runs.csv")
     assert list(csv_runs.columns) == list(runs.columns)
     pd.testing.assert_series_equal(csv_runs["aqc/P_check"], runs["aqc/P_check"])
     pq_runs = pd.read_parquet(tmp_path / "t" / "runs.parquet")
     assert pq_runs["p_bar"].tolist() == ["0.3", "[0, 0.6]"]  # a column holding a list is YAML text
-    assert pq_runs["ac/edge"].tolist()[0] == 4.0
-    # a sweep that is not whole is refused unless partial
+    assert pq_runs["ac/edge"].tolist()[0] == 4.0 and pq_runs["eval.tol"].dtype == float  # scalars stay typed
+    assert pq.read_table(tmp_path / "t" / "runs.parquet").column_names == list(runs.columns)  # no index column
+    # a sweep that is not whole is refused unless partial, naming every problem
     _sweep_job(tmp_path, "2", ["p_bar=0.3", "x0=[[1,-1],[2,1]]", "scenario=aqc_loss"], r0)
-    with pytest.raises(ValueError, match="not whole"):
+    _sweep_job(tmp_path, "3", ["p_bar=[0,0.6]", "+eval.tol=0.05"], r1)
+    with pytest.raises(ValueError) as e:
         read_sweep(tmp_path)
-    assert len(read_sweep(tmp_path, partial=True)) == 3
+    assert str(e.value) == (f"{tmp_path} is not whole: jobs 0, 2: shard 0 of 1 doubled (a job run twice); jobs 1, 3: "
+                            "shard 0 of 1 doubled (a job run twice) (partial=True reads it anyway)")
+    assert len(read_sweep(tmp_path, partial=True)) == 4
+    # a label's YAML text is one line, lists in flow style however long
+    assert label_text([[1, -1], [2, 1]]) == "[[1, -1], [2, 1]]" and label_text(list(range(40))).count("\n") == 0
+    assert label_text("1") == "'1'" and label_text(None) == "null" and label_text(0.3) == "0.3"

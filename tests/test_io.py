@@ -80,14 +80,21 @@ def test_a_record_or_a_header_with_other_columns_is_an_error(tmp_path):
     io.write_records_csv(tmp_path / "ok.csv", [good])
     text = (tmp_path / "ok.csv").read_text()
     (tmp_path / "moved.csv").write_text(text.replace("iae", "IAE", 1))
-    with pytest.raises(RecordColumnsError, match="unknown \\['IAE'\\], missing \\['iae'\\]"):
+    with pytest.raises(RecordColumnsError, match="unknown \\['IAE'\\], missing \\['iae'\\]") as e:
         io.read_records_csv(tmp_path / "moved.csv")
+    assert str(e.value).startswith(f"{tmp_path / 'moved.csv'}: columns ['controller', ")
     (tmp_path / "long.csv").write_text(text.rstrip("\n") + ",surplus\n")
-    with pytest.raises(RecordColumnsError, match="more cells"):
+    with pytest.raises(RecordColumnsError) as e:
         io.read_records_csv(tmp_path / "long.csv")
+    assert str(e.value) == f"{tmp_path / 'long.csv'}: a row has more cells than the 19 columns"
+    labelled = "job," + text.replace("\n", "\n0_a,", 1).rstrip("\n") + ",surplus\n"  # a label column, then
+    (tmp_path / "long2.csv").write_text(labelled)
+    with pytest.raises(RecordColumnsError, match="more cells than the 20 columns"):
+        io.read_records_csv(tmp_path / "long2.csv")
     io.write_records_parquet(tmp_path / "ok.parquet", [good])
-    with pytest.raises(RecordColumnsError, match="not the record columns"):
+    with pytest.raises(RecordColumnsError, match="not the record columns") as e:
         io.read_records_parquet(tmp_path / "ok.parquet", columns=RECORD_COLUMNS[:-1])
+    assert str(e.value).startswith(f"{tmp_path / 'ok.parquet'}: columns ['controller', ")
     # empty cells read back as None, booleans as booleans, x0 as floats
     row = io.read_records_csv(tmp_path / "ok.csv")[0]
     assert row["stable"] is True and row["x0"] == [1.0] and isinstance(row["iae"], float)

@@ -54,7 +54,10 @@ def test_records_round_trip_through_csv_and_parquet_exactly(tmp_path, recs):
 def test_records_round_trip_through_strict_json_with_non_finite_as_null(tmp_path, recs):
     io.write_json(tmp_path / "metrics.json", {"records": recs})
     text = (tmp_path / "metrics.json").read_text()
-    assert "Infinity" not in text and "NaN" not in text
+    def non_finite(token):  # called by json for the tokens NaN, Infinity and -Infinity alone (not in strings)
+        raise AssertionError(f"{token} in strict JSON")
+
+    json.loads(text, parse_constant=non_finite)
     back = io.read_records(tmp_path)
     assert back == io.json_safe(recs)
     for a, b in zip(recs, back, strict=True):

@@ -11,9 +11,11 @@ TRAIN   ?= quick
 # uv (bootstrapped from pip) installs the pinned versions of requirements.lock, compiled to bytecode
 # (PYTHONDONTWRITEBYTECODE=1 machines would otherwise recompile every import); torch is its CPU
 # build from this machine's disk (/opt/wheels, where pip looks too; PyPI's torch pulls CUDA)
+# (elsewhere the CPU build comes from PyTorch's own index: untested here, where only PyPI is reachable)
 WHEELS  := $(wildcard /opt/wheels)
+TORCH   := $(if $(WHEELS),--find-links $(WHEELS),--extra-index-url https://download.pytorch.org/whl/cpu)
 UV      := $(BIN)/uv
-UVPIP   := $(UV) pip install -q --compile-bytecode --python $(BIN)/python $(if $(WHEELS),--find-links $(WHEELS),)
+UVPIP   := $(UV) pip install -q --compile-bytecode --python $(BIN)/python $(TORCH)
 
 $(STAMP): pyproject.toml requirements.lock
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -25,7 +27,7 @@ $(STAMP): pyproject.toml requirements.lock
 # re-pin requirements.lock after a change to pyproject.toml's dependencies
 lock: $(STAMP)
 	$(UV) pip compile -q pyproject.toml --extra dev -c constraints.txt --python-version 3.11 \
-		--python-platform x86_64-manylinux_2_28 $(if $(WHEELS),--find-links $(WHEELS),) --no-emit-find-links \
+		--python-platform x86_64-manylinux_2_28 $(TORCH) --no-emit-find-links --no-emit-index-url \
 		-o requirements.lock
 
 install: $(STAMP)

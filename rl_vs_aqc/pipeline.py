@@ -44,7 +44,7 @@ def run(cfg: RunConfig, out_dir: Path, resolved: dict | None = None, progress_ba
             learned = {(p["algo"], p["train_seed"]): load_policy(p["policy"])[0] for p in ev.policies}
             result["certificates"] = for_run(cfg, ev.design, learned)
         logger = write_outputs(cfg, ev, result, out_dir, staged, resolved)
-        log_hparams(logger, run_hparams(cfg, overrides or []), run_summary(result["records"]))
+        log_hparams(logger, run_hparams(cfg, overrides or []), run_summary(result["records"], result["summary"]))
         if cfg.experiment is not None:
             write_experiment(cfg, ev, out_dir, logger, resolved=resolved, certificates=result.get("certificates"),
                              learned=learned)

@@ -18,7 +18,7 @@ from rl_vs_aqc.report.sweep import run_summary
 from rl_vs_aqc.run.certify import for_run
 from rl_vs_aqc.run.evaluate import evaluate
 from rl_vs_aqc.run.outputs import run_result, write_outputs
-from rl_vs_aqc.training.policy_cache import load_policy, resolve_policies
+from rl_vs_aqc.training.policy_cache import resolve_policies
 
 
 def run_hparams(cfg: RunConfig, overrides: list[str]) -> dict:
@@ -41,7 +41,8 @@ def run(cfg: RunConfig, out_dir: Path, resolved: dict | None = None, progress_ba
         result = run_result(cfg, ev, resolved)
         learned = None
         if cfg.certify:
-            learned = {(p["algo"], p["train_seed"]): load_policy(p["policy"])[0] for p in ev.policies}
+            learned = {(learner, seed): e.actor for learner, entries in policies.items()
+                       for e, seed in zip(entries, cfg.train_seeds, strict=True)}  # the actors evaluated
             result["certificates"] = for_run(cfg, ev.design, learned)
         logger = write_outputs(cfg, ev, result, out_dir, staged, resolved)
         log_hparams(logger, run_hparams(cfg, overrides or []), run_summary(result["records"], result["summary"]))

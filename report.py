@@ -32,7 +32,7 @@ from hydra.errors import HydraException
 from omegaconf.errors import OmegaConfBaseException
 
 from rl_vs_aqc.api import compose_raw
-from rl_vs_aqc.cli import guarded, resume_hint
+from rl_vs_aqc.cli import guarded
 from rl_vs_aqc.config import PAPER_EXPERIMENTS, ConfigError, RunConfig, validate
 from rl_vs_aqc.envs.build import nominal_design
 from rl_vs_aqc.io import copy_file, write_json, write_text
@@ -150,10 +150,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     out.mkdir(parents=True, exist_ok=True)
     if plan is not None:
-        return guarded(lambda: one_at_a_time(out, lambda: run_learners(plan, out, argv, t0)),
-                       resume_hint(plan[1].train.ensemble))
-    return guarded(lambda: one_at_a_time(out, lambda: paper_report(exps, out, argv, t0, args.overrides)),
-                   resume_hint(False))
+        return guarded(lambda: one_at_a_time(out, lambda: run_learners(plan, out, argv, t0)))
+    return guarded(lambda: one_at_a_time(out, lambda: paper_report(exps, out, argv, t0, args.overrides)))
 
 
 def one_at_a_time(out: Path, write) -> int:

@@ -9,7 +9,7 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from rl_vs_aqc.cli import guarded, resume_hint
+from rl_vs_aqc.cli import guarded
 from rl_vs_aqc.config import ConfigError, validate
 from rl_vs_aqc.pipeline import run
 
@@ -27,8 +27,7 @@ def main(cfg: DictConfig) -> None:
               "(make report-learners)", file=sys.stderr)
         sys.exit(2)
     hc = HydraConfig.get()
-    code = guarded(lambda: run(run_cfg, Path(hc.runtime.output_dir), resolved, overrides=list(hc.overrides.task)),
-                   resume_hint(run_cfg.train.ensemble))
+    code = guarded(lambda: run(run_cfg, Path(hc.runtime.output_dir), resolved, overrides=list(hc.overrides.task)))
     if code:
         sys.exit(code)
 

@@ -2,8 +2,8 @@
 same run. Rows: plant-steps/s of the evaluation path (env + AQC policy + rollout loop, recording the
 states) against a hand-written pure-torch loop of the same arithmetic (recording the states) and
 against stepping one unbatched env per rollout; the wall time of the Table-1-with-loss grid (AQC and
-AC); DDPG updates/s, the plain-tensor update against the stock TorchRL loop (DDPGLoss, two Adams,
-SoftUpdate, batch 64), and TD3's against TD3Loss; training frames/s of each learner (DDPG, TD3, SAC
+AC); each learner's stacked update against TorchRL's loss per member and, for DDPG, that loss
+vmapped over the stacked parameters (``bench/updates.py``); training frames/s of each learner (DDPG, TD3, SAC
 quick presets, one seed, one thread) against DDPG's, and seeds trained in parallel processes
 (``train.jobs``) against the same seeds one after another; DDPG seed ensembles (S = 1, 8, 32
 members in one process) against one seed trained alone, and TD3 and SAC ensembles of 10 (the learners
@@ -42,9 +42,11 @@ from rl_vs_aqc.plant import plant_step  # noqa: E402
 from rl_vs_aqc.quantizer import choose_level_gain, log_quantize, quantizer_residual  # noqa: E402
 from rl_vs_aqc.random_streams import stream_keys, uniform  # noqa: E402
 from rl_vs_aqc.run.evaluate import make_aqc_policy  # noqa: E402
-from rl_vs_aqc.training.algorithms.ddpg import make_ddpg_agent, make_loss_module, make_optimizers, make_updater  # noqa: E402
 from rl_vs_aqc.training.policy_cache import usable_cores  # noqa: E402
 from rl_vs_aqc.verdicts import tail_length  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from updates import update_rows  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -129,53 +131,6 @@ def paired(cfg, N: int, H: int, reps: int) -> tuple[float, float, float]:
     return statistics.median(o), statistics.median(r), statistics.median(one)
 
 
-def _batches(batch: int, n: int = 50) -> list[TensorDict]:
-    """``n`` replay batches of random transitions (5 % terminal)."""
-    g = torch.Generator().manual_seed(1)
-    bs = []
-    for _ in range(n):
-        td = TensorDict({"observation": torch.randn(batch, 2, generator=g),
-                         "action": torch.randn(batch, 1, generator=g),
-                         ("next", "observation"): torch.randn(batch, 2, generator=g),
-                         ("next", "reward"): torch.rand(batch, 1, generator=g),
-                         ("next", "terminated"): torch.rand(batch, 1, generator=g) < 0.05}, batch_size=[batch])
-        td["next", "done"] = td["next", "terminated"].clone()
-        bs.append(td)
-    return bs
-
-
-def updates_per_s(path: str, n: int = 1000, batch: int = 64) -> float:
-    cfg = _cfg(f"train.update={path}", f"train.batch_size={batch}")
-    t = cfg.train
-    torch.manual_seed(0)
-    actor, critic = make_ddpg_agent(t, 2, 1)
-    loss, target = make_loss_module(t, actor, critic)
-    update = make_updater(t, loss, target, *make_optimizers(t, loss))
-    bs = _batches(batch)
-    for b in bs[:20]:
-        update(b)
-    t0 = time.perf_counter()
-    for i in range(n):
-        update(bs[i % 50])
-    return n / (time.perf_counter() - t0)
-
-
-def td3_updates_per_s(path: str, n: int = 500, batch: int = 256) -> float:
-    """TD3 updates/s (quick preset, batch 256): ``FastTD3Update`` or TorchRL's ``TD3Loss``."""
-    from rl_vs_aqc.envs.build import make_train_env
-    from rl_vs_aqc.training.algorithms import BUILDERS
-
-    cfg = _cfg("algo=td3", f"train.update={path}", f"train.batch_size={batch}")
-    agent = BUILDERS["td3"](cfg, make_train_env(cfg, make_design(cfg, make_plants(cfg, _grid(1)))))
-    bs = _batches(batch)
-    for i, b in enumerate(bs[:20]):
-        agent.update(b, i)
-    t0 = time.perf_counter()
-    for i in range(n):
-        agent.update(bs[i % 50], i)
-    return n / (time.perf_counter() - t0)
-
-
 def learner_wall(algo: str, frames: int, seeds: int = 1, jobs: int = 1) -> float:
     """Wall time of training ``seeds`` seeds of ``algo`` (its quick preset cut at ``frames``) through
     the policy cache, ``jobs`` processes at a time (1: one after another in this process)."""
@@ -192,21 +147,17 @@ def learner_wall(algo: str, frames: int, seeds: int = 1, jobs: int = 1) -> float
 
 
 def training_wall(seeds: int | None, frames: int, algo: str = "ddpg") -> float:
-    """Wall time of training ``algo`` at ``frames`` per seed: one seed alone (``train_learner``,
-    seeds=None) or an ensemble of ``seeds`` members in one process (``train_ensemble``)."""
+    """Wall time of training ``algo`` at ``frames`` per seed (:func:`~rl_vs_aqc.training.loop.train`):
+    one seed alone (seeds=None) or ``seeds`` members stacked in one process."""
     import tempfile
 
-    from rl_vs_aqc.training.ensemble import train_ensemble
-    from rl_vs_aqc.training.loop import train_learner
+    from rl_vs_aqc.training.loop import train
 
     cfg = _cfg(f"algo={algo}", f"train.frames={frames}", f"train.threads={torch.get_num_threads()}")
     design = make_design(cfg, make_plants(cfg, _grid(1)))
     t = time.perf_counter()
-    if seeds is None:
-        with tempfile.TemporaryDirectory() as work:
-            train_learner(cfg, design, Path(work), progress_bar=False)
-    else:
-        train_ensemble(cfg, design, tuple(range(seeds)))
+    with tempfile.TemporaryDirectory() as work:
+        train(cfg, design, Path(work), seeds=(0,) if seeds is None else tuple(range(seeds)), progress_bar=False)
     return time.perf_counter() - t
 
 
@@ -339,20 +290,7 @@ def main() -> None:
         rows.append((f"Table-1 grid with loss, {n_grid:,} AQC + {n_grid:,} AC rollouts (metrics' entries)",
                      f"{sum(wall.values()):.1f} s wall", "target 20 s",
                      f"{20 / sum(wall.values()):.2f}× of target"))
-    ups = {"stock": [], "fast": []}
-    for _ in range(reps if not args.quick else 1):  # alternating, as for the rollouts
-        for path in ups:
-            ups[path].append(updates_per_s(path))
-    stock, fast = (statistics.median(ups[p]) for p in ("stock", "fast"))
-    rows.append(("DDPG updates (batch 64)", f"fast {fast:,.0f}/s", f"stock TorchRL {stock:,.0f}/s",
-                 f"{fast / stock:.2f}×"))
-    tups = {"stock": [], "fast": []}
-    for _ in range(reps if not args.quick else 1):
-        for path in tups:
-            tups[path].append(td3_updates_per_s(path))
-    stock, fast = (statistics.median(tups[p]) for p in ("stock", "fast"))
-    rows.append(("TD3 updates (batch 256)", f"fast {fast:,.0f}/s", f"stock TD3Loss {stock:,.0f}/s",
-                 f"{fast / stock:.2f}×"))
+    rows += update_rows(reps)
     lf = 8000 if not args.quick else 1600
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # the learners' trainings are single-threaded (train.threads = 1)

@@ -31,16 +31,8 @@ def _close_progress_bars() -> None:
         bar.close()
 
 
-# what an interrupted training leaves, and how to go on: a single seed's checkpoint, or an ensemble's nothing
+# what an interrupted training leaves (a single seed's or an ensemble's), and how to go on
 RESUME = "a training keeps its last checkpoint: rerun with train.resume=true to continue it"
-RESUME_ENSEMBLE = ("an ensemble training (train.ensemble=true) keeps no checkpoint: rerun the same command, which "
-                   "reuses every seed already cached and trains the interrupted ensemble from its start, or set "
-                   "train.ensemble=false to train seed by seed with checkpoints and train.resume=true")
-
-
-def resume_hint(ensemble: bool) -> str:
-    """The interrupt message's advice for a run whose trainings are ensembles or single seeds."""
-    return RESUME_ENSEMBLE if ensemble else RESUME
 
 
 def guarded(fn: Callable[[], Any], hint: str = RESUME) -> int:

@@ -70,3 +70,28 @@ def linear_actor(K, a=0.01, bias=0.0):
         actor.out.weight[0, 0] = 1.0 / (a * actor.u_max)
         actor.out.bias[0] = bias
     return actor
+
+
+class _GlobalStream:
+    """The global RNG as a member's stream (one member alone draws from it)."""
+
+    @staticmethod
+    def run(fn):
+        return fn()
+
+
+STACKED_KEYS = {"observation": "observation", "action": "action", "next_observation": ("next", "observation"),
+                "reward": ("next", "reward"), "terminated": ("next", "terminated")}
+
+
+def single_update(cfg: RunConfig, agent):
+    """The learner's stacked update for this one agent (S = 1) as ``update(tensordict, i)`` →
+    its losses, its random draws on the global RNG."""
+    from rl_vs_aqc.training.loop import learner
+
+    upd = learner(cfg).Update([agent], cfg)
+
+    def update(td, i: int) -> dict:
+        batch = {name: td[k].unsqueeze(0) for name, k in STACKED_KEYS.items()}
+        return {k: v[0] for k, v in upd.update(batch, i, [_GlobalStream]).items()}
+    return update

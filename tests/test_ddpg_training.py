@@ -1,6 +1,5 @@
 """DDPG training, checkpoints and the policy cache, on small budgets."""
 
-import dataclasses
 import json
 import math
 from pathlib import Path
@@ -9,14 +8,12 @@ import pytest
 import torch
 from helpers import ROOT, TINY_TRAIN, compose_cfg
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-from tensordict import TensorDict
 
 from rl_vs_aqc.envs.build import make_design, make_plants
 from rl_vs_aqc.evaluation.grid import make_grid
 from rl_vs_aqc.io import read_trajectories
 from rl_vs_aqc.pipeline import run
-from rl_vs_aqc.training.algorithms.ddpg import make_ddpg_agent, make_loss_module, make_optimizers, make_updater
-from rl_vs_aqc.training.loop import CheckpointDamaged, NominalEvaluator, train_learner, untrained_actor
+from rl_vs_aqc.training.loop import CheckpointDamaged, NominalEvaluator, train, untrained_actor
 from rl_vs_aqc.training.policy_cache import PolicyCacheError, get_policy, load_policy
 
 
@@ -27,16 +24,16 @@ def _design(cfg):
 def test_resume_continues_exactly(tmp_path):
     cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN)
     design = _design(cfg)
-    full = train_learner(cfg, design, tmp_path / "a", progress_bar=False)
+    full = train(cfg, design, tmp_path / "a", progress_bar=False)[0]
     # interrupted after 2 of 4 batches (a checkpoint is written after every batch here) ...
     seen = []
-    train_learner(cfg, design, tmp_path / "b", progress_bar=False, stop_after_batches=2, on_checkpoint=seen.append)
+    train(cfg, design, tmp_path / "b", progress_bar=False, stop_after_batches=2, on_checkpoint=seen.append)
     assert seen == [1, 2] and (tmp_path / "b" / "checkpoint.zip").is_file()
     # ... then resumed: the same final weights and curve as the uninterrupted run
     resumed_cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN, "train.resume=true")
     after = []  # (frames, updates) of every batch collected after the resume
-    res = train_learner(resumed_cfg, design, tmp_path / "b", progress_bar=False,
-                        on_batch=lambda prog, loss: after.append((prog.frames, prog.updates)))
+    (res,) = train(resumed_cfg, design, tmp_path / "b", progress_bar=False,
+                   on_batch=lambda _, mb: after.append((mb.prog.frames, mb.prog.updates)))
     assert res.frames == full.frames == 800 and res.updates == full.updates
     # only the remaining two batches were collected and updated on, from where the checkpoint was
     per_batch = full.updates // 4
@@ -52,14 +49,14 @@ def test_resume_from_a_checkpoint_caught_mid_publish(tmp_path):
     moved-aside file is the last complete checkpoint, and resuming from it ends like no crash."""
     cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN)
     design = _design(cfg)
-    full = train_learner(cfg, design, tmp_path / "a", progress_bar=False)
-    train_learner(cfg, design, tmp_path / "b", progress_bar=False, stop_after_batches=2)
+    full = train(cfg, design, tmp_path / "a", progress_bar=False)[0]
+    train(cfg, design, tmp_path / "b", progress_bar=False, stop_after_batches=2)
     ckpt = tmp_path / "b" / "checkpoint.zip"
     ckpt.rename(tmp_path / "b" / ".checkpoint.zip.backup-0123")
     resumed, _ = compose_cfg(tmp_path, *TINY_TRAIN, "train.resume=true")
     batches = []
-    res = train_learner(resumed, design, tmp_path / "b", progress_bar=False,
-                        on_batch=lambda prog, loss: batches.append(prog.frames))
+    res = train(resumed, design, tmp_path / "b", progress_bar=False,
+                        on_batch=lambda _, mb: batches.append(mb.prog.frames))[0]
     assert res.updates == full.updates and res.resumed_from == 400 and batches == [600, 800]
     for k, v in full.actor.state_dict().items():
         assert torch.equal(v, res.actor.state_dict()[k]), k
@@ -69,7 +66,7 @@ def test_resume_from_a_checkpoint_caught_mid_publish(tmp_path):
 def test_damaged_checkpoint_is_refused(tmp_path, damage):
     cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN)
     design = _design(cfg)
-    train_learner(cfg, design, tmp_path / "w", progress_bar=False, stop_after_batches=2)
+    train(cfg, design, tmp_path / "w", progress_bar=False, stop_after_batches=2)
     path = tmp_path / "w" / "checkpoint.zip"
     data = bytearray(path.read_bytes())
     if damage == "flip":
@@ -79,7 +76,7 @@ def test_damaged_checkpoint_is_refused(tmp_path, damage):
     path.write_bytes(bytes(data))
     resumed, _ = compose_cfg(tmp_path, *TINY_TRAIN, "train.resume=true")
     with pytest.raises(CheckpointDamaged, match="damaged"):
-        train_learner(resumed, design, tmp_path / "w", progress_bar=False)
+        train(resumed, design, tmp_path / "w", progress_bar=False)[0]
 
 
 def test_cache_hit_and_explicit_policy(tmp_path):
@@ -153,46 +150,11 @@ def test_short_training_stabilizes_from_one_x0(tmp_path):
     and beats the untrained actor on IAE."""
     cfg, _ = compose_cfg(tmp_path, "x0=[[1.0,-1.0]]", "train.frames=19200", "train.eval_every=1600", "seed=0")
     design = _design(cfg)
-    res = train_learner(cfg, design, tmp_path / "w", progress_bar=False)
+    res = train(cfg, design, tmp_path / "w", progress_bar=False)[0]
     ev = NominalEvaluator(cfg, design, x0=cfg.x0)  # the test x0, which the selection never saw
     trained, untrained = ev(res.actor), ev(untrained_actor(cfg))
     assert trained["n_stable"] == 1, trained
     assert trained["iae"] < untrained["iae"]
-
-
-def test_fast_update_equals_stock_loop(tmp_path):
-    """Same init, same batches: after 1,000 updates the plain-tensor update gives the stock DDPGLoss
-    loop's parameters (issue 4 asks 1e-4; they agree to 1e-6)."""
-    cfg, _ = compose_cfg(tmp_path)
-    g = torch.Generator().manual_seed(1)
-    N = 64
-
-    def batch():
-        td = TensorDict({"observation": torch.randn(N, 2, generator=g) * 5,
-                         "action": torch.randn(N, 1, generator=g) * 30,
-                         ("next", "observation"): torch.randn(N, 2, generator=g) * 5,
-                         ("next", "reward"): torch.rand(N, 1, generator=g) * 10,
-                         ("next", "terminated"): torch.rand(N, 1, generator=g) < 0.1}, batch_size=[N])
-        td["next", "done"] = td["next", "terminated"].clone()
-        return td
-
-    batches = [batch() for _ in range(300)]
-    params, initial = {}, None
-    for path in ("stock", "fast"):
-        t = dataclasses.replace(cfg.train, update=path)
-        torch.manual_seed(0)
-        actor, critic = make_ddpg_agent(t, 2, 1)
-        loss, target = make_loss_module(t, actor, critic)
-        initial = {k: v.clone() for k, v in loss.state_dict().items()}
-        update = make_updater(t, loss, target, *make_optimizers(t, loss))
-        for i in range(1000):
-            update(batches[i % len(batches)].clone())
-        params[path] = loss.state_dict()
-    assert params["stock"].keys() == params["fast"].keys()
-    for k, v in params["stock"].items():
-        torch.testing.assert_close(params["fast"][k], v, atol=1e-6, rtol=0, msg=k)
-        if "network_params" in k:
-            assert not torch.equal(v, initial[k]), k  # every online and target weight moved
 
 
 CONCURRENT = """

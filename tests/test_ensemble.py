@@ -1,4 +1,5 @@
-"""Seed ensembles: each member follows the training of its seed alone."""
+"""Seed ensembles: S seeds trained at once by the one loop; each member follows the training of its
+seed alone (S = 1), restarts in its slot and resumes exactly."""
 
 import dataclasses
 
@@ -7,9 +8,8 @@ import torch
 from helpers import compose_cfg
 from test_ddpg_training import _design as design_for
 
-from rl_vs_aqc.training.ensemble import train_ensemble
-from rl_vs_aqc.training.fast_update import _named
-from rl_vs_aqc.training.loop import train_learner
+from rl_vs_aqc.training.loop import train
+from rl_vs_aqc.training.stacked import named as _named
 
 # 4 plants × 25 steps = 100 frames a batch, one update a frame: batch 1 ends after 100 updates
 SMALL = ["train.frames=800", "train.n_envs=4", "train.episode_len=25", "train.eval_every=400",
@@ -28,8 +28,8 @@ def _params(agent):
         out.update({f"target.{k}": v.detach().clone() for k, v in _named(loss.target_actor_network_params).items()})
     if hasattr(loss, "log_alpha"):
         out["log_alpha"] = loss.log_alpha.detach().clone()
-    if "actor_average" in agent.state:
-        out.update({f"average.{k}": v.detach().clone() for k, v in agent.state["actor_average"].named_parameters()})
+    if agent.average is not None:
+        out.update({f"average.{k}": v.detach().clone() for k, v in agent.average.named_parameters()})
     return out
 
 
@@ -46,13 +46,12 @@ def test_ensemble_members_follow_single_seed_training(tmp_path, algo, extra, upd
     alone = {}
     for s in (0, 1):
         got = {}
-        train_learner(dataclasses.replace(cfg, seed=s), design, tmp_path / f"w{s}", progress_bar=False,
-                   stop_after_batches=1, on_batch=lambda prog, agent, got=got: got.update(
-                       updates=prog.updates, **_params(agent)))
+        train(dataclasses.replace(cfg, seed=s), design, progress_bar=False, stop_after_batches=1,
+              on_batch=lambda _, mb, got=got: got.update(updates=mb.prog.updates, **_params(mb.agent)))
         alone[s] = got
     together = {}
-    train_ensemble(cfg, design, (0, 1), stop_after_batches=1,
-                   on_batch=lambda s, mb: together.__setitem__(s, {"updates": mb.prog.updates, **_params(mb.agent)}))
+    train(cfg, design, seeds=(0, 1), progress_bar=False, stop_after_batches=1,
+          on_batch=lambda s, mb: together.__setitem__(s, {"updates": mb.prog.updates, **_params(mb.agent)}))
     for s in (0, 1):
         assert alone[s]["updates"] == together[s]["updates"] == updates
         for k, v in alone[s].items():
@@ -69,7 +68,7 @@ def test_ensemble_members_follow_single_seed_training(tmp_path, algo, extra, upd
 def test_ensemble_entries_are_cached_apart_from_single_seed_ones(tmp_path):
     from helpers import TINY_TRAIN, compose_raw
 
-    from rl_vs_aqc.config import ConfigError, validate
+    from rl_vs_aqc.config import validate
     from rl_vs_aqc.pipeline import run
 
     raw = compose_raw("scenario=ddpg", "eval.horizon=40", "t_d=[10]", "seeds=[0,1,2]", *TINY_TRAIN,
@@ -86,8 +85,6 @@ def test_ensemble_entries_are_cached_apart_from_single_seed_ones(tmp_path):
     # a second ensemble run loads them
     again = run(validate(raw), tmp_path / "run2", raw, progress_bar=False)
     assert not any(p["trained"] for p in again["ddpg_policies"])
-    with pytest.raises(ConfigError, match="train.resume"):
-        validate({**raw, "train": {**raw["train"], "resume": True}})
 
 
 def json_meta(entry):
@@ -133,8 +130,8 @@ def test_a_pool_with_ensembles_trains_each_configs_seeds_together(tmp_path, monk
     from rl_vs_aqc.training import policy_cache
 
     calls = []
-    real = policy_cache._train_ensemble_entries
-    monkeypatch.setattr(policy_cache, "_train_ensemble_entries",
+    real = policy_cache._train_entries
+    monkeypatch.setattr(policy_cache, "_train_entries",
                         lambda cfgs, design, *rest: (calls.append([(c.algo.name, c.seed) for c in cfgs]),
                                                      real(cfgs, design, *rest)))
     cfgs = []
@@ -148,44 +145,6 @@ def test_a_pool_with_ensembles_trains_each_configs_seeds_together(tmp_path, monk
     assert policy_cache.train_missing(cfgs, design_for(cfgs[0]), jobs=1) == [] and len(calls) == 2  # all cached
 
 
-def test_stacked_adam_is_adam_per_member():
-    """Three members' tensors stacked, driven by the same gradients as three torch.optim.Adam; member
-    1 restarts at step 20 (fresh values, a fresh Adam): every member equals its own Adam throughout."""
-    from rl_vs_aqc.training.ensemble import StackedAdam
-
-    g = torch.Generator().manual_seed(0)
-    shapes = [(25, 3), (25,), ()]
-    alone = [[torch.randn(s, generator=g).requires_grad_() for s in shapes] for _ in range(3)]
-    stacked = [torch.stack([a[i].detach() for a in alone]).requires_grad_() for i in range(len(shapes))]
-    lrs = (1e-3, 1e-2)
-    def adam(ps):
-        return torch.optim.Adam([{"params": ps[:2], "lr": lrs[0]}, {"params": ps[2:], "lr": lrs[1]}])
-    opts = [adam(a) for a in alone]
-    ours = StackedAdam([(stacked[:2], lrs[0]), (stacked[2:], lrs[1])], 3)
-    for step in range(40):
-        if step == 20:
-            alone[1] = [torch.randn(s, generator=g).requires_grad_() for s in shapes]
-            opts[1] = adam(alone[1])
-            with torch.no_grad():
-                for i, p in enumerate(stacked):
-                    p[1] = alone[1][i]
-            ours.reset(1)
-        grads = [torch.randn((3, *s), generator=g) * (1 + step) for s in shapes]
-        for s in range(3):
-            for i, p in enumerate(alone[s]):
-                p.grad = grads[i][s].clone()
-            opts[s].step()
-        for i, p in enumerate(stacked):
-            p.grad = grads[i].clone()
-        ours.step()
-        for s in range(3):
-            for i, p in enumerate(alone[s]):
-                torch.testing.assert_close(stacked[i][s], p, atol=1e-6, rtol=1e-6, msg=f"step {step} member {s}")
-    assert ours.steps.tolist() == [40, 20, 40]
-    ours.zero_grad()
-    assert all(p.grad is None for p in stacked)
-
-
 @pytest.mark.slow  # make test stays under 4 minutes; .ci/run runs the slow tests after it
 def test_a_member_restarts_in_its_slot_as_its_seed_restarts_alone(tmp_path):
     """restart_at=400, attempts=2, restart_tail=1.36e6 on the tiny training: seed 0's first three
@@ -197,9 +156,8 @@ def test_a_member_restarts_in_its_slot_as_its_seed_restarts_alone(tmp_path):
     cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN, "train.frames=1200", "train.eval_every=200", "train.restart_at=400",
                          "train.attempts=2", "train.restart_tail=1.36e6")
     design = design_for(cfg)
-    alone = [train_learner(dataclasses.replace(cfg, seed=s), design, tmp_path / f"w{s}", progress_bar=False)
-             for s in (0, 1)]
-    together = train_ensemble(cfg, design, (0, 1), log_dirs=[tmp_path / "tb0", None])
+    alone = [train(dataclasses.replace(cfg, seed=s), design, progress_bar=False)[0] for s in (0, 1)]
+    together = train(cfg, design, seeds=(0, 1), log_dirs=[tmp_path / "tb0", None], progress_bar=False)
     assert [r["attempt"] for r in alone[0].curve] == [0, 0, 0, 1, 1, 1]
     assert [r["attempt"] for r in alone[1].curve] == [0] * 6
     for a, e in zip(alone, together, strict=True):
@@ -220,3 +178,30 @@ def test_a_member_restarts_in_its_slot_as_its_seed_restarts_alone(tmp_path):
     assert logged == pytest.approx({r["frames"]: r["eval_worst_tail"] for r in together[0].curve}, rel=1e-6)
     assert [ev.value for ev in acc.Scalars("train/loss_value")] == pytest.approx(
         [r["loss_value"] for r in together[0].curve], rel=1e-6)
+
+
+@pytest.mark.parametrize("over, stop", [
+    ([], 2),
+    # member 0 restarts at 600 frames (see the test above); stopped at 1000, resumed there in its second attempt
+    pytest.param(["train.frames=1200", "train.eval_every=200", "train.restart_at=400", "train.attempts=2",
+                  "train.restart_tail=1.36e6"], 5, marks=pytest.mark.slow)])
+def test_an_ensemble_resumes_exactly_from_its_checkpoint(tmp_path, over, stop):
+    """Two members trained at once, interrupted and resumed with train.resume=true, end with the
+    uninterrupted run's weights and curves (bit for bit): every member's buffer, stream, env state,
+    progress and the stacked networks and Adam moments come back, a member in a later attempt too."""
+    from helpers import TINY_TRAIN
+
+    cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN, *over)
+    design = design_for(cfg)
+    full = train(cfg, design, tmp_path / "a", seeds=(0, 1), progress_bar=False)
+    train(cfg, design, tmp_path / "b", seeds=(0, 1), progress_bar=False, stop_after_batches=stop)
+    resumed, _ = compose_cfg(tmp_path, *TINY_TRAIN, *over, "train.resume=true")
+    res = train(resumed, design, tmp_path / "b", seeds=(0, 1), progress_bar=False)
+    assert res[0].resumed_from is not None and res[0].resumed_from < full[0].frames
+    for a, b in zip(full, res, strict=True):
+        assert [r["episode_return"] for r in b.curve] == [r["episode_return"] for r in a.curve]
+        assert [r["attempt"] for r in b.curve] == [r["attempt"] for r in a.curve]
+        for k, v in a.actor.state_dict().items():
+            assert torch.equal(v, b.actor.state_dict()[k]), k
+    if over:
+        assert {r["attempt"] for r in full[0].curve} == {0, 1} and res[0].resumed_from == 1000

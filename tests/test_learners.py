@@ -9,7 +9,7 @@ import sys
 import pytest
 import torch
 import yaml
-from helpers import ROOT, TINY_TRAIN, compose_cfg, compose_raw
+from helpers import ROOT, TINY_TRAIN, compose_cfg, compose_raw, single_update
 from scipy import stats
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
@@ -20,8 +20,8 @@ from rl_vs_aqc.envs.transforms import LEARNER_OBS, DynamicsSwitch, EpisodeCondit
 from rl_vs_aqc.evaluation.grid import make_grid
 from rl_vs_aqc.pipeline import run
 from rl_vs_aqc.plant import second_order
-from rl_vs_aqc.training.algorithms import BUILDERS
-from rl_vs_aqc.training.loop import buffer_keys, mirrored, train_learner
+from rl_vs_aqc.training.algorithms import MODULES
+from rl_vs_aqc.training.loop import buffer_keys, mirrored, train
 from rl_vs_aqc.training.policy_cache import fingerprint_hash, get_policy, training_fingerprint
 
 ALGOS = sorted(ALGORITHMS)
@@ -45,7 +45,7 @@ def test_algo_yaml_equals_its_dataclass():
 @pytest.mark.parametrize("dist", [False, pytest.param(True, marks=pytest.mark.slow)], ids=["nominal", "randomized_ack"])
 def test_each_algorithm_trains_with_finite_losses(tmp_path, algo, dist):
     cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN, f"algo={algo}", *(DIST if dist else []))
-    res = train_learner(cfg, _design(cfg), tmp_path / "w", progress_bar=False)
+    res = train(cfg, _design(cfg), tmp_path / "w", progress_bar=False)[0]
     assert res.frames == 800 and res.updates == 800 * (cfg.algo.updates_per_frame or 1)
     rows = [r for r in res.curve if r["updates"] > 0]
     assert rows and all(math.isfinite(r["loss_value"]) and math.isfinite(r["loss_actor"]) for r in rows)
@@ -67,33 +67,33 @@ def _batch(g, N=64, n=2):
 
 def test_td3_updates_the_actor_and_targets_every_policy_delay(tmp_path):
     cfg, _ = compose_cfg(tmp_path, "algo=td3", "algo.policy_delay=3")
-    agent = BUILDERS["td3"](cfg, make_train_env(cfg, _design(cfg)))
+    agent = MODULES["td3"].build(cfg, make_train_env(cfg, _design(cfg)))
+    update = single_update(cfg, agent)
     g = torch.Generator().manual_seed(0)
     actor = agent.loss.actor_network_params
     target = agent.loss.target_actor_network_params
     critic = agent.loss.qvalue_network_params
     for i in range(7):
         a0, t0, c0 = actor.clone(), target.clone(), critic.clone()
-        out = agent.update(_batch(g), i)
+        out = update(_batch(g), i)
         moved = [not all(torch.equal(x, y) for x, y in zip(p.values(True, True), q.values(True, True)))
                  for p, q in ((actor, a0), (target, t0), (critic, c0))]
         assert moved == [i % 3 == 0, i % 3 == 0, True], i
         assert ("loss_actor" in out) == (i % 3 == 0)
 
 
-@pytest.mark.parametrize("update", ["fast", "stock"])
-def test_sac_actor_average_is_the_polyak_recursion(tmp_path, update):
+def test_sac_actor_average_is_the_polyak_recursion(tmp_path):
     """θ̄ after 20 updates against θ̄_k = (1 − τ) θ̄_{k−1} + τ θ_k computed here in float64 from the
     actor's weights after each update; the candidate is its deterministic policy; without
     algo.average_actor there is none."""
-    cfg, _ = compose_cfg(tmp_path, "algo=sac", f"train.update={update}", "train.tau=0.1")
-    agent = BUILDERS["sac"](cfg, make_train_env(cfg, _design(cfg)))
-    net = agent.state["actor_average"]
+    cfg, _ = compose_cfg(tmp_path, "algo=sac", "train.tau=0.1")
+    agent = MODULES["sac"].build(cfg, make_train_env(cfg, _design(cfg)))
+    update, net = single_update(cfg, agent), agent.average
     online = dict(agent.policy.module[0].module[0].named_parameters())
     ref = {k: v.detach().double().clone() for k, v in online.items()}
     g = torch.Generator().manual_seed(0)
     for i in range(20):
-        agent.update(_batch(g), i)
+        update(_batch(g), i)
         for k, v in online.items():
             ref[k] = 0.9 * ref[k] + 0.1 * v.detach().double()
     for k, v in net.named_parameters():
@@ -102,13 +102,13 @@ def test_sac_actor_average_is_the_polyak_recursion(tmp_path, update):
     x = torch.randn(16, 2, generator=g) * 3
     torch.testing.assert_close(agent.target_actor()(x), net.deterministic()(x))
     plain, _ = compose_cfg(tmp_path, "algo=sac", "algo.average_actor=false")
-    bare = BUILDERS["sac"](plain, make_train_env(plain, _design(plain)))
-    assert bare.target_actor is None and "actor_average" not in bare.state
+    bare = MODULES["sac"].build(plain, make_train_env(plain, _design(plain)))
+    assert bare.target_actor is None and bare.average is None
 
 
 def test_sac_noise_free_policy_is_tanhnormal_deterministic_sample(tmp_path):
     cfg, _ = compose_cfg(tmp_path, "algo=sac")
-    agent = BUILDERS["sac"](cfg, make_train_env(cfg, _design(cfg)))
+    agent = MODULES["sac"].build(cfg, make_train_env(cfg, _design(cfg)))
     x = torch.randn(8, 2) * 3
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
         det = agent.policy(TensorDict({"observation": x}, batch_size=[8]))["action"]
@@ -227,12 +227,12 @@ def test_resume_is_exact_for(tmp_path, algo):
     over = [*TINY_TRAIN, f"algo={algo}", "train.alpha2=[1,5]", "train.p_bar=[0,0.3]"]
     cfg, _ = compose_cfg(tmp_path, *over)
     design = _design(cfg)
-    full = train_learner(cfg, design, tmp_path / "a", progress_bar=False)
-    train_learner(cfg, design, tmp_path / "b", progress_bar=False, stop_after_batches=2)
+    full = train(cfg, design, tmp_path / "a", progress_bar=False)[0]
+    train(cfg, design, tmp_path / "b", progress_bar=False, stop_after_batches=2)
     resumed, _ = compose_cfg(tmp_path, *over, "train.resume=true")
     seen = []
-    res = train_learner(resumed, design, tmp_path / "b", progress_bar=False,
-                        on_batch=lambda prog, loss: seen.append((prog.frames, prog.updates)))
+    (res,) = train(resumed, design, tmp_path / "b", progress_bar=False,
+                   on_batch=lambda _, mb: seen.append((mb.prog.frames, mb.prog.updates)))
     upf = cfg.algo.updates_per_frame or 1
     assert seen == [(600, 600 * upf), (800, 800 * upf)] and res.resumed_from == 400
     assert res.updates == full.updates == 800 * upf
@@ -318,28 +318,6 @@ def test_cli_randomized_ack_training_records_its_distribution(tmp_path):
     assert get_policy(dataclasses.replace(cfg, policy_cache=str(cache)), _design(cfg)).trained is False
 
 
-@pytest.mark.parametrize("algo,n,atol", [("td3", 500, 1e-5), ("sac", 500, 1e-5)])
-def test_fast_update_equals_the_torchrl_loss(tmp_path, algo, n, atol):
-    """Same init, same batches, same random draws: after n updates the plain-tensor TD3 (SAC)
-    update gives TD3Loss's (SACLoss's) parameters, online and target, and SAC's temperature."""
-    g = torch.Generator().manual_seed(1)
-    batches = [_batch(g) for _ in range(200)]
-    params = {}
-    for path in ("stock", "fast"):
-        cfg, _ = compose_cfg(tmp_path, f"algo={algo}", f"train.update={path}")
-        torch.manual_seed(0)
-        agent = BUILDERS[algo](cfg, make_train_env(cfg, _design(cfg)))
-        initial = {k: v.clone() for k, v in agent.loss.state_dict().items()}
-        for i in range(n):
-            agent.update(batches[i % len(batches)].clone(), i)
-        params[path] = agent.loss.state_dict()
-    assert params["stock"].keys() == params["fast"].keys()
-    for k, v in params["stock"].items():
-        torch.testing.assert_close(params["fast"][k], v, atol=atol, rtol=0, msg=k)
-        if "network_params" in k or k == "log_alpha":
-            assert not torch.equal(v, initial[k]), k
-
-
 @pytest.mark.slow  # make test stays under 4 minutes; .ci/run runs the slow tests after it
 def test_restart_abandons_a_failing_attempt_and_resumes_exactly(tmp_path):
     """restart_at=400, attempts=2, evaluations every 200 frames: the tiny training's first three
@@ -349,21 +327,21 @@ def test_restart_abandons_a_failing_attempt_and_resumes_exactly(tmp_path):
     over = [*TINY_TRAIN, "train.frames=1200", "train.eval_every=200", "train.restart_at=400", "train.attempts=2"]
     cfg, _ = compose_cfg(tmp_path, *over)
     design = _design(cfg)
-    full = train_learner(cfg, design, tmp_path / "a", progress_bar=False)
+    full = train(cfg, design, tmp_path / "a", progress_bar=False)[0]
     assert [r["attempt"] for r in full.curve] == [0, 0, 0, 1, 1, 1] and full.frames == 1200
     one, _ = compose_cfg(tmp_path, *TINY_TRAIN, "train.frames=1200", "train.eval_every=200")
-    plain = train_learner(one, design, tmp_path / "p", progress_bar=False)
+    plain = train(one, design, tmp_path / "p", progress_bar=False)[0]
     assert [r["episode_return"] for r in plain.curve[:3]] == [r["episode_return"] for r in full.curve[:3]]
     assert plain.curve[3]["episode_return"] != full.curve[3]["episode_return"]  # fresh networks from 600 on
-    train_learner(cfg, design, tmp_path / "b", progress_bar=False, stop_after_batches=5)
+    train(cfg, design, tmp_path / "b", progress_bar=False, stop_after_batches=5)
     resumed, _ = compose_cfg(tmp_path, *over, "train.resume=true")
-    res = train_learner(resumed, design, tmp_path / "b", progress_bar=False)
+    res = train(resumed, design, tmp_path / "b", progress_bar=False)[0]
     for k, v in full.actor.state_dict().items():
         assert torch.equal(v, res.actor.state_dict()[k]), k
     assert [r["episode_return"] for r in res.curve] == [r["episode_return"] for r in full.curve]
     # attempts=1: no restart whatever restart_at says
     once, _ = compose_cfg(tmp_path, *TINY_TRAIN, "train.restart_at=400")
-    assert {r["attempt"] for r in train_learner(once, design, tmp_path / "c", progress_bar=False).curve} == {0}
+    assert {r["attempt"] for r in train(once, design, tmp_path / "c", progress_bar=False)[0].curve} == {0}
 
 
 def test_an_attempt_near_the_verdict_once_in_three_evaluations_is_not_restarted(tmp_path, monkeypatch):
@@ -371,15 +349,15 @@ def test_an_attempt_near_the_verdict_once_in_three_evaluations_is_not_restarted(
 
     calls = []
 
-    def verdict(self, actor):  # every third evaluation brings every x0 near 0 (tail 0.5 < restart_tail)
+    def verdict(self, policy, members):  # every third evaluation brings every x0 near 0 (tail 0.5 < restart_tail)
         calls.append(1)
-        return {"n_stable": 0, "stable_fraction": 0.0, "worst_tail": 0.5 if len(calls) % 3 == 0 else 1e6,
-                "iae": 1.0}
+        return [{"n_stable": 0, "stable_fraction": 0.0, "worst_tail": 0.5 if len(calls) % 3 == 0 else 1e6,
+                 "iae": 1.0}]
 
-    monkeypatch.setattr(loop.NominalEvaluator, "__call__", verdict)
+    monkeypatch.setattr(loop.NominalEvaluator, "many", verdict)
     cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN, "train.frames=1600", "train.restart_at=200", "train.attempts=3",
                          "train.eval_every=200", "train.eval_target=false")
-    res = train_learner(cfg, _design(cfg), tmp_path / "w", progress_bar=False)
+    res = train(cfg, _design(cfg), tmp_path / "w", progress_bar=False)[0]
     assert {r["attempt"] for r in res.curve} == {0} and len(calls) == 8 and res.best["frames"] == 600
 
 
@@ -390,14 +368,14 @@ def test_restarts_judge_the_nominal_plant_not_the_distributions_corners(tmp_path
     while it stabilizes the nominal plant; a nominal failure still does."""
     import rl_vs_aqc.training.loop as loop
 
-    def verdict(self, actor):
-        return {"n_stable": 3, "stable_fraction": 0.2, "worst_tail": 1e6, "iae": 1.0, "nominal_n_stable": 3,
-                "nominal_worst_tail": nominal_tail}
+    def verdict(self, policy, members):
+        return [{"n_stable": 3, "stable_fraction": 0.2, "worst_tail": 1e6, "iae": 1.0, "nominal_n_stable": 3,
+                 "nominal_worst_tail": nominal_tail}]
 
-    monkeypatch.setattr(loop.NominalEvaluator, "__call__", verdict)
+    monkeypatch.setattr(loop.NominalEvaluator, "many", verdict)
     cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN, "train.frames=2400", "train.restart_at=600", "train.attempts=3",
                          "train.eval_every=200", "train.eval_target=false")
-    res = train_learner(cfg, _design(cfg), tmp_path / "w", progress_bar=False)
+    res = train(cfg, _design(cfg), tmp_path / "w", progress_bar=False)[0]
     assert {r["attempt"] for r in res.curve} == attempts
 
 
@@ -420,10 +398,11 @@ def test_the_evaluators_nominal_tail_is_the_nominal_evaluation(tmp_path):
 @pytest.mark.parametrize("algo", ["ddpg", pytest.param("td3", marks=pytest.mark.slow)])
 def test_target_actor_candidate_has_the_target_weights_and_can_be_kept(tmp_path, algo):
     cfg, _ = compose_cfg(tmp_path, f"algo={algo}")
-    agent = BUILDERS[algo](cfg, make_train_env(cfg, _design(cfg)))
+    agent = MODULES[algo].build(cfg, make_train_env(cfg, _design(cfg)))
+    update = single_update(cfg, agent)
     g = torch.Generator().manual_seed(0)
     for i in range(30):
-        agent.update(_batch(g), i)
+        update(_batch(g), i)
     target = agent.target_actor().state_dict()
     params = agent.loss.target_actor_network_params
     for name, val in target.items():
@@ -431,7 +410,7 @@ def test_target_actor_candidate_has_the_target_weights_and_can_be_kept(tmp_path,
     assert not torch.equal(target["out.weight"], agent.actor().state_dict()["out.weight"])
     # with train.eval_target the curve records the target's evaluation and the kept one names its candidate
     cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN, f"algo={algo}", "train.eval_target=true")
-    res = train_learner(cfg, _design(cfg), tmp_path / "w", progress_bar=False)
+    res = train(cfg, _design(cfg), tmp_path / "w", progress_bar=False)[0]
     assert all("eval_target_worst_tail" in r for r in res.curve if "eval_worst_tail" in r)
     assert res.best["candidate"] in ("online", "target")
     kept = [r for r in res.curve if r["frames"] == res.best["frames"]][0]
@@ -447,15 +426,15 @@ def test_keep_best_keeps_the_best_evaluation_not_the_last(tmp_path, monkeypatch)
     script = [(1, 5.0), (3, 0.05), (3, 0.2), (2, 0.01)]  # (n_stable, worst tail) per evaluation
     seen = []
 
-    def verdict(self, actor):
+    def verdict(self, policy, members):
         n, tail = script[len(seen)]
-        seen.append({k: v.clone() for k, v in actor.state_dict().items()})
-        return {"n_stable": n, "stable_fraction": n / 3, "worst_tail": tail, "iae": 1.0}
+        seen.append({k: v[0].detach().clone() for k, v in policy.params.items()})
+        return [{"n_stable": n, "stable_fraction": n / 3, "worst_tail": tail, "iae": 1.0}]
 
-    monkeypatch.setattr(loop.NominalEvaluator, "__call__", verdict)
+    monkeypatch.setattr(loop.NominalEvaluator, "many", verdict)
     cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN, "train.frames=800", "train.eval_every=200", "train.eval_target=false",
                          "train.restart_at=0")
-    res = train_learner(cfg, _design(cfg), tmp_path / "w", progress_bar=False)
+    res = train(cfg, _design(cfg), tmp_path / "w", progress_bar=False)[0]
     assert len(seen) == 4 and res.best["frames"] == 400 and res.best["worst_tail"] == 0.05
     for k, v in seen[1].items():
         assert torch.equal(res.actor.state_dict()[k], v), k

@@ -53,10 +53,10 @@ def test_divergence_is_a_verdict_not_a_nan(tmp_path):
 def test_training_buffer_and_losses_stay_finite(tmp_path):
     from rl_vs_aqc.envs.build import make_design, make_plants
     from rl_vs_aqc.evaluation.grid import make_grid
-    from rl_vs_aqc.training.loop import train_learner
+    from rl_vs_aqc.training.loop import train
     cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN, "train.x0_low=-15", "train.x0_high=15")  # many terminations
     design = make_design(cfg, make_plants(cfg, make_grid([2.0], [0.0], [10], [[1.0, -1.0]], 1)))
-    res = train_learner(cfg, design, tmp_path / "w", progress_bar=False)
+    res = train(cfg, design, tmp_path / "w", progress_bar=False)[0]
     assert sum(r["diverged"] for r in res.curve) > 0
     for r in res.curve[1:]:
         assert math.isfinite(r["loss_value"]) and math.isfinite(r["loss_actor"])
@@ -390,22 +390,18 @@ def test_ctrl_c_while_a_report_waits_for_another_is_one_line(tmp_path):
         _, stderr = proc.communicate(timeout=60)
     lines = stderr.strip().splitlines()
     assert proc.returncode == 130 and len(lines) == 1 and lines[0].startswith("interrupted: "), stderr[-2000:]
-    assert "keeps no checkpoint" in lines[0]  # the learners experiment trains ensembles: no resume to offer
+    assert "rerun with train.resume=true" in lines[0]  # its ensembles keep checkpoints too
 
 
-def test_the_interrupt_line_says_how_to_continue_single_seed_and_ensemble_trainings(capsys):
-    from rl_vs_aqc.cli import guarded, resume_hint
+def test_the_interrupt_line_says_how_to_continue_a_training(capsys):
+    from rl_vs_aqc.cli import guarded
 
     def stop():
         raise KeyboardInterrupt("SIGINT")
 
-    assert guarded(stop, resume_hint(False)) == 130
-    single = capsys.readouterr().err
-    assert guarded(stop, resume_hint(True)) == 130
-    ensemble = capsys.readouterr().err
-    assert "rerun with train.resume=true" in single and "keeps no checkpoint" not in single
-    assert "keeps no checkpoint" in ensemble and "rerun with train.resume=true to continue" not in ensemble
-    assert single.count("\n") == ensemble.count("\n") == 1
+    assert guarded(stop) == 130
+    err = capsys.readouterr().err
+    assert "rerun with train.resume=true to continue it" in err and err.count("\n") == 1
 
 
 @pytest.mark.slow

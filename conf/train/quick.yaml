@@ -11,7 +11,6 @@ n_envs: 8                # training plants stepped together (one episode each pe
 episode_len: 200         # T: an episode is truncated after T steps
 batch_size: 256          # SPEC §4: 256 converged where 64 did not
 buffer_size: 1000000
-update: fast             # plain-tensor DDPG update, same numbers as DDPGLoss (stock)
 updates_per_frame: 1.0
 learning_starts: 0       # frames collected before the first update
 lr_actor: 1.0e-4         # paper

@@ -128,7 +128,6 @@ class TrainConfig:
     batch_size: int = 256
     buffer_size: int = 1_000_000
     updates_per_frame: float = 1.0
-    update: str = "fast"           # fast: plain-tensor update (same result); stock: DDPGLoss path
     learning_starts: int = 0       # frames collected before the first update
     lr_actor: float = 1e-4
     lr_critic: float = 1e-3
@@ -151,7 +150,7 @@ class TrainConfig:
     resume: bool = False
     threads: int = 1
     jobs: int = 0                  # processes that train missing seeds at once (0: one per usable core)
-    ensemble: bool = False         # train missing seeds together in one process (stacked networks)
+    ensemble: bool = False         # train missing seeds together in one process (stacked, one update)
     alpha2: list | None = None     # [lo, hi]: each episode switches to α2 ~ U[lo, hi] at t_d ~ U{10..30}
     p_bar: list | None = None      # [lo, hi]: packet loss in training, p̄ ~ U[lo, hi] per episode
     observe_ack: bool = False      # the learner also observes the last ack η(k−1) and applied input
@@ -650,11 +649,6 @@ def validate_train(raw: dict, plant: PlantConfig | None = None) -> TrainConfig:
         raise ConfigError("train.x0_high", t.x0_high, f"must be ≥ train.x0_low={t.x0_low}")
     if _integer("train.selection_states", t.selection_states) < 1:
         raise ConfigError("train.selection_states", t.selection_states, "must be ≥ 1")
-    if t.ensemble and t.resume:
-        raise ConfigError("train.resume", t.resume, "must be false with train.ensemble=true "
-                          "(ensembles keep no checkpoints)")
-    if t.update not in ("fast", "stock"):
-        raise ConfigError("train.update", t.update, "must be one of fast, stock")
     if t.preset not in ("quick", "paper", "custom"):
         raise ConfigError("train.preset", t.preset, "must be one of quick, paper, custom")
     alpha2 = _range("train.alpha2", t.alpha2, lambda a: a > 0, "must have α2 > 0 at both ends")

@@ -2,6 +2,15 @@
 ``Collector`` over the batched training env → ``TensorDictReplayBuffer`` → the algorithm's update →
 every ``train.eval_every`` frames a frozen, noise-free evaluation with keep-best → a checkpoint.
 
+S ≥ 1 seeds train at once (:func:`train`; a single seed is S = 1), each a :class:`Member` with its
+own env, collector, buffer and random stream, their updates one stacked update. With
+``train.restart_at`` > 0 a member's attempt at least ``restart_at`` frames old whose last three
+evaluations all left some selection state outside ``train.restart_tail`` over the tail on the
+nominal plant is abandoned while ``restart_at`` frames remain, and a new attempt (fresh networks,
+buffer, exploration and seed) trains in its slot on the frames left, up to ``train.attempts`` in
+all; the others go on. With ``train.eval_target`` the target actor (the Polyak average) is
+evaluated and kept on the same terms as the actor.
+
 Each collector batch is one episode of every training plant (``reset_at_each_iter``), so a
 checkpoint at a batch boundary (``torchrl.checkpoint``: networks, optimizers, buffer, RNG states,
 progress) holds the whole training state and ``train.resume=true`` continues exactly.
@@ -34,16 +43,15 @@ from torchrl.record.loggers import TensorboardLogger
 from tqdm import tqdm
 
 from rl_vs_aqc.config import RunConfig, TrainConfig
-from rl_vs_aqc.controllers.ddpg import DDPGPolicy
+from rl_vs_aqc.controllers.ddpg import DDPGPolicy, StackedActorPolicy
 from rl_vs_aqc.controllers.ddpg_nets import Actor, policy_at_origin
 from rl_vs_aqc.design import AQCDesign
 from rl_vs_aqc.envs.build import make_env, make_plants, make_train_env
 from rl_vs_aqc.envs.transforms import SWITCH_STEPS, EpisodeConditions
 from rl_vs_aqc.evaluation.grid import make_grid
 from rl_vs_aqc.evaluation.rollout import METRIC_KEYS, rollout
-from rl_vs_aqc.training.algorithms import BUILDERS
-from rl_vs_aqc.training.algorithms.base import Agent, obs_key
-from rl_vs_aqc.training.algorithms.ddpg import make_ddpg_agent
+from rl_vs_aqc.training.algorithms import MODULES
+from rl_vs_aqc.training.algorithms.base import make_actor, obs_key
 from rl_vs_aqc.verdicts import rollout_metrics, tail_length
 
 CHECKPOINT_NAME = "checkpoint.zip"
@@ -164,6 +172,7 @@ class Progress:
     attempt: int = 0             # the attempt training now (train.restart_at)
     attempt_start: int = 0       # the frames at which it began
     recent_tails: list = field(default_factory=list)  # its last evaluations' worst-x0 tails
+    rng: torch.Tensor | None = None  # the member's random stream (Member.rng) at the checkpoint
 
     def state_dict(self) -> dict:
         return dict(self.__dict__)
@@ -295,137 +304,205 @@ def _set_env_state(env, state: dict) -> None:
             tr.episodes = state["episodes"]
 
 
-@dataclass
-class _Attempt:
-    """One attempt's machinery: its env, agent, buffer and checkpoint (which holds ``prog`` too)."""
+class Member:
+    """One seed's training for one attempt: its env, agent, buffer and collector (for the frames
+    left), built from ``torch.manual_seed(seed + ATTEMPT_STRIDE · attempt)`` (attempt 0 is the seed
+    itself), and its own copy of the global RNG state, swapped in around every draw it makes
+    (collection, replay sampling, the update's noise): so a member sees the data its seed sees
+    alone, whatever else trains beside it."""
 
-    env: object
-    agent: object
-    buffer: TensorDictReplayBuffer
-    ckpt: Checkpoint
+    def __init__(self, cfg: RunConfig, design: AQCDesign, prog: Progress):
+        t, self.cfg, self.prog = cfg.train, cfg, prog
+        acfg = dataclasses.replace(cfg, seed=cfg.seed + ATTEMPT_STRIDE * prog.attempt)
+        torch.manual_seed(acfg.seed)
+        self.env = make_train_env(acfg, design)
+        self.agent = learner(cfg).build(acfg, self.env)
+        self.buffer = make_replay_buffer(t)
+        per_batch = t.n_envs * t.episode_len
+        self.collector = Collector(self.env, self.agent.policy, frames_per_batch=per_batch,
+                                   total_frames=math.ceil((t.frames - prog.frames) / per_batch) * per_batch,
+                                   reset_at_each_iter=True, auto_register_policy_transforms=False)
+        self.batches = iter(self.collector)
+        key = obs_key(cfg)
+        self.keys = {"observation": key, "action": "action", "next_observation": ("next", key),
+                     "reward": ("next", "reward"), "terminated": ("next", "terminated")}
+        self.rng = torch.get_rng_state()
+
+    def run(self, fn: Callable):
+        """``fn()`` on this member's RNG stream."""
+        torch.set_rng_state(self.rng)
+        try:
+            return fn()
+        finally:
+            self.rng = torch.get_rng_state()
+
+    def sample(self, batch_size: int) -> dict[str, torch.Tensor]:
+        """A batch as ``buffer.sample()`` draws it (the storage's own index draw, on this member's
+        stream), read straight from the storage's tensors."""
+        storage = self.buffer._storage
+        idx = self.run(lambda: storage._rand_given_ndim(batch_size))
+        return {name: storage._storage.get(k)[idx] for name, k in self.keys.items()}
+
+    def objects(self, s: int) -> dict:
+        """What a checkpoint holds of member s besides the stacked update."""
+        return {f"buffer{s}": self.buffer, f"progress{s}": self.prog,
+                **{f"{k}{s}": v for k, v in self.agent.state.items()}}
 
 
-def attempt_machinery(cfg: RunConfig, design: AQCDesign, attempt: int) -> tuple[object, object,
-                                                                                TensorDictReplayBuffer]:
-    """Fresh training env, agent (networks, exploration) and buffer for ``attempt``, built from
-    ``torch.manual_seed(seed + ATTEMPT_STRIDE · attempt)`` (attempt 0 is the seed itself, built
-    exactly as a training without restarts); a single seed and an ensemble member build the same."""
-    acfg = dataclasses.replace(cfg, seed=cfg.seed + ATTEMPT_STRIDE * attempt)
-    torch.manual_seed(acfg.seed)
-    env = make_train_env(acfg, design)
-    return env, BUILDERS[cfg.algo.name](acfg, env), make_replay_buffer(cfg.train)
+def learner(cfg: RunConfig):
+    """The module of the learner ``cfg.algo`` (``build``, ``Update``)."""
+    return MODULES[cfg.algo.name]
 
 
-def _start_attempt(cfg: RunConfig, design: AQCDesign, attempt: int, prog: Progress) -> _Attempt:
-    """:func:`attempt_machinery` for ``attempt`` and the checkpoint that holds it with ``prog``."""
-    env, agent, buffer = attempt_machinery(cfg, design, attempt)
+def _checkpoint(members: list[Member], upd) -> Checkpoint:
     # one ZIP archive, written to a temporary name and renamed: a reader sees a whole checkpoint or
     # none, and the archive's CRC-32s catch a damaged one
-    ckpt = Checkpoint(format="archive", **agent.state, buffer=buffer, rng=GlobalRNGState(), progress=prog)
-    return _Attempt(env, agent, buffer, ckpt)
+    objs = {"update": upd, "rng": GlobalRNGState()}
+    for s, mb in enumerate(members):
+        objs.update(mb.objects(s))
+    return Checkpoint(format="archive", **objs)
 
 
-def train_learner(cfg: RunConfig, design: AQCDesign, work_dir: Path, log_dir: Path | None = None,
-                  progress_bar: bool = True, stop_after_batches: int | None = None,
-                  on_checkpoint: Callable[[int], None] | None = None,
-                  on_batch: Callable[[Progress, Agent], None] | None = None) -> TrainResult:
-    """Train the learner ``cfg.algo`` per ``cfg.train``; checkpoints go to ``work_dir/checkpoint.zip``
-    (resumed when ``train.resume``; a damaged one raises :class:`CheckpointDamaged`).
+def _resume(cfgs: list[RunConfig], design: AQCDesign, members: list[Member], upd, work_dir: Path) -> bool:
+    """Load the last checkpoint in ``work_dir`` into the members and the update; a member whose
+    checkpoint is a later attempt's is rebuilt for that attempt first. False when there is none."""
+    if not _load_checkpoint(_checkpoint(members, upd), work_dir):
+        return False
+    later = [s for s, mb in enumerate(members) if mb.prog.attempt > 0]
+    for s in later:
+        members[s] = Member(cfgs[s], design, members[s].prog)
+        upd.adopt(s, members[s].agent)
+    if later:
+        _load_checkpoint(_checkpoint(members, upd), work_dir)
+    for mb in members:  # the collectors' start-up drew: continue from the checkpoint's states
+        mb.rng = mb.prog.rng
+        _set_env_state(mb.env, mb.prog.env_rng)
+    return True
 
-    With ``train.restart_at`` > 0, an attempt at least ``restart_at`` frames old whose last three
-    evaluations all left some selection state outside ``train.restart_tail`` over the tail on the nominal
-    plant (a policy that has not learned, or no longer, to stabilize it) is abandoned while
-    ``restart_at`` frames remain, and a new attempt (fresh networks, buffer and exploration, another
-    seed) trains on the frames left, up to ``train.attempts`` in all. With
-    ``train.eval_target`` the target actor (the Polyak average of the actor) is evaluated and kept
-    on the same terms as the actor. The policy kept is the best evaluated over every attempt.
-    ``stop_after_batches`` ends early (as an interruption would); ``on_batch(progress, agent)`` sees
-    each batch's result."""
+
+def train(cfg: RunConfig, design: AQCDesign, work_dir: Path | None = None, seeds: tuple[int, ...] | None = None,
+          log_dirs: list[Path | None] | None = None, progress_bar: bool = True,
+          stop_after_batches: int | None = None, on_checkpoint: Callable[[int], None] | None = None,
+          on_batch: Callable[[int, Member], None] | None = None) -> list[TrainResult]:
+    """Train the learner ``cfg.algo`` per ``cfg.train`` for every seed of ``seeds`` (default: the
+    run's seed) at once, one stacked update (member s is its seed's training alone, restarting in
+    its slot by :meth:`Progress.judge_attempt`; each keeps its best candidate over its attempts).
+    Checkpoints go to ``work_dir/checkpoint.zip`` (resumed when ``train.resume``; a damaged one
+    raises :class:`CheckpointDamaged`), none without ``work_dir``. ``log_dirs[s]``: member s's
+    TensorBoard curves; ``stop_after_batches`` ends early (as an interruption would);
+    ``on_batch(s, member)`` sees each batch's result."""
     t = cfg.train
     torch.set_num_threads(t.threads)
-    prog = Progress()
-    run = _start_attempt(cfg, design, 0, prog)
-    resumed_rng = resumed_from = None
-    if t.resume and _load_checkpoint(run.ckpt, work_dir):
-        if prog.attempt > 0:  # the checkpoint is a later attempt's: load it into that attempt's objects
-            run = _start_attempt(cfg, design, prog.attempt, prog)
-            _load_checkpoint(run.ckpt, work_dir)
-        resumed_rng = GlobalRNGState().state_dict()  # as restored from the checkpoint
-        resumed_from = prog.frames
-        print(f"{cfg.algo.name.upper()} seed {cfg.seed}: resumed from the checkpoint at {prog.frames} frames "
-              f"(attempt {prog.attempt}), {t.frames - prog.frames} to go", flush=True)
-    evaluator = NominalEvaluator(cfg, design)
-    n_state = len(cfg.x0[0])
-    frames_per_batch = t.n_envs * t.episode_len
-    logger = TensorboardLogger(exp_name="train", log_dir=str(log_dir)) if log_dir else None
-    K_g = design.K_g[0].flatten().tolist()
-    bar = tqdm(total=t.frames, initial=prog.frames, unit="frame", desc=cfg.algo.name.upper(),
+    cfgs = [dataclasses.replace(cfg, seed=s) for s in (seeds or (cfg.seed,))]
+    members = [Member(c, design, Progress()) for c in cfgs]
+    upd = learner(cfg).Update([mb.agent for mb in members], cfg)
+    resumed_from = None
+    if t.resume and work_dir is not None and _resume(cfgs, design, members, upd, work_dir):
+        resumed_from = members[0].prog.frames
+        print(f"{cfg.algo.name.upper()} seeds {[c.seed for c in cfgs]}: resumed from the checkpoint at "
+              f"{resumed_from} frames, {t.frames - resumed_from} to go", flush=True)
+    evaluator = NominalEvaluator(cfg, design)  # one batched rollout evaluates every member
+    key, n_state, S = obs_key(cfg), len(cfg.x0[0]), len(members)
+    policy, targets = (None if p is None else StackedActorPolicy(p, t.u_max, t.obs_scale, key=key)
+                       for p in (upd.actor_params(), upd.target_params() if t.eval_target else None))
+    loggers = [TensorboardLogger(exp_name="train", log_dir=str(d)) if d else None for d in log_dirs or [None] * S]
+    desc = cfg.algo.name.upper() + (f" ×{S}" if S > 1 else "")
+    bar = tqdm(total=t.frames, initial=members[0].prog.frames, unit="frame", desc=desc,
                disable=not progress_bar, mininterval=2.0)
-    start, t0 = time.perf_counter(), prog.seconds
-    stopped = False
-    while prog.frames < t.frames and not stopped:
-        remaining = t.frames - prog.frames
-        collector = Collector(run.env, run.agent.policy, frames_per_batch=frames_per_batch,
-                              total_frames=math.ceil(remaining / frames_per_batch) * frames_per_batch,
-                              reset_at_each_iter=True, auto_register_policy_transforms=False)
-        if resumed_rng is not None:
-            # the collector's start-up drew from the RNGs; resume from the checkpoint's states
-            GlobalRNGState().load_state_dict(resumed_rng)
-            _set_env_state(run.env, prog.env_rng)
-            resumed_rng = None
-        restart = False
-        for batch in collector:
-            agent = run.agent
-            f0, n_upd = prog.take_batch(cfg, batch, run.buffer, agent.step_noise)
-            losses = {}
-            for j in range(n_upd):
-                losses.update(agent.update(run.buffer.sample(), prog.updates + j))
-            prog.updates += n_upd
+    K_g = design.K_g[0].flatten().tolist()
+    start, t0 = time.perf_counter(), members[0].prog.seconds
+    while members[0].prog.frames < t.frames:
+        batches, f0, n_upd = _collect(members)
+        losses = _update(members, upd, n_upd, t.batch_size)
+        evaluate = members[0].prog.frames // t.eval_every > f0 // t.eval_every or members[0].prog.frames >= t.frames
+        evs, evs_t = (evaluator.many(p, S) if evaluate and p is not None else None for p in (policy, targets))
+        restarts = []
+        for s, mb in enumerate(members):
+            mb.prog.updates += n_upd
+            mb.prog.seconds = t0 + time.perf_counter() - start
+            if _record(mb, batches[s], losses, s, evs and evs[s], evs_t and evs_t[s], n_state, loggers[s], K_g):
+                restarts.append(s)
             if on_batch is not None:
-                on_batch(prog, agent)
-            prog.seconds = t0 + time.perf_counter() - start
-            ret, length, diverged = _episode_stats(batch)
-            row = {"frames": prog.frames, "updates": prog.updates, "seconds": prog.seconds, "attempt": prog.attempt,
-                   "episode_return": ret, "episode_length": length, "diverged": diverged,
-                   "loss_value": math.nan, "loss_actor": math.nan,
-                   **{k: float(v) for k, v in losses.items()}, "noise_scale": agent.noise_scale()}
-            if prog.frames // t.eval_every > f0 // t.eval_every or prog.frames >= t.frames:
-                actor = agent.actor()
-                ev = evaluator(actor)
-                row.update(prog.evaluate(ev, actor, n_state))
-                tails = [_nominal_tail(ev)]
-                if t.eval_target and agent.target_actor is not None:  # the Polyak average, a candidate too
-                    target = agent.target_actor()
-                    ev_t = evaluator(target)
-                    prog.evaluate(ev_t, target, n_state, candidate="target")
-                    row.update({"eval_target_n_stable": ev_t["n_stable"], "eval_target_worst_tail": ev_t["worst_tail"]})
-                    tails.append(_nominal_tail(ev_t))
-                restart = prog.judge_attempt(t, min(tails))
-            prog.curve.append(row)
-            if logger:
-                _log_row(logger, row, K_g)
-            bar.update(batch.numel())
-            bar.set_postfix(ret=f"{ret:.0f}", best_tail=f"{prog.best.get('worst_tail', math.nan):.3g}",
-                            attempt=prog.attempt)
-            if restart:
-                prog.next_attempt()
-                run = _start_attempt(cfg, design, prog.attempt, prog)
-            # (not at a restart: the new attempt's collector draws at its start; a kill before the next
-            # checkpoint resumes from the last one, which replays the same restart)
-            if prog.frames // t.checkpoint_every > f0 // t.checkpoint_every and prog.frames < t.frames and not restart:
-                prog.env_rng = _env_state(run.env)
-                run.ckpt.save(Path(work_dir) / CHECKPOINT_NAME)
-                if on_checkpoint:
-                    on_checkpoint(prog.batches)
-            if stop_after_batches is not None and prog.batches >= stop_after_batches:
-                stopped = True
-            if restart or stopped:
-                break
-        collector.shutdown()
+                on_batch(s, mb)
+        for s in restarts:  # a fresh attempt in slot s (networks, buffer, exploration, Adam); the others go on
+            members[s].collector.shutdown()
+            members[s].prog.next_attempt()
+            members[s] = Member(cfgs[s], design, members[s].prog)
+            upd.adopt(s, members[s].agent)
+        lead = members[0].prog
+        bar.update(batches[0].numel())
+        bar.set_postfix(all_stable=f"{sum(mb.prog.best.get('n_stable') == evaluator.n_rollouts for mb in members)}/{S}",
+                        attempts=sum(mb.prog.attempt for mb in members))
+        # (not at a restart: a restarted member's buffer is empty; a kill before the next checkpoint
+        # resumes from the last one, which replays the same restart)
+        due = lead.frames // t.checkpoint_every > f0 // t.checkpoint_every and lead.frames < t.frames
+        if work_dir is not None and due and not restarts:
+            _save(members, upd, Path(work_dir))
+            if on_checkpoint:
+                on_checkpoint(lead.batches)
+        if stop_after_batches is not None and lead.batches >= stop_after_batches:
+            break
     bar.close()
+    for mb, lg in zip(members, loggers, strict=True):
+        mb.collector.shutdown()
+        if lg:
+            lg.experiment.flush()
+    return [dataclasses.replace(mb.prog.result(t, mb.agent.actor(), K_g, n_state), ensemble_size=S,
+                                resumed_from=resumed_from) for mb in members]
+
+
+def _collect(members: list[Member]) -> tuple[list[TensorDictBase], int, int]:
+    """One collector batch of every member, stored in its buffer → (the batches, the frames before
+    them, the updates they earn: the same for every member)."""
+    earned, batches = set(), []
+    for mb in members:
+        batches.append(mb.run(lambda mb=mb: next(mb.batches)))
+        f0, n_upd = mb.prog.take_batch(mb.cfg, batches[-1], mb.buffer, mb.agent.step_noise)
+        earned.add(n_upd)
+    if len(earned) > 1:  # a fresh attempt's buffer below one sample: not in lockstep any more
+        raise RuntimeError(f"members earned different update counts {sorted(earned)}; "
+                           "train.batch_size must not exceed one batch's frames")
+    return batches, f0, n_upd
+
+
+def _update(members: list[Member], upd, n_upd: int, batch_size: int) -> dict[str, torch.Tensor]:
+    """``n_upd`` stacked updates, each member on its own sample → the last losses by name (S,)."""
+    i0, losses = members[0].prog.updates, {}
+    for j in range(n_upd):
+        samples = [mb.sample(batch_size) for mb in members]
+        batch = {k: torch.stack([b[k] for b in samples]) for k in samples[0]}
+        losses.update(upd.update(batch, i0 + j, members))
+    return losses
+
+
+def _save(members: list[Member], upd, work_dir: Path) -> None:
+    for mb in members:
+        mb.prog.env_rng, mb.prog.rng = _env_state(mb.env), mb.rng
+    _checkpoint(members, upd).save(work_dir / CHECKPOINT_NAME)
+
+
+def _record(mb: Member, batch: TensorDictBase, losses: dict, s: int, ev: dict | None, ev_t: dict | None,
+            n_state: int, logger: TensorboardLogger | None, K_g: list[float]) -> bool:
+    """Member s's curve row for a batch (its evaluations kept when best) → whether it restarts."""
+    prog, t = mb.prog, mb.cfg.train
+    ret, length, diverged = _episode_stats(batch)
+    row = {"frames": prog.frames, "updates": prog.updates, "seconds": prog.seconds, "attempt": prog.attempt,
+           "episode_return": ret, "episode_length": length, "diverged": diverged, "loss_value": math.nan,
+           "loss_actor": math.nan, **{k: float(v[s]) for k, v in losses.items()},
+           "noise_scale": mb.agent.noise_scale()}
+    restart = False
+    if ev is not None:
+        row.update(prog.evaluate(ev, mb.agent.actor(), n_state))
+        tails = [_nominal_tail(ev)]
+        if ev_t is not None:  # the target actor (Polyak average), kept when it scores better
+            prog.evaluate(ev_t, mb.agent.target_actor(), n_state, candidate="target")
+            row.update(eval_target_n_stable=ev_t["n_stable"], eval_target_worst_tail=ev_t["worst_tail"])
+            tails.append(_nominal_tail(ev_t))
+        restart = prog.judge_attempt(t, min(tails))
+    prog.curve.append(row)
     if logger:
-        logger.experiment.flush()
-    return dataclasses.replace(prog.result(t, run.agent.actor(), K_g, n_state), resumed_from=resumed_from)
+        _log_row(logger, row, K_g)
+    return restart
 
 
 def _finite(v) -> bool:
@@ -462,5 +539,4 @@ def log_curve(curve: list[dict], K_g: list[float], log_dir: Path) -> None:
 def untrained_actor(cfg: RunConfig, n: int = 2, m: int = 1) -> Actor:
     """DDPG's actor as initialised from ``cfg.seed`` (the baseline a trained one must beat)."""
     torch.manual_seed(cfg.seed)
-    actor, _ = make_ddpg_agent(cfg.train, n, m)
-    return actor.module
+    return make_actor(cfg.train, n, m)

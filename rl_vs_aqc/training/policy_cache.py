@@ -30,9 +30,10 @@ from rl_vs_aqc.controllers.ddpg_nets import Actor
 from rl_vs_aqc.design import AQCDesign
 from rl_vs_aqc.envs.build import nominal_design
 from rl_vs_aqc.io import write_json
-from rl_vs_aqc.training.loop import log_curve, train_learner
+from rl_vs_aqc.training import loop
 
-CACHE_VERSION = 2  # 2: keep-best and restarts judge on held-out selection states, not the test x0
+CACHE_VERSION = 3  # 2: keep-best and restarts judge on held-out selection states, not the test x0;
+#                   3: one stacked update for every S (not bit-identical to version 2's per-seed update)
 # training settings left out of the hashed train group: those that do not change the trained policy,
 # and ``threads``/``ensemble``, which enter the fingerprint only when not at their defaults (so the
 # keys of default trainings stay what they were)
@@ -147,12 +148,13 @@ def _store(dest: Path, fp: dict, res) -> None:
     _write_entry(dest, res.actor, meta, res.curve)
 
 
-def _train_ensemble_entries(cfgs: list[RunConfig], design: AQCDesign, log_dirs: list[Path | None] | None = None,
-                            progress_bar: bool = False) -> None:
-    """Train the seeds of ``cfgs`` as one ensemble and store each member's entry (each under its
-    lock); ``log_dirs[i]``: the TensorBoard curves of ``cfgs[i]``'s member."""
-    from rl_vs_aqc.training.ensemble import train_ensemble
-
+def _train_entries(cfgs: list[RunConfig], design: AQCDesign, log_dirs: list[Path | None] | None = None,
+                   progress_bar: bool = False) -> list[RunConfig]:
+    """Train the seeds of ``cfgs`` (one training config) that are neither cached nor shipped at
+    once (:func:`~rl_vs_aqc.training.loop.train`) and store each member's entry, each under its
+    lock; the checkpoints go to ``<key>.partial`` (a single seed's key, or the hash of the members'
+    keys), which ``train.resume`` continues. ``log_dirs[i]``: the TensorBoard curves of ``cfgs[i]``.
+    Returns the configs it trained (not those another job trained meanwhile)."""
     root = Path(cfgs[0].policy_cache)
     root.mkdir(parents=True, exist_ok=True)
     fps = [training_fingerprint(c) for c in cfgs]
@@ -163,45 +165,49 @@ def _train_ensemble_entries(cfgs: list[RunConfig], design: AQCDesign, log_dirs: 
         lock.acquire()
     try:
         logs = log_dirs or [None] * len(cfgs)
-        todo = [(c, fp, key, lg) for c, fp, key, lg in zip(cfgs, fps, keys, logs, strict=True)
-                if not (root / key).is_dir()]
+        todo = [(c, fp, key, lg) for c, fp, key, lg in zip(cfgs, fps, keys, logs, strict=True) if not is_cached(c)]
         if todo:
-            results = train_ensemble(todo[0][0], design, tuple(c.seed for c, *_ in todo),
-                                     log_dirs=[lg for *_, lg in todo], progress_bar=progress_bar)
+            work = root / f"{todo[0][2] if len(todo) == 1 else fingerprint_hash([k for *_, k, _ in todo])}.partial"
+            work.mkdir(exist_ok=True)
+            results = loop.train(todo[0][0], design, work, seeds=tuple(c.seed for c, *_ in todo),
+                            log_dirs=[lg for *_, lg in todo], progress_bar=progress_bar)
             for (_, fp, key, _), res in zip(todo, results, strict=True):
                 _store(root / key, fp, res)
+            shutil.rmtree(work, ignore_errors=True)
     finally:
         for lock in locks:
             lock.release()
+    return [c for c, *_ in todo]
+
+
+def _cached(cfg: RunConfig) -> PolicyEntry | None:
+    """The cache's or the zoo's entry for ``cfg`` (loaded), or None."""
+    key = fingerprint_hash(training_fingerprint(cfg))
+    dest = Path(cfg.policy_cache) / key
+    if dest.is_dir():
+        actor, meta = load_policy(dest)
+        return PolicyEntry(dest, actor, meta, trained=False)
+    shipped = zoo.entry(key)
+    if shipped is None:
+        return None
+    actor, meta = load_policy(shipped)
+    print(f"{meta['algo'].upper()} seed {cfg.seed}: the shipped policy {key} (rl_vs_aqc/zoo), no training")
+    return PolicyEntry(shipped, actor, meta, trained=False)
 
 
 def get_policy(cfg: RunConfig, design: AQCDesign, log_dir: Path | None = None,
                progress_bar: bool = True) -> PolicyEntry:
-    """The DDPG policy ``cfg`` asks for: ``cfg.policy`` if set, else the cache entry, trained on a miss."""
+    """The policy ``cfg`` asks for: ``cfg.policy`` if set, else the cache entry, trained on a miss."""
     if cfg.policy:
         actor, meta = load_policy(cfg.policy)
         return PolicyEntry(Path(cfg.policy), actor, meta, trained=False)
-    fp = training_fingerprint(cfg)
-    key = fingerprint_hash(fp)
-    root = Path(cfg.policy_cache)
-    root.mkdir(parents=True, exist_ok=True)
-    dest = root / key
-    with FileLock(str(root / f"{key}.lock")):
-        if dest.is_dir():
-            actor, meta = load_policy(dest)
-            return PolicyEntry(dest, actor, meta, trained=False)
-        shipped = zoo.entry(key)
-        if shipped is not None:
-            actor, meta = load_policy(shipped)
-            print(f"{meta['algo'].upper()} seed {cfg.seed}: the shipped policy {key} (rl_vs_aqc/zoo), no training")
-            return PolicyEntry(shipped, actor, meta, trained=False)
-        work = root / f"{key}.partial"
-        work.mkdir(exist_ok=True)
-        res = train_learner(cfg, design, work, log_dir=log_dir, progress_bar=progress_bar)
-        _store(dest, fp, res)
-        shutil.rmtree(work, ignore_errors=True)
-    actor, meta = load_policy(dest)
-    return PolicyEntry(dest, actor, meta, trained=True)
+    entry = _cached(cfg)
+    if entry is not None:
+        return entry
+    trained = _train_entries([cfg], design, [log_dir], progress_bar=progress_bar)
+    entry = _cached(cfg)
+    entry.trained = bool(trained)
+    return entry
 
 
 def usable_cores() -> int:
@@ -241,7 +247,7 @@ def train_missing(cfgs: list[RunConfig], design: AQCDesign, log_dirs: list[Path 
         for c, lg in todo:
             group = fingerprint_hash(training_fingerprint(dataclasses.replace(c, seed=0)))
             groups.setdefault(group, []).append((c, lg))
-        tasks = [delayed(_train_ensemble_entries)([c for c, _ in g], design, [lg for _, lg in g])
+        tasks = [delayed(_train_entries)([c for c, _ in g], design, [lg for _, lg in g])
                  for g in groups.values()]
     else:
         tasks = [delayed(_train_in_child)(c, design, lg) for c, lg in todo]
@@ -258,7 +264,7 @@ def get_policies(cfg: RunConfig, design: AQCDesign, seeds: tuple[int, ...], log_
                  progress_bar: bool = True) -> list[PolicyEntry]:
     """The policies of several training seeds. Missing entries are trained ``train.jobs`` at a time
     (0: one per usable core) in joblib's worker processes, each single-threaded, or, with
-    ``train.ensemble``, together in this process (:mod:`rl_vs_aqc.training.ensemble`); then all are
+    ``train.ensemble``, together in this process (:func:`~rl_vs_aqc.training.loop.train`, stacked); then all are
     loaded."""
     cfgs = [dataclasses.replace(cfg, seed=s) for s in seeds]
     if cfg.policy:
@@ -268,8 +274,8 @@ def get_policies(cfg: RunConfig, design: AQCDesign, seeds: tuple[int, ...], log_
     name = cfg.algo.name.upper()
     if cfg.train.ensemble and missing:
         print(f"training {len(missing)} {name} seeds ({', '.join(str(c.seed) for c in missing)}) as one ensemble")
-        _train_ensemble_entries(missing, design, [None if log_dir is None else Path(log_dir) / f"seed{c.seed}"
-                                                  for c in missing], progress_bar=progress_bar)
+        _train_entries(missing, design, [None if log_dir is None else Path(log_dir) / f"seed{c.seed}"
+                                         for c in missing], progress_bar=progress_bar)
     elif jobs > 1:
         print(f"training {len(missing)} {name} seeds ({', '.join(str(c.seed) for c in missing)}), {jobs} at a time")
         train_missing(missing, design, [None if log_dir is None else Path(log_dir) / f"seed{c.seed}" for c in missing],
@@ -281,7 +287,7 @@ def get_policies(cfg: RunConfig, design: AQCDesign, seeds: tuple[int, ...], log_
         e.trained = e.trained or c in missing
         if lg is not None and not e.trained and (e.path / "curve.json").is_file():
             # a cached or shipped policy: its stored curve, as its training would have logged it
-            log_curve(json.loads((e.path / "curve.json").read_text()), e.meta["origin"]["K_g"], lg)
+            loop.log_curve(json.loads((e.path / "curve.json").read_text()), e.meta["origin"]["K_g"], lg)
         entries.append(e)
     return entries
 

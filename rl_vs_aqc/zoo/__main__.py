@@ -15,7 +15,9 @@ from rl_vs_aqc.zoo import FILES, SEEDS, ZOO
 
 
 def build(seeds: tuple[int, ...] = SEEDS, cache: str = "outputs/policies") -> list[Path]:
-    """Train (or load from ``cache``) the default DDPG policy of each seed and ship its entry."""
+    """Train (or load from ``cache``) the default DDPG policy of each seed and ship its entry; a
+    rebuild of every seed of ``SEEDS`` removes the shipped entries it did not build (keys of an
+    earlier cache version)."""
     cfg, _ = compose_config(["scenario=ddpg", f"policy_cache={cache}"])
     design = nominal_design(cfg)
     out = []
@@ -28,6 +30,10 @@ def build(seeds: tuple[int, ...] = SEEDS, cache: str = "outputs/policies") -> li
         for f in FILES:
             shutil.copyfile(e.path / f, dest / f)
         out.append(dest)
+    if tuple(seeds) == SEEDS:  # the whole zoo rebuilt: entries of an earlier cache version are dead weight
+        for old in ZOO.iterdir():
+            if old.is_dir() and (old / "actor.pt").is_file() and old not in out:
+                shutil.rmtree(old)
     return out
 
 

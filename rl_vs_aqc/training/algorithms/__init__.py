@@ -1,15 +1,15 @@
-"""Learners as modules: each algorithm is one module with ``build(cfg, env) -> Agent`` (its networks,
-its TorchRL loss, its exploration, its update), registered here, and one ``conf/algo/<name>.yaml``
-(its settings dataclass in :mod:`rl_vs_aqc.config`). :func:`rl_vs_aqc.training.loop.train_learner`
-trains any of them."""
+"""Learners as modules: each algorithm is one module with ``build(cfg, env) -> Agent`` (one
+member's networks, TorchRL loss and exploration) and ``Update`` (the update of S ≥ 1 members at
+once, stacked), and one ``conf/algo/<name>.yaml``. :func:`rl_vs_aqc.training.loop.train` trains any
+of them."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from types import ModuleType
 
 from rl_vs_aqc.training.algorithms import ddpg, sac, td3
 from rl_vs_aqc.training.algorithms.base import Agent
 
-BUILDERS: dict[str, Callable[..., Agent]] = {"ddpg": ddpg.build, "td3": td3.build, "sac": sac.build}
+MODULES: dict[str, ModuleType] = {"ddpg": ddpg, "td3": td3, "sac": sac}
 
-__all__ = ["Agent", "BUILDERS"]
+__all__ = ["MODULES", "Agent"]

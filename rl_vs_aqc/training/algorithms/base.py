@@ -7,9 +7,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from torch import Tensor
+from torch import nn
 from torchrl.envs import EnvBase
 from torchrl.modules import ValueOperator
 from torchrl.objectives import LossModule
@@ -17,38 +16,40 @@ from torchrl.objectives import LossModule
 from rl_vs_aqc.config import RunConfig, TrainConfig
 from rl_vs_aqc.controllers.ddpg_nets import Actor, Critic
 from rl_vs_aqc.envs.transforms import LEARNER_OBS
-from rl_vs_aqc.training.fast_update import _named
+from rl_vs_aqc.training.stacked import named
 
 
 @dataclass
 class Agent:
-    """A learner as the loop sees it.
+    """One member's TorchRL modules, as the loop sees them.
 
-    ``policy``: what the collector runs (the actor with its exploration). ``update(batch, i)``: the
-    i-th gradient update (i counts from 0 over the whole training, so schedules such as TD3's delay
-    survive a resume) → the detached losses by name. ``actor()``: the noise-free policy as the
-    paper's :class:`Actor` (what is evaluated, kept and cached). ``state``: the objects a checkpoint
-    holds besides the buffer and the loop's progress. ``step_noise(frames)`` advances the
-    exploration schedule; ``noise_scale()`` is its current scale in action units (for the curves).
+    ``policy``: what the collector runs (the actor with its exploration). ``loss``: the algorithm's
+    TorchRL loss over the member's networks: it holds the online and target parameters (which the
+    stacked update trains, :mod:`rl_vs_aqc.training.stacked`) and is the oracle the update is
+    tested against. ``actor()``: the noise-free policy as the paper's :class:`Actor` (what is
+    evaluated, kept and cached). ``state``: what a checkpoint holds of the member besides its
+    buffer, its progress and the stacked update (the exploration's schedule). ``step_noise(frames)``
+    advances the exploration schedule; ``noise_scale()`` is its current scale in action units.
     ``target_actor()``: the target actor (Polyak average) as an :class:`Actor`, for algorithms that
-    keep one (``train.eval_target`` evaluates it as a candidate too).
+    keep one (``train.eval_target`` evaluates it as a candidate too); ``average``: a module that
+    holds such an average outside the loss (SAC's).
     """
 
     policy: TensorDictModuleBase
     loss: LossModule
-    update: Callable[[TensorDictBase, int], dict[str, Tensor]]
     actor: Callable[[], Actor]
     state: dict[str, Any] = field(default_factory=dict)
     step_noise: Callable[[int], None] = lambda frames: None
     noise_scale: Callable[[], float] = lambda: float("nan")
     target_actor: Callable[[], Actor] | None = None
+    average: nn.Module | None = None
 
 
 def target_actor(loss: LossModule, actor: Actor) -> Callable[[], Actor]:
     """A copy of ``actor`` with the loss's target-actor weights (``target_actor_network_params``)."""
     def make() -> Actor:
         out = copy.deepcopy(actor)
-        out.load_state_dict({k: v.detach() for k, v in _named(loss.target_actor_network_params).items()})
+        out.load_state_dict({k: v.detach() for k, v in named(loss.target_actor_network_params).items()})
         return out
     return make
 

@@ -1,88 +1,86 @@
-"""DDPG (SPEC §4, Alg. 2), the paper's learner, from TorchRL's parts: the paper's actor and critic,
-Ornstein–Uhlenbeck exploration reset at episode starts (``InitTracker``), ``DDPGLoss`` with TD(0)
-targets (bootstrapping on ``("next", "terminated")``: divergence terminates, the horizon
-truncates), ``SoftUpdate`` and two Adam optimizers. ``train.update="fast"`` runs the same
-mathematics on plain tensors (:class:`~rl_vs_aqc.training.fast_update.FastDDPGUpdate`)."""
+"""DDPG (SPEC §4, Alg. 2), the paper's learner: the paper's actor (eq:actor) and critic
+(eq:critic), Ornstein–Uhlenbeck exploration reset at episode starts (``InitTracker``), TD(0)
+targets y = r + γ (1 − terminated) Q′(x′, μ′(x′)) (divergence terminates, the horizon truncates),
+the l2 critic loss, the actor loss −Q(x, μ(x)) through the critic, two Adam optimizers and the soft
+update θ′ ← (1 − τ) θ′ + τ θ of both targets.
+
+:func:`build` makes one member's TorchRL modules (``DDPGLoss`` holds its online and target
+networks); :class:`Update` is the update of S ≥ 1 such members at once, stacked."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import torch
-from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch import Tensor
 from torchrl.envs import EnvBase
-from torchrl.modules import OrnsteinUhlenbeckProcessModule, ValueOperator
+from torchrl.modules import OrnsteinUhlenbeckProcessModule
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 
-from rl_vs_aqc.config import RunConfig, TrainConfig
+from rl_vs_aqc.config import RunConfig
+from rl_vs_aqc.controllers.ddpg_nets import actor_forward, critic_forward
 from rl_vs_aqc.training.algorithms.base import Agent, dims, make_actor, make_critic, obs_key, target_actor
-from rl_vs_aqc.training.fast_update import FastDDPGUpdate
-
-
-def make_ddpg_agent(t: TrainConfig, n: int, m: int, key: str = "observation"
-                    ) -> tuple[TensorDictModule, ValueOperator]:
-    """Actor and critic of SPEC §4 as tensordict modules reading ``key``."""
-    actor = TensorDictModule(make_actor(t, n, m), in_keys=[key], out_keys=["action"])
-    return actor, make_critic(t, n, m, key)
-
-
-def make_exploration(t: TrainConfig, actor: TensorDictModule, action_spec) -> TensorDictSequential:
-    """Actor + OU noise (θ, σ in action units, dt = t_s = 1), its scale decaying linearly to
-    ``noise_end`` over ``noise_decay_frames`` (constant when 0)."""
-    ou = OrnsteinUhlenbeckProcessModule(
-        spec=action_spec.clone(), theta=t.noise_theta, sigma=t.noise_sigma, dt=1.0,
-        eps_init=1.0, eps_end=t.noise_end if t.noise_decay_frames else 1.0,
-        annealing_num_steps=max(t.noise_decay_frames, 1))
-    return TensorDictSequential(actor, ou)
-
-
-def make_loss_module(t: TrainConfig, actor, critic) -> tuple[DDPGLoss, SoftUpdate]:
-    loss = DDPGLoss(actor, critic, loss_function="l2", delay_actor=True, delay_value=True)
-    loss.make_value_estimator(ValueEstimators.TD0, gamma=t.gamma)
-    return loss, SoftUpdate(loss, tau=t.tau)
-
-
-def make_optimizers(t: TrainConfig, loss: DDPGLoss) -> tuple[torch.optim.Adam, torch.optim.Adam]:
-    actor_opt = torch.optim.Adam(list(loss.actor_network_params.values(True, True)), lr=t.lr_actor, foreach=True)
-    critic_opt = torch.optim.Adam(list(loss.value_network_params.values(True, True)), lr=t.lr_critic, foreach=True)
-    return actor_opt, critic_opt
-
-
-def make_updater(t: TrainConfig, loss: DDPGLoss, target: SoftUpdate, actor_opt, critic_opt, key: str = "observation"
-                 ) -> Callable[[TensorDictBase], tuple[torch.Tensor, torch.Tensor]]:
-    """One DDPG update of a sampled batch → (loss_value, loss_actor). ``train.update="stock"``:
-    ``DDPGLoss`` + optimizers + ``SoftUpdate`` as in torchrl's sota DDPG; ``"fast"``: the same
-    mathematics on plain tensors (:class:`FastDDPGUpdate`), identical results, about 2× faster."""
-    if t.update == "fast":
-        return FastDDPGUpdate(loss, actor_opt, critic_opt, t.gamma, t.tau, key=key).update
-
-    def stock(batch: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
-        out = loss(batch)
-        actor_opt.zero_grad()
-        critic_opt.zero_grad()
-        (out["loss_actor"] + out["loss_value"]).backward()
-        actor_opt.step()
-        critic_opt.step()
-        target.step()
-        return out["loss_value"].detach(), out["loss_actor"].detach()
-    return stock
+from rl_vs_aqc.training.stacked import Batch, StackedAdam, StackedUpdate, Stream, named, td0_target
 
 
 def build(cfg: RunConfig, env: EnvBase) -> Agent:
+    """One member: actor, critic, OU exploration (θ, σ in action units, dt = t_s = 1; its scale
+    decaying linearly to ``noise_end`` over ``noise_decay_frames``, constant when 0) and ``DDPGLoss``."""
     t, key = cfg.train, obs_key(cfg)
-    actor, critic = make_ddpg_agent(t, *dims(cfg, env), key=key)
-    exploration = make_exploration(t, actor, env.action_spec)
-    loss, target = make_loss_module(t, actor, critic)
-    actor_opt, critic_opt = make_optimizers(t, loss)
-    step = make_updater(t, loss, target, actor_opt, critic_opt, key=key)
+    n, m = dims(cfg, env)
+    actor = TensorDictModule(make_actor(t, n, m), in_keys=[key], out_keys=["action"])
+    ou = OrnsteinUhlenbeckProcessModule(
+        spec=env.action_spec.clone(), theta=t.noise_theta, sigma=t.noise_sigma, dt=1.0,
+        eps_init=1.0, eps_end=t.noise_end if t.noise_decay_frames else 1.0,
+        annealing_num_steps=max(t.noise_decay_frames, 1))
+    exploration = TensorDictSequential(actor, ou)
+    loss = DDPGLoss(actor, make_critic(t, n, m, key), loss_function="l2", delay_actor=True, delay_value=True)
+    loss.make_value_estimator(ValueEstimators.TD0, gamma=t.gamma)
+    SoftUpdate(loss, tau=t.tau)  # tells the loss its targets are updated: by Update.soft_update, stacked
+    return Agent(policy=exploration, loss=loss, actor=lambda: actor.module,
+                 target_actor=target_actor(loss, actor.module), state={"exploration": exploration},
+                 step_noise=lambda frames: ou.step(frames) if t.noise_decay_frames else None,
+                 noise_scale=lambda: float(ou.eps) * t.noise_sigma)
 
-    def update(batch: TensorDictBase, i: int) -> dict[str, torch.Tensor]:
-        lv, la = step(batch)
-        return {"loss_value": lv, "loss_actor": la}
 
-    return Agent(policy=exploration, loss=loss, update=update, actor=lambda: actor.module,
-                 target_actor=target_actor(loss, actor.module),
-                 state={"loss": loss, "exploration": exploration, "actor_opt": actor_opt, "critic_opt": critic_opt},
-                 step_noise=lambda frames: exploration[-1].step(frames) if t.noise_decay_frames else None,
-                 noise_scale=lambda: float(exploration[-1].eps) * t.noise_sigma)
+class Update(StackedUpdate):
+    """One DDPG update of every member: ``DDPGLoss``'s losses, one backward of both, both Adam
+    steps and ``SoftUpdate(τ)``, batched over the member axis."""
+
+    critic = "value"  # the loss's critic parameters: <critic>_network_params, target_<critic>_network_params
+
+    def __init__(self, agents: list[Agent], cfg: RunConfig):
+        super().__init__(agents)
+        t, S = cfg.train, len(agents)
+        self.actor_opt = StackedAdam([(self.stacks["actor"].tensors(), t.lr_actor)], S)
+        self.critic_opt = StackedAdam([(self.stacks["critic"].tensors(), t.lr_critic)], S)
+        self.opts = [self.actor_opt, self.critic_opt]
+        self.follow(("actor", "t_actor"), ("critic", "t_critic"))
+        self.gamma, self.tau, self.u_max, self.obs_scale = t.gamma, t.tau, t.u_max, t.obs_scale
+
+    def parts(self, agent: Agent) -> dict[str, dict[str, Tensor]]:
+        loss, c = agent.loss, self.critic
+        return {"actor": named(loss.actor_network_params), "critic": named(getattr(loss, f"{c}_network_params")),
+                "t_actor": named(loss.target_actor_network_params),
+                "t_critic": named(getattr(loss, f"target_{c}_network_params"))}
+
+    def mu(self, p: dict[str, Tensor], x: Tensor) -> Tensor:
+        return actor_forward(p, x, self.u_max, self.obs_scale)
+
+    def update(self, batch: Batch, i: int, streams: list[Stream]) -> dict[str, Tensor]:
+        s, a, st = batch["observation"], batch["action"], self.stacks
+        with torch.no_grad():
+            s2 = batch["next_observation"]
+            y = td0_target(batch, self.gamma, self._q(st["t_critic"].stacked, s2, self.mu(st["t_actor"].stacked, s2)))
+        loss_value = (self._q(st["critic"].stacked, s, a) - y).pow(2).mean(-1)
+        frozen = {k: v.detach() for k, v in st["critic"].stacked.items()}
+        loss_actor = -self._q(frozen, s, self.mu(st["actor"].stacked, s)).mean(-1)
+        self.actor_opt.zero_grad()
+        self.critic_opt.zero_grad()
+        (loss_value.sum() + loss_actor.sum()).backward()
+        self.actor_opt.step()
+        self.critic_opt.step()
+        self.soft_update(self.tau)
+        return {"loss_value": loss_value.detach(), "loss_actor": loss_actor.detach()}
+
+    def _q(self, p: dict[str, Tensor], x: Tensor, u: Tensor) -> Tensor:
+        return critic_forward(p, x, u, self.u_max, self.obs_scale).squeeze(-1)

@@ -1,34 +1,35 @@
-"""SAC (Haarnoja et al. 2018) from TorchRL's parts: ``SACLoss`` (v2: the paper's critic twice, no
-state-value net, the temperature α tuned to ``algo.target_entropy``), TD(0) targets on
-``("next", "terminated")``, ``SoftUpdate`` of the target critics; the actor is the paper's trunk
+"""SAC (Haarnoja et al. 2018), TorchRL's ``SACLoss`` v2: the paper's critic twice, no state-value
+net, the temperature α tuned to ``algo.target_entropy``; the actor is the paper's trunk
 (x → 25 tanh) with a Gaussian head (loc, scale) under a tanh onto ±u_max (``TanhNormal``).
+The critics' target is the smaller of r + γ (1 − terminated)(Q′(x′, a′) − α log π(a′|x′)),
+a′ ~ π(·|x′); the actor loss α log π(a|x) − min Q(x, a), a ~ π(·|x), through the detached critics;
+the temperature loss −log α (log π + H̄); one Adam step; the soft update of the target critics.
 
 Its noise-free policy is u_max·tanh(loc(x)), TanhNormal's deterministic sample (the median action):
 the paper's :class:`Actor` whose output layer is the head's loc rows, so it is evaluated, kept and
-cached as DDPG's is. ``train.update="fast"`` runs the same mathematics on plain tensors
-(:class:`FastSACUpdate`).
+cached as DDPG's is. SACLoss keeps no target actor; with ``algo.average_actor`` a Polyak average of
+the actor (θ̄ ← (1 − τ) θ̄ + τ θ after every update, τ = ``train.tau``) is kept beside it, outside
+the learning, and ``train.eval_target`` evaluates its deterministic policy as a candidate.
 
-SACLoss keeps no target actor; with ``algo.average_actor`` a Polyak average of the actor
-(θ̄ ← (1 − τ) θ̄ + τ θ after every update, τ = ``train.tau``, as DDPG's target actor) is kept beside
-it, outside the learning, and ``train.eval_target`` evaluates its deterministic policy as a candidate
-(:func:`average_actor`)."""
+:func:`build` makes one member's TorchRL modules; :class:`Update` is the update of S ≥ 1 members
+at once, stacked."""
 
 from __future__ import annotations
 
 import copy
 
 import torch
-from tensordict import TensorDictBase
 from tensordict.nn import NormalParamExtractor, TensorDictModule
 from torch import Tensor, nn
+from torch.distributions.utils import _sum_rightmost
 from torchrl.envs import EnvBase
 from torchrl.modules import ProbabilisticActor, TanhNormal
 from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 
 from rl_vs_aqc.config import RunConfig, SACConfig
-from rl_vs_aqc.controllers.ddpg_nets import Actor
+from rl_vs_aqc.controllers.ddpg_nets import Actor, _linear
 from rl_vs_aqc.training.algorithms.base import Agent, dims, make_critic, obs_key
-from rl_vs_aqc.training.fast_update import FastSACUpdate
+from rl_vs_aqc.training.stacked import Batch, StackedAdam, StackedUpdate, Stream, named, td0_target, twin_q
 
 
 class GaussianActor(nn.Module):
@@ -59,55 +60,107 @@ def build(cfg: RunConfig, env: EnvBase) -> Agent:
     assert isinstance(a, SACConfig)
     n, m = dims(cfg, env)
     net = GaussianActor(n, m, t.u_max, t.obs_scale, t.last_init)
-    seq = nn.Sequential(net, NormalParamExtractor(scale_mapping=f"biased_softplus_{a.init_scale}"))
-    head = TensorDictModule(seq, in_keys=[obs_key(cfg)], out_keys=["loc", "scale"])
+    head = TensorDictModule(nn.Sequential(net, NormalParamExtractor(scale_mapping=f"biased_softplus_{a.init_scale}")),
+                            in_keys=[obs_key(cfg)], out_keys=["loc", "scale"])
     actor = ProbabilisticActor(head, in_keys=["loc", "scale"], spec=env.action_spec.clone(),
                                distribution_class=TanhNormal,
                                distribution_kwargs={"low": -t.u_max, "high": t.u_max}, return_log_prob=False)
-    critic = make_critic(t, n, m, obs_key(cfg))
-    loss = SACLoss(actor, critic, num_qvalue_nets=2, loss_function="l2", alpha_init=a.alpha_init,
-                   target_entropy=-float(m) if a.target_entropy is None else a.target_entropy)
+    loss = SACLoss(actor, make_critic(t, n, m, obs_key(cfg)), num_qvalue_nets=2, loss_function="l2",
+                   alpha_init=a.alpha_init, target_entropy=-float(m) if a.target_entropy is None else a.target_entropy)
     loss.make_value_estimator(ValueEstimators.TD0, gamma=t.gamma)
-    target = SoftUpdate(loss, tau=t.tau)
-    opt = torch.optim.Adam([
-        {"params": list(loss.actor_network_params.values(True, True)), "lr": t.lr_actor},
-        {"params": list(loss.qvalue_network_params.values(True, True)), "lr": t.lr_critic},
-        {"params": [loss.log_alpha], "lr": a.lr_alpha}], foreach=True)
-
-    if t.update == "fast":
-        update = FastSACUpdate(loss, seq, opt, t.gamma, t.tau, t.u_max, key=obs_key(cfg)).update
-    else:
-        update = _stock_update(loss, opt, target)
-    state = {"loss": loss, "opt": opt}
+    SoftUpdate(loss, tau=t.tau)  # tells the loss its targets are updated: by Update.soft_update, stacked
     if not a.average_actor:
-        return Agent(policy=actor, loss=loss, update=update, actor=net.deterministic, state=state)
-    average = average_actor(net)
-    online, averaged = list(net.parameters()), list(average.parameters())
-
-    def update_and_average(batch: TensorDictBase, i: int) -> dict[str, Tensor]:
-        out = update(batch, i)
-        with torch.no_grad():
-            torch._foreach_lerp_(averaged, online, t.tau)
-        return out
-    return Agent(policy=actor, loss=loss, update=update_and_average, actor=net.deterministic,
-                 state={**state, "actor_average": average}, target_actor=average.deterministic)
-
-
-def average_actor(net: GaussianActor) -> GaussianActor:
-    """The Polyak average's module: a frozen copy of ``net`` (its parameters start equal)."""
-    average = copy.deepcopy(net)
+        return Agent(policy=actor, loss=loss, actor=net.deterministic)
+    average = copy.deepcopy(net)  # the Polyak average, starting equal, never trained
     for p in average.parameters():
         p.requires_grad_(False)
-    return average
+    return Agent(policy=actor, loss=loss, actor=net.deterministic, average=average,
+                 target_actor=average.deterministic)
 
 
-def _stock_update(loss: SACLoss, opt: torch.optim.Optimizer, target: SoftUpdate):
-    def update(batch: TensorDictBase, i: int) -> dict[str, Tensor]:
-        out = loss(batch)
-        opt.zero_grad(set_to_none=True)
-        (out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]).backward()
-        opt.step()
-        target.step()
-        return {"loss_value": out["loss_qvalue"].detach(), "loss_actor": out["loss_actor"].detach(),
-                "loss_alpha": out["loss_alpha"].detach(), "alpha": out["alpha"].detach()}
-    return update
+class Update(StackedUpdate):
+    """One SAC update of every member: ``SACLoss``'s three losses, one backward, one Adam step
+    (actor, critics, temperature), ``SoftUpdate(τ)`` of the target critics (and the actors'
+    Polyak averages), batched over the member axis. The two reparametrized samples are TorchRL's
+    ``TanhNormal`` over all members at once, each member's standard normal drawn on its own stream,
+    in SACLoss's order (next state, then state)."""
+
+    def __init__(self, agents: list[Agent], cfg: RunConfig):
+        t, a = cfg.train, cfg.algo
+        self.names = {k.rsplit(".", 2)[-2] + "." + k.rsplit(".", 1)[-1]: k
+                      for k in named(agents[0].loss.actor_network_params)}  # hidden.weight → its loss name
+        super().__init__(agents)
+        self.opt = StackedAdam([(self.stacks["actor"].tensors(), t.lr_actor),
+                                (self.stacks["critic"].tensors(), t.lr_critic),
+                                (self.stacks["log_alpha"].tensors(), a.lr_alpha)], len(agents))
+        self.opts = [self.opt]
+        self.follow(("critic", "t_critic"))
+        self.extract = NormalParamExtractor(scale_mapping=f"biased_softplus_{a.init_scale}")
+        self.entropy = float(agents[0].loss.target_entropy)
+        self.m = self.stacks["actor"].stacked[self.names["out.weight"]].shape[1] // 2
+        self.gamma, self.tau, self.u_max, self.obs_scale = t.gamma, t.tau, t.u_max, t.obs_scale
+        if "t_actor" in self.stacks:  # the averages follow the trunk (the same tensors in the same order)
+            actor, average = self.stacks["actor"], self.stacks["t_actor"]
+            assert [actor.spans[self.names[k]] for k in average.spans] == list(average.spans.values())
+            self.online.append(actor.flat)
+            self.target.append(average.flat)
+
+    def parts(self, agent: Agent) -> dict[str, dict[str, Tensor]]:
+        loss, average = agent.loss, agent.average
+        out = {"actor": named(loss.actor_network_params), "critic": named(loss.qvalue_network_params),
+               "t_critic": named(loss.target_qvalue_network_params), "log_alpha": {"log_alpha": loss.log_alpha}}
+        if average is not None:
+            out["t_actor"] = dict(average.named_parameters())
+        return out
+
+    def _trunk(self) -> dict[str, Tensor]:
+        return {k: self.stacks["actor"].stacked[v] for k, v in self.names.items()}
+
+    def _loc_rows(self, p: dict[str, Tensor]) -> dict[str, Tensor]:
+        return {**p, "out.weight": p["out.weight"][:, : self.m], "out.bias": p["out.bias"][:, : self.m]}
+
+    def actor_params(self) -> dict[str, Tensor]:
+        """The noise-free actors u_max·tanh(loc(x)): the trunk and the head's loc rows (views)."""
+        return self._loc_rows(self._trunk())
+
+    def target_params(self) -> dict[str, Tensor] | None:
+        return self._loc_rows(self.stacks["t_actor"].stacked) if "t_actor" in self.stacks else None
+
+    def _sample(self, x: Tensor, streams: list[Stream]) -> tuple[Tensor, Tensor]:
+        p = self._trunk()
+        h = torch.tanh(_linear(x * self.obs_scale, p["hidden.weight"], p["hidden.bias"]))
+        loc, scale = self.extract(_linear(h, p["out.weight"], p["out.bias"]))
+        # TanhNormal.rsample_and_log_prob, each member's standard normal drawn on its own stream as
+        # Normal.rsample draws it (torch.empty(shape).normal_())
+        eps = torch.stack([mb.run(lambda: torch.empty(loc.shape[1:], dtype=loc.dtype).normal_()) for mb in streams])
+        dist = TanhNormal(loc, scale, low=-self.u_max, high=self.u_max)
+        normal = dist.base_dist.base_dist
+        preimage = normal.loc + eps * normal.scale
+        transform = dist.transforms[0]
+        sample = transform(preimage)
+        log_prob = dist.base_dist.log_prob(preimage) - _sum_rightmost(
+            transform.log_abs_det_jacobian(preimage, sample), len(dist.event_shape))
+        return sample, log_prob
+
+    def update(self, batch: Batch, i: int, streams: list[Stream]) -> dict[str, Tensor]:
+        s, a, st = batch["observation"], batch["action"], self.stacks
+        log_alpha = st["log_alpha"].stacked["log_alpha"]
+        alpha = log_alpha.detach().exp().unsqueeze(-1)  # (S, 1)
+        with torch.no_grad():
+            s2 = batch["next_observation"]
+            a2, logp2 = self._sample(s2, streams)
+            q2 = twin_q(st["t_critic"].stacked, s2, a2, self.u_max, self.obs_scale)
+            y = td0_target(batch, self.gamma, (q2 - alpha.unsqueeze(1) * logp2.unsqueeze(1)).min(1)[0])
+        q = twin_q(st["critic"].stacked, s, a, self.u_max, self.obs_scale)
+        loss_value = (q - y.unsqueeze(1)).pow(2).sum(1).mean(-1)
+        a_new, logp = self._sample(s, streams)
+        frozen = {k: v.detach() for k, v in st["critic"].stacked.items()}
+        q_new = twin_q(frozen, s, a_new, self.u_max, self.obs_scale).min(1)[0]
+        loss_actor = (alpha * logp - q_new).mean(-1)
+        loss_alpha = (-log_alpha.unsqueeze(-1) * (logp.detach() + self.entropy)).mean(-1)
+        self.opt.zero_grad()
+        (loss_actor.sum() + loss_value.sum() + loss_alpha.sum()).backward()
+        self.opt.step()
+        self.soft_update(self.tau)
+        return {"loss_value": loss_value.detach(), "loss_actor": loss_actor.detach(),
+                "loss_alpha": loss_alpha.detach(), "alpha": alpha.squeeze(-1)}

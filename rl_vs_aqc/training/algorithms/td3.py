@@ -1,22 +1,25 @@
-"""TD3 (Fujimoto, van Hoof & Meger 2018) from TorchRL's parts: the paper's actor, the paper's critic
-twice (``TD3Loss`` with ``num_qvalue_nets=2``: the target is the smaller of the two target critics
-at the target actor's smoothed action, clipped to the action bound), TD(0) targets on
-``("next", "terminated")``, the actor and the targets updated every ``algo.policy_delay`` critic
-updates (``SoftUpdate``), Gaussian exploration (``AdditiveGaussianModule``, clipped to the bound).
-``train.update="fast"`` runs the same mathematics on plain tensors (:class:`FastTD3Update`)."""
+"""TD3 (Fujimoto, van Hoof & Meger 2018): the paper's actor and its critic twice; the target is the
+smaller of the two target critics at the target actor's smoothed action
+ã′ = clip(μ′(x′) + clip(ε, ±c), ±u_max), ε ~ N(0, σ̃²), with TD(0) on ``("next", "terminated")``;
+the critics learn every update, the actor (through the first critic) and all targets every
+``algo.policy_delay``; Gaussian exploration (``AdditiveGaussianModule``, clipped to the bound).
+
+:func:`build` makes one member's TorchRL modules (``TD3Loss`` with ``num_qvalue_nets=2`` holds its
+networks); :class:`Update` is the update of S ≥ 1 members at once, stacked."""
 
 from __future__ import annotations
 
 import torch
-from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch import Tensor
 from torchrl.envs import EnvBase
 from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import SoftUpdate, TD3Loss, ValueEstimators
 
 from rl_vs_aqc.config import RunConfig, TD3Config
+from rl_vs_aqc.training.algorithms import ddpg
 from rl_vs_aqc.training.algorithms.base import Agent, dims, make_actor, make_critic, obs_key, target_actor
-from rl_vs_aqc.training.fast_update import FastTD3Update
+from rl_vs_aqc.training.stacked import Batch, Stream, td0_target, twin_q
 
 
 def build(cfg: RunConfig, env: EnvBase) -> Agent:
@@ -24,42 +27,52 @@ def build(cfg: RunConfig, env: EnvBase) -> Agent:
     assert isinstance(a, TD3Config)
     n, m = dims(cfg, env)
     actor = TensorDictModule(make_actor(t, n, m), in_keys=[obs_key(cfg)], out_keys=["action"])
-    critic = make_critic(t, n, m, obs_key(cfg))
     noise = AdditiveGaussianModule(spec=env.action_spec.clone(), sigma_init=1.0, sigma_end=1.0,
                                    annealing_num_steps=1, std=a.expl_sigma, safe=True)
-    exploration = TensorDictSequential(actor, noise)
-    loss = TD3Loss(actor, critic, bounds=(-t.u_max, t.u_max), num_qvalue_nets=2, policy_noise=a.policy_noise,
-                   noise_clip=a.noise_clip, loss_function="l2", delay_actor=True, delay_qvalue=True)
+    loss = TD3Loss(actor, make_critic(t, n, m, obs_key(cfg)), bounds=(-t.u_max, t.u_max), num_qvalue_nets=2,
+                   policy_noise=a.policy_noise, noise_clip=a.noise_clip, loss_function="l2",
+                   delay_actor=True, delay_qvalue=True)
     loss.make_value_estimator(ValueEstimators.TD0, gamma=t.gamma)
-    target = SoftUpdate(loss, tau=t.tau)
-    actor_opt = torch.optim.Adam(list(loss.actor_network_params.values(True, True)), lr=t.lr_actor, foreach=True)
-    critic_opt = torch.optim.Adam(list(loss.qvalue_network_params.values(True, True)), lr=t.lr_critic,
-                                  foreach=True)
-
-    if t.update == "fast":
-        update = FastTD3Update(loss, actor_opt, critic_opt, t.gamma, t.tau, a.policy_delay, key=obs_key(cfg)).update
-    else:
-        update = _stock_update(loss, actor_opt, critic_opt, target, a.policy_delay)
-    return Agent(policy=exploration, loss=loss, update=update, actor=lambda: actor.module,
-                 target_actor=target_actor(loss, actor.module),
-                 state={"loss": loss, "exploration": exploration, "actor_opt": actor_opt, "critic_opt": critic_opt},
+    SoftUpdate(loss, tau=t.tau)  # tells the loss its targets are updated: by Update.soft_update, stacked
+    exploration = TensorDictSequential(actor, noise)
+    return Agent(policy=exploration, loss=loss, actor=lambda: actor.module,
+                 target_actor=target_actor(loss, actor.module), state={"exploration": exploration},
                  noise_scale=lambda: float(noise.sigma) * a.expl_sigma)
 
 
-def _stock_update(loss: TD3Loss, actor_opt, critic_opt, target: SoftUpdate, policy_delay: int):
-    """TorchRL's loss: the critics every update, the actor and both targets every ``policy_delay``."""
-    def update(batch: TensorDictBase, i: int) -> dict[str, torch.Tensor]:
-        loss_value, _ = loss.value_loss(batch)
-        critic_opt.zero_grad(set_to_none=True)
-        loss_value.backward()
-        critic_opt.step()
+class Update(ddpg.Update):
+    """One TD3 update of every member: ``TD3Loss.value_loss`` and the critics' Adam step; every
+    ``policy_delay`` updates also ``TD3Loss.actor_loss``, the actor's step and ``SoftUpdate(τ)`` of
+    all targets. Each member's smoothing noise is drawn first, on its own stream, as TD3Loss draws it."""
+
+    critic = "qvalue"  # both critics stacked per member: (S, 2, ...)
+
+    def __init__(self, agents: list[Agent], cfg: RunConfig):
+        super().__init__(agents, cfg)
+        self.delay, self.noise, self.clip = cfg.algo.policy_delay, cfg.algo.policy_noise, cfg.algo.noise_clip
+
+    def _q(self, p: dict[str, Tensor], x: Tensor, u: Tensor) -> Tensor:
+        return twin_q(p, x, u, self.u_max, self.obs_scale)
+
+    def update(self, batch: Batch, i: int, streams: list[Stream]) -> dict[str, Tensor]:
+        s, a, st = batch["observation"], batch["action"], self.stacks
+        noise = torch.stack([mb.run(lambda: (torch.randn(a.shape[1:], dtype=a.dtype) * self.noise).clamp(
+            -self.clip, self.clip)) for mb in streams])
+        with torch.no_grad():
+            s2 = batch["next_observation"]
+            a2 = (self.mu(st["t_actor"].stacked, s2) + noise).clamp(-self.u_max, self.u_max)
+            y = td0_target(batch, self.gamma, self._q(st["t_critic"].stacked, s2, a2).min(1)[0])
+        loss_value = (self._q(st["critic"].stacked, s, a) - y.unsqueeze(1)).pow(2).sum(1).mean(-1)
+        self.critic_opt.zero_grad()
+        loss_value.sum().backward()
+        self.critic_opt.step()
         out = {"loss_value": loss_value.detach()}
-        if i % policy_delay == 0:
-            loss_actor, _ = loss.actor_loss(batch)
-            actor_opt.zero_grad(set_to_none=True)
-            loss_actor.backward()
-            actor_opt.step()
-            target.step()
+        if i % self.delay == 0:
+            first = {k: v[:, :1].detach() for k, v in st["critic"].stacked.items()}
+            loss_actor = -self._q(first, s, self.mu(st["actor"].stacked, s))[:, 0].mean(-1)
+            self.actor_opt.zero_grad()
+            loss_actor.sum().backward()
+            self.actor_opt.step()
+            self.soft_update(self.tau)
             out["loss_actor"] = loss_actor.detach()
         return out
-    return update

@@ -1,0 +1,148 @@
+"""Updates/s of each learner's one update (``Update``, stacked plain tensors) against TorchRL's own
+loss run per member (``DDPGLoss``/``TD3Loss``/``SACLoss``, torch's Adam, ``SoftUpdate``, as the sota
+implementations run it: the oracle of ``tests/test_stacked_update.py``) and, for DDPG, against that
+loss vmapped over the members' stacked parameters (``TensorDict.from_modules`` + ``torch.vmap`` of
+``torch.func.grad``), at S = 1 and S = 10 members, batch 256 (the quick preset's), one thread.
+
+    python bench/updates.py            # every row; run.py prints them too
+"""
+
+from __future__ import annotations
+
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+from tensordict import TensorDict  # noqa: E402
+from test_stacked_update import Oracle, Stream, _batch, _stacked  # noqa: E402
+
+from rl_vs_aqc.config.compose import compose_config  # noqa: E402
+from rl_vs_aqc.envs.build import make_train_env, nominal_design  # noqa: E402
+from rl_vs_aqc.training.loop import learner  # noqa: E402
+
+
+def _setup(algo: str, S: int, batch: int = 256):
+    cfg, _ = compose_config([f"algo={algo}", f"train.batch_size={batch}"])
+    env, mod = make_train_env(cfg, nominal_design(cfg)), learner(cfg)
+    agents = []
+    for s in range(S):
+        torch.manual_seed(s)
+        agents.append(mod.build(cfg, env))
+    g = torch.Generator().manual_seed(1)
+    tds = [[_batch(g, batch) for _ in range(S)] for _ in range(20)]
+    return cfg, mod, agents, tds
+
+
+def stacked_per_s(algo: str, S: int, n: int = 300) -> float:
+    """Member-updates/s of the stacked update."""
+    cfg, mod, agents, tds = _setup(algo, S)
+    upd, streams = mod.Update(agents, cfg), [Stream(s) for s in range(S)]
+    batches = [_stacked(b) for b in tds]
+    for i in range(20):
+        upd.update(batches[i % 20], i, streams)
+    t0 = time.perf_counter()
+    for i in range(n):
+        upd.update(batches[i % 20], i, streams)
+    return n * S / (time.perf_counter() - t0)
+
+
+def oracle_per_s(algo: str, S: int, n: int = 100) -> float:
+    """Member-updates/s of TorchRL's loss, one member after another."""
+    cfg, _, agents, tds = _setup(algo, S)
+    oracles = [Oracle(algo, a, cfg) for a in agents]
+    for i in range(10):
+        for s, o in enumerate(oracles):
+            o.step(tds[i % 20][s], i)
+    t0 = time.perf_counter()
+    for i in range(n):
+        for s, o in enumerate(oracles):
+            o.step(tds[i % 20][s], i)
+    return n * S / (time.perf_counter() - t0)
+
+
+def vmapped_ddpg_per_s(S: int, n: int = 100) -> float:
+    """Member-updates/s of ``DDPGLoss`` vmapped over the members' stacked parameters: one
+    ``torch.vmap(torch.func.grad(loss))`` call, then Adam (foreach) and the soft update on the stacked
+    tensors (the lerp of the targets)."""
+    cfg, _, agents, tds = _setup("ddpg", S)
+    loss = agents[0].loss
+    params = TensorDict.from_modules(*[a.loss for a in agents]).data.to_tensordict()  # (S, ...) plain leaves
+    online = [k for k in params.keys(True, True) if "target_" not in "".join(k if isinstance(k, tuple) else (k,))]
+    target = {k: params.get(k) for k in params.keys(True, True) if k not in online}
+
+    def objective(p: dict, td: TensorDict) -> torch.Tensor:  # a dict of tensors: torch.func's pytree
+        with TensorDict(p).unflatten_keys(".").to_module(loss):
+            out = loss(td)
+        return out["loss_actor"] + out["loss_value"]
+
+    flat_grad = torch.vmap(torch.func.grad(objective), (0, 0))
+
+    def grad(p: TensorDict, td: TensorDict) -> TensorDict:
+        return TensorDict(flat_grad(dict(p.flatten_keys(".").items()), td)).unflatten_keys(".")
+
+    leaves = [params.get(k) for k in online]
+    lr = {"actor_network_params": cfg.train.lr_actor, "value_network_params": cfg.train.lr_critic}
+    opt = torch.optim.Adam([{"params": [params.get(k) for k in online if k[0] == name], "lr": r}
+                            for name, r in lr.items()], foreach=True)
+    batches = [torch.stack(b) for b in tds]
+
+    def step(i: int) -> None:
+        g = grad(params, batches[i % 20])
+        for k, leaf in zip(online, leaves, strict=True):
+            leaf.grad = g.get(k)
+        opt.step()
+        with torch.no_grad():
+            for k, t in target.items():
+                name = k[0].replace("target_", "")
+                src = params.get((name, *k[1:]))
+                t.lerp_(src, cfg.train.tau)
+
+    for i in range(5):
+        step(i)
+    # the same computation as the stacked update: every weight agrees after those 5 updates
+    _, mod, fresh, _ = _setup("ddpg", S)
+    upd, streams = mod.Update(fresh, cfg), [Stream(s) for s in range(S)]
+    for i in range(5):
+        upd.update(_stacked(tds[i % 20]), i, streams)
+    ref = TensorDict.from_modules(*[a.loss for a in fresh]).data
+    for k in params.keys(True, True):
+        torch.testing.assert_close(params.get(k), ref.get(k), atol=1e-5, rtol=0, msg=str(k))
+    t0 = time.perf_counter()
+    for i in range(n):
+        step(i)
+    return n * S / (time.perf_counter() - t0)
+
+
+def update_rows(reps: int = 3) -> list[tuple[str, str, str, str]]:
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # the trainings are single-threaded (train.threads = 1)
+    rows = []
+    for algo in ("ddpg", "td3", "sac"):
+        for S in (1, 10):
+            ours = statistics.median(stacked_per_s(algo, S) for _ in range(reps))
+            stock = statistics.median(oracle_per_s(algo, S) for _ in range(reps))
+            rows.append((f"{algo.upper()} update, S={S}, batch 256", f"stacked {ours:,.0f} member-updates/s",
+                         f"TorchRL loss per member {stock:,.0f}/s", f"{ours / stock:.2f}×"))
+    for S in (1, 10):
+        ours = statistics.median(stacked_per_s("ddpg", S) for _ in range(reps))
+        try:
+            vm = statistics.median(vmapped_ddpg_per_s(S) for _ in range(reps))
+            rows.append((f"DDPG update, S={S}, batch 256", f"stacked {ours:,.0f} member-updates/s",
+                         f"DDPGLoss vmapped {vm:,.0f}/s", f"{ours / vm:.2f}×"))
+        except Exception as e:  # noqa: BLE001 - the row says why the vmapped form did not run
+            rows.append((f"DDPG update, S={S}, batch 256", f"stacked {ours:,.0f} member-updates/s",
+                         f"DDPGLoss vmapped: fails ({type(e).__name__}: {str(e).splitlines()[0][:80]})", "n/a"))
+    torch.set_num_threads(threads)
+    return rows
+
+
+if __name__ == "__main__":
+    from run import _print  # noqa: E402
+
+    _print(update_rows())

@@ -98,7 +98,7 @@ def run_learners(plan: tuple, out: Path, argv: list[str] | None, t0: float) -> i
         (out / f).unlink(missing_ok=True)
     cfgs, logs = [], []
     for s in base.train_seeds:  # seed by seed, so an interrupted sweep leaves whole seeds in the cache
-        for r in sorted(rows, key=lambda r: learners.COST_ORDER.index(r.algo)):
+        for r in sorted(rows, key=lambda r: -learners.training_cost(r.cfg)):
             cfgs.append(dataclasses.replace(r.cfg, seed=s))
             logs.append(out / "runs" / "learners_training" / r.name / f"seed{s}")
     missing = [c for c in cfgs if not is_cached(c)]

@@ -12,7 +12,7 @@ from collections.abc import Callable, Mapping, Sequence
 
 from tensordict.nn import TensorDictModuleBase
 
-from rl_vs_aqc.config import CONTROLLERS
+from rl_vs_aqc.config import MODEL_CONTROLLERS
 from rl_vs_aqc.config.compose import as_list, compose_config, compose_raw
 from rl_vs_aqc.controllers.callable import CallablePolicy
 from rl_vs_aqc.run.evaluate import evaluate as evaluate_grid
@@ -31,7 +31,8 @@ def evaluate(overrides: Sequence[str] | Mapping = (), policy: Callable | None = 
     cfg, _ = compose_config(overrides)
     extra = None
     if policy is not None:
-        if name in CONTROLLERS:
-            raise ValueError(f"name={name!r}: is a built-in controller; give the policy another name")
+        if name in (*MODEL_CONTROLLERS, *cfg.controllers, cfg.algo.name):
+            raise ValueError(f"name={name!r}: is a built-in controller or this run's learner; give the policy "
+                             "another name")
         extra = {name: policy if isinstance(policy, TensorDictModuleBase) else CallablePolicy(policy)}
     return evaluate_grid(cfg, resolve_policies(cfg, progress_bar=False), extra=extra).records

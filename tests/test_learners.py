@@ -14,17 +14,16 @@ from scipy import stats
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
-from rl_vs_aqc.config import ALGORITHMS, ConfigError, validate
+from rl_vs_aqc.config import ConfigError, learner_names, load_algo, validate, validate_algo
 from rl_vs_aqc.envs.build import make_design, make_env, make_plants, make_train_env
 from rl_vs_aqc.envs.transforms import LEARNER_OBS, DynamicsSwitch, EpisodeConditions, PacketLoss
 from rl_vs_aqc.evaluation.grid import make_grid
 from rl_vs_aqc.pipeline import run
 from rl_vs_aqc.plant import second_order
-from rl_vs_aqc.training.algorithms import MODULES
-from rl_vs_aqc.training.loop import buffer_keys, mirrored, train
+from rl_vs_aqc.training.loop import buffer_keys, learner, mirrored, train
 from rl_vs_aqc.training.policy_cache import fingerprint_hash, get_policy, training_fingerprint
 
-ALGOS = sorted(ALGORITHMS)
+ALGOS = list(learner_names())
 DIST = ["train.alpha2=[1,5]", "train.p_bar=[0,0.3]", "train.observe_ack=true"]
 
 
@@ -32,13 +31,23 @@ def _design(cfg):
     return make_design(cfg, make_plants(cfg, make_grid([2.0], [0.0], [10], [[1.0, -1.0]], 1)))
 
 
-def test_algo_yaml_equals_its_dataclass():
-    """conf/algo/<name>.yaml holds the settings dataclass's defaults (what a learner not selected by
-    algo= gets in a compare run)."""
-    for name, cls in ALGORITHMS.items():
+def test_every_algo_yaml_is_its_learners_whole_settings():
+    """conf/algo/<name>.yaml names its settings class with _target_ and holds every value (the
+    dataclass holds only the types): each loads as that class; a key left out, an unknown key and
+    a wrong type are errors naming the key."""
+    assert ALGOS == ["ddpg", "sac", "td3"]
+    for name in ALGOS:
         raw = yaml.safe_load((ROOT / "conf" / "algo" / f"{name}.yaml").read_text())
-        raw.pop("defaults")
-        assert raw == dataclasses.asdict(cls()), name
+        algo = load_algo(name)
+        assert algo.name == name and type(algo).__name__ == f"{name.upper()}Config"
+        assert dataclasses.asdict(algo) == {k: v for k, v in raw.items() if k != "_target_"}
+        assert raw["_target_"] == f"{type(algo).__module__}.{type(algo).__name__}"
+    raw = yaml.safe_load((ROOT / "conf" / "algo" / "td3.yaml").read_text())
+    for bad, key in (({k: v for k, v in raw.items() if k != "noise_clip"}, "algo.noise_clip"),
+                     ({**raw, "nope": 1}, "algo.nope"), ({**raw, "policy_delay": "two"}, "algo.policy_delay"),
+                     ({**raw, "_target_": "rl_vs_aqc.config.PlantConfig"}, "algo._target_")):
+        with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+            validate_algo(bad)
 
 
 @pytest.mark.parametrize("algo", ALGOS)
@@ -67,7 +76,7 @@ def _batch(g, N=64, n=2):
 
 def test_td3_updates_the_actor_and_targets_every_policy_delay(tmp_path):
     cfg, _ = compose_cfg(tmp_path, "algo=td3", "algo.policy_delay=3")
-    agent = MODULES["td3"].build(cfg, make_train_env(cfg, _design(cfg)))
+    agent = learner(cfg).build(cfg, make_train_env(cfg, _design(cfg)))
     update = single_update(cfg, agent)
     g = torch.Generator().manual_seed(0)
     actor = agent.loss.actor_network_params
@@ -87,7 +96,7 @@ def test_sac_actor_average_is_the_polyak_recursion(tmp_path):
     actor's weights after each update; the candidate is its deterministic policy; without
     algo.average_actor there is none."""
     cfg, _ = compose_cfg(tmp_path, "algo=sac", "train.tau=0.1")
-    agent = MODULES["sac"].build(cfg, make_train_env(cfg, _design(cfg)))
+    agent = learner(cfg).build(cfg, make_train_env(cfg, _design(cfg)))
     update, net = single_update(cfg, agent), agent.average
     online = dict(agent.policy.module[0].module[0].named_parameters())
     ref = {k: v.detach().double().clone() for k, v in online.items()}
@@ -102,13 +111,13 @@ def test_sac_actor_average_is_the_polyak_recursion(tmp_path):
     x = torch.randn(16, 2, generator=g) * 3
     torch.testing.assert_close(agent.target_actor()(x), net.deterministic()(x))
     plain, _ = compose_cfg(tmp_path, "algo=sac", "algo.average_actor=false")
-    bare = MODULES["sac"].build(plain, make_train_env(plain, _design(plain)))
+    bare = learner(plain).build(plain, make_train_env(plain, _design(plain)))
     assert bare.target_actor is None and bare.average is None
 
 
 def test_sac_noise_free_policy_is_tanhnormal_deterministic_sample(tmp_path):
     cfg, _ = compose_cfg(tmp_path, "algo=sac")
-    agent = MODULES["sac"].build(cfg, make_train_env(cfg, _design(cfg)))
+    agent = learner(cfg).build(cfg, make_train_env(cfg, _design(cfg)))
     x = torch.randn(8, 2) * 3
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
         det = agent.policy(TensorDict({"observation": x}, batch_size=[8]))["action"]
@@ -398,7 +407,7 @@ def test_the_evaluators_nominal_tail_is_the_nominal_evaluation(tmp_path):
 @pytest.mark.parametrize("algo", ["ddpg", pytest.param("td3", marks=pytest.mark.slow)])
 def test_target_actor_candidate_has_the_target_weights_and_can_be_kept(tmp_path, algo):
     cfg, _ = compose_cfg(tmp_path, f"algo={algo}")
-    agent = MODULES[algo].build(cfg, make_train_env(cfg, _design(cfg)))
+    agent = learner(cfg).build(cfg, make_train_env(cfg, _design(cfg)))
     update = single_update(cfg, agent)
     g = torch.Generator().manual_seed(0)
     for i in range(30):

@@ -1,7 +1,5 @@
 # DDPG, the paper's learner (Alg. 2): OU exploration and the update settings of the `train` group.
-defaults:
-  - ddpg_schema
-  - _self_
+_target_: rl_vs_aqc.training.algorithms.ddpg.DDPGConfig
 
 name: ddpg
 updates_per_frame: null    # null: train.updates_per_frame

@@ -1,8 +1,6 @@
 # SAC through TorchRL's SACLoss (v2: twin critics, no value net): a tanh-Gaussian actor on the
 # paper's trunk (x → 25 tanh → loc, scale), temperature α tuned to the target entropy.
-defaults:
-  - sac_schema
-  - _self_
+_target_: rl_vs_aqc.training.algorithms.sac.SACConfig
 
 name: sac
 updates_per_frame: 0.5     # 40k updates (the fast update, ~3 ms each) keep a seed within 5 min of one core

@@ -1,8 +1,6 @@
 # TD3 through TorchRL's TD3Loss: twin critics (the paper's critic twice), target-policy smoothing,
 # delayed actor and target updates, Gaussian exploration. Noise in action units (|u| ≤ train.u_max).
-defaults:
-  - td3_schema
-  - _self_
+_target_: rl_vs_aqc.training.algorithms.td3.TD3Config
 
 name: td3
 updates_per_frame: null    # null: train.updates_per_frame

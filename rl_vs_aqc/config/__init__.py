@@ -7,6 +7,7 @@ allowed; the entry point prints that line and exits with code 2 before anything 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import sys
@@ -23,8 +24,8 @@ from rl_vs_aqc.plant import second_order
 from rl_vs_aqc.quantizer import sector_levels
 from rl_vs_aqc.sb3 import PREFIX as SB3_PREFIX
 
-LEARNERS = ("ddpg", "td3", "sac")      # trained controllers; each is an algorithm of conf/algo/
-CONTROLLERS = ("aqc", "ac", *LEARNERS)
+CONF = Path(__file__).resolve().parents[2] / "conf"   # the package's Hydra config tree
+MODEL_CONTROLLERS = ("aqc", "ac")      # every other controller is a learner: conf/algo/<name>.yaml
 CHANNEL_MODELS = ("bernoulli", "gilbert_elliott")
 LEVEL_RULES = ("auto", "trajectory", "fixed")
 PAPER_EXPERIMENTS = ("fig5", "fig6", "table1", "sensitivity")   # make report
@@ -35,7 +36,17 @@ AUTO_FUSED = 20_000  # eval.fused=auto runs AQC or AC through the fused step fro
 
 def evaluated_runs(controllers: tuple[str, ...], n_train_seeds: int) -> int:
     """How many evaluations of the grid a run makes: one per controller, a learner once per training seed."""
-    return sum(n_train_seeds if c in LEARNERS else 1 for c in controllers)
+    return sum(n_train_seeds if is_learner(c) else 1 for c in controllers)
+
+
+def is_learner(controller: str) -> bool:
+    """Whether ``controller`` is a trained one (its settings in the ``algo`` group), not AQC or AC."""
+    return controller not in MODEL_CONTROLLERS
+
+
+def learner_names() -> tuple[str, ...]:
+    """The learners of the package's ``conf/algo/`` (a search path may add more)."""
+    return tuple(sorted(p.stem for p in (CONF / "algo").glob("*.yaml")))
 
 
 class ConfigError(ValueError):
@@ -163,49 +174,28 @@ class TrainConfig:
 
 
 @dataclass(frozen=True)
-class DDPGConfig:
-    """DDPG (the paper's learner): OU exploration and the update settings of the ``train`` group."""
+class AlgoConfig:
+    """The settings every learner has: the base of each learner's own settings dataclass, which
+    its module defines beside its ``build`` and ``Update`` and its ``conf/algo/<name>.yaml`` names
+    with Hydra's ``_target_``. The fields have types, no defaults: the yaml is the one home of a
+    learner's values (a key it lacks is an error naming it)."""
 
-    name: str = "ddpg"
-    updates_per_frame: float | None = None   # null: train.updates_per_frame
-    quick_frames: int = 80_000     # the quick preset's train.frames for this learner
-    quick_restart_at: int = 24_000  # and its train.restart_at
+    name: str
+    updates_per_frame: float | None   # null: train.updates_per_frame
+    quick_frames: int                 # the quick preset's train.frames for this learner
+    quick_restart_at: int             # and its train.restart_at
 
-
-@dataclass(frozen=True)
-class TD3Config:
-    """TD3 (Fujimoto et al. 2018) through TorchRL's ``TD3Loss``: twin critics, target policy
-    smoothing, delayed actor and target updates; Gaussian exploration. Noise in action units."""
-
-    name: str = "td3"
-    updates_per_frame: float | None = None
-    policy_delay: int = 2          # critic updates per actor (and target) update
-    expl_sigma: float = 0.3        # std of the Gaussian exploration noise
-    policy_noise: float = 0.1      # std of the target-policy smoothing noise
-    noise_clip: float = 0.3        # its clip
-    quick_frames: int = 120_000    # the quick preset's train.frames: the delayed actor learns at half DDPG's pace
-    quick_restart_at: int = 36_000  # and its train.restart_at
+    def check(self) -> None:
+        """What the fields' types cannot say (ranges, relations): ``ConfigError`` naming the key."""
+        if self.updates_per_frame is not None and _number("algo.updates_per_frame", self.updates_per_frame) <= 0:
+            raise ConfigError("algo.updates_per_frame", self.updates_per_frame, "must be > 0 (or null)")
+        for key in ("quick_frames", "quick_restart_at"):
+            if _integer(f"algo.{key}", getattr(self, key)) < 0:
+                raise ConfigError(f"algo.{key}", getattr(self, key), "must be an integer ≥ 0")
 
 
-@dataclass(frozen=True)
-class SACConfig:
-    """SAC (Haarnoja et al. 2018) through TorchRL's ``SACLoss`` (v2: twin critics, no V net):
-    a tanh-Gaussian actor on the paper's trunk, temperature α tuned to ``target_entropy``."""
-
-    name: str = "sac"
-    updates_per_frame: float | None = 0.5
-    alpha_init: float = 0.1        # initial temperature
-    lr_alpha: float = 3.0e-4
-    target_entropy: float | None = None   # null: −m (TorchRL's "auto")
-    init_scale: float = 0.05       # the Gaussian's initial std before the tanh (×u_max in action units)
-    average_actor: bool = True     # keep a Polyak average of the actor (τ = train.tau): the target-actor
-                                   # candidate of train.eval_target (SACLoss keeps no target actor)
-    quick_frames: int = 80_000     # the quick preset's train.frames for this learner
-    quick_restart_at: int = 24_000  # and its train.restart_at
-
-
-ALGORITHMS = {"ddpg": DDPGConfig, "td3": TD3Config, "sac": SACConfig}
-AlgoConfig = DDPGConfig | TD3Config | SACConfig
+def _default_algo() -> AlgoConfig:
+    return load_algo("ddpg")
 
 
 @dataclass(frozen=True)
@@ -223,7 +213,7 @@ class RunConfig:
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
-    algo: AlgoConfig = field(default_factory=DDPGConfig)   # the algorithm of ``algo=`` (conf/algo/)
+    algo: AlgoConfig = field(default_factory=_default_algo)   # the learner of ``algo=`` (conf/algo/)
     policy: str | None = None
     policy_cache: str = "outputs/policies"
     seeds: tuple[int, ...] = ()        # every learner's training seeds evaluated (empty: the run's seed)
@@ -232,6 +222,11 @@ class RunConfig:
     sb3: str | None = None             # policy=sb3:PATH: a Stable-Baselines3 model, evaluated as controller "sb3"
     sb3_trusted: bool = False          # true: load it with SB3's own load, which unpickles it (runs its code)
 
+    def trains(self, controller: str) -> bool:
+        """Whether ``controller`` is one of this run's learners (its ``algo=`` or a learner of its
+        scenario), not AQC, AC or a policy handed in beside them (``policy=sb3:…``, the API's)."""
+        return is_learner(controller) and controller in (*self.controllers, self.algo.name)
+
     @property
     def train_seeds(self) -> tuple[int, ...]:
         """The learners' training seeds this run evaluates."""
@@ -239,10 +234,10 @@ class RunConfig:
 
     def for_learner(self, name: str) -> RunConfig:
         """This config with ``algo`` set to learner ``name``: the ``algo=`` group's settings when it
-        names that learner, else the learner's defaults (conf/algo/<name>.yaml equals them)."""
+        names that learner, else the learner's own ``conf/algo/<name>.yaml``."""
         if self.algo.name == name:
             return self
-        algo, t = ALGORITHMS[name](), self.train
+        algo, t = load_algo(name), self.train
         if t.preset == "quick" and (t.frames, t.restart_at) == (self.algo.quick_frames, self.algo.quick_restart_at):
             # the quick preset's length and restart horizon are the learner's own, unless overridden
             t = dataclasses.replace(t, frames=algo.quick_frames, restart_at=algo.quick_restart_at)
@@ -267,8 +262,6 @@ def register_schemas() -> None:
     cs = ConfigStore.instance()
     for group, node in SCHEMAS.items():
         cs.store(group=group, name="schema", node=_mutable(node))
-    for name, node in ALGORITHMS.items():
-        cs.store(group="algo", name=f"{name}_schema", node=_mutable(node))
 
 
 register_schemas()
@@ -355,9 +348,12 @@ def validate(cfg: dict) -> RunConfig:
     """Check a plain-dict config (``OmegaConf.to_container(cfg, resolve=True)``)."""
     sc = cfg.get("scenario") or {}
     controllers = tuple(sc.get("controllers", ["aqc"]))
+    algo_name = (cfg.get("algo") or {}).get("name")
     for c in controllers:
-        if c not in CONTROLLERS:
-            raise ConfigError("scenario.controllers", c, f"each must be one of {', '.join(CONTROLLERS)}")
+        if is_learner(c) and c != algo_name and c not in learner_names():
+            raise ConfigError("scenario.controllers", c, f"each must be one of {', '.join(MODEL_CONTROLLERS)} or a "
+                              f"learner ({', '.join(sorted({*learner_names(), algo_name} - {None}))}, or "
+                              "any algo=<name> of the search path)")
 
     plant = PlantConfig(**(cfg.get("plant") or {}))
     channel = ChannelConfig(**(cfg.get("channel") or {}))
@@ -520,8 +516,8 @@ def validate(cfg: dict) -> RunConfig:
         raise ConfigError("plant.A", plant.A,
                           f"must be unset for experiment={experiment} (its columns are the α2 axis)")
     train = validate_train(cfg.get("train") or {}, plant)
-    algo = validate_algo(cfg.get("algo") or {"name": "ddpg"})
-    learners = [c for c in controllers if c in LEARNERS]
+    algo = validate_algo(cfg["algo"]) if cfg.get("algo") else load_algo("ddpg")
+    learners = [c for c in controllers if is_learner(c)]
     if train.p_bar is not None and channel.model == "gilbert_elliott" and channel.burst_len < (
             need := train.p_bar[1] / (1 - train.p_bar[1])):
         raise ConfigError("channel.burst_len", channel.burst_len,
@@ -582,29 +578,42 @@ def _range(key: str, value: Any, inside: Callable[[float], bool], rule: str) -> 
 
 
 def validate_algo(raw: dict) -> AlgoConfig:
-    """Check the ``algo`` group (one of :data:`ALGORITHMS`)."""
-    name = raw.get("name")
-    if name not in ALGORITHMS:
-        raise ConfigError("algo.name", name, f"must be one of {', '.join(ALGORITHMS)}")
+    """The ``algo`` group as its learner's settings: the dataclass its ``_target_`` names (a
+    subclass of :class:`AlgoConfig`, defined in the learner's module), the yaml's values checked
+    against its fields' types by OmegaConf, then its own :meth:`AlgoConfig.check`."""
+    from hydra.utils import get_class
+    from omegaconf.errors import OmegaConfBaseException
+
+    raw = dict(raw)
+    target = raw.pop("_target_", None)
+    if not isinstance(target, str):
+        raise ConfigError("algo._target_", target, "must name the learner's settings dataclass (module.Class)")
     try:
-        a = ALGORITHMS[name](**raw)
-    except TypeError as e:
-        raise ConfigError("algo", sorted(raw), f"unknown key for algo={name} ({e})") from None
-    if a.updates_per_frame is not None and _number("algo.updates_per_frame", a.updates_per_frame) <= 0:
-        raise ConfigError("algo.updates_per_frame", a.updates_per_frame, "must be > 0 (or null)")
-    if isinstance(a, TD3Config):
-        if _integer("algo.policy_delay", a.policy_delay) < 1:
-            raise ConfigError("algo.policy_delay", a.policy_delay, "must be an integer ≥ 1")
-        for key in ("expl_sigma", "policy_noise", "noise_clip"):
-            if _number(f"algo.{key}", getattr(a, key)) < 0:
-                raise ConfigError(f"algo.{key}", getattr(a, key), "must be ≥ 0")
-    if isinstance(a, SACConfig):
-        for key in ("alpha_init", "lr_alpha", "init_scale"):
-            if _number(f"algo.{key}", getattr(a, key)) <= 0:
-                raise ConfigError(f"algo.{key}", getattr(a, key), "must be > 0")
-        if a.target_entropy is not None:
-            _number("algo.target_entropy", a.target_entropy)
-    return a
+        cls = get_class(target)
+    except Exception as e:  # noqa: BLE001 - any failure to import it is a wrong _target_
+        raise ConfigError("algo._target_", target, f"cannot be imported ({' '.join(str(e).split())[:200]})") from None
+    if not (isinstance(cls, type) and issubclass(cls, AlgoConfig)):
+        raise ConfigError("algo._target_", target, "must be a subclass of rl_vs_aqc.config.AlgoConfig")
+    try:
+        merged = OmegaConf.to_container(OmegaConf.merge(OmegaConf.structured(_mutable(cls)), raw),
+                                        throw_on_missing=True)
+    except OmegaConfBaseException as e:
+        key = f"algo.{e.key}" if getattr(e, "key", None) else "algo"
+        raise ConfigError(key, raw.get(e.key) if getattr(e, "key", None) else sorted(raw),
+                          " ".join(str(e).split("\n")[0].split())) from None
+    algo = cls(**merged)
+    algo.check()
+    return algo
+
+
+@functools.cache
+def load_algo(name: str) -> AlgoConfig:
+    """The settings of learner ``name`` from the package's ``conf/algo/<name>.yaml`` (read once)."""
+    path = CONF / "algo" / f"{name}.yaml"
+    if not path.is_file():
+        raise ConfigError("algo", name, f"must be a learner of conf/algo/ ({', '.join(learner_names())})")
+    raw = OmegaConf.to_container(OmegaConf.load(path), resolve=True)
+    return validate_algo({k: v for k, v in raw.items() if k != "defaults"})
 
 
 def _check_policy_observation(policy: str, train: TrainConfig) -> None:

@@ -4,14 +4,11 @@ with the overrides a command line would take."""
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from pathlib import Path
 
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from rl_vs_aqc.config import RunConfig, validate
-
-CONF = Path(__file__).resolve().parents[2] / "conf"
+from rl_vs_aqc.config import CONF, RunConfig, validate
 
 
 def as_list(overrides: Sequence[str] | Mapping) -> list[str]:

@@ -8,7 +8,7 @@ import torch
 from torch import Tensor
 from torchrl.envs import Compose, InitTracker, StepCounter, TransformedEnv
 
-from rl_vs_aqc.config import LEARNERS, RunConfig
+from rl_vs_aqc.config import RunConfig
 from rl_vs_aqc.design import AQCDesign, design_aqc
 from rl_vs_aqc.envs.quantized_plant import QuantizedPlantEnv
 from rl_vs_aqc.envs.transforms import DynamicsSwitch, EpisodeConditions, LearnerObservation, PacketLoss
@@ -94,12 +94,12 @@ def make_env(cfg: RunConfig, grid: Grid, plants: Plants, design: AQCDesign, cont
         plants.A, plants.B, grid.x0, levels=make_levels(cfg) if quantized else None,
         level_rule=rule, fixed_m2=q.fixed_m2, P=design.P, R=design.R, gamma=design.gamma,
         k_on=cfg.controller.k_on, mode=mode, x_div=cfg.eval.x_div, T_h=cfg.train.T_h, psi=cfg.train.psi,
-        action_bound=cfg.train.u_max if controller in LEARNERS else None, seed=cfg.seed,
+        action_bound=cfg.train.u_max if cfg.trains(controller) else None, seed=cfg.seed,
         max_steps=cfg.eval.horizon)
     loss = PacketLoss(grid.p_bar, grid.seed, model=cfg.channel.model,
                       burst_len=cfg.channel.burst_len, seed=cfg.seed)
     switch = DynamicsSwitch(plants.A_w, plants.B_w, grid.t_d, plants.A, plants.B)
-    extra = [LearnerObservation()] if controller in LEARNERS and cfg.train.observe_ack else []
+    extra = [LearnerObservation()] if cfg.trains(controller) and cfg.train.observe_ack else []
     return TransformedEnv(base, Compose(loss, switch, *extra))
 
 

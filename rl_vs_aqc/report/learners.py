@@ -27,13 +27,12 @@ from pathlib import Path
 
 import numpy as np
 
-from rl_vs_aqc.config import LEARNERS, ConfigError, RunConfig, check_block_keys, validate
+from rl_vs_aqc.config import ConfigError, RunConfig, check_block_keys, is_learner, learner_names, validate
 from rl_vs_aqc.io import atomic_write, read_records, write_json, write_text
 from rl_vs_aqc.report import stats
 
 DISTRIBUTIONS = ("nominal", "alpha2", "alpha2_loss", "alpha2_loss_ack")
 BASELINES = ("aqc", "ac")
-COST_ORDER = ("td3", "sac", "ddpg")  # slowest learner first, so the training pool ends together
 BOOTSTRAP_REPS = 2000
 
 
@@ -41,7 +40,7 @@ BOOTSTRAP_REPS = 2000
 class LearnersSpec:
     """The ``learners`` block of ``conf/experiment/learners.yaml``."""
 
-    algos: tuple[str, ...] = LEARNERS
+    algos: tuple[str, ...] = ("ddpg", "td3", "sac")  # any learners of the algo group (conf/algo/ or a search path)
     distributions: tuple[str, ...] = DISTRIBUTIONS
     alpha2: tuple[float, float] = (1.0, 5.0)
     p_bar: tuple[float, float] = (0.0, 0.3)
@@ -49,15 +48,22 @@ class LearnersSpec:
     at_alpha2: float = 2.0
 
 
+def training_cost(cfg: RunConfig) -> float:
+    """A training's updates, the order the pool takes them in (the costliest first, so it ends together)."""
+    return cfg.train.frames * (cfg.algo.updates_per_frame or cfg.train.updates_per_frame)
+
+
 def validate_spec(raw: dict | None) -> LearnersSpec:
     raw = dict(raw or {})
     check_block_keys("learners", raw, LearnersSpec)
     spec = LearnersSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()})
-    for key, allowed in (("algos", LEARNERS), ("distributions", DISTRIBUTIONS)):
+    for key, allowed in (("algos", None), ("distributions", DISTRIBUTIONS)):
         vals = getattr(spec, key)
-        bad = [v for v in vals if v not in allowed]
+        bad = [v for v in vals if (not is_learner(v)) if allowed is None] + [
+            v for v in vals if allowed is not None and v not in allowed]
         if bad or not vals or len(set(vals)) != len(vals):
-            raise ConfigError(f"learners.{key}", list(vals), f"must be distinct names from {', '.join(allowed)}")
+            names = ", ".join(allowed or (*learner_names(), "or any algo=<name> of the search path"))
+            raise ConfigError(f"learners.{key}", list(vals), f"must be distinct names from {names}")
     return spec
 
 
@@ -261,7 +267,7 @@ def answer(rows: list[dict], loss_levels: list[float], spec: LearnersSpec) -> di
     """Whether any learner row reaches AQC's robustness (its P(✓) interval reaches AQC's P(✓) at
     every loss level, and its median edge AQC's edge), where, and at what training cost."""
     aqc = next((r for r in rows if r["algo"] == "aqc"), None)
-    learners = [r for r in rows if r["algo"] in LEARNERS]
+    learners = [r for r in rows if is_learner(r["algo"])]
     if aqc is None or not learners:
         return {}
     def reaches(r, p):

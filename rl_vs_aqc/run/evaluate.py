@@ -14,7 +14,7 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase
 
-from rl_vs_aqc.config import AUTO_FUSED, AUTO_TRAJECTORIES, LEARNERS, RunConfig, evaluated_runs
+from rl_vs_aqc.config import AUTO_FUSED, AUTO_TRAJECTORIES, RunConfig, evaluated_runs, is_learner
 from rl_vs_aqc.controllers.aqc import AQCPolicy
 from rl_vs_aqc.controllers.callable import CallablePolicy
 from rl_vs_aqc.controllers.ddpg import DDPGPolicy
@@ -129,7 +129,7 @@ def evaluate(cfg: RunConfig, policies: dict[str, list[PolicyEntry]] | None = Non
     for controller in (*cfg.controllers, *(extra or {})):
         if extra and controller in extra:
             runs = [(extra[controller], None)]
-        elif controller in LEARNERS:
+        elif is_learner(controller):
             lcfg = cfg.for_learner(controller)
             entries = policies[controller]
             infos += [_policy_info(e, lcfg, s) for e, s in zip(entries, cfg.train_seeds, strict=True)]

@@ -24,12 +24,14 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import importlib
 import math
 import time
 import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import ModuleType
 
 import numpy as np
 import torch
@@ -50,7 +52,6 @@ from rl_vs_aqc.envs.build import make_env, make_plants, make_train_env
 from rl_vs_aqc.envs.transforms import SWITCH_STEPS, EpisodeConditions
 from rl_vs_aqc.evaluation.grid import make_grid
 from rl_vs_aqc.evaluation.rollout import METRIC_KEYS, rollout
-from rl_vs_aqc.training.algorithms import MODULES
 from rl_vs_aqc.training.algorithms.base import make_actor, obs_key
 from rl_vs_aqc.verdicts import rollout_metrics, tail_length
 
@@ -122,7 +123,7 @@ class NominalEvaluator:
         for (cfg, grid), plants in zip(self.parts, self.plants, strict=True):
             n0 = len(grid)
             g = grid if members == 1 else grid.subset(torch.arange(n0).repeat(members))
-            env = make_env(cfg, g, plants if members == 1 else make_plants(cfg, g), self.design, "ddpg")
+            env = make_env(cfg, g, plants if members == 1 else make_plants(cfg, g), self.design, cfg.algo.name)
             traj = rollout(env, policy, ev.horizon, keep=METRIC_KEYS)
             m = rollout_metrics(traj["x"], traj["v"], traj["eta"], traj["sector_violation"], traj["m2"],
                                 traj["ctrl_on"], traj["diverged"], tol=ev.tol, x_div=ev.x_div,
@@ -349,9 +350,10 @@ class Member:
                 **{f"{k}{s}": v for k, v in self.agent.state.items()}}
 
 
-def learner(cfg: RunConfig):
-    """The module of the learner ``cfg.algo`` (``build``, ``Update``)."""
-    return MODULES[cfg.algo.name]
+def learner(cfg: RunConfig) -> ModuleType:
+    """The module of the learner ``cfg.algo``: the one that defines its settings class (``build``,
+    ``Update``), whichever package it sits in."""
+    return importlib.import_module(type(cfg.algo).__module__)
 
 
 def _checkpoint(members: list[Member], upd) -> Checkpoint:

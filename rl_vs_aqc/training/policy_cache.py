@@ -25,7 +25,7 @@ import torch
 from filelock import FileLock
 
 from rl_vs_aqc import zoo
-from rl_vs_aqc.config import LEARNERS, RunConfig
+from rl_vs_aqc.config import RunConfig, is_learner, load_algo
 from rl_vs_aqc.controllers.ddpg_nets import Actor
 from rl_vs_aqc.design import AQCDesign
 from rl_vs_aqc.envs.build import nominal_design
@@ -67,7 +67,7 @@ def training_fingerprint(cfg: RunConfig) -> dict:
     extra = {"ensemble": True} if cfg.train.ensemble else {}
     if cfg.train.threads != 1:
         extra["threads"] = cfg.train.threads
-    if cfg.algo.name != "ddpg" or cfg.algo != type(cfg.algo)():
+    if cfg.algo != load_algo("ddpg"):
         extra["algo"] = dataclasses.asdict(cfg.algo)  # DDPG at its defaults keeps its old keys
     train = {k: v for k, v in dataclasses.asdict(cfg.train).items()
              if k not in _NOT_HASHED and _DEFAULT_DISTRIBUTION.get(k, ...) != v}
@@ -304,7 +304,7 @@ def resolve_policies(cfg: RunConfig, log_dir: Path | None = None, progress_bar: 
     (``<log_dir>`` for DDPG, ``<log_dir>/<learner>`` for the others)."""
     out: dict[str, list[PolicyEntry]] = {}
     design = None
-    for learner in (c for c in cfg.controllers if c in LEARNERS):
+    for learner in (c for c in cfg.controllers if is_learner(c)):
         lcfg = cfg.for_learner(learner)
         if not train and not lcfg.policy:
             missing = [s for s in cfg.train_seeds if not is_cached(dataclasses.replace(lcfg, seed=s))]

@@ -9,6 +9,8 @@ networks); :class:`Update` is the update of S ≥ 1 such members at once, stacke
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import Tensor
@@ -16,10 +18,15 @@ from torchrl.envs import EnvBase
 from torchrl.modules import OrnsteinUhlenbeckProcessModule
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 
-from rl_vs_aqc.config import RunConfig
+from rl_vs_aqc.config import AlgoConfig, RunConfig
 from rl_vs_aqc.controllers.ddpg_nets import actor_forward, critic_forward
 from rl_vs_aqc.training.algorithms.base import Agent, dims, make_actor, make_critic, obs_key, target_actor
 from rl_vs_aqc.training.stacked import Batch, StackedAdam, StackedUpdate, Stream, named, td0_target
+
+
+@dataclass(frozen=True)
+class DDPGConfig(AlgoConfig):
+    """DDPG's settings: those of every learner; its exploration and update read the ``train`` group."""
 
 
 def build(cfg: RunConfig, env: EnvBase) -> Agent:

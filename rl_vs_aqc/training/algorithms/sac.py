@@ -17,6 +17,7 @@ at once, stacked."""
 from __future__ import annotations
 
 import copy
+from dataclasses import dataclass
 
 import torch
 from tensordict.nn import NormalParamExtractor, TensorDictModule
@@ -26,10 +27,28 @@ from torchrl.envs import EnvBase
 from torchrl.modules import ProbabilisticActor, TanhNormal
 from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 
-from rl_vs_aqc.config import RunConfig, SACConfig
+from rl_vs_aqc.config import AlgoConfig, ConfigError, RunConfig
 from rl_vs_aqc.controllers.ddpg_nets import Actor, _linear
 from rl_vs_aqc.training.algorithms.base import Agent, dims, make_critic, obs_key
 from rl_vs_aqc.training.stacked import Batch, StackedAdam, StackedUpdate, Stream, named, td0_target, twin_q
+
+
+@dataclass(frozen=True)
+class SACConfig(AlgoConfig):
+    """SAC's settings (their values in conf/algo/sac.yaml)."""
+
+    alpha_init: float              # initial temperature
+    lr_alpha: float                # its learning rate
+    target_entropy: float | None   # null: −m (TorchRL's "auto")
+    init_scale: float              # the Gaussian's initial std before the tanh (×u_max in action units)
+    average_actor: bool            # keep a Polyak average of the actor (τ = train.tau): the target-actor
+                                   # candidate of train.eval_target (SACLoss keeps no target actor)
+
+    def check(self) -> None:
+        super().check()
+        for key in ("alpha_init", "lr_alpha", "init_scale"):
+            if getattr(self, key) <= 0:
+                raise ConfigError(f"algo.{key}", getattr(self, key), "must be > 0")
 
 
 class GaussianActor(nn.Module):

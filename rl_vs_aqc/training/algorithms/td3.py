@@ -9,6 +9,8 @@ networks); :class:`Update` is the update of S ≥ 1 members at once, stacked."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import Tensor
@@ -16,10 +18,28 @@ from torchrl.envs import EnvBase
 from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import SoftUpdate, TD3Loss, ValueEstimators
 
-from rl_vs_aqc.config import RunConfig, TD3Config
+from rl_vs_aqc.config import AlgoConfig, ConfigError, RunConfig
 from rl_vs_aqc.training.algorithms import ddpg
 from rl_vs_aqc.training.algorithms.base import Agent, dims, make_actor, make_critic, obs_key, target_actor
 from rl_vs_aqc.training.stacked import Batch, Stream, td0_target, twin_q
+
+
+@dataclass(frozen=True)
+class TD3Config(AlgoConfig):
+    """TD3's settings (noise in action units; their values in conf/algo/td3.yaml)."""
+
+    policy_delay: int      # critic updates per actor (and target) update
+    expl_sigma: float      # std of the Gaussian exploration noise
+    policy_noise: float    # std of the target-policy smoothing noise
+    noise_clip: float      # its clip
+
+    def check(self) -> None:
+        super().check()
+        if self.policy_delay < 1:
+            raise ConfigError("algo.policy_delay", self.policy_delay, "must be an integer ≥ 1")
+        for key in ("expl_sigma", "policy_noise", "noise_clip"):
+            if getattr(self, key) < 0:
+                raise ConfigError(f"algo.{key}", getattr(self, key), "must be ≥ 0")
 
 
 def build(cfg: RunConfig, env: EnvBase) -> Agent:

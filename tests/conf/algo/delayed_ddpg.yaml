@@ -1,0 +1,8 @@
+# A learner outside the package (tests/plugin_learner.py): on the search path with
+# hydra.searchpath=[file://<repo>/tests/conf] and the tests/ directory importable.
+_target_: plugin_learner.DelayedDDPGConfig
+name: delayed_ddpg
+updates_per_frame: null
+quick_frames: 80000
+quick_restart_at: 24000
+actor_every: 2

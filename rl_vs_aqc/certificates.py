@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 if TYPE_CHECKING:  # the actor's type only: the mathematics reads its weights, it needs no network code
-    from rl_vs_aqc.controllers.ddpg_nets import Actor
+    from rl_vs_aqc.controllers.networks import Actor
 
 LMI_MARGIN = 1e-7  # a certified LMI's largest eigenvalue is at most −LMI_MARGIN (checked in numpy)
 

@@ -60,7 +60,7 @@ def compose_cfg(tmp_path: Path, *overrides: str) -> tuple[RunConfig, dict]:
 def linear_actor(K, a=0.01, bias=0.0):
     """The paper's actor made μ(x) ≈ K x near 0 (one hidden unit used, small pre-activations):
     v₁ = aKx, μ = u_max tanh(tanh(v₁)/(a u_max) + bias)."""
-    from rl_vs_aqc.controllers.ddpg_nets import Actor
+    from rl_vs_aqc.controllers.networks import Actor
 
     actor = Actor(2, 1, last_init=None)
     with torch.no_grad():

@@ -22,7 +22,7 @@ from rl_vs_aqc.certificates import (
     sector_form,
     sector_loop,
 )
-from rl_vs_aqc.controllers.ddpg_nets import Actor
+from rl_vs_aqc.controllers.networks import Actor
 
 
 def _plant(alpha):

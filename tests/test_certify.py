@@ -11,7 +11,7 @@ from helpers import linear_actor
 
 import rl_vs_aqc
 from rl_vs_aqc.certificates import LMI_MARGIN
-from rl_vs_aqc.controllers.ddpg_nets import Actor
+from rl_vs_aqc.controllers.networks import Actor
 from rl_vs_aqc.design import design_aqc, max_guaranteed_loss
 from rl_vs_aqc.plant import second_order
 from rl_vs_aqc.run import certify

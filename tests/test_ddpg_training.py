@@ -13,7 +13,7 @@ from rl_vs_aqc.envs.build import make_design, make_plants
 from rl_vs_aqc.evaluation.grid import make_grid
 from rl_vs_aqc.io import read_trajectories
 from rl_vs_aqc.pipeline import run
-from rl_vs_aqc.training.loop import CheckpointDamaged, NominalEvaluator, train, untrained_actor
+from rl_vs_aqc.training.loop import CheckpointDamaged, SelectionEvaluator, train, untrained_actor
 from rl_vs_aqc.training.policy_cache import PolicyCacheError, get_policy, load_policy
 
 
@@ -151,7 +151,7 @@ def test_short_training_stabilizes_from_one_x0(tmp_path):
     cfg, _ = compose_cfg(tmp_path, "x0=[[1.0,-1.0]]", "train.frames=19200", "train.eval_every=1600", "seed=0")
     design = _design(cfg)
     res = train(cfg, design, tmp_path / "w", progress_bar=False)[0]
-    ev = NominalEvaluator(cfg, design, x0=cfg.x0)  # the test x0, which the selection never saw
+    ev = SelectionEvaluator(cfg, design, x0=cfg.x0)  # the test x0, which the selection never saw
     trained, untrained = ev(res.actor), ev(untrained_actor(cfg))
     assert trained["n_stable"] == 1, trained
     assert trained["iae"] < untrained["iae"]
@@ -231,7 +231,7 @@ def test_selection_states_are_held_out_from_the_test_x0_and_the_cache_key_ignore
     strata = np.floor((states - cfg.train.x0_low) / (cfg.train.x0_high - cfg.train.x0_low) * 8)
     assert all(sorted(strata[:, i]) == list(range(8)) for i in range(2))
     for c in (cfg, other):
-        ev = NominalEvaluator(c, _design(c))
+        ev = SelectionEvaluator(c, _design(c))
         assert ev.parts[0][1].x0.tolist() == states.tolist()  # the same states whatever the test x0
     assert fingerprint_hash(training_fingerprint(cfg)) == fingerprint_hash(training_fingerprint(other))
     assert "x0" not in json.dumps(training_fingerprint(cfg)["selection"])

@@ -104,12 +104,12 @@ def test_thread_count_and_ensemble_get_their_own_cache_keys(tmp_path):
 
 
 def test_one_batched_evaluation_equals_each_member_alone(tmp_path):
-    from rl_vs_aqc.controllers.ddpg import StackedActorPolicy
-    from rl_vs_aqc.controllers.ddpg_nets import Actor
-    from rl_vs_aqc.training.loop import NominalEvaluator
+    from rl_vs_aqc.controllers.actor_policy import StackedActorPolicy
+    from rl_vs_aqc.controllers.networks import Actor
+    from rl_vs_aqc.training.loop import SelectionEvaluator
 
     cfg, _ = compose_cfg(tmp_path, "eval.horizon=60")
-    ev = NominalEvaluator(cfg, design_for(cfg))
+    ev = SelectionEvaluator(cfg, design_for(cfg))
     torch.manual_seed(3)
     actors = [Actor(2, 1, last_init=None) for _ in range(3)]  # untrained: large, distinct gains
     stacked = {k: torch.stack([dict(a.named_parameters())[k].detach() for a in actors])

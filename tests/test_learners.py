@@ -363,7 +363,7 @@ def test_an_attempt_near_the_verdict_once_in_three_evaluations_is_not_restarted(
         return [{"n_stable": 0, "stable_fraction": 0.0, "worst_tail": 0.5 if len(calls) % 3 == 0 else 1e6,
                  "iae": 1.0}]
 
-    monkeypatch.setattr(loop.NominalEvaluator, "many", verdict)
+    monkeypatch.setattr(loop.SelectionEvaluator, "many", verdict)
     cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN, "train.frames=1600", "train.restart_at=200", "train.attempts=3",
                          "train.eval_every=200", "train.eval_target=false")
     res = train(cfg, _design(cfg), tmp_path / "w", progress_bar=False)[0]
@@ -381,7 +381,7 @@ def test_restarts_judge_the_nominal_plant_not_the_distributions_corners(tmp_path
         return [{"n_stable": 3, "stable_fraction": 0.2, "worst_tail": 1e6, "iae": 1.0, "nominal_n_stable": 3,
                  "nominal_worst_tail": nominal_tail}]
 
-    monkeypatch.setattr(loop.NominalEvaluator, "many", verdict)
+    monkeypatch.setattr(loop.SelectionEvaluator, "many", verdict)
     cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN, "train.frames=2400", "train.restart_at=600", "train.attempts=3",
                          "train.eval_every=200", "train.eval_target=false")
     res = train(cfg, _design(cfg), tmp_path / "w", progress_bar=False)[0]
@@ -389,8 +389,8 @@ def test_restarts_judge_the_nominal_plant_not_the_distributions_corners(tmp_path
 
 
 def test_the_evaluators_nominal_tail_is_the_nominal_evaluation(tmp_path):
-    from rl_vs_aqc.controllers.ddpg_nets import Actor
-    from rl_vs_aqc.training.loop import NominalEvaluator
+    from rl_vs_aqc.controllers.networks import Actor
+    from rl_vs_aqc.training.loop import SelectionEvaluator
 
     nominal, _ = compose_cfg(tmp_path, "eval.horizon=60")
     randomized, _ = compose_cfg(tmp_path, "eval.horizon=60", "train.alpha2=[1,4]", "train.p_bar=[0,0.3]")
@@ -398,7 +398,8 @@ def test_the_evaluators_nominal_tail_is_the_nominal_evaluation(tmp_path):
     actor = Actor(2, 1, last_init=None)
     with torch.no_grad():  # a gain near K_g: stable on the nominal plant, not on every corner
         actor.hidden.weight.mul_(0.5)
-    a, b = NominalEvaluator(nominal, _design(nominal))(actor), NominalEvaluator(randomized, _design(randomized))(actor)
+    a = SelectionEvaluator(nominal, _design(nominal))(actor)
+    b = SelectionEvaluator(randomized, _design(randomized))(actor)
     assert "nominal_worst_tail" not in a and b["nominal_worst_tail"] == pytest.approx(a["worst_tail"], rel=1e-12)
     assert b["nominal_n_stable"] == a["n_stable"] and b["worst_tail"] >= b["nominal_worst_tail"]
     assert b["worst_tail"] != b["nominal_worst_tail"]  # the corners differ, so the two tails are two numbers
@@ -440,7 +441,7 @@ def test_keep_best_keeps_the_best_evaluation_not_the_last(tmp_path, monkeypatch)
         seen.append({k: v[0].detach().clone() for k, v in policy.params.items()})
         return [{"n_stable": n, "stable_fraction": n / 3, "worst_tail": tail, "iae": 1.0}]
 
-    monkeypatch.setattr(loop.NominalEvaluator, "many", verdict)
+    monkeypatch.setattr(loop.SelectionEvaluator, "many", verdict)
     cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN, "train.frames=800", "train.eval_every=200", "train.eval_target=false",
                          "train.restart_at=0")
     res = train(cfg, _design(cfg), tmp_path / "w", progress_bar=False)[0]

@@ -60,8 +60,8 @@ from rl_vs_aqc.certificates import (
     sector_form,
     sector_loop,
 )
-from rl_vs_aqc.controllers.ddpg import DDPGPolicy
-from rl_vs_aqc.controllers.ddpg_nets import Actor
+from rl_vs_aqc.controllers.actor_policy import ActorPolicy
+from rl_vs_aqc.controllers.networks import Actor
 from rl_vs_aqc.design import max_guaranteed_loss
 from rl_vs_aqc.envs.build import make_levels, make_plants
 from rl_vs_aqc.evaluation.grid import make_grid
@@ -340,7 +340,7 @@ def simulate_unquantized(cfg, actor: Actor, alpha2: float, x0: np.ndarray, dtype
         experiment=None, certify=False, controller=dataclasses.replace(cfg.controller, k_on=0),
         quantizer=dataclasses.replace(cfg.quantizer, enabled=False),
         eval=dataclasses.replace(cfg.eval, n_seeds=1, trajectories=False, tb_traces=0, shard=None, fused=False))
-    policy = DDPGPolicy(copy.deepcopy(actor).to(dtype), gain=False, n_state=len(x0[0]))
+    policy = ActorPolicy(copy.deepcopy(actor).to(dtype), gain=False, n_state=len(x0[0]))
     return evaluate(sim, extra={"learned": policy}).records
 
 

@@ -15,9 +15,9 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase
 
 from rl_vs_aqc.config import AUTO_FUSED, AUTO_TRAJECTORIES, RunConfig, evaluated_runs, is_learner
+from rl_vs_aqc.controllers.actor_policy import ActorPolicy
 from rl_vs_aqc.controllers.aqc import AQCPolicy
 from rl_vs_aqc.controllers.callable import CallablePolicy
-from rl_vs_aqc.controllers.ddpg import DDPGPolicy
 from rl_vs_aqc.design import AQCDesign, max_guaranteed_loss
 from rl_vs_aqc.envs.build import DTYPE, Plants, fixed_level, make_design, make_env, make_levels, make_plants
 from rl_vs_aqc.evaluation.fused import fused_rollout, problem, supports
@@ -133,7 +133,7 @@ def evaluate(cfg: RunConfig, policies: dict[str, list[PolicyEntry]] | None = Non
             lcfg = cfg.for_learner(controller)
             entries = policies[controller]
             infos += [_policy_info(e, lcfg, s) for e, s in zip(entries, cfg.train_seeds, strict=True)]
-            runs = [(DDPGPolicy(e.actor, gain=cfg.eval.trajectories, key=obs_key(lcfg), n_state=plants.A.shape[-1]), s)
+            runs = [(ActorPolicy(e.actor, gain=cfg.eval.trajectories, key=obs_key(lcfg), n_state=plants.A.shape[-1]), s)
                     for e, s in zip(entries, cfg.train_seeds, strict=True)]
         else:
             runs = [(None, None)]  # AQC/AC: built per chunk, for its plants

@@ -45,8 +45,8 @@ from torchrl.record.loggers import TensorboardLogger
 from tqdm import tqdm
 
 from rl_vs_aqc.config import RunConfig, TrainConfig
-from rl_vs_aqc.controllers.ddpg import DDPGPolicy, StackedActorPolicy
-from rl_vs_aqc.controllers.ddpg_nets import Actor, policy_at_origin
+from rl_vs_aqc.controllers.actor_policy import ActorPolicy, StackedActorPolicy
+from rl_vs_aqc.controllers.networks import Actor, policy_at_origin
 from rl_vs_aqc.design import AQCDesign
 from rl_vs_aqc.envs.build import make_env, make_plants, make_train_env
 from rl_vs_aqc.envs.transforms import SWITCH_STEPS, EpisodeConditions
@@ -87,7 +87,7 @@ def selection_states(t: TrainConfig, n: int) -> list[list[float]]:
     return (t.x0_low + (t.x0_high - t.x0_low) * u).tolist()
 
 
-class NominalEvaluator:
+class SelectionEvaluator:
     """Noise-free rollouts of an actor from the selection states (:func:`selection_states`, or the
     given ``x0``): on the nominal plant (η ≡ 1, no switch) and, for a randomized training
     distribution, on its corner plants: α2 ∈ {lo, mid, hi} of ``train.alpha2`` switched at
@@ -112,7 +112,7 @@ class NominalEvaluator:
         self.cfg, self.design, self.n_state = nominal, design, len(x0[0])
 
     def __call__(self, actor: Actor) -> dict[str, float]:
-        return self.many(DDPGPolicy(copy.deepcopy(actor).float(), gain=False, key=obs_key(self.cfg),
+        return self.many(ActorPolicy(copy.deepcopy(actor).float(), gain=False, key=obs_key(self.cfg),
                                     n_state=self.n_state), 1)[0]
 
     def many(self, policy: TensorDictModuleBase, members: int) -> list[dict[str, float]]:
@@ -197,7 +197,7 @@ class Progress:
             return f0, int(round(batch.numel() * (cfg.algo.updates_per_frame or t.updates_per_frame)))
         return f0, 0
 
-    def evaluate(self, ev: dict[str, float], actor: Actor, n_state: int | None = None,
+    def keep_best(self, ev: dict[str, float], actor: Actor, n_state: int | None = None,
                  candidate: str = "online") -> dict:
         """Keep ``actor`` if its evaluation ``ev`` is the best so far; returns the curve's fields
         (the evaluation, μ(0) and ∂μ/∂x(0))."""
@@ -403,7 +403,7 @@ def train(cfg: RunConfig, design: AQCDesign, work_dir: Path | None = None, seeds
         resumed_from = members[0].prog.frames
         print(f"{cfg.algo.name.upper()} seeds {[c.seed for c in cfgs]}: resumed from the checkpoint at "
               f"{resumed_from} frames, {t.frames - resumed_from} to go", flush=True)
-    evaluator = NominalEvaluator(cfg, design)  # one batched rollout evaluates every member
+    evaluator = SelectionEvaluator(cfg, design)  # one batched rollout evaluates every member
     key, n_state, S = obs_key(cfg), len(cfg.x0[0]), len(members)
     policy, targets = (None if p is None else StackedActorPolicy(p, t.u_max, t.obs_scale, key=key)
                        for p in (upd.actor_params(), upd.target_params() if t.eval_target else None))
@@ -494,10 +494,10 @@ def _record(mb: Member, batch: TensorDictBase, losses: dict, s: int, ev: dict | 
            "noise_scale": mb.agent.noise_scale()}
     restart = False
     if ev is not None:
-        row.update(prog.evaluate(ev, mb.agent.actor(), n_state))
+        row.update(prog.keep_best(ev, mb.agent.actor(), n_state))
         tails = [_nominal_tail(ev)]
         if ev_t is not None:  # the target actor (Polyak average), kept when it scores better
-            prog.evaluate(ev_t, mb.agent.target_actor(), n_state, candidate="target")
+            prog.keep_best(ev_t, mb.agent.target_actor(), n_state, candidate="target")
             row.update(eval_target_n_stable=ev_t["n_stable"], eval_target_worst_tail=ev_t["worst_tail"])
             tails.append(_nominal_tail(ev_t))
         restart = prog.judge_attempt(t, min(tails))

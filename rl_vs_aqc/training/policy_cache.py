@@ -26,7 +26,7 @@ from filelock import FileLock
 
 from rl_vs_aqc import zoo
 from rl_vs_aqc.config import RunConfig, is_learner, load_algo
-from rl_vs_aqc.controllers.ddpg_nets import Actor
+from rl_vs_aqc.controllers.networks import Actor
 from rl_vs_aqc.design import AQCDesign
 from rl_vs_aqc.envs.build import nominal_design
 from rl_vs_aqc.io import write_json

@@ -18,7 +18,7 @@ import torch
 from tensordict import TensorDictBase
 from torch import Tensor
 
-from rl_vs_aqc.controllers.ddpg_nets import critic_forward
+from rl_vs_aqc.controllers.networks import critic_forward
 
 Batch = dict[str, Tensor]  # "observation", "action", "next_observation", "reward", "terminated": (S, B, ...)
 

@@ -14,7 +14,7 @@ from torchrl.modules import ValueOperator
 from torchrl.objectives import LossModule
 
 from rl_vs_aqc.config import RunConfig, TrainConfig
-from rl_vs_aqc.controllers.ddpg_nets import Actor, Critic
+from rl_vs_aqc.controllers.networks import Actor, Critic
 from rl_vs_aqc.envs.transforms import LEARNER_OBS
 from rl_vs_aqc.training.stacked import named
 

@@ -19,7 +19,7 @@ from torchrl.modules import OrnsteinUhlenbeckProcessModule
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 
 from rl_vs_aqc.config import AlgoConfig, RunConfig
-from rl_vs_aqc.controllers.ddpg_nets import actor_forward, critic_forward
+from rl_vs_aqc.controllers.networks import actor_forward, critic_forward
 from rl_vs_aqc.training.algorithms.base import Agent, dims, make_actor, make_critic, obs_key, target_actor
 from rl_vs_aqc.training.stacked import Batch, StackedAdam, StackedUpdate, Stream, named, td0_target
 

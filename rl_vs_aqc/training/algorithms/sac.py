@@ -28,7 +28,7 @@ from torchrl.modules import ProbabilisticActor, TanhNormal
 from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 
 from rl_vs_aqc.config import AlgoConfig, ConfigError, RunConfig
-from rl_vs_aqc.controllers.ddpg_nets import Actor, _linear
+from rl_vs_aqc.controllers.networks import Actor, _linear
 from rl_vs_aqc.training.algorithms.base import Agent, dims, make_critic, obs_key
 from rl_vs_aqc.training.stacked import Batch, StackedAdam, StackedUpdate, Stream, named, td0_target, twin_q
 

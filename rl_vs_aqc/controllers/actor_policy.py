@@ -1,4 +1,4 @@
-"""``DDPGPolicy``: a trained actor (DDPG's, or any learner's noise-free policy), frozen, as a policy
+"""``ActorPolicy``: a trained actor (DDPG's, or any learner's noise-free policy), frozen, as a policy
 module of the evaluation path.
 
 Reads ``key`` (x(k), or ``"learner_obs"`` = [x, η(k−1), (ηv)(k−1)] for a learner trained with
@@ -15,10 +15,10 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import Tensor
 
-from rl_vs_aqc.controllers.ddpg_nets import Actor, actor_forward
+from rl_vs_aqc.controllers.networks import Actor, actor_forward
 
 
-class DDPGPolicy(TensorDictModuleBase):
+class ActorPolicy(TensorDictModuleBase):
     def __init__(self, actor: Actor, gain: bool = True, key: str = "observation", n_state: int | None = None):
         super().__init__()
         self.actor = actor.eval()
@@ -42,7 +42,7 @@ class DDPGPolicy(TensorDictModuleBase):
 
 class StackedActorPolicy(TensorDictModuleBase):
     """The members' actors as one frozen policy over member-major plants: member s acts on plants
-    s·k … (s+1)·k − 1 (``NominalEvaluator.many``), in the actors' precision like ``DDPGPolicy``."""
+    s·k … (s+1)·k − 1 (``SelectionEvaluator.many``), in the actors' precision like ``ActorPolicy``."""
 
     def __init__(self, params: dict[str, Tensor], u_max: float, obs_scale: float, key: str = "observation"):
         super().__init__()

@@ -1,4 +1,4 @@
-"""The paper's DDPG networks (section "Deep Deterministic Policy Gradient", SPEC §4).
+"""The paper's DDPG networks, every learner's (section "Deep Deterministic Policy Gradient", SPEC §4).
 
 Actor (eq:actor): ``x → 25 (tanh) → m``, output ``u_max · tanh`` (the paper's "softmax" cannot
 apply to one output; a bounded output is what |u| < 𝒜_φ = 100 needs). Critic (eq:critic):

@@ -2,8 +2,8 @@
 
 import torch
 
-from rl_vs_aqc.controllers.ddpg import DDPGPolicy
-from rl_vs_aqc.controllers.ddpg_nets import Actor, Critic, policy_at_origin
+from rl_vs_aqc.controllers.actor_policy import ActorPolicy
+from rl_vs_aqc.controllers.networks import Actor, Critic, policy_at_origin
 
 
 def test_actor_shapes_and_bound():
@@ -45,7 +45,7 @@ def test_policy_module_casts_and_writes_gain():
     from tensordict import TensorDict
     a = Actor()
     td = TensorDict(observation=torch.randn(4, 2, dtype=torch.float64), batch_size=[4])
-    out = DDPGPolicy(a)(td)
+    out = ActorPolicy(a)(td)
     assert out["action"].dtype == torch.float64 and out["gain"].shape == (4, 1, 2)
     torch.testing.assert_close(out["action"].float(), a(td["observation"].float()).detach())
 

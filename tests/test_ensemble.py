@@ -181,7 +181,7 @@ def test_a_member_restarts_in_its_slot_as_its_seed_restarts_alone(tmp_path):
 
 
 @pytest.mark.parametrize("over, stop", [
-    ([], 2),
+    pytest.param([], 2, marks=pytest.mark.slow),  # make test: < 4 minutes (the single seed's resume tests run there)
     # member 0 restarts at 600 frames (see the test above); stopped at 1000, resumed there in its second attempt
     pytest.param(["train.frames=1200", "train.eval_every=200", "train.restart_at=400", "train.attempts=2",
                   "train.restart_tail=1.36e6"], 5, marks=pytest.mark.slow)])

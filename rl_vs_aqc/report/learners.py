@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from hydra.errors import MissingConfigException
 
 from rl_vs_aqc.config import ConfigError, RunConfig, check_block_keys, is_learner, learner_names, validate
 from rl_vs_aqc.io import atomic_write, read_records, write_json, write_text
@@ -104,8 +105,12 @@ def compose_rows(compose: Callable[[list[str]], dict], overrides: list[str]
     rows = []
     for algo in spec.algos:
         for dist in spec.distributions:
-            raw = compose(["experiment=learners", *overrides, f"algo={algo}", f"scenario.controllers=[{algo}]",
-                           f"scenario.name=learners_{algo}_{dist}", *distribution_overrides(dist, spec)])
+            try:
+                raw = compose(["experiment=learners", *overrides, f"algo={algo}", f"scenario.controllers=[{algo}]",
+                               f"scenario.name=learners_{algo}_{dist}", *distribution_overrides(dist, spec)])
+            except MissingConfigException:
+                raise ConfigError("learners.algos", list(spec.algos), f"{algo} is not a learner of the algo group "
+                                  f"({', '.join(learner_names())}, or a search path's)") from None
             rows.append(Row(algo, dist, validate(raw), raw))
     return spec, base, base_raw, rows
 

@@ -398,9 +398,9 @@ def train(cfg: RunConfig, design: AQCDesign, work_dir: Path | None = None, seeds
     cfgs = [dataclasses.replace(cfg, seed=s) for s in (seeds or (cfg.seed,))]
     members = [Member(c, design, Progress()) for c in cfgs]
     upd = learner(cfg).Update([mb.agent for mb in members], cfg)
-    resumed_from = None
-    if t.resume and work_dir is not None and _resume(cfgs, design, members, upd, work_dir):
-        resumed_from = members[0].prog.frames
+    resumed_from = members[0].prog.frames if t.resume and work_dir and _resume(cfgs, design, members, upd,
+                                                                                 work_dir) else None
+    if resumed_from is not None:
         print(f"{cfg.algo.name.upper()} seeds {[c.seed for c in cfgs]}: resumed from the checkpoint at "
               f"{resumed_from} frames, {t.frames - resumed_from} to go", flush=True)
     evaluator = SelectionEvaluator(cfg, design)  # one batched rollout evaluates every member
@@ -408,11 +408,9 @@ def train(cfg: RunConfig, design: AQCDesign, work_dir: Path | None = None, seeds
     policy, targets = (None if p is None else StackedActorPolicy(p, t.u_max, t.obs_scale, key=key)
                        for p in (upd.actor_params(), upd.target_params() if t.eval_target else None))
     loggers = [TensorboardLogger(exp_name="train", log_dir=str(d)) if d else None for d in log_dirs or [None] * S]
-    desc = cfg.algo.name.upper() + (f" ×{S}" if S > 1 else "")
-    bar = tqdm(total=t.frames, initial=members[0].prog.frames, unit="frame", desc=desc,
-               disable=not progress_bar, mininterval=2.0)
-    K_g = design.K_g[0].flatten().tolist()
-    start, t0 = time.perf_counter(), members[0].prog.seconds
+    bar = tqdm(total=t.frames, initial=members[0].prog.frames, unit="frame", mininterval=2.0,
+               desc=cfg.algo.name.upper() + (f" ×{S}" if S > 1 else ""), disable=not progress_bar)
+    K_g, start, t0 = design.K_g[0].flatten().tolist(), time.perf_counter(), members[0].prog.seconds
     while members[0].prog.frames < t.frames:
         batches, f0, n_upd = _collect(members)
         losses = _update(members, upd, n_upd, t.batch_size)
@@ -426,11 +424,7 @@ def train(cfg: RunConfig, design: AQCDesign, work_dir: Path | None = None, seeds
                 restarts.append(s)
             if on_batch is not None:
                 on_batch(s, mb)
-        for s in restarts:  # a fresh attempt in slot s (networks, buffer, exploration, Adam); the others go on
-            members[s].collector.shutdown()
-            members[s].prog.next_attempt()
-            members[s] = Member(cfgs[s], design, members[s].prog)
-            upd.adopt(s, members[s].agent)
+        _restart(members, restarts, cfgs, design, upd)
         lead = members[0].prog
         bar.update(batches[0].numel())
         bar.set_postfix(all_stable=f"{sum(mb.prog.best.get('n_stable') == evaluator.n_rollouts for mb in members)}/{S}",
@@ -445,12 +439,26 @@ def train(cfg: RunConfig, design: AQCDesign, work_dir: Path | None = None, seeds
         if stop_after_batches is not None and lead.batches >= stop_after_batches:
             break
     bar.close()
+    _close(members, loggers)
+    return [dataclasses.replace(mb.prog.result(t, mb.agent.actor(), K_g, n_state), ensemble_size=S,
+                                resumed_from=resumed_from) for mb in members]
+
+
+def _restart(members: list[Member], slots: list[int], cfgs: list[RunConfig], design: AQCDesign, upd) -> None:
+    """A fresh attempt in each of ``slots`` (networks, buffer, exploration, Adam state, the next
+    attempt's seed); the other members go on."""
+    for s in slots:
+        members[s].collector.shutdown()
+        members[s].prog.next_attempt()
+        members[s] = Member(cfgs[s], design, members[s].prog)
+        upd.adopt(s, members[s].agent)
+
+
+def _close(members: list[Member], loggers: list[TensorboardLogger | None]) -> None:
     for mb, lg in zip(members, loggers, strict=True):
         mb.collector.shutdown()
         if lg:
             lg.experiment.flush()
-    return [dataclasses.replace(mb.prog.result(t, mb.agent.actor(), K_g, n_state), ensemble_size=S,
-                                resumed_from=resumed_from) for mb in members]
 
 
 def _collect(members: list[Member]) -> tuple[list[TensorDictBase], int, int]:

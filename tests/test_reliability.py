@@ -405,11 +405,18 @@ def test_the_interrupt_line_says_how_to_continue_a_training(capsys):
 
 
 @pytest.mark.slow
-def test_an_interrupted_ensemble_training_says_it_keeps_no_checkpoint(tmp_path):
+def test_an_interrupted_ensemble_training_says_how_to_resume_and_resumes(tmp_path):
+    """An ensemble keeps checkpoints as a single seed does: the interrupt line offers
+    train.resume=true, and the rerun with it finishes both members' entries."""
     cache = tmp_path / "c"
     proc = subprocess.Popen(_train_cmd(cache, tmp_path / "r", "train.ensemble=true", "seeds=[0,1]"), cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_default_sigint)
     _signal_when(proc, lambda: bool(list(cache.glob("*.lock"))), signal.SIGINT, delay=1.0)
     _, stderr = proc.communicate(timeout=120)
     last = stderr.strip().replace("\r", "\n").splitlines()[-1]
-    assert proc.returncode == 130 and last.startswith("interrupted: ") and "keeps no checkpoint" in last, stderr[-2000:]
+    assert proc.returncode == 130 and last.startswith("interrupted: ") and "rerun with train.resume=true" in last, \
+        stderr[-2000:]
+    cmd = _train_cmd(cache, tmp_path / "r2", "train.ensemble=true", "seeds=[0,1]", "train.resume=true")
+    again = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert len([d for d in cache.iterdir() if (d / "actor.pt").is_file()]) == 2

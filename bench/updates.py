@@ -19,8 +19,9 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
+from helpers import stacked_batch, transition_batch  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
-from test_stacked_update import Oracle, Stream, _batch, _stacked  # noqa: E402
+from test_stacked_update import Oracle, Stream  # noqa: E402
 
 from rl_vs_aqc.config.compose import compose_config  # noqa: E402
 from rl_vs_aqc.envs.build import make_train_env, nominal_design  # noqa: E402
@@ -35,7 +36,7 @@ def _setup(algo: str, S: int, batch: int = 256):
         torch.manual_seed(s)
         agents.append(mod.build(cfg, env))
     g = torch.Generator().manual_seed(1)
-    tds = [[_batch(g, batch) for _ in range(S)] for _ in range(20)]
+    tds = [[transition_batch(g, batch) for _ in range(S)] for _ in range(20)]
     return cfg, mod, agents, tds
 
 
@@ -43,7 +44,7 @@ def stacked_per_s(algo: str, S: int, n: int = 300) -> float:
     """Member-updates/s of the stacked update."""
     cfg, mod, agents, tds = _setup(algo, S)
     upd, streams = mod.Update(agents, cfg), [Stream(s) for s in range(S)]
-    batches = [_stacked(b) for b in tds]
+    batches = [stacked_batch(b) for b in tds]
     for i in range(20):
         upd.update(batches[i % 20], i, streams)
     t0 = time.perf_counter()
@@ -109,7 +110,7 @@ def vmapped_ddpg_per_s(S: int, n: int = 100) -> float:
     _, mod, fresh, _ = _setup("ddpg", S)
     upd, streams = mod.Update(fresh, cfg), [Stream(s) for s in range(S)]
     for i in range(5):
-        upd.update(_stacked(tds[i % 20]), i, streams)
+        upd.update(stacked_batch(tds[i % 20]), i, streams)
     ref = TensorDict.from_modules(*[a.loss for a in fresh]).data
     for k in params.keys(True, True):
         torch.testing.assert_close(params.get(k), ref.get(k), atol=1e-5, rtol=0, msg=str(k))

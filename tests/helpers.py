@@ -84,6 +84,23 @@ STACKED_KEYS = {"observation": "observation", "action": "action", "next_observat
                 "reward": ("next", "reward"), "terminated": ("next", "terminated")}
 
 
+def transition_batch(g: torch.Generator, N: int = 64, n: int = 2):
+    """N random replay transitions of an n-state plant (10 % terminal), as the buffer holds them."""
+    from tensordict import TensorDict
+
+    td = TensorDict({"observation": torch.randn(N, n, generator=g) * 5, "action": torch.randn(N, 1, generator=g) * 30,
+                     ("next", "observation"): torch.randn(N, n, generator=g) * 5,
+                     ("next", "reward"): torch.rand(N, 1, generator=g),
+                     ("next", "terminated"): torch.rand(N, 1, generator=g) < 0.1}, batch_size=[N])
+    td["next", "done"] = td["next", "terminated"].clone()
+    return td
+
+
+def stacked_batch(tds) -> dict:
+    """One transition batch per member, stacked as the loop hands them to ``Update.update``."""
+    return {name: torch.stack([td[k] for td in tds]) for name, k in STACKED_KEYS.items()}
+
+
 def single_update(cfg: RunConfig, agent):
     """The learner's stacked update for this one agent (S = 1) as ``update(tensordict, i)`` →
     its losses, its random draws on the global RNG."""
@@ -92,6 +109,6 @@ def single_update(cfg: RunConfig, agent):
     upd = learner(cfg).Update([agent], cfg)
 
     def update(td, i: int) -> dict:
-        batch = {name: td[k].unsqueeze(0) for name, k in STACKED_KEYS.items()}
+        batch = stacked_batch([td])
         return {k: v[0] for k, v in upd.update(batch, i, [_GlobalStream]).items()}
     return update

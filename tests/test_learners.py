@@ -9,7 +9,7 @@ import sys
 import pytest
 import torch
 import yaml
-from helpers import ROOT, TINY_TRAIN, compose_cfg, compose_raw, single_update
+from helpers import ROOT, TINY_TRAIN, compose_cfg, compose_raw, single_update, transition_batch
 from scipy import stats
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
@@ -65,15 +65,6 @@ def test_each_algorithm_trains_with_finite_losses(tmp_path, algo, dist):
         assert all(r["alpha"] > 0 and math.isfinite(r["loss_alpha"]) for r in rows)
 
 
-def _batch(g, N=64, n=2):
-    td = TensorDict({"observation": torch.randn(N, n, generator=g) * 5, "action": torch.randn(N, 1, generator=g) * 30,
-                     ("next", "observation"): torch.randn(N, n, generator=g) * 5,
-                     ("next", "reward"): torch.rand(N, 1, generator=g),
-                     ("next", "terminated"): torch.rand(N, 1, generator=g) < 0.1}, batch_size=[N])
-    td["next", "done"] = td["next", "terminated"].clone()
-    return td
-
-
 def test_td3_updates_the_actor_and_targets_every_policy_delay(tmp_path):
     cfg, _ = compose_cfg(tmp_path, "algo=td3", "algo.policy_delay=3")
     agent = learner(cfg).build(cfg, make_train_env(cfg, _design(cfg)))
@@ -84,7 +75,7 @@ def test_td3_updates_the_actor_and_targets_every_policy_delay(tmp_path):
     critic = agent.loss.qvalue_network_params
     for i in range(7):
         a0, t0, c0 = actor.clone(), target.clone(), critic.clone()
-        out = update(_batch(g), i)
+        out = update(transition_batch(g), i)
         moved = [not all(torch.equal(x, y) for x, y in zip(p.values(True, True), q.values(True, True)))
                  for p, q in ((actor, a0), (target, t0), (critic, c0))]
         assert moved == [i % 3 == 0, i % 3 == 0, True], i
@@ -102,7 +93,7 @@ def test_sac_actor_average_is_the_polyak_recursion(tmp_path):
     ref = {k: v.detach().double().clone() for k, v in online.items()}
     g = torch.Generator().manual_seed(0)
     for i in range(20):
-        update(_batch(g), i)
+        update(transition_batch(g), i)
         for k, v in online.items():
             ref[k] = 0.9 * ref[k] + 0.1 * v.detach().double()
     for k, v in net.named_parameters():
@@ -412,7 +403,7 @@ def test_target_actor_candidate_has_the_target_weights_and_can_be_kept(tmp_path,
     update = single_update(cfg, agent)
     g = torch.Generator().manual_seed(0)
     for i in range(30):
-        update(_batch(g), i)
+        update(transition_batch(g), i)
     target = agent.target_actor().state_dict()
     params = agent.loss.target_actor_network_params
     for name, val in target.items():

@@ -9,8 +9,7 @@ import sys
 
 import pytest
 import torch
-from helpers import ROOT, TINY_TRAIN, compose_cfg, single_update
-from test_stacked_update import _batch
+from helpers import ROOT, TINY_TRAIN, compose_cfg, single_update, transition_batch
 
 from rl_vs_aqc.config import ConfigError
 from rl_vs_aqc.envs.build import make_train_env, nominal_design
@@ -40,7 +39,7 @@ def test_a_learner_from_a_search_path_trains_and_evaluates(tmp_path):
     actor = agent.actor()
     for i in range(4):
         before = actor.out.weight.detach().clone()
-        out = update(_batch(g), i)
+        out = update(transition_batch(g), i)
         assert (not torch.equal(before, actor.out.weight)) == (i % 2 == 0) and ("loss_actor" in out) == (i % 2 == 0)
     res = run(cfg, tmp_path / "run", raw, progress_bar=False)
     (policy,) = res["policies"]

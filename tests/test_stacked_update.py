@@ -4,7 +4,7 @@ implementations run them, one member at a time."""
 
 import pytest
 import torch
-from helpers import compose_cfg
+from helpers import compose_cfg, stacked_batch, transition_batch
 from tensordict import TensorDict
 from test_ddpg_training import _design
 from torchrl.objectives import SoftUpdate
@@ -29,21 +29,6 @@ class Stream:
             return fn()
         finally:
             self.rng = torch.get_rng_state()
-
-
-def _batch(g: torch.Generator, N: int = 64) -> TensorDict:
-    td = TensorDict({"observation": torch.randn(N, 2, generator=g) * 5, "action": torch.randn(N, 1, generator=g) * 30,
-                     ("next", "observation"): torch.randn(N, 2, generator=g) * 5,
-                     ("next", "reward"): torch.rand(N, 1, generator=g),
-                     ("next", "terminated"): torch.rand(N, 1, generator=g) < 0.1}, batch_size=[N])
-    td["next", "done"] = td["next", "terminated"].clone()
-    return td
-
-
-def _stacked(tds: list[TensorDict]) -> dict[str, torch.Tensor]:
-    keys = {"observation": "observation", "action": "action", "next_observation": ("next", "observation"),
-            "reward": ("next", "reward"), "terminated": ("next", "terminated")}
-    return {name: torch.stack([td[k] for td in tds]) for name, k in keys.items()}
 
 
 class Oracle:
@@ -119,7 +104,7 @@ def test_each_stacked_member_equals_its_own_torchrl_loss_training_through_a_rest
     cfg, _ = compose_cfg(tmp_path, f"algo={algo}")
     env, mod = make_train_env(cfg, _design(cfg)), learner(cfg)
     g = torch.Generator().manual_seed(1)
-    batches = [[_batch(g) for _ in SEEDS] for _ in range(100)]
+    batches = [[transition_batch(g) for _ in SEEDS] for _ in range(100)]
     restart_seed = SEEDS[RESTARTED] + ATTEMPT_STRIDE
 
     agents = [_build(cfg, mod, env, s) for s in SEEDS]
@@ -129,7 +114,7 @@ def test_each_stacked_member_equals_its_own_torchrl_loss_training_through_a_rest
         if i == RESTART:
             agents[RESTARTED] = _build(cfg, mod, env, restart_seed)
             upd.adopt(RESTARTED, agents[RESTARTED])
-        upd.update(_stacked([td.clone() for td in batches[i % 100]]), i, streams)
+        upd.update(stacked_batch([td.clone() for td in batches[i % 100]]), i, streams)
     stacked = [_weights(a) for a in agents]
 
     for s in SEEDS:
@@ -190,7 +175,7 @@ def test_the_update_state_round_trips_through_its_state_dict(tmp_path):
     cfg, _ = compose_cfg(tmp_path, "algo=td3")
     env, mod = make_train_env(cfg, _design(cfg)), learner(cfg)
     g = torch.Generator().manual_seed(2)
-    batches = [_stacked([_batch(g) for _ in range(2)]) for _ in range(6)]
+    batches = [stacked_batch([transition_batch(g) for _ in range(2)]) for _ in range(6)]
     upd, streams = mod.Update([_build(cfg, mod, env, s) for s in (0, 1)], cfg), [Stream(5), Stream(6)]
     for i in range(3):
         upd.update(batches[i], i, streams)

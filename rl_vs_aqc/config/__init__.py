@@ -194,10 +194,6 @@ class AlgoConfig:
                 raise ConfigError(f"algo.{key}", getattr(self, key), "must be an integer ≥ 0")
 
 
-def _default_algo() -> AlgoConfig:
-    return load_algo("ddpg")
-
-
 @dataclass(frozen=True)
 class RunConfig:
     scenario: str
@@ -213,7 +209,7 @@ class RunConfig:
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
-    algo: AlgoConfig = field(default_factory=_default_algo)   # the learner of ``algo=`` (conf/algo/)
+    algo: AlgoConfig = field(default_factory=lambda: load_algo("ddpg"))   # the learner of ``algo=`` (conf/algo/)
     policy: str | None = None
     policy_cache: str = "outputs/policies"
     seeds: tuple[int, ...] = ()        # every learner's training seeds evaluated (empty: the run's seed)
@@ -348,12 +344,11 @@ def validate(cfg: dict) -> RunConfig:
     """Check a plain-dict config (``OmegaConf.to_container(cfg, resolve=True)``)."""
     sc = cfg.get("scenario") or {}
     controllers = tuple(sc.get("controllers", ["aqc"]))
-    algo_name = (cfg.get("algo") or {}).get("name")
+    known = {*learner_names(), (cfg.get("algo") or {}).get("name")} - {None}  # conf/algo/ and this run's algo=
     for c in controllers:
-        if is_learner(c) and c != algo_name and c not in learner_names():
+        if is_learner(c) and c not in known:
             raise ConfigError("scenario.controllers", c, f"each must be one of {', '.join(MODEL_CONTROLLERS)} or a "
-                              f"learner ({', '.join(sorted({*learner_names(), algo_name} - {None}))}, or "
-                              "any algo=<name> of the search path)")
+                              f"learner ({', '.join(sorted(known))}, or any algo=<name> of the search path)")
 
     plant = PlantConfig(**(cfg.get("plant") or {}))
     channel = ChannelConfig(**(cfg.get("channel") or {}))
@@ -612,8 +607,7 @@ def load_algo(name: str) -> AlgoConfig:
     path = CONF / "algo" / f"{name}.yaml"
     if not path.is_file():
         raise ConfigError("algo", name, f"must be a learner of conf/algo/ ({', '.join(learner_names())})")
-    raw = OmegaConf.to_container(OmegaConf.load(path), resolve=True)
-    return validate_algo({k: v for k, v in raw.items() if k != "defaults"})
+    return validate_algo(OmegaConf.to_container(OmegaConf.load(path), resolve=True))
 
 
 def _check_policy_observation(policy: str, train: TrainConfig) -> None:

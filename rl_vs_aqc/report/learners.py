@@ -58,10 +58,9 @@ def validate_spec(raw: dict | None) -> LearnersSpec:
     raw = dict(raw or {})
     check_block_keys("learners", raw, LearnersSpec)
     spec = LearnersSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()})
-    for key, allowed in (("algos", None), ("distributions", DISTRIBUTIONS)):
+    for key, allowed in (("algos", None), ("distributions", DISTRIBUTIONS)):  # algos: any learner
         vals = getattr(spec, key)
-        bad = [v for v in vals if (not is_learner(v)) if allowed is None] + [
-            v for v in vals if allowed is not None and v not in allowed]
+        bad = [v for v in vals if not (is_learner(v) if allowed is None else v in allowed)]
         if bad or not vals or len(set(vals)) != len(vals):
             names = ", ".join(allowed or (*learner_names(), "or any algo=<name> of the search path"))
             raise ConfigError(f"learners.{key}", list(vals), f"must be distinct names from {names}")

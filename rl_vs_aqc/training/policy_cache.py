@@ -165,7 +165,8 @@ def _train_entries(cfgs: list[RunConfig], design: AQCDesign, log_dirs: list[Path
         lock.acquire()
     try:
         logs = log_dirs or [None] * len(cfgs)
-        todo = [(c, fp, key, lg) for c, fp, key, lg in zip(cfgs, fps, keys, logs, strict=True) if not is_cached(c)]
+        todo = [(c, fp, key, lg) for c, fp, key, lg in zip(cfgs, fps, keys, logs, strict=True)
+                if not is_cached(c, key)]
         if todo:
             work = root / f"{todo[0][2] if len(todo) == 1 else fingerprint_hash([k for *_, k, _ in todo])}.partial"
             work.mkdir(exist_ok=True)
@@ -223,9 +224,10 @@ def _train_in_child(cfg: RunConfig, design: AQCDesign, log_dir: Path | None) -> 
     return str(entry.path)
 
 
-def is_cached(cfg: RunConfig) -> bool:
-    """Whether the policy ``cfg`` asks for is in its cache or shipped (:mod:`rl_vs_aqc.zoo`)."""
-    key = fingerprint_hash(training_fingerprint(cfg))
+def is_cached(cfg: RunConfig, key: str | None = None) -> bool:
+    """Whether the policy ``cfg`` asks for (its fingerprint's hash ``key``, computed when not given)
+    is in its cache or shipped (:mod:`rl_vs_aqc.zoo`)."""
+    key = key or fingerprint_hash(training_fingerprint(cfg))
     return (Path(cfg.policy_cache) / key).is_dir() or zoo.entry(key) is not None
 
 

@@ -78,8 +78,9 @@ class Update(StackedUpdate):
         with torch.no_grad():
             s2 = batch["next_observation"]
             y = td0_target(batch, self.gamma, self._q(st["t_critic"].stacked, s2, self.mu(st["t_actor"].stacked, s2)))
-        loss_value = (self._q(st["critic"].stacked, s, a) - y).pow(2).mean(-1)
-        frozen = {k: v.detach() for k, v in st["critic"].stacked.items()}
+        critic = st["critic"].stacked
+        loss_value = (self._q(critic, s, a) - y).pow(2).mean(-1)
+        frozen = {k: v.detach() for k, v in critic.items()}
         loss_actor = -self._q(frozen, s, self.mu(st["actor"].stacked, s)).mean(-1)
         self.actor_opt.zero_grad()
         self.critic_opt.zero_grad()

@@ -170,10 +170,11 @@ class Update(StackedUpdate):
             a2, logp2 = self._sample(s2, streams)
             q2 = twin_q(st["t_critic"].stacked, s2, a2, self.u_max, self.obs_scale)
             y = td0_target(batch, self.gamma, (q2 - alpha.unsqueeze(1) * logp2.unsqueeze(1)).min(1)[0])
-        q = twin_q(st["critic"].stacked, s, a, self.u_max, self.obs_scale)
+        critic = st["critic"].stacked
+        q = twin_q(critic, s, a, self.u_max, self.obs_scale)
         loss_value = (q - y.unsqueeze(1)).pow(2).sum(1).mean(-1)
         a_new, logp = self._sample(s, streams)
-        frozen = {k: v.detach() for k, v in st["critic"].stacked.items()}
+        frozen = {k: v.detach() for k, v in critic.items()}
         q_new = twin_q(frozen, s, a_new, self.u_max, self.obs_scale).min(1)[0]
         loss_actor = (alpha * logp - q_new).mean(-1)
         loss_alpha = (-log_alpha.unsqueeze(-1) * (logp.detach() + self.entropy)).mean(-1)

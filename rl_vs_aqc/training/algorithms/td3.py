@@ -82,13 +82,14 @@ class Update(ddpg.Update):
             s2 = batch["next_observation"]
             a2 = (self.mu(st["t_actor"].stacked, s2) + noise).clamp(-self.u_max, self.u_max)
             y = td0_target(batch, self.gamma, self._q(st["t_critic"].stacked, s2, a2).min(1)[0])
-        loss_value = (self._q(st["critic"].stacked, s, a) - y.unsqueeze(1)).pow(2).sum(1).mean(-1)
+        critic = st["critic"].stacked
+        loss_value = (self._q(critic, s, a) - y.unsqueeze(1)).pow(2).sum(1).mean(-1)
         self.critic_opt.zero_grad()
         loss_value.sum().backward()
         self.critic_opt.step()
         out = {"loss_value": loss_value.detach()}
         if i % self.delay == 0:
-            first = {k: v[:, :1].detach() for k, v in st["critic"].stacked.items()}
+            first = {k: v[:, :1].detach() for k, v in critic.items()}
             loss_actor = -self._q(first, s, self.mu(st["actor"].stacked, s))[:, 0].mean(-1)
             self.actor_opt.zero_grad()
             loss_actor.sum().backward()

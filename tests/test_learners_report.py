@@ -17,6 +17,7 @@ from rl_vs_aqc.config import ConfigError
 from rl_vs_aqc.io import read_records
 from rl_vs_aqc.report import learners, stats
 
+SPEC = learners.validate_spec(compose_raw("experiment=learners")["learners"])  # the yaml's block
 Z = 1.959963984540054
 
 
@@ -52,7 +53,7 @@ def test_row_statistics_against_hand_counts():
     nominal = [{"controller": "td3", "train_seed": s, "stable": not (s == 2 and i == 1), "p_bar": 0.0}
                for s in FAILS for i in range(3)]
     walls = {0: 100.0, 1: 300.0, 2: 200.0, 3: 250.0, 4: 1000.0}
-    r = learners.row_stats(records, nominal, walls, learners.LearnersSpec(), [0.3])
+    r = learners.row_stats(records, nominal, walls, SPEC, [0.3])
     assert r["edges"] == [3.0, 1.0, 0.0, 2.0, 3.0]  # a p̄ = 0.3 failure never moves the η ≡ 1 edge
     assert r["nominal_ok"] == 4 and r["seeds"] == 5
     assert (r["edge_median"], r["edge_min"], r["edge_max"]) == (2.0, 0.0, 3.0)
@@ -66,7 +67,7 @@ def test_row_statistics_against_hand_counts():
     assert (d["successes"], d["trials"]) == (17, 20)
     assert (d["low"], d["high"]) == pytest.approx(_wilson(17, 20), abs=1e-12)
     assert r["wall_iqm"] == pytest.approx(trim_mean([100, 300, 200, 250, 1000], 0.25)) and r["wall_max"] == 1000.0
-    assert learners.row_stats(records, nominal, walls, learners.LearnersSpec(), [0.3]) == r  # reproducible
+    assert learners.row_stats(records, nominal, walls, SPEC, [0.3]) == r  # reproducible
 
 
 def _row(algo, dist, edge, p, low, high):
@@ -77,14 +78,14 @@ def _row(algo, dist, edge, p, low, high):
 def test_the_answer_names_the_rows_that_reach_aqc():
     rows = [_row("aqc", "model-based", 9, 0.9, 0.6, 1.0), _row("ddpg", "nominal", 1, 0.1, 0.02, 0.4),
             _row("td3", "alpha2_loss", 9, 0.7, 0.4, 0.95), _row("sac", "alpha2", 12, 0.8, 0.5, 0.89)]
-    a = learners.answer(rows, [0.3], learners.LearnersSpec())
+    a = learners.answer(rows, [0.3], SPEC)
     assert a["reaching_at"]["0.3"] == ["td3/alpha2_loss"]  # its interval holds 0.9; sac's stops at 0.89
     assert a["reaching"] == ["td3/alpha2_loss"] and a["best"]["0.3"]["row"] == "sac/alpha2"
     assert a["best_edge"] == 12 and a["best_edge_rows"] == ["sac/alpha2"]
-    text = "\n".join(learners.render_answer(a, learners.LearnersSpec()))
+    text = "\n".join(learners.render_answer(a, SPEC))
     assert "td3/alpha2_loss reach AQC's robustness" in text and "AQC P(✓) = 0.90" in text
     rows[2]["edge_median"] = 8  # below AQC's edge: no row reaches it everywhere
-    assert learners.answer(rows, [0.3], learners.LearnersSpec())["reaching"] == []
+    assert learners.answer(rows, [0.3], SPEC)["reaching"] == []
 
 
 def test_rows_train_on_the_distributions_they_name():

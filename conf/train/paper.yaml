@@ -1,43 +1,18 @@
-# DDPG paper preset: E = 1000 episodes of at most T = 750 steps (paper), one training plant.
-# Other values as the quick preset, but no mirroring. Run on demand: `python train.py scenario=ddpg train=paper`
+# DDPG paper preset: E = 1000 episodes of at most T = 750 steps (paper), one training plant, plain
+# DDPG (no mirroring, one attempt, the online actor). Only its differences from the quick preset
+# (conf/train/quick.yaml, the home of every other value). Run on demand:
+# `python train.py scenario=ddpg train=paper`
 defaults:
-  - schema
+  - quick
   - _self_
 
 preset: paper
 frames: 750000           # E × T = 1000 × 750
 n_envs: 1                # one plant, as in the paper
 episode_len: 750         # T (paper)
-batch_size: 256          # SPEC §4: 256 converged where 64 did not
-buffer_size: 1000000
-updates_per_frame: 1.0
-learning_starts: 0       # frames collected before the first update
-lr_actor: 1.0e-4         # paper
-lr_critic: 1.0e-3        # paper
-gamma: 0.9               # paper
-tau: 1.0e-3              # target smoothing (MATLAB default)
-noise_theta: 0.15        # Ornstein–Uhlenbeck, MATLAB rlDDPGAgent defaults, in action units
-noise_sigma: 0.3
-noise_decay_frames: 0    # 0: constant noise
-noise_end: 1.0
-u_max: 100.0             # |u_r| ≤ 100 (paper)
-obs_scale: 0.1           # observations scaled by 0.1 (SPEC §4)
-last_init: 3.0e-3        # actor's last layer initialised in ±3e-3 (SPEC §4)
-T_h: 20.0                # eq:reward threshold (SPEC §4: 20 trained where 50 did not)
-psi: 0.1                 # eq:reward
-x0_low: -2.0             # training x0 uniform in [x0_low, x0_high]^n; the paper's x0 = [0, 0] is x0_low=x0_high=0
-x0_high: 2.0
 mirror: false            # plain DDPG, as in the paper (the quick preset mirrors transitions)
 eval_every: 15000        # every 20 episodes
 checkpoint_every: 75000
-resume: false
-threads: 1
-jobs: 0                  # processes training missing DDPG seeds at once (0: one per usable core)
-ensemble: false          # true: train missing seeds as one ensemble in this process (fused updates)
-alpha2: null             # [lo, hi]: each episode switches A → A_w(α2), α2 ~ U[lo, hi], at t_d ~ U{10,…,30}
-p_bar: null              # [lo, hi]: packet loss in training, p̄ ~ U[lo, hi] per episode (null: none)
-observe_ack: false       # true: the learner also observes η(k−1) and the applied input η v(k−1)
-restart_at: 0            # frames after which a hopeless attempt restarts, while as many remain (0: never)
-restart_tail: 1.0        # hopeless: 3 evaluations in a row left some selection state's tail max ‖x‖ (nominal plant) above this
-attempts: 1              # attempts at most (fresh networks, buffer and seed each), sharing train.frames
-eval_target: false       # also evaluate the target actor (Polyak average) and keep it when better
+restart_at: 0            # never restart
+attempts: 1
+eval_target: false       # keep the best online actor only

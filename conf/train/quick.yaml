@@ -1,5 +1,6 @@
-# DDPG quick preset (the default): at most 5 minutes on 2 cores. The paper fixes the networks,
-# the learning rates (1e-4 / 1e-3) and the discount (0.9); the other values are measured choices
+# The quick preset (the default), every learner's, and the one home of every training value
+# (conf/train/paper.yaml lists the paper preset's differences). At most 5 minutes on 2 cores. The
+# paper fixes the networks, the learning rates (1e-4 / 1e-3) and the discount (0.9); the other values are measured choices
 # (README, "DDPG training"), SPEC §4 gives the starting point.
 defaults:
   - schema
@@ -42,3 +43,5 @@ restart_at: ${algo.quick_restart_at}  # frames after which a hopeless attempt re
 restart_tail: 1.0        # hopeless: 3 evaluations in a row left some selection state's tail max ‖x‖ (nominal plant) above this
 attempts: 3              # attempts at most (fresh networks, buffer and seed each), sharing train.frames
 eval_target: true        # also evaluate the target actor (Polyak average) and keep it when better
+selection_states: 8      # keep-best and the restart rule judge a policy from this many held-out x0 ...
+selection_seed: 7919     # ... a Latin hypercube of the training box drawn with this seed (never the test x0)

@@ -41,12 +41,12 @@ BOOTSTRAP_REPS = 2000
 class LearnersSpec:
     """The ``learners`` block of ``conf/experiment/learners.yaml``."""
 
-    algos: tuple[str, ...] = ("ddpg", "td3", "sac")  # any learners of the algo group (conf/algo/ or a search path)
-    distributions: tuple[str, ...] = DISTRIBUTIONS
-    alpha2: tuple[float, float] = (1.0, 5.0)
-    p_bar: tuple[float, float] = (0.0, 0.3)
-    edge_p_bar: float = 0.0
-    at_alpha2: float = 2.0
+    algos: tuple[str, ...]             # any learners of the algo group (conf/algo/ or a search path)
+    distributions: tuple[str, ...]     # of DISTRIBUTIONS
+    alpha2: tuple[float, float]        # the randomized distributions' α2 range
+    p_bar: tuple[float, float]         # and their p̄ range
+    edge_p_bar: float                  # the Table-1 α2 edge is read at this p̄
+    at_alpha2: float                   # P(✓) is read at this α2 for every p̄ > 0 of the grid
 
 
 def training_cost(cfg: RunConfig) -> float:

@@ -33,7 +33,7 @@ def paper_setup(alpha2, t_d, x0, p_bar=0.0, controller="aqc", seeds=None, horizo
     d = design_aqc(A[:1], B[:1])
     quantized = controller == "aqc"
     base = QuantizedPlantEnv(A, B, torch.as_tensor(x0, dtype=F64).expand(N, 2),
-                             levels=LEVELS if controller != "ac" else None, P=d.P)
+                             levels=LEVELS if controller != "ac" else None, P=d.P, T_h=20.0, psi=0.1)
     env = TransformedEnv(base, Compose(
         PacketLoss(torch.as_tensor(p_bar, dtype=F64).expand(N), seeds, model=channel,
                    burst_len=burst_len, seed=seed),

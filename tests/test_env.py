@@ -21,7 +21,7 @@ def _base(N=3, **kw):
     A, B = second_order(torch.full((N,), 1.5), -0.5, 0.4)
     d = design_aqc(A[:1], B[:1])
     kw.setdefault("levels", LEVELS)
-    return A, B, QuantizedPlantEnv(A, B, torch.tensor(PAPER_X0, dtype=F64)[:N], P=d.P, **kw)
+    return A, B, QuantizedPlantEnv(A, B, torch.tensor(PAPER_X0, dtype=F64)[:N], P=d.P, **kw, T_h=20.0, psi=0.1)
 
 
 @pytest.mark.parametrize("levels", [LEVELS, None])
@@ -197,7 +197,7 @@ def test_outputs_keep_their_values_after_later_steps_and_resets():
     place: what a step returned is unchanged by the steps and the (partial) resets after it."""
     A, B = second_order(torch.full((3,), 1.5), -0.5, 0.4)
     env = QuantizedPlantEnv(A, B, None, levels=LEVELS, P=design_aqc(A[:1], B[:1]).P, mode="train",
-                            T_h=3.0, seed=1)  # x0 drawn at each reset
+                            T_h=3.0, seed=1, psi=0.1)  # x0 drawn at each reset
     td = env.reset()
     kept, copies = [], []
     for _ in range(6):
@@ -218,7 +218,8 @@ def test_switch_of_the_input_matrix():
     A, B = second_order(torch.full((1,), 1.5), -0.5, 0.4)
     A_w, B_w = second_order(torch.full((1,), 2.0), -0.5, 0.8)
     d = design_aqc(A[:1], B[:1])
-    base = QuantizedPlantEnv(A, B, torch.tensor([PAPER_X0[0]], dtype=F64), levels=LEVELS, P=d.P, k_on=0)
+    base = QuantizedPlantEnv(A, B, torch.tensor([PAPER_X0[0]], dtype=F64), levels=LEVELS, P=d.P, k_on=0,
+                             T_h=20.0, psi=0.1)
     env = TransformedEnv(base, DynamicsSwitch(A_w, B_w, torch.tensor([2]), A, B))
     td = env.reset()
     for k in range(4):
@@ -441,7 +442,7 @@ def test_switch_settings_and_the_env_seed():
     assert torch.equal(td["plant_B"][0], Bw[0]) and torch.equal(td["plant_B"][1], B[1])
     assert torch.equal(td["plant_A"][0], Aw[0]) and torch.equal(td["plant_A"][1], A[1])
     assert td["switched"].tolist() == [[True], [False]] and other.t_d.shape == (2, 1)
-    env = TransformedEnv(QuantizedPlantEnv(A, B, None, x0_box=(-0.5, 0.25)), other)
+    env = TransformedEnv(QuantizedPlantEnv(A, B, None, x0_box=(-0.5, 0.25), T_h=20.0, psi=0.1), other)
     assert env.observation_spec["switched"].shape == (2, 1) and env.observation_spec["switched"].dtype == torch.bool
     base = env.base_env
     base.set_seed(11)
@@ -500,7 +501,7 @@ def test_a_masked_reset_resets_only_the_plants_it_names():
     torch.testing.assert_close(after["observation"][[0, 2]], torch.einsum("nij,nj->ni", A[[0, 2]], before[[0, 2]]))
     torch.testing.assert_close(after["observation"][1], A[1] @ torch.tensor(PAPER_X0[1], dtype=F64))
     assert after["k"][:, 0].tolist() == [4, 1, 4]
-    bare = QuantizedPlantEnv(A, B, torch.tensor(PAPER_X0, dtype=F64)[:3], levels=None)
+    bare = QuantizedPlantEnv(A, B, torch.tensor(PAPER_X0, dtype=F64)[:3], levels=None, T_h=20.0, psi=0.1)
     r = bare.reset()
     assert r["m2"].dtype == F64 and torch.equal(r["m2"], torch.ones(3, 1, dtype=F64)) and (r["level"] == 0).all()
     # a float32 command in a float64 env: quantized and applied in float64
@@ -538,32 +539,36 @@ def test_a_controllers_level_command_and_its_violation_flag_are_used():
     # two inputs and no quantizer: one M2 = 1 per plant
     A2 = torch.eye(2, dtype=F64).expand(2, 2, 2) * 0.5
     two = QuantizedPlantEnv(A2, torch.eye(2, dtype=F64).expand(2, 2, 2), torch.ones(2, 2, dtype=F64), levels=None,
-                            k_on=0)
+                            k_on=0, T_h=20.0, psi=0.1)
     t = two.reset()
     t["action"] = torch.ones(2, 2, dtype=F64)
     out = two.step(t)["next"]
     assert out["m2"].shape == (2, 1) and torch.equal(out["observation"], torch.full((2, 2), 1.5, dtype=F64))
 
 
-def test_the_defaults_T_h_psi_x_div_seed_and_device():
-    """The documented defaults, by their effect: T_h = 50 (‖x(k+1)‖ = 50 is rewarded 1/(50 + ψ),
-    50.5 is terminated with −100), ψ = 0.1, x_div = 1e6 (‖x‖ = 1e6 exactly has diverged), the x0
-    draws of seed 0, a CPU env. A = I, controller off: x(k+1) = x(k), norms by hand."""
+def test_the_reward_threshold_and_the_defaults_x_div_seed_and_device():
+    """T_h = 50 is inclusive (‖x(k+1)‖ = 50 is rewarded 1/(50 + ψ), 50.5 is terminated with −100),
+    and the documented defaults by their effect: x_div = 1e6 (‖x‖ = 1e6 exactly has diverged), the
+    x0 draws of seed 0, a CPU env. T_h and ψ have no default (train.T_h and train.psi are their one
+    home). A = I, controller off: x(k+1) = x(k), norms by hand."""
     A, B = torch.eye(1, dtype=F64).expand(4, 1, 1), torch.ones(4, 1, 1, dtype=F64)
     x0 = torch.tensor([[50.0], [50.5], [1e6], [2.0]], dtype=F64)
-    train = QuantizedPlantEnv(A, B, x0, levels=None, mode="train", k_on=10)
+    for missing in ({"T_h": 50.0}, {"psi": 0.1}):
+        with pytest.raises(TypeError, match="T_h" if "psi" in missing else "psi"):
+            QuantizedPlantEnv(A, B, x0, levels=None, **missing)
+    train = QuantizedPlantEnv(A, B, x0, levels=None, mode="train", k_on=10, T_h=50.0, psi=0.1)
     td = train.reset()
     td["action"] = torch.zeros(4, 1, dtype=F64)
     nxt = train.step(td)["next"]
     assert nxt["reward"][:, 0].tolist() == [1 / 50.1, -100.0, -100.0, 1 / 2.1]
     assert nxt["terminated"][:, 0].tolist() == [False, True, True, False]
-    ev = QuantizedPlantEnv(A, B, x0, levels=None, k_on=10)  # mode "eval" by default
+    ev = QuantizedPlantEnv(A, B, x0, levels=None, k_on=10, T_h=20.0, psi=0.1)  # mode "eval" by default
     td = ev.reset()
     td["action"] = torch.zeros(4, 1, dtype=F64)
     nxt = ev.step(td)["next"]
     assert nxt["diverged"][:, 0].tolist() == [False, False, True, False]
     assert nxt["terminated"][:, 0].tolist() == [False, False, True, False]
-    drawn = QuantizedPlantEnv(A, B, None, levels=None)
+    drawn = QuantizedPlantEnv(A, B, None, levels=None, T_h=20.0, psi=0.1)
     want = -2.0 + 4.0 * torch.rand(4, 1, generator=torch.Generator().manual_seed(0), dtype=F64)
     assert torch.equal(drawn.reset()["observation"], want)
     assert drawn.device == torch.device("cpu") and drawn.done_spec["done"].shape == (4, 1)
@@ -578,11 +583,11 @@ def test_constructor_errors_name_what_is_wrong():
                     (dict(levels=LEVELS, level_rule="fixed"), "the fixed level rule needs fixed_m2"),
                     (dict(max_steps=0, P=d.P), "max_steps must be ≥ 1; got 0")]:
         with pytest.raises(ValueError) as e:
-            QuantizedPlantEnv(A, B, **kw)
+            QuantizedPlantEnv(A, B, **kw, T_h=20.0, psi=0.1)
         assert str(e.value) == msg
-    QuantizedPlantEnv(A, B, levels=LEVELS, level_rule="fixed", fixed_m2=4.0)  # no P needed
-    QuantizedPlantEnv(A, B, levels=None)  # nor without a quantizer
-    one = QuantizedPlantEnv(A, B, torch.ones(1, 2, dtype=F64), levels=None, max_steps=1)
+    QuantizedPlantEnv(A, B, levels=LEVELS, level_rule="fixed", fixed_m2=4.0, T_h=20.0, psi=0.1)  # no P needed
+    QuantizedPlantEnv(A, B, levels=None, T_h=20.0, psi=0.1)  # nor without a quantizer
+    one = QuantizedPlantEnv(A, B, torch.ones(1, 2, dtype=F64), levels=None, max_steps=1, T_h=20.0, psi=0.1)
     td = one.reset()
     td["action"] = torch.zeros(1, 1, dtype=F64)
     assert one.step(td)["next", "truncated"].tolist() == [[True]]
@@ -611,7 +616,7 @@ def test_the_trajectory_rule_uses_R_and_reports_no_violation_where_the_rule_is_m
     with_R = choose_level_trajectory(u, x0, B, d.P.expand(2, 2, 2), R, 0.5, LEVELS)[0]
     with_I = choose_level_trajectory(u, x0, B, d.P.expand(2, 2, 2), torch.eye(2, dtype=F64), 0.5, LEVELS)[0]
     assert not torch.equal(with_R, with_I)  # R matters at these states
-    env = QuantizedPlantEnv(A, B, x0, levels=LEVELS, P=d.P.float(), R=R.float(), k_on=0)
+    env = QuantizedPlantEnv(A, B, x0, levels=LEVELS, P=d.P.float(), R=R.float(), k_on=0, T_h=20.0, psi=0.1)
     td = env.reset()
     td["action"] = u
     nxt = env.step(td)["next"]
@@ -624,7 +629,7 @@ def test_specs_and_outputs_take_the_plants_dtype():
     A, B = second_order(torch.full((2,), 1.5), -0.5, 0.4)
     d = design_aqc(A[:1], B[:1])
     env = QuantizedPlantEnv(A.float(), B.float(), torch.tensor(PAPER_X0[:2], dtype=F64), levels=LEVELS,
-                            P=d.P, k_on=0, action_bound=3.0)
+                            P=d.P, k_on=0, action_bound=3.0, T_h=20.0, psi=0.1)
     td = env.reset()
     assert td["observation"].dtype == torch.float32
     td["action"] = torch.full((2, 1), 0.7)
@@ -634,10 +639,10 @@ def test_specs_and_outputs_take_the_plants_dtype():
     assert spec.dtype == torch.float32 and spec.space.low.tolist() == [[-3.0], [-3.0]]
     assert spec.space.high.tolist() == [[3.0], [3.0]]
     assert env.reward_spec.dtype == torch.float32 and env.reward_spec.shape == (2, 1)
-    free = QuantizedPlantEnv(A, B, levels=None)
+    free = QuantizedPlantEnv(A, B, levels=None, T_h=20.0, psi=0.1)
     assert free.action_spec.dtype == F64 and isinstance(free.action_spec, Unbounded)
-    assert QuantizedPlantEnv(A, B, levels=None, action_bound=1.0).action_spec.dtype == F64
+    assert QuantizedPlantEnv(A, B, levels=None, action_bound=1.0, T_h=20.0, psi=0.1).action_spec.dtype == F64
     # the done flags: done and terminated, and truncated only with a horizon
     assert set(free.done_spec.keys()) == {"done", "terminated"}
-    horizon = QuantizedPlantEnv(A, B, levels=None, max_steps=5)
+    horizon = QuantizedPlantEnv(A, B, levels=None, max_steps=5, T_h=20.0, psi=0.1)
     assert set(horizon.done_spec.keys()) == {"done", "terminated", "truncated"}

@@ -120,7 +120,7 @@ def test_env_step_property(x, u, alpha, mode):
     A, B = second_order(torch.tensor([alpha]), -0.5, 0.4)
     env = QuantizedPlantEnv(A, B, torch.tensor([x], dtype=F64), levels=LEVELS,
                             P=torch.diag(torch.tensor([1.0, 2.0], dtype=F64)).expand(1, 2, 2), k_on=0,
-                            mode=mode, x_div=1e6)
+                            mode=mode, x_div=1e6, T_h=20.0, psi=0.1)
     td = env.reset()
     td["action"] = torch.tensor([[u]], dtype=F64)
     nxt = env.step(td)["next"]

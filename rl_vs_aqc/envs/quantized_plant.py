@@ -39,6 +39,8 @@ class QuantizedPlantEnv(EnvBase):
         level_rule: ``"trajectory"`` (Alg. 2's rule, needs ``P``, ``R``, ``gamma``) or ``"fixed"``
             (``fixed_m2`` throughout); a controller's ``"m2_index_cmd"`` overrides either.
         k_on: first step with the controller on (u(k) = 0 before).
+        T_h, psi: the reward's threshold and offset (eq:reward), from ``train.T_h`` and ``train.psi``:
+            r = 1/(‖x(k+1)‖ + ψ) while ‖x(k+1)‖ ≤ T_h, else −100 (in either mode).
         mode: ``"train"`` terminates when ‖x(k+1)‖ > ``T_h`` with reward −100 (eq:reward);
             ``"eval"`` terminates only on divergence (‖x‖ ≥ ``x_div`` or non-finite).
         action_bound: if set, the action spec is Bounded(±bound) (for learners); otherwise Unbounded.
@@ -47,13 +49,12 @@ class QuantizedPlantEnv(EnvBase):
 
     batch_locked = True
 
-    def __init__(self, A: Tensor, B: Tensor, x0: Tensor | None = None, *,
+    def __init__(self, A: Tensor, B: Tensor, x0: Tensor | None = None, *, T_h: float, psi: float,
                  x0_box: tuple[float, float] = (-2.0, 2.0), levels: SectorLevels | None = None,
                  level_rule: str = "trajectory", fixed_m2: float | None = None,
                  P: Tensor | None = None, R: Tensor | None = None, gamma: float = 0.5,
-                 k_on: int = 1, mode: str = "eval", T_h: float = 50.0, psi: float = 0.1,
-                 x_div: float = 1e6, action_bound: float | None = None, seed: int = 0,
-                 max_steps: int | None = None):
+                 k_on: int = 1, mode: str = "eval", x_div: float = 1e6, action_bound: float | None = None,
+                 seed: int = 0, max_steps: int | None = None):
         N, n, m = A.shape[0], A.shape[-1], B.shape[-1]
         dtype = A.dtype
         super().__init__(batch_size=torch.Size([N]), device=torch.device("cpu"))

@@ -252,9 +252,12 @@ def test_algorithm_and_distribution_enter_the_cache_key(tmp_path):
         compose_cfg(tmp_path, "train.alpha2=[1,5]")[0], compose_cfg(tmp_path, "train.p_bar=[0,0.3]")[0],
         compose_cfg(tmp_path, "train.observe_ack=true")[0])}
     assert len(keys) == 7
-    # the paper's DDPG keeps the key it had before learners were modules (no algo, no distribution keys)
+    # every value of the train and algo groups, at its default or not, but those that cannot change
+    # the trained policy (resume, checkpoint_every, jobs)
     fp = training_fingerprint(base)
-    assert "algo" not in fp and not {"alpha2", "p_bar", "observe_ack"} & set(fp["train"])
+    assert fp["algo"] == dataclasses.asdict(base.algo) and fp["algo"]["name"] == "ddpg"
+    assert set(fp["train"]) == {f.name for f in dataclasses.fields(base.train)} - {"resume", "checkpoint_every", "jobs"}
+    assert fp["train"] == {k: v for k, v in dataclasses.asdict(base.train).items() if k in fp["train"]}
 
 
 @pytest.mark.parametrize("override,key,allowed", [

@@ -25,7 +25,7 @@ import torch
 from filelock import FileLock
 
 from rl_vs_aqc import zoo
-from rl_vs_aqc.config import RunConfig, is_learner, load_algo
+from rl_vs_aqc.config import RunConfig, is_learner
 from rl_vs_aqc.controllers.networks import Actor
 from rl_vs_aqc.design import AQCDesign
 from rl_vs_aqc.envs.build import nominal_design
@@ -34,15 +34,8 @@ from rl_vs_aqc.training import loop
 
 CACHE_VERSION = 3  # 2: keep-best and restarts judge on held-out selection states, not the test x0;
 #                   3: one stacked update for every S (not bit-identical to version 2's per-seed update)
-# training settings left out of the hashed train group: those that do not change the trained policy,
-# and ``threads``/``ensemble``, which enter the fingerprint only when not at their defaults (so the
-# keys of default trainings stay what they were)
-_NOT_HASHED = ("resume", "threads", "checkpoint_every", "jobs", "ensemble")
-# training distribution and restart keys: in the fingerprint only when not at the paper's defaults
-# (nominal plant, no loss, state only, one attempt), so a default training keeps the key it had before
-# they existed
-_DEFAULT_DISTRIBUTION = {"alpha2": None, "p_bar": None, "observe_ack": False, "restart_at": 0, "attempts": 1,
-                         "restart_tail": 1.0, "eval_target": False}
+# training settings left out of the fingerprint: they do not change the trained policy
+_NOT_HASHED = ("resume", "checkpoint_every", "jobs")
 
 
 class PolicyCacheError(RuntimeError):
@@ -62,22 +55,16 @@ def training_fingerprint(cfg: RunConfig) -> dict:
     p = cfg.plant
     plant = {"A": p.A, "B": p.B} if p.explicit else {"alpha1": p.alpha1, "beta1": p.beta1, "b1": p.b1}
     ev = cfg.eval
-    # an ensemble member equals its seed trained alone only up to rounding, and so does a training
-    # with another torch thread count (reductions split differently): each is its own entry
-    extra = {"ensemble": True} if cfg.train.ensemble else {}
-    if cfg.train.threads != 1:
-        extra["threads"] = cfg.train.threads
-    if cfg.algo != load_algo("ddpg"):
-        extra["algo"] = dataclasses.asdict(cfg.algo)  # DDPG at its defaults keeps its old keys
-    train = {k: v for k, v in dataclasses.asdict(cfg.train).items()
-             if k not in _NOT_HASHED and _DEFAULT_DISTRIBUTION.get(k, ...) != v}
+    # train.ensemble and train.threads stay in: an ensemble member equals its seed trained alone only
+    # up to rounding, and so does a training with another torch thread count (reductions split differently)
+    train = {k: v for k, v in dataclasses.asdict(cfg.train).items() if k not in _NOT_HASHED}
     return {
-        **extra,
         "version": CACHE_VERSION,
+        "algo": dataclasses.asdict(cfg.algo),
         "seed": cfg.seed,
         "train": train,
         "plant": plant,
-        # the evaluation-only switch stays out, so default keys are unchanged (training keeps the quantizer)
+        # the evaluation-only switch stays out: training keeps the quantizer either way
         "quantizer": {k: v for k, v in dataclasses.asdict(cfg.quantizer).items() if k != "enabled"},
         "design": {"gamma": cfg.controller.gamma, "R": cfg.controller.R},
         # the selection states are the train group's (selection_states, selection_seed), not the run's x0
@@ -87,7 +74,7 @@ def training_fingerprint(cfg: RunConfig) -> dict:
 
 
 def _algo_name(fp: dict) -> str:
-    """The learner a fingerprint trains (the paper's DDPG at its defaults names none)."""
+    """The learner a fingerprint trains (entries of cache version 2 and before name none: DDPG)."""
     return fp.get("algo", {}).get("name", "ddpg")
 
 

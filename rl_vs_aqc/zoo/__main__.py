@@ -14,11 +14,11 @@ from rl_vs_aqc.training.policy_cache import get_policies
 from rl_vs_aqc.zoo import FILES, SEEDS, ZOO
 
 
-def build(seeds: tuple[int, ...] = SEEDS, cache: str = "outputs/policies") -> list[Path]:
-    """Train (or load from ``cache``) the default DDPG policy of each seed and ship its entry; a
-    rebuild of every seed of ``SEEDS`` removes the shipped entries it did not build (keys of an
-    earlier cache version)."""
-    cfg, _ = compose_config(["scenario=ddpg", f"policy_cache={cache}"])
+def build(seeds: tuple[int, ...] = SEEDS, cache: str | None = None) -> list[Path]:
+    """Train (or load from ``cache``; by default the config's ``policy_cache``) the default DDPG
+    policy of each seed and ship its entry; a rebuild of every seed of ``SEEDS`` removes the shipped
+    entries it did not build (keys of an earlier cache version)."""
+    cfg, _ = compose_config(["scenario=ddpg", *([f"policy_cache={cache}"] if cache else [])])
     design = nominal_design(cfg)
     out = []
     for e in get_policies(dataclasses.replace(cfg, seeds=tuple(seeds)), design, tuple(seeds), progress_bar=False):
@@ -40,7 +40,7 @@ def build(seeds: tuple[int, ...] = SEEDS, cache: str = "outputs/policies") -> li
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m rl_vs_aqc.zoo", description="Rebuild the shipped DDPG policies.")
     ap.add_argument("--seeds", type=int, nargs="*", default=list(SEEDS))
-    ap.add_argument("--cache", default="outputs/policies", help="policy cache to train into or take from")
+    ap.add_argument("--cache", help="policy cache to train into or take from (default: the config's policy_cache)")
     args = ap.parse_args(argv)
     for path in build(tuple(args.seeds), args.cache):
         print(f"shipped {path.relative_to(ZOO.parents[1])}")

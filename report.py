@@ -35,7 +35,7 @@ from rl_vs_aqc.api import compose_raw
 from rl_vs_aqc.cli import guarded
 from rl_vs_aqc.config import PAPER_EXPERIMENTS, ConfigError, RunConfig, validate
 from rl_vs_aqc.envs.build import nominal_design
-from rl_vs_aqc.io import copy_file, write_json, write_text
+from rl_vs_aqc.file_formats import copy_file, write_json, write_text
 from rl_vs_aqc.pipeline import run
 from rl_vs_aqc.report import learners, summary
 from rl_vs_aqc.report.experiments import nominal_config

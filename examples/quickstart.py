@@ -26,7 +26,7 @@ import pandas as pd
 import torch
 
 import rl_vs_aqc
-import rl_vs_aqc.gym  # noqa: F401  (registers the Gymnasium tasks)
+import rl_vs_aqc.gymnasium_tasks  # noqa: F401  (registers the Gymnasium tasks)
 from rl_vs_aqc.config.compose import compose_config
 from rl_vs_aqc.envs.build import nominal_design
 

@@ -19,7 +19,7 @@ from stable_baselines3 import TD3
 from stable_baselines3.common.noise import NormalActionNoise
 
 import rl_vs_aqc
-import rl_vs_aqc.gym  # noqa: F401  (registers the envs)
+import rl_vs_aqc.gymnasium_tasks  # noqa: F401  (registers the envs)
 from rl_vs_aqc.sb3 import load
 
 

@@ -4,7 +4,7 @@
 overrides as columns beside its summary per controller (P(✓), α2 edge, stable fraction, median
 IAE), or with ``records=True`` one row per rollout. ``python -m rl_vs_aqc.aggregate MULTIRUN_DIR
 [--out FILE.csv|FILE.parquet] [--partial]`` writes the same two tables, ``records.csv`` (or the
-``--out`` file: CSV or Parquet by its suffix; :func:`rl_vs_aqc.io.read_records_csv` and
+``--out`` file: CSV or Parquet by its suffix; :func:`rl_vs_aqc.file_formats.read_records_csv` and
 ``read_records_parquet`` read it back, labels and records typed) and ``runs.csv`` beside it (or
 ``runs.parquet``), and prints the stable fraction, median settling step, largest peak and median
 IAE per controller × p̄ × α2 over all jobs.
@@ -28,7 +28,7 @@ from pathlib import Path
 import yaml
 
 from rl_vs_aqc.config.compose import parse_overrides
-from rl_vs_aqc.io import (
+from rl_vs_aqc.file_formats import (
     RECORD_COLUMNS,
     TEXT_LABELS,
     atomic_write,

@@ -1,7 +1,7 @@
 """What the entry points (``train.py``, ``report.py``) share: interrupts and faults end a run in one
 line, with nothing half-written.
 
-Every output is written to a temporary name and renamed (:func:`rl_vs_aqc.io.atomic_write`, the
+Every output is written to a temporary name and renamed (:func:`rl_vs_aqc.file_formats.atomic_write`, the
 cache's entry directories, torchrl's checkpoints), and the temporary file is removed when the write
 is interrupted, so stopping a run at any point leaves complete files or none under the final names;
 a training keeps its last checkpoint in ``<cache>/<key>.partial/``, which ``train.resume=true``

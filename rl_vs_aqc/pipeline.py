@@ -11,13 +11,13 @@ from pathlib import Path
 
 from rl_vs_aqc.config import RunConfig
 from rl_vs_aqc.config.compose import parse_overrides
-from rl_vs_aqc.inspect.tensorboard import log_hparams
-from rl_vs_aqc.io import TRAJECTORY_PARTS, atomic_dir
+from rl_vs_aqc.file_formats import TRAJECTORY_PARTS, atomic_dir
 from rl_vs_aqc.report.experiments import nominal_config, write_experiment
 from rl_vs_aqc.report.sweep import run_summary
 from rl_vs_aqc.run.certify import for_run
 from rl_vs_aqc.run.evaluate import evaluate
 from rl_vs_aqc.run.outputs import run_result, write_outputs
+from rl_vs_aqc.run.tensorboard_log import log_hparams
 from rl_vs_aqc.training.policy_cache import resolve_policies
 
 

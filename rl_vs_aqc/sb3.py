@@ -19,7 +19,7 @@ it (``sb3_trusted=true``), which loads it with SB3's own ``load`` and so unpickl
 
 The optional extra ``pip install -e '.[sb3]'`` brings Stable-Baselines3 (to train, and for trusted
 files); reading a file needs only torch. An agent trained on the Gymnasium plant
-(:mod:`rl_vs_aqc.gym`, observations the true state x(k), action the commanded input u(k)) acts on our
+(:mod:`rl_vs_aqc.gymnasium_tasks`, observations the true state x(k), action the commanded input u(k)) acts on our
 evaluation env the same way, through the quantizer with the trajectory rule, as a learner does, on
 the same channel seeds as AQC. ``examples/sb3_td3.py`` trains SB3's TD3 and evaluates it.
 """

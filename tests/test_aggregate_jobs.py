@@ -5,7 +5,7 @@ import csv
 import json
 
 from rl_vs_aqc.aggregate import collect, format_summary, main, shard_problems
-from rl_vs_aqc.io import RECORD_COLUMNS, read_records_csv
+from rl_vs_aqc.file_formats import RECORD_COLUMNS, read_records_csv
 
 
 def _record(controller="aqc", p_bar=0.3, stable=True, settle=12, iae=2.5, peak=3.0):
@@ -146,7 +146,7 @@ def test_help_grouping_and_large_runs(tmp_path, capsys):
     from its records file; --out may name directories not there yet."""
     import pytest
 
-    from rl_vs_aqc import io
+    from rl_vs_aqc import file_formats
 
     with pytest.raises(SystemExit) as e:
         main(["--help"])
@@ -167,8 +167,9 @@ def test_help_grouping_and_large_runs(tmp_path, capsys):
     # a large run keeps its records in records.parquet, which metrics.json names
     big = tmp_path / "sweep" / "0_big"
     big.mkdir(parents=True)
-    io.write_records_parquet(big / io.RECORDS_FILE, [_record(iae=7.0)])
-    (big / "metrics.json").write_text(json.dumps({**_job(), "records": None, "records_file": io.RECORDS_FILE}))
+    file_formats.write_records_parquet(big / file_formats.RECORDS_FILE, [_record(iae=7.0)])
+    meta = {**_job(), "records": None, "records_file": file_formats.RECORDS_FILE}
+    (big / "metrics.json").write_text(json.dumps(meta))
     assert [r["iae"] for r in collect(tmp_path / "sweep")] == [7.0]
     out = tmp_path / "a" / "b" / "c.csv"
     assert main([str(tmp_path / "sweep"), "--out", str(out)]) == 0 and out.is_file()
@@ -202,7 +203,7 @@ def test_read_sweep_is_one_row_per_run_with_its_overrides_and_summary(tmp_path):
 
     import rl_vs_aqc
     from rl_vs_aqc.aggregate import jobs, read_sweep, sweep_tables
-    from rl_vs_aqc.io import label_text, read_records_parquet
+    from rl_vs_aqc.file_formats import label_text, read_records_parquet
 
     def rec(seed, stable, alpha2=2.0, iae=1.0, controller="aqc", p_bar=0.3, x0=(1.0, -1.0)):
         return _record(controller=controller, p_bar=p_bar, stable=stable, iae=iae) | {

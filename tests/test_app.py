@@ -10,7 +10,7 @@ from helpers import ROOT, TINY_TRAIN, compose_raw
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from rl_vs_aqc.config import ConfigError, validate
-from rl_vs_aqc.io import read_trajectories
+from rl_vs_aqc.file_formats import read_trajectories
 from rl_vs_aqc.pipeline import run
 
 SCENARIOS = sorted(p.stem for p in (ROOT / "conf" / "scenario").glob("*.yaml"))
@@ -77,7 +77,7 @@ def test_outputs_schema_and_tensorboard(tmp_path):
     assert len(acc.Scalars(x1)) == 51
     # the values, read back with TensorBoard's own reader: a traced rollout's states are the
     # trajectory of the record its label names, and the summary scalar is the records' stable fraction
-    from rl_vs_aqc.inspect.tensorboard import rollout_label, trace_indices
+    from rl_vs_aqc.run.tensorboard_log import rollout_label, trace_indices
 
     i = trace_indices(len(m["records"]), 3)[1]
     tag = f"trace/aqc/{rollout_label(m['records'][i])}"

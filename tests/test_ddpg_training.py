@@ -11,7 +11,7 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 
 from rl_vs_aqc.envs.build import make_design, make_plants
 from rl_vs_aqc.evaluation.grid import make_grid
-from rl_vs_aqc.io import read_trajectories
+from rl_vs_aqc.file_formats import read_trajectories
 from rl_vs_aqc.pipeline import run
 from rl_vs_aqc.training.loop import CheckpointDamaged, SelectionEvaluator, train, untrained_actor
 from rl_vs_aqc.training.policy_cache import PolicyCacheError, get_policy, load_policy

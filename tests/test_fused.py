@@ -112,7 +112,7 @@ def test_fused_is_chosen_only_where_it_applies(tmp_path):
 def test_large_runs_write_their_asked_for_trajectories_in_float32_chunks(tmp_path):
     """More than 10,000 rollouts with eval.trajectories=true: no trajectories.pt, parts of at most
     eval.chunk rollouts under trajectories/, float32, equal to the float64 trajectories cast."""
-    from rl_vs_aqc.io import read_records, read_trajectories
+    from rl_vs_aqc.file_formats import read_records, read_trajectories
     from rl_vs_aqc.pipeline import run
     from rl_vs_aqc.run.evaluate import evaluate
 

@@ -14,7 +14,7 @@ from helpers import ROOT, TINY_TRAIN, compose_raw
 from scipy.stats import trim_mean
 
 from rl_vs_aqc.config import ConfigError
-from rl_vs_aqc.io import read_records
+from rl_vs_aqc.file_formats import read_records
 from rl_vs_aqc.report import learners, stats
 
 SPEC = learners.validate_spec(compose_raw("experiment=learners")["learners"])  # the yaml's block

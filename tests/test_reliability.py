@@ -18,7 +18,7 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 
 from rl_vs_aqc.design import gain_update
 from rl_vs_aqc.envs import QuantizedPlantEnv
-from rl_vs_aqc.io import read_trajectories
+from rl_vs_aqc.file_formats import read_trajectories
 from rl_vs_aqc.pipeline import run
 from rl_vs_aqc.quantizer import choose_level_gain, choose_level_trajectory, sector_delta, sector_levels
 
@@ -220,7 +220,7 @@ def test_a_large_runs_records_come_back_exact_through_the_cli(tmp_path):
     from helpers import compose_raw
 
     from rl_vs_aqc.config import validate
-    from rl_vs_aqc.io import read_records
+    from rl_vs_aqc.file_formats import read_records
     from rl_vs_aqc.run.evaluate import evaluate
     from rl_vs_aqc.run.outputs import RECORDS_IN_JSON
 
@@ -244,7 +244,7 @@ def test_records_with_other_columns_are_an_error(tmp_path):
     import csv
     import gzip
 
-    from rl_vs_aqc.io import RECORD_COLUMNS, RecordColumnsError, read_records_csv, write_records_csv
+    from rl_vs_aqc.file_formats import RECORD_COLUMNS, RecordColumnsError, read_records_csv, write_records_csv
 
     rec = {k: None for k in RECORD_COLUMNS} | {"controller": "aqc", "x0": [0.1, 0.2], "stable": True, "p_bar": 0.1}
     write_records_csv(tmp_path / "ok.csv.gz", [rec])
@@ -255,7 +255,7 @@ def test_records_with_other_columns_are_an_error(tmp_path):
     with pytest.raises(RecordColumnsError, match="missing \\['iae'\\]"):
         write_records_csv(tmp_path / "y.csv", [{k: v for k, v in rec.items() if k != "iae"}])
     # the Parquet path (large runs) round-trips the same record exactly and is as strict
-    from rl_vs_aqc.io import read_records_parquet, write_records_parquet
+    from rl_vs_aqc.file_formats import read_records_parquet, write_records_parquet
 
     many = {**rec, "x0": [0.123456789012, -1.0000000000001], "iae": 1 / 3, "settling_step": 12, "train_seed": None}
     write_records_parquet(tmp_path / "r.parquet", [rec, many])
@@ -332,18 +332,18 @@ def test_an_interrupted_training_keeps_its_checkpoint_and_resumes(tmp_path):
 def test_a_full_disk_is_one_line_and_leaves_no_partial_file(tmp_path, monkeypatch, capsys):
     import errno
 
-    from rl_vs_aqc import io
+    from rl_vs_aqc import file_formats
     from rl_vs_aqc.cli import guarded
 
     cfg, raw = compose_cfg(tmp_path, "scenario=aqc_loss", "t_d=[10]", "eval.horizon=40")
-    real = io.os.replace
+    real = file_formats.os.replace
 
     def full(src, dst):
         if Path(dst).name == "metrics.json":
             raise OSError(errno.ENOSPC, "No space left on device", str(dst))
         return real(src, dst)
 
-    monkeypatch.setattr(io.os, "replace", full)
+    monkeypatch.setattr(file_formats.os, "replace", full)
     out = tmp_path / "run"
     assert guarded(lambda: run(cfg, out, raw, progress_bar=False)) == 1
     err = capsys.readouterr().err.strip().splitlines()

@@ -16,7 +16,7 @@ from helpers import ROOT, TINY_TRAIN, compose_raw
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from rl_vs_aqc.config import ConfigError, validate
-from rl_vs_aqc.io import read_records
+from rl_vs_aqc.file_formats import read_records
 from rl_vs_aqc.pipeline import run
 from rl_vs_aqc.report import figures, stats
 from rl_vs_aqc.run.evaluate import evaluate

@@ -14,7 +14,7 @@ import torch
 from helpers import ROOT
 from tensordict import TensorDict
 
-from rl_vs_aqc.io import UntrustedFileError, load_tensordict, read_trajectories, save_tensordict
+from rl_vs_aqc.file_formats import UntrustedFileError, load_tensordict, read_trajectories, save_tensordict
 from rl_vs_aqc.sb3 import SB3PolicyError, read_policy
 
 
@@ -78,7 +78,7 @@ def _td3_zip(tmp_path, **kw):
     sb3 = pytest.importorskip("stable_baselines3")
     import gymnasium as gym
 
-    import rl_vs_aqc.gym  # noqa: F401
+    import rl_vs_aqc.gymnasium_tasks  # noqa: F401
 
     model = sb3.TD3("MlpPolicy", gym.make("rl_vs_aqc/QuantizedPlant-v0"), seed=0, device="cpu",
                     policy_kwargs={"net_arch": [16, 8]}, **kw)
@@ -103,7 +103,7 @@ def test_an_sb3_file_read_as_data_acts_as_sb3s_own_predict(tmp_path, algo, kw):
     sb3 = pytest.importorskip("stable_baselines3")
     import gymnasium as gym
 
-    import rl_vs_aqc.gym  # noqa: F401
+    import rl_vs_aqc.gymnasium_tasks  # noqa: F401
 
     model = getattr(sb3, algo)("MlpPolicy", gym.make("rl_vs_aqc/QuantizedPlant-v0"), seed=1, device="cpu", **kw)
     with torch.no_grad():  # weights large enough that tanh saturates and PPO's clip at ±100 binds
@@ -153,7 +153,7 @@ def test_a_malicious_sb3_zip_is_refused_in_one_line_and_runs_nothing(tmp_path):
 
 
 def test_part_names_must_be_plain_names_inside_the_directory(tmp_path):
-    from rl_vs_aqc.io import inside_dir
+    from rl_vs_aqc.file_formats import inside_dir
 
     (tmp_path / "part-00000.pt").write_bytes(b"")
     assert inside_dir(tmp_path, "part-00000.pt") == tmp_path / "part-00000.pt"

@@ -18,12 +18,12 @@ import matplotlib.pyplot as plt
 from torchrl.record.loggers import TensorboardLogger
 
 from rl_vs_aqc.config import RunConfig, validate_spec
-from rl_vs_aqc.inspect.tensorboard import log_figures
-from rl_vs_aqc.io import atomic_write, write_json, write_text
+from rl_vs_aqc.file_formats import atomic_write, write_json, write_text
 from rl_vs_aqc.report import figures, stats, tables
 from rl_vs_aqc.report import sensitivity as sens
 from rl_vs_aqc.run.certify import check_against_simulation, table_rows
 from rl_vs_aqc.run.evaluate import evaluate
+from rl_vs_aqc.run.tensorboard_log import log_figures
 from rl_vs_aqc.training.policy_cache import is_cached
 
 

@@ -29,7 +29,7 @@ import numpy as np
 from hydra.errors import MissingConfigException
 
 from rl_vs_aqc.config import ConfigError, RunConfig, check_block_keys, is_learner, learner_names, validate
-from rl_vs_aqc.io import atomic_write, read_records, write_json, write_text
+from rl_vs_aqc.file_formats import atomic_write, read_records, write_json, write_text
 from rl_vs_aqc.report import stats
 
 DISTRIBUTIONS = ("nominal", "alpha2", "alpha2_loss", "alpha2_loss_ack")

@@ -8,7 +8,7 @@ import math
 import statistics
 from pathlib import Path
 
-from rl_vs_aqc.io import read_records
+from rl_vs_aqc.file_formats import read_records
 from rl_vs_aqc.report import stats
 from rl_vs_aqc.report.tables import LABELS
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import csv
 from pathlib import Path
 
-from rl_vs_aqc.io import atomic_write
+from rl_vs_aqc.file_formats import atomic_write
 from rl_vs_aqc.report.stats import Cell
 
 LABELS = {"ddpg": "RL", "aqc": "AQC", "ac": "AC"}

@@ -23,9 +23,9 @@ from rl_vs_aqc.envs.build import DTYPE, Plants, fixed_level, make_design, make_e
 from rl_vs_aqc.evaluation.fused import fused_rollout, problem, supports
 from rl_vs_aqc.evaluation.grid import Grid, make_grid
 from rl_vs_aqc.evaluation.rollout import METRIC_KEYS, rollout
-from rl_vs_aqc.inspect.tensorboard import trace_indices
-from rl_vs_aqc.io import cat_trajectories, save_tensordict, write_json
+from rl_vs_aqc.file_formats import cat_trajectories, save_tensordict, write_json
 from rl_vs_aqc.run.records import gc_paused, make_records
+from rl_vs_aqc.run.tensorboard_log import trace_indices
 from rl_vs_aqc.sb3 import load
 from rl_vs_aqc.training.algorithms.base import obs_key
 from rl_vs_aqc.training.policy_cache import PolicyEntry, resolve_policies

@@ -11,10 +11,10 @@ from typing import Any
 from torchrl.record.loggers import TensorboardLogger
 
 from rl_vs_aqc.config import AUTO_TRAJECTORIES, RunConfig, run_name
-from rl_vs_aqc.inspect.tensorboard import write_tensorboard
-from rl_vs_aqc.io import RECORDS_FILE, TRAJECTORY_PARTS, save_tensordict, write_json, write_records_parquet
+from rl_vs_aqc.file_formats import RECORDS_FILE, TRAJECTORY_PARTS, save_tensordict, write_json, write_records_parquet
 from rl_vs_aqc.run.evaluate import Evaluation, certificate
 from rl_vs_aqc.run.records import format_table, gc_paused, summarize
+from rl_vs_aqc.run.tensorboard_log import write_tensorboard
 
 RECORDS_IN_JSON = 20_000  # larger runs keep their records in records.parquet, not metrics.json
 
@@ -60,7 +60,7 @@ def write_outputs(cfg: RunConfig, ev: Evaluation, result: dict, out_dir: Path, s
     elif any(staged.iterdir()):
         (out_dir / "trajectories.pt").unlink(missing_ok=True)
         print(f"trajectories of {len(records):,} rollouts written chunk by chunk in float32 under "
-              f"{out_dir / TRAJECTORY_PARTS} (rl_vs_aqc.io.read_trajectories reads them)")
+              f"{out_dir / TRAJECTORY_PARTS} (rl_vs_aqc.file_formats.read_trajectories reads them)")
     logger = write_tensorboard(out_dir / "tb", run_name(cfg.scenario, cfg.p_bar, cfg.seed),
                                [records[i] for i in ev.trace_rows], ev.traces, result["summary"],
                                cfg.eval.tb_traces)

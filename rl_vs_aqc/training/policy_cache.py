@@ -29,7 +29,7 @@ from rl_vs_aqc.config import RunConfig, is_learner
 from rl_vs_aqc.controllers.networks import Actor
 from rl_vs_aqc.design import AQCDesign
 from rl_vs_aqc.envs.build import nominal_design
-from rl_vs_aqc.io import write_json
+from rl_vs_aqc.file_formats import write_json
 from rl_vs_aqc.training import loop
 
 CACHE_VERSION = 3  # 2: keep-best and restarts judge on held-out selection states, not the test x0;

@@ -1,6 +1,6 @@
 """The plant as Gymnasium envs, for any RL library (Stable-Baselines3, CleanRL, your own).
 
-``import rl_vs_aqc.gym`` registers two tasks, each the very TorchRL env this framework uses, for one
+``import rl_vs_aqc.gymnasium_tasks`` registers two tasks, each the very TorchRL env this framework uses, for one
 plant, configured by Hydra ``overrides`` as on the command line (``overrides=["train.T_h=50"]``):
 
 - ``rl_vs_aqc/QuantizedPlant-v0``, the **training task** (:class:`TrainingTask`): the env our

@@ -14,7 +14,7 @@ from gymnasium.utils.env_checker import check_env
 from helpers import ROOT
 
 import rl_vs_aqc
-import rl_vs_aqc.gym  # noqa: F401  (registers the envs)
+import rl_vs_aqc.gymnasium_tasks  # noqa: F401  (registers the envs)
 from rl_vs_aqc.api import compose_config
 
 
@@ -63,7 +63,7 @@ class NumpyPlant:
         return -100.0 if n > T_h else 1.0 / (n + psi)
 
 
-@pytest.mark.parametrize("name", sorted(rl_vs_aqc.gym.TASKS))
+@pytest.mark.parametrize("name", sorted(rl_vs_aqc.gymnasium_tasks.TASKS))
 def test_each_task_passes_the_checker(name):
     env = gym.make(f"rl_vs_aqc/{name}")
     with warnings.catch_warnings():
@@ -72,7 +72,8 @@ def test_each_task_passes_the_checker(name):
     obs, _ = env.reset(seed=0)
     train = name == "QuantizedPlant-v0"
     assert obs.dtype == (np.float32 if train else np.float64) and obs.shape == (2,)
-    assert isinstance(env.unwrapped, rl_vs_aqc.gym.TrainingTask if train else rl_vs_aqc.gym.EvaluationTask)
+    tasks = rl_vs_aqc.gymnasium_tasks
+    assert isinstance(env.unwrapped, tasks.TrainingTask if train else tasks.EvaluationTask)
 
 
 def _run(env, policy, plant, T_h, episode_len=None, x_div=math.inf, k_on=0, info=None, steps=400):

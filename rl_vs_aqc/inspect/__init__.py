@@ -1,1 +1,0 @@
-"""Inspection outputs (TensorBoard)."""

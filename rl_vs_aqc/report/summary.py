@@ -227,11 +227,25 @@ def certificate_lines(c: dict) -> list[str]:
 def render(s: dict) -> str:
     """summary.md from :func:`build`'s numbers (every number printed comes from there)."""
     L: list[str] = ["# rl_vs_aqc report: the paper's claims beside our evidence", ""]
+    for section in (_header, _switch, _nominal, _table1, _loss, _certificate, _extensions, _values):
+        L += section(s)
+    return "\n".join(L)
+
+
+def _header(s: dict) -> list[str]:
+    """The command, commit, machine and walls."""
+    L: list[str] = []
     meta = s["meta"]
     L += [f"Command: `{meta['command']}`; commit {meta['commit']}; {meta['machine']}; torch {meta['torch']}; "
           f"written {meta['date']}; wall {meta['wall_seconds']:.0f} s "
           f"(DDPG training {meta['train_seconds']:.0f} s, {meta['trained']} seeds trained, "
           f"{meta['cached']} loaded from the cache).", ""]
+    return L
+
+
+def _switch(s: dict) -> list[str]:
+    """Claim 1: Fig. 5, every switch time."""
+    L: list[str] = []
     sw = s["switch"]
     L += ["## 1. AQC stabilizes every switch time with η ≡ 1; earlier switches give larger transients",
           "", f"Fig. 5 (α2 = {s['loss']['alpha2']:g}). Per t_d: stable rollouts, and over x0 the largest peak "
@@ -247,6 +261,12 @@ def render(s: dict) -> str:
         L += ["", f"Evidence: AQC stable in {a['stable']}/{a['n']} rollouts; its peak after the switch is "
               "non-increasing in t_d: "
               f"{_yes(a['peak_non_increasing_in_t_d'])}.", ""]
+    return L
+
+
+def _nominal(s: dict) -> list[str]:
+    """Claim 2: the nominal plant's transients."""
+    L: list[str] = []
     nm = s["nominal"]
     L += ["## 2. DDPG has faster transients and better damping on the nominal plant", "",
           "Nominal plant throughout (no switch), η ≡ 1; overshoot = peak ‖x‖ / ‖x0‖:", "",
@@ -263,6 +283,12 @@ def render(s: dict) -> str:
         faster = None if ds is None or as_ is None else ds < as_
         damped = nm["ddpg"]["median_overshoot"] <= nm["aqc"]["median_overshoot"]
         L += ["", f"Evidence: DDPG settles faster: {_yes(faster)}; DDPG overshoots less: {_yes(damped)}.", ""]
+    return L
+
+
+def _table1(s: dict) -> list[str]:
+    """Claim 3: Table 1's α2 edges."""
+    L: list[str] = []
     t1 = s["table1"]
     L += ["## 3. DDPG stays stable only near its training plant (Table 1: RL ✓ for α2 ≤ 2, AQC up to 18, AC up to 20)",
           "", "| controller | our α2 edge | paper's edge | α2 with ✓ |", "|---|---|---|---|"]
@@ -279,6 +305,12 @@ def render(s: dict) -> str:
           "peak, not a bounded miss of the tolerance): " + "; ".join(
               f"{LABELS[c]} {t1[c]['unstable_diverged']}/{t1[c]['unstable_rollouts']}"
               for c in ("ddpg", "aqc", "ac") if c in t1) + ".", ""]
+    return L
+
+
+def _loss(s: dict) -> list[str]:
+    """Claim 4: P(✓) under packet loss, and Fig. 6."""
+    L: list[str] = []
     lo = s["loss"]
     L += ["## 4. Under packet loss AQC is more robust than DDPG", "",
           f"P(✓) at α2 = {lo['alpha2']:g} with its 95 % Wilson interval, and P(✓) averaged over the α2 grid:", "",
@@ -296,14 +328,24 @@ def render(s: dict) -> str:
     f6 = s["fig6"]
     L += ["Fig. 6 (channel seed 0): " + "; ".join(f"{LABELS[c]} {v['stable']}/{v['n']} stable" for c, v in f6.items())
           + ".", ""]
+    return L
+
+
+def _certificate(s: dict) -> list[str]:
+    """Claim 5: the packet-loss certificate."""
+    L: list[str] = []
     ce = s["certificate"]
     L += ["## 5. The packet-loss certificate (eq:packet_bound)", "",
           f"Largest guaranteed p̄ = {ce['max_guaranteed_p_bar']:.4f} (σ̄_A = {ce['sigma_A']:.4f}, Fig. 6's plant); "
           "tested "
           + ", ".join(f"p̄ = {p} ({'certified' if ok else 'not certified'})" for p, ok in ce["certified"].items())
           + ". AQC's stability at the uncertified levels is measured, not guaranteed.", ""]
-    def mat(M):
-        return "[" + "; ".join(" ".join(f"{v:.4g}" for v in row) for row in M) + "]"
+    return L
+
+
+def _extensions(s: dict) -> list[str]:
+    """Beyond the paper: the sensitivity sweep, the certificates, the learners."""
+    L: list[str] = []
     if s.get("sensitivity"):
         L += sensitivity_lines(s["sensitivity"])
     if s.get("certificates"):
@@ -315,6 +357,14 @@ def render(s: dict) -> str:
         L += render_answer(s["learners"]["answer"], LearnersSpec(**sp))
         L += [f"(learners.md: `{s['learners']['meta'].get('command', '')}`, training seeds "
               f"{s['learners']['meta'].get('train_seeds')}.)", ""]
+    return L
+
+
+def _values(s: dict) -> list[str]:
+    """The values used: the design, the policies, each experiment's resolved config."""
+    L: list[str] = []
+    def mat(M):
+        return "[" + "; ".join(" ".join(f"{v:.4g}" for v in row) for row in M) + "]"
     L += ["## Values used", "",
           f"AQC design (nominal plant): K_g = {mat(s['design']['K_g'])}, ε = {s['design']['eps']:.4g}, "
           f"P = {mat(s['design']['P'])}.", ""]
@@ -328,4 +378,4 @@ def render(s: dict) -> str:
     for name, cfg in s["configs"].items():
         L += [f"<details><summary>experiment={name}: resolved config</summary>", "", "```json",
               json.dumps(cfg, indent=1), "```", "", "</details>", ""]
-    return "\n".join(L)
+    return L

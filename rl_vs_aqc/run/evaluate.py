@@ -6,7 +6,7 @@ never trains."""
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -120,55 +120,73 @@ def evaluate(cfg: RunConfig, policies: dict[str, list[PolicyEntry]] | None = Non
     design = make_design(cfg, plants)
     keep = None if cfg.eval.trajectories else METRIC_KEYS
     n_runs = evaluated_runs(cfg.controllers, len(cfg.train_seeds)) + len(extra or {})
-    parts = [] if traj_dir is not None and cfg.eval.trajectories and len(grid) * n_runs > AUTO_TRAJECTORIES else None
-    records: list[dict] = []
-    trajs: list[TensorDict] = []
-    trace_rows: list[int] = []
-    traces: list[TensorDict] = []
-    infos: list[dict] = []
+    out = _Outputs(parts=[] if traj_dir is not None and cfg.eval.trajectories
+                   and len(grid) * n_runs > AUTO_TRAJECTORIES else None)
     for controller in (*cfg.controllers, *(extra or {})):
-        if extra and controller in extra:
-            runs = [(extra[controller], None)]
-        elif is_learner(controller):
-            lcfg = cfg.for_learner(controller)
-            entries = policies[controller]
-            infos += [_policy_info(e, lcfg, s) for e, s in zip(entries, cfg.train_seeds, strict=True)]
-            runs = [(ActorPolicy(e.actor, gain=cfg.eval.trajectories, key=obs_key(lcfg), n_state=plants.A.shape[-1]), s)
-                    for e, s in zip(entries, cfg.train_seeds, strict=True)]
-        else:
-            runs = [(None, None)]  # AQC/AC: built per chunk, for its plants
         rows = trace_indices(len(grid), cfg.eval.tb_traces)
         fused = use_fused(cfg, controller, len(grid), plants.B.shape[-1])
-        size = cfg.eval.chunk
-        for learned, seed in runs:
-            trace_rows += [len(records) + i for i in rows]
+        for learned, seed in _runs(cfg, controller, policies, extra, plants, out.infos):
+            out.trace_rows += [len(out.records) + i for i in rows]
             if fused and rows:  # the traced rows' steps from the env path, on those plants alone
                 traced = torch.tensor(rows, dtype=torch.long)
-                traces.append(_env_rollout(cfg, grid.subset(traced), plants.subset(traced), design, controller,
-                                           learned, keep)[0])
-            for idx in chunks(len(grid), size):
-                g, pl = grid.subset(idx), plants.subset(idx)
-                if fused:  # the same records as the env path
-                    m = fused_rollout(*problem(cfg, g, pl, design, controller), g.x0)
-                else:
-                    traj, m = _env_rollout(cfg, g, pl, design, controller, learned, keep)
-                    start = int(idx[0])
-                    local = torch.tensor([i - start for i in rows if start <= i < start + len(idx)],
-                                         dtype=torch.long)
-                    if len(local):
-                        traces.append(traj[local])
-                    if parts is not None:
-                        parts.append(write_trajectory_part(traj_dir, len(parts), traj, controller, len(records)))
-                    elif cfg.eval.trajectories:
-                        trajs.append(traj)
-                    del traj
-                with gc_paused():
-                    records += make_records(controller, cfg, g, m, train_seed=seed)  # the chunk reduced to records
-                del m
-    if parts is not None:
-        write_json(traj_dir / "index.json", {"dtype": "float32", "rollouts": len(records), "parts": parts})
-    return Evaluation(grid, plants, design, records, cat_trajectories(trajs), trace_rows, cat_trajectories(traces),
-                      infos)
+                out.traces.append(_env_rollout(cfg, grid.subset(traced), plants.subset(traced), design, controller,
+                                               learned, keep)[0])
+            for idx in chunks(len(grid), cfg.eval.chunk):
+                _chunk(cfg, grid, plants, design, controller, learned, seed, idx, rows, fused, keep, out, traj_dir)
+    if out.parts is not None:
+        write_json(traj_dir / "index.json", {"dtype": "float32", "rollouts": len(out.records), "parts": out.parts})
+    return Evaluation(grid, plants, design, out.records, cat_trajectories(out.trajs), out.trace_rows,
+                      cat_trajectories(out.traces), out.infos)
+
+
+@dataclass
+class _Outputs:
+    """What the chunks of every controller add up to (``parts``: trajectory files written, or None)."""
+
+    parts: list[dict] | None
+    records: list[dict] = field(default_factory=list)
+    trajs: list[TensorDict] = field(default_factory=list)
+    trace_rows: list[int] = field(default_factory=list)
+    traces: list[TensorDict] = field(default_factory=list)
+    infos: list[dict] = field(default_factory=list)
+
+
+def _runs(cfg: RunConfig, controller: str, policies: dict[str, list[PolicyEntry]],
+          extra: dict[str, TensorDictModuleBase] | None, plants: Plants, infos: list[dict]) -> list[tuple]:
+    """(policy module, training seed) of each evaluation of ``controller``: a learner once per
+    seed (its entry's info added to ``infos``), AQC/AC once with no module (built per chunk)."""
+    if extra and controller in extra:
+        return [(extra[controller], None)]
+    if not is_learner(controller):
+        return [(None, None)]
+    lcfg = cfg.for_learner(controller)
+    entries = policies[controller]
+    infos += [_policy_info(e, lcfg, s) for e, s in zip(entries, cfg.train_seeds, strict=True)]
+    return [(ActorPolicy(e.actor, gain=cfg.eval.trajectories, key=obs_key(lcfg), n_state=plants.A.shape[-1]), s)
+            for e, s in zip(entries, cfg.train_seeds, strict=True)]
+
+
+def _chunk(cfg: RunConfig, grid: Grid, plants: Plants, design: AQCDesign, controller: str, learned, seed,
+           idx: torch.Tensor, rows: list[int], fused: bool, keep, out: _Outputs, traj_dir: Path | None) -> None:
+    """One chunk of the grid rolled out and reduced to its records (its traced rows and, when kept,
+    its trajectories set aside or written)."""
+    g, pl = grid.subset(idx), plants.subset(idx)
+    if fused:  # the same records as the env path
+        m = fused_rollout(*problem(cfg, g, pl, design, controller), g.x0)
+    else:
+        traj, m = _env_rollout(cfg, g, pl, design, controller, learned, keep)
+        start = int(idx[0])
+        local = torch.tensor([i - start for i in rows if start <= i < start + len(idx)], dtype=torch.long)
+        if len(local):
+            out.traces.append(traj[local])
+        if out.parts is not None:
+            out.parts.append(write_trajectory_part(traj_dir, len(out.parts), traj, controller, len(out.records)))
+        elif cfg.eval.trajectories:
+            out.trajs.append(traj)
+        del traj
+    with gc_paused():
+        out.records += make_records(controller, cfg, g, m, train_seed=seed)  # the chunk reduced to records
+    del m
 
 
 def write_trajectory_part(traj_dir: Path, i: int, traj: TensorDict, controller: str, first_row: int) -> dict:

@@ -77,7 +77,7 @@ def test_ensemble_entries_are_cached_apart_from_single_seed_ones(tmp_path):
     assert [p["train_seed"] for p in res["ddpg_policies"]] == [0, 1, 2]
     assert all(p["trained"] for p in res["ddpg_policies"])
     entries = {p["policy"] for p in res["ddpg_policies"]}
-    assert len(entries) == 3 and all("ensemble" in json_meta(e)["fingerprint"] for e in entries)
+    assert len(entries) == 3 and all(json_meta(e)["fingerprint"]["train"]["ensemble"] is True for e in entries)
     # the same seeds trained alone are other cache entries
     raw1 = {**raw, "train": {**raw["train"], "ensemble": False}, "seeds": [1]}
     alone = run(validate(raw1), tmp_path / "run1", raw1, progress_bar=False)
@@ -141,7 +141,7 @@ def test_a_pool_with_ensembles_trains_each_configs_seeds_together(tmp_path, monk
     trained = policy_cache.train_missing(cfgs, design_for(cfgs[0]), jobs=1)
     assert len(trained) == 4 and calls == [[("td3", 0), ("td3", 1)], [("sac", 0), ("sac", 1)]]
     assert all(policy_cache.is_cached(c) for c in cfgs)
-    assert all("ensemble" in policy_cache.training_fingerprint(c) for c in cfgs)
+    assert all(policy_cache.training_fingerprint(c)["train"]["ensemble"] is True for c in cfgs)
     assert policy_cache.train_missing(cfgs, design_for(cfgs[0]), jobs=1) == [] and len(calls) == 2  # all cached
 
 

@@ -77,3 +77,10 @@ def test_a_value_missing_unknown_or_of_the_wrong_type_names_its_key():
         validate({k: v for k, v in raw.items() if k != "t_d"})
     with pytest.raises(ConfigError, match=r"^train\.alpha2=\[3\.0, 1\.0\]: must have lo ≤ hi"):
         validate({**raw, "train": {**raw["train"], "alpha2": [3, 1]}})
+
+
+def test_a_nested_list_where_the_schema_says_integers_is_still_refused():
+    """OmegaConf lets a list of lists into ``list[int]`` (hypothesis found ``eval.shard=[[],[-941,false,0]]``):
+    the group's check refuses it in one line rather than failing on a comparison."""
+    with pytest.raises(ConfigError, match=r"^eval\.shard=\[\[\], \[-941, False, 0\]\]: must be \[i, n\]"):
+        validate(compose_raw("eval.shard=[[],[-941,false,0]]"))

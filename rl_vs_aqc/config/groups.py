@@ -181,7 +181,9 @@ class EvalConfig:
         for key in ("trajectories", "fused"):
             if getattr(self, key) not in (True, False, "auto"):
                 raise ConfigError(f"eval.{key}", getattr(self, key), "must be true, false or auto")
-        if self.shard is not None and (len(self.shard) != 2 or not 0 <= self.shard[0] < self.shard[1]):
+        shard = self.shard
+        if shard is not None and (len(shard) != 2 or not all(type(v) is int for v in shard)
+                                  or not 0 <= shard[0] < shard[1]):
             raise ConfigError("eval.shard", self.shard, "must be [i, n] with integers 0 ≤ i < n (or null)")
 
 

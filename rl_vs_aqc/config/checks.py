@@ -4,6 +4,7 @@ value and what is allowed), a group's raw dict read through its schema, numbers,
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Callable, Sequence
 from typing import Any, TypeVar
@@ -23,6 +24,7 @@ class ConfigError(ValueError):
         super().__init__(f"{key}={value!r}: {allowed}")
 
 
+@functools.cache
 def schema(cls: type) -> type:
     """``cls``'s fields and types in a non-frozen dataclass, every value missing: the schema Hydra
     and OmegaConf check a group's yaml against (the yaml is the one home of the values)."""

@@ -52,9 +52,9 @@ class PlantConfig:
             for key in ("b1", "b2"):
                 if number(f"plant.{key}", getattr(self, key)) == 0:
                     raise ConfigError(f"plant.{key}", 0.0, "must be non-zero (B needs full column rank)")
-            if not stabilizable(*second_order(self.alpha1, self.beta1, self.b1)):
-                raise ConfigError("plant.alpha1", second_order(self.alpha1, self.beta1, self.b1)[0].tolist(),
-                                  "(A, B) must be stabilizable")
+            A, B = second_order(self.alpha1, self.beta1, self.b1)
+            if not stabilizable(A, B):
+                raise ConfigError("plant.alpha1", A.tolist(), "(A, B) must be stabilizable")
             return 2, 1
         A = matrix("plant.A", self.A)
         n = A.shape[0]

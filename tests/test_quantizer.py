@@ -4,7 +4,7 @@ import math
 
 import pytest
 import torch
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from rl_vs_aqc.quantizer import (
@@ -50,10 +50,18 @@ def test_edge_inputs():
     assert q[6] == math.inf and q[7] == -math.inf and q[8] == 0
 
 
+TINY = math.ulp(0.0)  # 5e-324: below 2.2e-308 a float's rounding error is absolute, not relative
+
+
 @settings(max_examples=300, deadline=None)
 @given(u=st.floats(-1e200, 1e200, allow_nan=False), m2=st.floats(1.0001, 50.0))
+@example(u=5e-324, m2=2.0)  # hypothesis found: q_s = −5e-324 where ½(M2 − M1)|u| rounds to 0
 def test_sector_bounds_property(u, m2):
-    """M1 u² ≤ q(u) u ≤ M2 u² (eq:sector_scalar), q odd, |q_s| ≤ ½(M2 − M1)|u| (eq:sector_qs)."""
+    """M1 u² ≤ q(u) u ≤ M2 u² (eq:sector_scalar), q odd, |q_s| ≤ ½(M2 − M1)|u| (eq:sector_qs).
+
+    The bound on q_s holds in exact arithmetic; in floating point each of its three operations
+    rounds by up to half an ulp, relative for normal numbers and at most TINY / 2 for subnormal
+    ones, hence the slack ``(1 + 1e-9)`` and ``+ 2 TINY``."""
     t = torch.tensor([u, -u], dtype=F64)
     q = log_quantize(t, m2)
     assert float(q[0]) == -float(q[1])
@@ -61,7 +69,7 @@ def test_sector_bounds_property(u, m2):
         r = float(q[0]) / u
         assert 1 - 1e-12 <= r <= m2 * (1 + 1e-12)
         qs = quantizer_residual(q[:1], t[:1], torch.tensor(m2, dtype=F64))
-        assert abs(float(qs)) <= 0.5 * (m2 - 1) * abs(u) * (1 + 1e-9)
+        assert abs(float(qs)) <= 0.5 * (m2 - 1) * abs(u) * (1 + 1e-9) + 2 * TINY
 
 
 def _brute_gain(K, B, P, R, gamma, L):

@@ -31,15 +31,14 @@ from filelock import FileLock, Timeout
 from hydra.errors import HydraException
 from omegaconf.errors import OmegaConfBaseException
 
-from rl_vs_aqc.api import compose_raw
 from rl_vs_aqc.cli import guarded
 from rl_vs_aqc.config import PAPER_EXPERIMENTS, ConfigError, RunConfig, validate
-from rl_vs_aqc.envs.build import nominal_design
+from rl_vs_aqc.config.compose import compose_raw
 from rl_vs_aqc.file_formats import copy_file, write_json, write_text
-from rl_vs_aqc.pipeline import run
 from rl_vs_aqc.report import learners, summary
-from rl_vs_aqc.report.experiments import nominal_config
-from rl_vs_aqc.training.policy_cache import get_policies, is_cached, train_missing, usable_cores
+
+# The pipeline, the training and the env path (torchrl, tensordict: ~4 s of imports) are imported by
+# the functions that run them, so a bad override is answered before they load.
 
 ROOT = Path(__file__).resolve().parent
 ARTEFACTS = {"fig5": ("fig5.png",), "fig6": ("fig6.png",),
@@ -63,6 +62,9 @@ def train_all(cfgs: list[RunConfig], log_dir: Path | None = None) -> list:
     seeds = tuple(dict.fromkeys(s for c in cfgs if "ddpg" in c.controllers for s in c.train_seeds))
     if not seeds:
         return []
+    from rl_vs_aqc.envs.build import nominal_design
+    from rl_vs_aqc.training.policy_cache import get_policies
+
     design = nominal_design(base)
     return get_policies(dataclasses.replace(base, seeds=seeds), design, seeds, log_dir=log_dir,
                         progress_bar=False)
@@ -79,6 +81,8 @@ def _commit(root: Path = ROOT) -> str:
 
 
 def _meta(argv: list[str] | None, t0: float, **extra) -> dict:
+    from rl_vs_aqc.training.policy_cache import usable_cores
+
     return {"command": shlex.join(["python", "report.py", *(argv if argv is not None else sys.argv[1:])]),
             "commit": _commit(), "torch": torch.__version__,
             "machine": f"{platform.machine()}, {usable_cores()} cores, {torch.get_num_threads()} torch "
@@ -91,6 +95,11 @@ def run_learners(plan: tuple, out: Path, argv: list[str] | None, t0: float) -> i
     """``experiment=learners`` (``plan``: :func:`rl_vs_aqc.report.learners.compose_rows`): train every
     missing (learner × distribution × seed) in one pool, evaluate each row and the baselines, write
     the tables, the maps and the summary section."""
+    from rl_vs_aqc.envs.build import nominal_design
+    from rl_vs_aqc.pipeline import run
+    from rl_vs_aqc.report.experiments import nominal_config
+    from rl_vs_aqc.training.policy_cache import is_cached, train_missing, usable_cores
+
     spec, base, base_raw, rows = plan
     runs = out / "runs" / "learners"
     shutil.rmtree(runs, ignore_errors=True)
@@ -172,6 +181,8 @@ def one_at_a_time(out: Path, write) -> int:
 def paper_report(exps: dict, out: Path, argv: list[str] | None, t0: float, overrides: list[str] = ()) -> int:
     """fig5, fig6, table1 and sensitivity into ``out``, then the summary; each run's HParams are
     its experiment and the report's ``overrides``."""
+    from rl_vs_aqc.pipeline import run
+
     runs = out / "runs"
     for name in PAPER_EXPERIMENTS:  # a report is written whole: nothing of an earlier one survives
         shutil.rmtree(runs / name, ignore_errors=True)

@@ -11,7 +11,6 @@ from omegaconf import DictConfig, OmegaConf
 
 from rl_vs_aqc.cli import guarded
 from rl_vs_aqc.config import ConfigError, validate
-from rl_vs_aqc.pipeline import run
 
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="config")
@@ -26,6 +25,8 @@ def main(cfg: DictConfig) -> None:
         print("error: experiment='learners' runs from the report: python report.py experiment=learners "
               "(make report-learners)", file=sys.stderr)
         sys.exit(2)
+    from rl_vs_aqc.pipeline import run  # torchrl, tensordict and the report's imports: ~5 s, after the checks
+
     hc = HydraConfig.get()
     code = guarded(lambda: run(run_cfg, Path(hc.runtime.output_dir), resolved, overrides=list(hc.overrides.task)))
     if code:

@@ -404,9 +404,7 @@ def train(cfg: RunConfig, design: AQCDesign, work_dir: Path | None = None, seeds
         print(f"{cfg.algo.name.upper()} seeds {[c.seed for c in cfgs]}: resumed from the checkpoint at "
               f"{resumed_from} frames, {t.frames - resumed_from} to go", flush=True)
     evaluator = SelectionEvaluator(cfg, design)  # one batched rollout evaluates every member
-    key, n_state, S = obs_key(cfg), len(cfg.x0[0]), len(members)
-    policy, targets = (None if p is None else StackedActorPolicy(p, t.u_max, t.obs_scale, key=key)
-                       for p in (upd.actor_params(), upd.target_params() if t.eval_target else None))
+    n_state, S = len(cfg.x0[0]), len(members)
     loggers = [TensorboardLogger(exp_name="train", log_dir=str(d)) if d else None for d in log_dirs or [None] * S]
     bar = tqdm(total=t.frames, initial=members[0].prog.frames, unit="frame", mininterval=2.0,
                desc=cfg.algo.name.upper() + (f" ×{S}" if S > 1 else ""), disable=not progress_bar)
@@ -415,7 +413,7 @@ def train(cfg: RunConfig, design: AQCDesign, work_dir: Path | None = None, seeds
         batches, f0, n_upd = _collect(members)
         losses = _update(members, upd, n_upd, t.batch_size)
         evaluate = members[0].prog.frames // t.eval_every > f0 // t.eval_every or members[0].prog.frames >= t.frames
-        evs, evs_t = (evaluator.many(p, S) if evaluate and p is not None else None for p in (policy, targets))
+        evs, evs_t = _evaluate(evaluator, upd, cfg) if evaluate else (None, None)
         restarts = []
         for s, mb in enumerate(members):
             mb.prog.updates += n_upd
@@ -442,6 +440,18 @@ def train(cfg: RunConfig, design: AQCDesign, work_dir: Path | None = None, seeds
     _close(members, loggers)
     return [dataclasses.replace(mb.prog.result(t, mb.agent.actor(), K_g, n_state), ensemble_size=S,
                                 resumed_from=resumed_from) for mb in members]
+
+
+def _evaluate(evaluator: SelectionEvaluator, upd, cfg: RunConfig) -> tuple[list[dict], list[dict] | None]:
+    """Every member's actor and (``train.eval_target``) its Polyak average, in one batched rollout
+    of the 2S actors (the same numbers as two of S: each plant's arithmetic is its row's alone)."""
+    t, online = cfg.train, upd.actor_params()
+    target = upd.target_params() if t.eval_target else None
+    params = online if target is None else {k: torch.cat([v, target[k]]) for k, v in online.items()}
+    S = next(iter(online.values())).shape[0]
+    evs = evaluator.many(StackedActorPolicy(params, t.u_max, t.obs_scale, key=obs_key(cfg)),
+                         S if target is None else 2 * S)
+    return evs[:S], None if target is None else evs[S:]
 
 
 def _restart(members: list[Member], slots: list[int], cfgs: list[RunConfig], design: AQCDesign, upd) -> None:

@@ -137,12 +137,14 @@ def test_gilbert_elliott_channel_runs(tmp_path):
     assert len(res["records"]) == 3 and all(0 < r["loss_rate"] < 0.8 for r in res["records"])
 
 
-@pytest.mark.parametrize("override,key,allowed", [
-    ("p_bar=1.5", "p_bar", "[0, 1)"), ("t_d=[2.5]", "t_d", "integer"),
-    ("controller.Q=[[2.5]]", "controller.Q", "0 ≺ Q ≺ 2I"), ("x0=[[1.0]]", "x0", "2 numbers"),
-])
-def test_cli_bad_value_one_line_exit_2(tmp_path, override, key, allowed):
+BAD_VALUES = [("p_bar=1.5", "p_bar", "[0, 1)"), ("t_d=[2.5]", "t_d", "integer"),
+              ("controller.Q=[[2.5]]", "controller.Q", "0 ≺ Q ≺ 2I"), ("x0=[[1.0]]", "x0", "2 numbers")]
+
+
+def test_cli_bad_value_one_line_exit_2(tmp_path):
+    """From the shell: ``error: key=value: allowed`` alone on stderr, exit 2, nothing written."""
     out = tmp_path / "run"
+    override, key, allowed = BAD_VALUES[0]
     p = subprocess.run([sys.executable, "train.py", "scenario=aqc", override, f"hydra.run.dir={out}"],
                        cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert p.returncode == 2
@@ -150,6 +152,15 @@ def test_cli_bad_value_one_line_exit_2(tmp_path, override, key, allowed):
     assert len(lines) == 1 and lines[0].startswith(f"error: {key}=") and allowed in lines[0]
     assert "Traceback" not in p.stderr + p.stdout
     assert {f.name for f in out.iterdir()} <= {".hydra", "train.log"}  # nothing but Hydra's own
+
+
+@pytest.mark.parametrize("override,key,allowed", BAD_VALUES[1:])
+def test_bad_value_is_one_line_naming_key_and_allowed(override, key, allowed):
+    """The line train.py prints (``error: {ConfigError}``) for other kinds of bad value, in-process."""
+    with pytest.raises(ConfigError) as e:
+        validate(compose_raw("scenario=aqc", override))
+    line = f"error: {e.value}"
+    assert "\n" not in line and line.startswith(f"error: {key}=") and allowed in line
 
 
 def test_cli_unknown_scenario(tmp_path):
@@ -218,6 +229,7 @@ def test_trajectories_auto_keeps_them_for_small_runs_only(tmp_path, capsys):
         validate(compose_raw("eval.chunk=-1"))
 
 
+@pytest.mark.slow  # four runs (a minute on 2 cores): .ci/run runs it after make test
 def test_the_api_docs_run(tmp_path, monkeypatch, capsys):
     """docs/api.md's code, run as written (in a scratch copy of the repository's entry point)."""
     import re

@@ -175,6 +175,7 @@ print(json.dumps({"trained": e.trained, "path": str(e.path), "sha": e.meta["acto
 """
 
 
+@pytest.mark.slow  # two processes training: .ci/run runs it after make test
 def test_concurrent_jobs_train_once(tmp_path):
     """Two processes asking for the same entry at once: one trains, the other waits and loads it."""
     import subprocess

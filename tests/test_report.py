@@ -67,7 +67,8 @@ def _png(path):
     assert img.shape[0] > 300 and img.shape[1] > 300 and img[..., :3].std() > 0.05  # drawn, not blank
 
 
-@pytest.mark.parametrize("name", ["fig5", "fig6", "table1"])
+@pytest.mark.parametrize("name", [pytest.param("fig5", marks=pytest.mark.slow),
+                                  pytest.param("fig6", marks=pytest.mark.slow), "table1"])
 def test_each_experiment_runs_on_a_reduced_grid(name, tmp_path):
     extra = ["alpha2=[1,2,3]", "certify=false"] if name == "table1" else []  # certified rows: test_certify
     raw = compose_raw(f"experiment={name}", *REDUCED, *extra, f"policy_cache={tmp_path / 'policies'}")
@@ -122,7 +123,7 @@ def test_fig5_lines_are_the_trajectories():
     assert [ln.get_xdata()[0] for ln in ax_x2.get_lines() if len(ln.get_xdata()) == 2][:2] == [10, 20]  # switches
 
 
-def test_experiment_bad_values_are_one_line():
+def test_experiment_bad_values_are_one_line(capsys):
     with pytest.raises(ConfigError, match="p_bar"):
         validate(compose_raw("experiment=fig6", "p_bar=0"))
     with pytest.raises(ConfigError, match="eval.trajectories"):
@@ -134,9 +135,9 @@ def test_experiment_bad_values_are_one_line():
     p = subprocess.run([sys.executable, "report.py", "p_bar=2"], cwd=ROOT, capture_output=True, text=True,
                        timeout=120)
     assert p.returncode == 2 and p.stderr.strip().splitlines() == ["error: p_bar=2.0: must lie in [0, 1)"]
-    p = subprocess.run([sys.executable, "report.py", "eval.nope=1"], cwd=ROOT, capture_output=True, text=True,
-                       timeout=120)
-    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "eval.nope" in p.stderr
+    assert _report_cli().main(["eval.nope=1"]) == 2  # Hydra's own error, also one line (in-process)
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and err.startswith("error: ") and "eval.nope" in err
 
 
 def test_run_dirs_have_readable_names(tmp_path):
@@ -254,13 +255,19 @@ def test_report_composes_the_paper_training_protocol():
     assert exps["table1"][0].train_seeds == (0, 1, 2, 3, 4) and exps["table1"][0].eval.n_seeds == 100
 
 
-def test_report_commit_says_when_the_tree_is_dirty(tmp_path):
-    """The summary's commit names the checkout's HEAD, marked -dirty when tracked files changed."""
+def _report_cli():
+    """``report.py`` as a module (it is a script at the repository's root)."""
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("report_cli", ROOT / "report.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
+    return mod
+
+
+def test_report_commit_says_when_the_tree_is_dirty(tmp_path):
+    """The summary's commit names the checkout's HEAD, marked -dirty when tracked files changed."""
+    mod = _report_cli()
 
     def git(*args):
         return subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True, text=True).stdout

@@ -123,6 +123,35 @@ def test_one_batched_evaluation_equals_each_member_alone(tmp_path):
             assert b[k] == pytest.approx(a[k], rel=1e-4)
 
 
+def test_actors_and_their_averages_are_evaluated_in_one_rollout_exactly(tmp_path):
+    """The loop's evaluation of S actors and their S Polyak averages, as one rollout of 2S: each
+    half equals its own rollout of S bit for bit, and without train.eval_target only the actors."""
+    from types import SimpleNamespace
+
+    from rl_vs_aqc.controllers.actor_policy import StackedActorPolicy
+    from rl_vs_aqc.controllers.networks import Actor
+    from rl_vs_aqc.training.algorithms.base import obs_key
+    from rl_vs_aqc.training.loop import SelectionEvaluator, _evaluate
+
+    cfg, _ = compose_cfg(tmp_path, "eval.horizon=60")
+    ev = SelectionEvaluator(cfg, design_for(cfg))
+    torch.manual_seed(4)
+
+    def stacked(n: int) -> dict:
+        actors = [Actor(2, 1, last_init=None) for _ in range(n)]
+        return {k: torch.stack([dict(a.named_parameters())[k].detach() for a in actors])
+                for k, _ in actors[0].named_parameters()}
+
+    online, target = stacked(2), stacked(2)
+    upd = SimpleNamespace(actor_params=lambda: online, target_params=lambda: target)
+    alone = [ev.many(StackedActorPolicy(p, cfg.train.u_max, cfg.train.obs_scale, key=obs_key(cfg)), 2)
+             for p in (online, target)]
+    assert alone[0] != alone[1] and len({e["iae"] for e in alone[0] + alone[1]}) == 4
+    assert _evaluate(ev, upd, cfg) == (alone[0], alone[1])
+    no_target = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, eval_target=False))
+    assert _evaluate(ev, upd, no_target) == (alone[0], None)
+
+
 @pytest.mark.slow  # make test stays under 4 minutes; .ci/run runs the slow tests after it
 def test_a_pool_with_ensembles_trains_each_configs_seeds_together(tmp_path, monkeypatch):
     from helpers import TINY_TRAIN

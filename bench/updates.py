@@ -2,9 +2,12 @@
 loss run per member (``DDPGLoss``/``TD3Loss``/``SACLoss``, torch's Adam, ``SoftUpdate``, as the sota
 implementations run it: the oracle of ``tests/test_stacked_update.py``) and, for DDPG, against that
 loss vmapped over the members' stacked parameters (``TensorDict.from_modules`` + ``torch.vmap`` of
-``torch.func.grad``), at S = 1 and S = 10 members, batch 256 (the quick preset's), one thread.
+``torch.func.grad``), at S = 1 and S = 10 members, batch 256 (the quick preset's), one thread; and
+the stacked update against itself under ``torch.compile`` (inductor; the training does not use it:
+the rows say how much it would give, its warm-up, and how far its float rounding moves the weights).
 
     python bench/updates.py            # every row; run.py prints them too
+    python bench/updates.py compiled   # the torch.compile rows only
 """
 
 from __future__ import annotations
@@ -120,6 +123,34 @@ def vmapped_ddpg_per_s(S: int, n: int = 100) -> float:
     return n * S / (time.perf_counter() - t0)
 
 
+def compiled_row(algo: str, S: int, n: int = 300) -> tuple[str, str, str, str]:
+    """The stacked update under ``torch.compile(update, dynamic=False)`` against itself eager: its
+    member-updates/s, the compile's warm-up, and the largest weight difference after 20 updates."""
+    runs = {}
+    for mode in ("eager", "compiled"):
+        cfg, mod, agents, tds = _setup(algo, S)
+        upd, streams = mod.Update(agents, cfg), [Stream(s) for s in range(S)]
+        step = upd.update if mode == "eager" else torch.compile(upd.update, dynamic=False)
+        batches = [stacked_batch(b) for b in tds]
+        t0 = time.perf_counter()
+        try:
+            for i in range(20):
+                step(batches[i], i, streams)
+        except Exception as e:  # noqa: BLE001 - the row says why the compiled form did not run
+            return (f"{algo.upper()} update, S={S}, batch 256", f"stacked {runs['eager'][0]:,.0f} member-updates/s",
+                    f"torch.compile: fails ({type(e).__name__}: {str(e).splitlines()[-1][:90]})", "n/a")
+        warm = time.perf_counter() - t0
+        weights = torch.cat([st.flat.detach().reshape(-1) for st in upd.stacks.values()])
+        t0 = time.perf_counter()
+        for i in range(n):
+            step(batches[i % 20], 20 + i, streams)
+        runs[mode] = (n * S / (time.perf_counter() - t0), warm, weights)
+    (eager, _, w0), (comp, warm, w1) = runs["eager"], runs["compiled"]
+    return (f"{algo.upper()} update, S={S}, batch 256", f"torch.compile {comp:,.0f} member-updates/s "
+            f"(warm-up {warm:.0f} s; weights after 20 updates within {float((w1 - w0).abs().max()):.0e})",
+            f"stacked eager {eager:,.0f}/s", f"{comp / eager:.2f}×")
+
+
 def update_rows(reps: int = 3) -> list[tuple[str, str, str, str]]:
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # the trainings are single-threaded (train.threads = 1)
@@ -139,6 +170,7 @@ def update_rows(reps: int = 3) -> list[tuple[str, str, str, str]]:
         except Exception as e:  # noqa: BLE001 - the row says why the vmapped form did not run
             rows.append((f"DDPG update, S={S}, batch 256", f"stacked {ours:,.0f} member-updates/s",
                          f"DDPGLoss vmapped: fails ({type(e).__name__}: {str(e).splitlines()[0][:80]})", "n/a"))
+    rows += [compiled_row(algo, S) for algo in ("ddpg", "td3", "sac") for S in (1, 10)]
     torch.set_num_threads(threads)
     return rows
 
@@ -146,4 +178,8 @@ def update_rows(reps: int = 3) -> list[tuple[str, str, str, str]]:
 if __name__ == "__main__":
     from run import _print  # noqa: E402
 
-    _print(update_rows())
+    if sys.argv[1:] == ["compiled"]:
+        torch.set_num_threads(1)
+        _print([compiled_row(algo, S) for algo in ("ddpg", "td3", "sac") for S in (1, 10)])
+    else:
+        _print(update_rows())

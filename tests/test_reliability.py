@@ -183,12 +183,12 @@ def test_sigkill_then_resume_gives_the_uninterrupted_weights(tmp_path):
 def test_same_seed_same_records_all_controllers(tmp_path):
     recs = []
     for i in range(2):
-        cfg, raw = compose_cfg(tmp_path / str(i), *TINY_TRAIN, "scenario=compare", "p_bar=[0.0,0.3]", "eval.n_seeds=2",
-                        "eval.horizon=60", "t_d=[10]")
+        cfg, raw = compose_cfg(tmp_path / str(i), *TINY_TRAIN, "train.frames=400", "scenario=compare",
+                               "p_bar=[0.0,0.3]", "eval.n_seeds=2", "eval.horizon=60", "t_d=[10]")
         recs.append(run(cfg, tmp_path / f"run{i}", raw, progress_bar=False)["records"])
     assert recs[0] == recs[1]
-    cfg, raw = compose_cfg(tmp_path / "other", *TINY_TRAIN, "scenario=compare", "p_bar=[0.0,0.3]", "eval.n_seeds=2",
-                    "eval.horizon=60", "t_d=[10]", "seed=1")
+    cfg, raw = compose_cfg(tmp_path / "other", *TINY_TRAIN, "train.frames=400", "scenario=compare", "p_bar=[0.0,0.3]",
+                           "eval.n_seeds=2", "eval.horizon=60", "t_d=[10]", "seed=1")
     other = run(cfg, tmp_path / "run_other", raw, progress_bar=False)["records"]
     lossy = [(a["loss_rate"], b["loss_rate"]) for a, b in zip(recs[0], other, strict=True) if a["p_bar"] > 0]
     assert any(x != y for x, y in lossy)  # another seed, other channel draws

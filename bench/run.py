@@ -3,7 +3,8 @@ same run. Rows: plant-steps/s of the evaluation path (env + AQC policy + rollout
 states) against a hand-written pure-torch loop of the same arithmetic (recording the states) and
 against stepping one unbatched env per rollout; the wall time of the Table-1-with-loss grid (AQC and
 AC); each learner's stacked update against TorchRL's loss per member and, for DDPG, that loss
-vmapped over the stacked parameters (``bench/updates.py``); training frames/s of each learner (DDPG, TD3, SAC
+vmapped over the stacked parameters, and against itself under ``torch.compile``
+(``bench/updates.py``); training frames/s of each learner (DDPG, TD3, SAC
 quick presets, one seed, one thread) against DDPG's, and seeds trained in parallel processes
 (``train.jobs``) against the same seeds one after another; DDPG seed ensembles (S = 1, 8, 32
 members in one process) against one seed trained alone, and TD3 and SAC ensembles of 10 (the learners

@@ -123,6 +123,12 @@ def vmapped_ddpg_per_s(S: int, n: int = 100) -> float:
     return n * S / (time.perf_counter() - t0)
 
 
+def _why(e: Exception) -> str:
+    """An exception's own error line (inductor's wraps it: ``backend='inductor' raised:`` first)."""
+    lines = str(e).splitlines()
+    return next((ln for ln in lines[1:] if "Error" in ln.split(":")[0]), lines[0] if lines else "")[:110]
+
+
 def compiled_row(algo: str, S: int, n: int = 300) -> tuple[str, str, str, str]:
     """The stacked update under ``torch.compile(update, dynamic=False)`` against itself eager: its
     member-updates/s, the compile's warm-up, and the largest weight difference after 20 updates."""
@@ -138,7 +144,7 @@ def compiled_row(algo: str, S: int, n: int = 300) -> tuple[str, str, str, str]:
                 step(batches[i], i, streams)
         except Exception as e:  # noqa: BLE001 - the row says why the compiled form did not run
             return (f"{algo.upper()} update, S={S}, batch 256", f"stacked {runs['eager'][0]:,.0f} member-updates/s",
-                    f"torch.compile: fails ({type(e).__name__}: {str(e).splitlines()[-1][:90]})", "n/a")
+                    f"torch.compile: fails ({_why(e)})", "n/a")
         warm = time.perf_counter() - t0
         weights = torch.cat([st.flat.detach().reshape(-1) for st in upd.stacks.values()])
         t0 = time.perf_counter()

@@ -44,6 +44,7 @@ def test_resume_continues_exactly(tmp_path):
     assert [r["episode_return"] for r in res.curve] == [r["episode_return"] for r in full.curve]
 
 
+@pytest.mark.slow  # two trainings and a resume: .ci/run runs it after make test (test_resume_continues_exactly stays)
 def test_resume_from_a_checkpoint_caught_mid_publish(tmp_path):
     """Killed between torchrl moving the old checkpoint aside and renaming the new one in: the
     moved-aside file is the last complete checkpoint, and resuming from it ends like no crash."""

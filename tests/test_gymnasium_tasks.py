@@ -172,6 +172,7 @@ def test_the_evaluation_task_is_the_evaluation_env():
     assert a.tolist() == b.tolist() and ia == ib and env.reset(seed=6)[1] != ia
 
 
+@pytest.mark.slow  # Stable-Baselines3 (an optional extra) training: .ci/run runs it after make test
 def test_sb3_example_and_policy_adapter(tmp_path):
     """examples/sb3_td3.py on a small budget trains SB3's TD3 on the Gymnasium plant and evaluates it
     beside AQC; ``policy=sb3:PATH`` puts the saved agent into a run as controller "sb3", with the same

@@ -359,7 +359,8 @@ def test_an_attempt_near_the_verdict_once_in_three_evaluations_is_not_restarted(
 
     monkeypatch.setattr(loop.SelectionEvaluator, "many", verdict)
     cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN, "train.frames=1600", "train.restart_at=200", "train.attempts=3",
-                         "train.eval_every=200", "train.eval_target=false")
+                         "train.eval_every=200", "train.eval_target=false",
+                         "train.updates_per_frame=0.25")  # the verdicts are given: a quarter of the updates
     res = train(cfg, _design(cfg), tmp_path / "w", progress_bar=False)[0]
     assert {r["attempt"] for r in res.curve} == {0} and len(calls) == 8 and res.best["frames"] == 600
 
@@ -377,7 +378,8 @@ def test_restarts_judge_the_nominal_plant_not_the_distributions_corners(tmp_path
 
     monkeypatch.setattr(loop.SelectionEvaluator, "many", verdict)
     cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN, "train.frames=2400", "train.restart_at=600", "train.attempts=3",
-                         "train.eval_every=200", "train.eval_target=false")
+                         "train.eval_every=200", "train.eval_target=false",
+                         "train.updates_per_frame=0.25")  # the verdicts are given: a quarter of the updates
     res = train(cfg, _design(cfg), tmp_path / "w", progress_bar=False)[0]
     assert {r["attempt"] for r in res.curve} == attempts
 

@@ -15,22 +15,29 @@ from rl_vs_aqc.config import ConfigError, validate
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="config")
 def main(cfg: DictConfig) -> None:
+    code = guarded(lambda: start(cfg))  # an interrupt from here on is one line, even while importing
+    if code:
+        sys.exit(code)
+
+
+def start(cfg: DictConfig) -> int:
+    """Check the config (exit 2 on a bad value), then import the pipeline (torchrl and the report's
+    imports, ~5 s: a bad value is answered without them) and run it."""
     resolved = OmegaConf.to_container(cfg, resolve=True)
     try:
         run_cfg = validate(resolved)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
-        sys.exit(2)
+        return 2
     if run_cfg.experiment == "learners":  # many trainings and runs: the report's driver writes it
         print("error: experiment='learners' runs from the report: python report.py experiment=learners "
               "(make report-learners)", file=sys.stderr)
-        sys.exit(2)
-    from rl_vs_aqc.pipeline import run  # torchrl, tensordict and the report's imports: ~5 s, after the checks
+        return 2
+    from rl_vs_aqc.pipeline import run
 
     hc = HydraConfig.get()
-    code = guarded(lambda: run(run_cfg, Path(hc.runtime.output_dir), resolved, overrides=list(hc.overrides.task)))
-    if code:
-        sys.exit(code)
+    run(run_cfg, Path(hc.runtime.output_dir), resolved, overrides=list(hc.overrides.task))
+    return 0
 
 
 if __name__ == "__main__":

@@ -302,13 +302,27 @@ def test_an_interrupted_grid_run_leaves_nothing_half_written(tmp_path, sig, n_se
     proc = subprocess.Popen([sys.executable, "train.py", "scenario=aqc_loss", f"alpha2={list(range(1, 21))}",
                              "p_bar=[0.05,0.15,0.3,0.6]", f"eval.n_seeds={n_seeds}", f"hydra.run.dir={out}"], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_default_sigint)
-    _signal_when(proc, lambda: (out / "train.log").exists(), sig, delay=2.0)  # inside the rollout (≥ 10 s)
+    staged = out / f".trajectories.tmp-{proc.pid}"  # the run's staging directory: the rollout has begun
+    _signal_when(proc, staged.exists, sig, delay=2.0)  # inside the rollout (≥ 10 s)
     stdout, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 130, stderr[-2000:]
     lines = stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("interrupted: "), stderr[-2000:]
     assert not any((out / f).exists() for f in ("metrics.json", "records.parquet", "trajectories.pt"))
     assert _tmp_files(out) == []
+
+
+@pytest.mark.slow
+def test_an_interrupt_while_the_run_starts_is_one_line(tmp_path):
+    """Ctrl-C half a second after Hydra's job began (train.py still importing the pipeline, or
+    already running it): exit 130 and the one line, not a KeyboardInterrupt traceback."""
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "train.py", "scenario=aqc", f"hydra.run.dir={out}"], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_default_sigint)
+    _signal_when(proc, lambda: (out / "train.log").exists(), signal.SIGINT, delay=0.5)
+    _, stderr = proc.communicate(timeout=120)
+    lines = stderr.strip().splitlines()
+    assert proc.returncode == 130 and len(lines) == 1 and lines[0].startswith("interrupted: "), stderr[-2000:]
 
 
 @pytest.mark.slow

@@ -37,8 +37,8 @@ from rl_vs_aqc.config.compose import compose_raw
 from rl_vs_aqc.file_formats import copy_file, write_json, write_text
 from rl_vs_aqc.report import learners, summary
 
-# The pipeline, the training and the env path (torchrl, tensordict: ~4 s of imports) are imported by
-# the functions that run them, so a bad override is answered before they load.
+# The pipeline, the training and the env path are imported by the functions that run them, so a bad
+# override is answered without loading them (checking the algo group still imports its learner module).
 
 ROOT = Path(__file__).resolve().parent
 ARTEFACTS = {"fig5": ("fig5.png",), "fig6": ("fig6.png",),

@@ -21,8 +21,8 @@ def main(cfg: DictConfig) -> None:
 
 
 def start(cfg: DictConfig) -> int:
-    """Check the config (exit 2 on a bad value), then import the pipeline (torchrl and the report's
-    imports, ~5 s: a bad value is answered without them) and run it."""
+    """Check the config (exit 2 on a bad value), then import the pipeline (the env path, the training,
+    the report: a bad value is answered without them, 7 s from the shell against 9 s) and run it."""
     resolved = OmegaConf.to_container(cfg, resolve=True)
     try:
         run_cfg = validate(resolved)

@@ -157,6 +157,10 @@ def compiled_row(algo: str, S: int, n: int = 300) -> tuple[str, str, str, str]:
             f"stacked eager {eager:,.0f}/s", f"{comp / eager:.2f}×")
 
 
+def compiled_rows() -> list[tuple[str, str, str, str]]:
+    return [compiled_row(algo, S) for algo in ("ddpg", "td3", "sac") for S in (1, 10)]
+
+
 def update_rows(reps: int = 3) -> list[tuple[str, str, str, str]]:
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # the trainings are single-threaded (train.threads = 1)
@@ -176,7 +180,7 @@ def update_rows(reps: int = 3) -> list[tuple[str, str, str, str]]:
         except Exception as e:  # noqa: BLE001 - the row says why the vmapped form did not run
             rows.append((f"DDPG update, S={S}, batch 256", f"stacked {ours:,.0f} member-updates/s",
                          f"DDPGLoss vmapped: fails ({type(e).__name__}: {str(e).splitlines()[0][:80]})", "n/a"))
-    rows += [compiled_row(algo, S) for algo in ("ddpg", "td3", "sac") for S in (1, 10)]
+    rows += compiled_rows()
     torch.set_num_threads(threads)
     return rows
 
@@ -186,6 +190,6 @@ if __name__ == "__main__":
 
     if sys.argv[1:] == ["compiled"]:
         torch.set_num_threads(1)
-        _print([compiled_row(algo, S) for algo in ("ddpg", "td3", "sac") for S in (1, 10)])
+        _print(compiled_rows())
     else:
         _print(update_rows())

@@ -1,5 +1,6 @@
 """Small builders shared by the tests."""
 
+import importlib.util
 from pathlib import Path
 
 import torch
@@ -112,3 +113,11 @@ def single_update(cfg: RunConfig, agent):
         batch = stacked_batch([td])
         return {k: v[0] for k, v in upd.update(batch, i, [_GlobalStream]).items()}
     return update
+
+
+def load_script(name: str, relpath: str):
+    """A script of the repository (``report.py``, ``bench/run.py``) imported as module ``name``."""
+    spec = importlib.util.spec_from_file_location(name, ROOT / relpath)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod

@@ -1,16 +1,11 @@
 """The benchmark's baseline is the same computation as the evaluation path it is compared with."""
 
-import importlib.util
-
 import torch
-from helpers import ROOT
+from helpers import load_script
 
 
 def _bench():
-    spec = importlib.util.spec_from_file_location("bench_run", ROOT / "bench" / "run.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("bench_run", "bench/run.py")
 
 
 def test_raw_loop_equals_env_path_on_plants_that_stay_bounded():

@@ -12,7 +12,7 @@ import sys
 import matplotlib.image as mpimg
 import pytest
 import torch
-from helpers import ROOT, TINY_TRAIN, compose_raw
+from helpers import ROOT, TINY_TRAIN, compose_raw, load_script
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from rl_vs_aqc.config import ConfigError, validate
@@ -257,12 +257,7 @@ def test_report_composes_the_paper_training_protocol():
 
 def _report_cli():
     """``report.py`` as a module (it is a script at the repository's root)."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("report_cli", ROOT / "report.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("report_cli", "report.py")
 
 
 def test_report_commit_says_when_the_tree_is_dirty(tmp_path):

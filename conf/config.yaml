@@ -23,6 +23,7 @@ ddpg_seeds: null                # the old name of seeds: still read, with a one-
 experiment: null                # set by experiment=...: the report artefacts this run also writes
 certify: false                  # true: stability certificates in metrics.json (rl_vs_aqc/run/certify.py)
 sb3_trusted: false              # true: policy=sb3:PATH loads with SB3's own load, which unpickles (runs) the file
+device: cpu                     # cpu | cuda | cuda:<index> | auto: the env path, the networks, the buffer, the update
 
 hydra:
   job:

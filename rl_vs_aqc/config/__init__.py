@@ -85,6 +85,7 @@ class RunConfig:
     certify: bool                      # stability certificates in metrics.json (rl_vs_aqc/run/certify.py)
     sb3: str | None                    # policy=sb3:PATH: a Stable-Baselines3 model, evaluated as controller "sb3"
     sb3_trusted: bool                  # true: load it with SB3's own load, which unpickles it (runs its code)
+    device: str                        # where the env path, the networks, the buffer and the update run (resolved)
 
     def trains(self, controller: str) -> bool:
         """Whether ``controller`` is one of this run's learners (its ``algo=`` or a learner of its
@@ -149,7 +150,7 @@ def validate(cfg: dict) -> RunConfig:
     return RunConfig(**run, **groups, algo=algo,
                      policy=policy, sb3=sb3, policy_cache=str(_given(cfg, "policy_cache")),
                      experiment=cfg.get("experiment"), certify=_flag(cfg, "certify"),
-                     sb3_trusted=_flag(cfg, "sb3_trusted"))
+                     sb3_trusted=_flag(cfg, "sb3_trusted"), device=_device(cfg))
 
 
 def _given(cfg: dict, key: str) -> Any:
@@ -162,6 +163,17 @@ def _flag(cfg: dict, key: str) -> bool:
     if not isinstance(flag := _given(cfg, key), bool):
         raise ConfigError(key, flag, "must be true or false")
     return flag
+
+
+def _device(cfg: dict) -> str:
+    """``device``, resolved (``auto``: cuda when torch sees one)."""
+    from rl_vs_aqc.devices import resolve
+
+    name = _given(cfg, "device")
+    try:
+        return resolve(name)
+    except ValueError as e:
+        raise ConfigError("device", name, str(e)) from None
 
 
 def _run_keys(cfg: dict, horizon: int, n: int) -> dict:

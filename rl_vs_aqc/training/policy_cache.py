@@ -58,7 +58,7 @@ def training_fingerprint(cfg: RunConfig) -> dict:
     # train.ensemble and train.threads stay in: an ensemble member equals its seed trained alone only
     # up to rounding, and so does a training with another torch thread count (reductions split differently)
     train = {k: v for k, v in dataclasses.asdict(cfg.train).items() if k not in _NOT_HASHED}
-    return {
+    fp = {
         "version": CACHE_VERSION,
         "algo": dataclasses.asdict(cfg.algo),
         "seed": cfg.seed,
@@ -71,6 +71,9 @@ def training_fingerprint(cfg: RunConfig) -> dict:
         "selection": {"n_state": len(cfg.x0[0]), "horizon": ev.horizon, "tol": ev.tol,
                       "x_div": ev.x_div, "tail_fraction": ev.tail_fraction},
     }
+    if cfg.device != "cpu":  # a GPU's rounding is not the CPU's; the CPU's entries keep their keys
+        fp["device"] = torch.device(cfg.device).type
+    return fp
 
 
 def _algo_name(fp: dict) -> str:

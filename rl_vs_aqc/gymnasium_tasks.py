@@ -22,7 +22,7 @@ plant, configured by Hydra ``overrides`` as on the command line (``overrides=["t
 Observations are the true state x(k) (a learner's scaling belongs to the learner), or
 [x, η(k−1), (ηv)(k−1)] with ``train.observe_ack``; the action is the commanded input u(k) in
 [−u_max, u_max]. ``reset(seed=…)`` seeds the x0 draws and the channel; ``reset(options={"x0": […]})``
-sets the initial state.
+sets the initial state. A task runs on the CPU whatever ``device`` says (one plant a step).
 """
 
 from __future__ import annotations
@@ -51,7 +51,8 @@ class _PlantTask(gym.Env):
     dtype: torch.dtype = DTYPE
 
     def __init__(self, overrides: Sequence[str]):
-        self.cfg, _ = compose_config(list(overrides))
+        cfg, _ = compose_config(list(overrides))
+        self.cfg = dataclasses.replace(cfg, device="cpu")  # one plant, NumPy in and out: the CPU's work
         t = self.cfg.train
         n, m = len(self.cfg.x0[0]), 1
         self.key = LEARNER_OBS if t.observe_ack else "observation"

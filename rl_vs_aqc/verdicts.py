@@ -47,7 +47,7 @@ def rollout_metrics(x: Tensor, v: Tensor, eta: Tensor, violation: Tensor, m2: Te
     ever_diverged = diverged.any(1)
     stable = finite & ~ever_diverged & (peak < x_div) & (tail <= tol)
     above = clean > tol
-    steps = torch.arange(x.shape[1])
+    steps = torch.arange(x.shape[1], device=x.device)
     last_above = torch.where(above, steps, torch.full_like(steps, -1)).amax(1)
     settling = torch.where(above[:, -1], torch.full_like(last_above, -1), last_above + 1)
     first_div = torch.where(diverged, steps, torch.full_like(steps, x.shape[1])).amin(1)

@@ -57,7 +57,7 @@ class AQCPolicy(TensorDictModuleBase):
         self.rule_factors = gain_rule_factors(B, P, R)
         self.levels, self.quantized, self.fixed_level = levels, quantized, fixed_level
         self._m2 = None if levels is None else levels.m2.to(B.dtype)
-        self.K0 = torch.zeros(self.m, self.n, dtype=B.dtype) if K0 is None else K0.to(B.dtype)
+        self.K0 = torch.zeros(self.m, self.n, dtype=B.dtype, device=B.device) if K0 is None else K0.to(B.dtype)
         self.in_keys = ["observation", "ctrl_on", "q_s", *STATE_KEYS]
         self.out_keys = ["action", "gain", *STATE_KEYS]
         if quantized:

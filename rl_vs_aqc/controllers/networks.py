@@ -81,7 +81,7 @@ def policy_at_origin(actor: Actor, n_state: int | None = None) -> tuple[Tensor, 
     with the last packet delivered (η = 1) and no input."""
     n_in = actor.hidden.in_features
     n = n_in if n_state is None else n_state
-    x0 = torch.zeros(n_in, dtype=actor.hidden.weight.dtype)
+    x0 = torch.zeros(n_in, dtype=actor.hidden.weight.dtype, device=actor.hidden.weight.device)
     if n < n_in:
         x0[n] = 1.0
     with torch.no_grad():

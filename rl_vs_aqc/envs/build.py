@@ -10,6 +10,7 @@ from torchrl.envs import Compose, InitTracker, StepCounter, TransformedEnv
 
 from rl_vs_aqc.config import RunConfig
 from rl_vs_aqc.design import AQCDesign, design_aqc
+from rl_vs_aqc.devices import moved
 from rl_vs_aqc.envs.quantized_plant import QuantizedPlantEnv
 from rl_vs_aqc.envs.transforms import DynamicsSwitch, EpisodeConditions, LearnerObservation, PacketLoss
 from rl_vs_aqc.evaluation.grid import Grid, make_grid
@@ -86,12 +87,14 @@ def make_env(cfg: RunConfig, grid: Grid, plants: Plants, design: AQCDesign, cont
     and channel streams, the switch at t_d, and the horizon as the env's own truncation (a
     ``StepCounter`` would cost two more tensordict passes a step). The reward is eq:reward with
     ``train.T_h`` and ``train.psi`` (the verdicts do not read it). A learner's action space is
-    bounded by ``train.u_max``; with ``train.observe_ack`` it observes ``"learner_obs"``."""
-    q = cfg.quantizer
+    bounded by ``train.u_max``; with ``train.observe_ack`` it observes ``"learner_obs"``. It runs
+    on ``cfg.device``."""
+    q, dev = cfg.quantizer, torch.device(cfg.device)
+    grid, plants, design = moved(grid, dev), moved(plants, dev), moved(design, dev)
     quantized = controller != "ac" and q.enabled
     rule = "fixed" if q.rule == "fixed" else "trajectory"
     base = QuantizedPlantEnv(
-        plants.A, plants.B, grid.x0, levels=make_levels(cfg) if quantized else None,
+        plants.A, plants.B, grid.x0, levels=moved(make_levels(cfg), dev) if quantized else None,
         level_rule=rule, fixed_m2=q.fixed_m2, P=design.P, R=design.R, gamma=design.gamma,
         k_on=cfg.controller.k_on, mode=mode, x_div=cfg.eval.x_div, T_h=cfg.train.T_h, psi=cfg.train.psi,
         action_bound=cfg.train.u_max if cfg.trains(controller) else None, seed=cfg.seed,
@@ -110,14 +113,15 @@ def make_train_env(cfg: RunConfig, design: AQCDesign) -> TransformedEnv:
     every stored transition is one the commanded action produced. By default (the paper's) no loss,
     no switch, no acknowledgement; ``train.alpha2`` and ``train.p_bar`` draw each episode's switch
     and loss (:class:`EpisodeConditions`), the lost command being what the plant does not get, as in
-    evaluation; ``train.observe_ack`` adds ``"learner_obs"`` (:class:`LearnerObservation`)."""
-    t, q = cfg.train, cfg.quantizer
+    evaluation; ``train.observe_ack`` adds ``"learner_obs"`` (:class:`LearnerObservation`). It runs
+    on ``cfg.device``."""
+    t, q, dev = cfg.train, cfg.quantizer, torch.device(cfg.device)
     f32 = torch.float32
-    A, B = nominal_plant(cfg, t.n_envs, f32)
+    A, B = (M.to(dev) for M in nominal_plant(cfg, t.n_envs, f32))
     base = QuantizedPlantEnv(
-        A, B, None, x0_box=(t.x0_low, t.x0_high), levels=make_levels(cfg, f32),
+        A, B, None, x0_box=(t.x0_low, t.x0_high), levels=moved(make_levels(cfg, f32), dev),
         level_rule="fixed" if q.rule == "fixed" else "trajectory", fixed_m2=q.fixed_m2,
-        P=design.P.to(f32), R=design.R.to(f32), gamma=design.gamma, k_on=0, mode="train",
+        P=design.P.to(dev, f32), R=design.R.to(dev, f32), gamma=design.gamma, k_on=0, mode="train",
         T_h=t.T_h, psi=t.psi, x_div=cfg.eval.x_div, action_bound=t.u_max, seed=cfg.seed)
     return TransformedEnv(base, Compose(*training_conditions(cfg, base, A, B),
                                         StepCounter(max_steps=t.episode_len), InitTracker()))
@@ -125,13 +129,13 @@ def make_train_env(cfg: RunConfig, design: AQCDesign) -> TransformedEnv:
 
 def training_conditions(cfg: RunConfig, base: QuantizedPlantEnv, A: Tensor, B: Tensor) -> list:
     """The transforms of ``train.alpha2``, ``train.p_bar`` and ``train.observe_ack`` (none by default)."""
-    t, p, N = cfg.train, cfg.plant, A.shape[0]
+    t, p, N, dev = cfg.train, cfg.plant, A.shape[0], A.device
     switch = loss = None
     if t.alpha2 is not None:
         _, B_w = second_order(torch.ones(N), p.beta2, p.b2, dtype=A.dtype)
-        switch = DynamicsSwitch(A.clone(), B_w, torch.full((N,), 1 << 62), A, B)
+        switch = DynamicsSwitch(A.clone(), B_w.to(dev), torch.full((N,), 1 << 62, device=dev), A, B)
     if t.p_bar is not None:
-        loss = PacketLoss(torch.zeros(N), model=cfg.channel.model, burst_len=cfg.channel.burst_len,
+        loss = PacketLoss(torch.zeros(N, device=dev), model=cfg.channel.model, burst_len=cfg.channel.burst_len,
                           seed=cfg.seed)
     out = []
     if switch is not None or loss is not None:

@@ -15,6 +15,8 @@ further step, so no NaN spreads into the rest of the batch or into a learner.
 With ``max_steps`` the env truncates at k = ``max_steps`` itself (``"truncated"``), which costs two
 tensor operations a step where a ``StepCounter`` transform costs two tensordict passes.
 The env's state tensors are rebound, never written in place, so its outputs need no copies.
+The env runs on the device of ``A`` (every tensor it is given must be there); its x0 draws come from
+a CPU generator, so a GPU env draws the CPU env's initial states.
 """
 
 from __future__ import annotations
@@ -56,8 +58,8 @@ class QuantizedPlantEnv(EnvBase):
                  k_on: int = 1, mode: str = "eval", x_div: float = 1e6, action_bound: float | None = None,
                  seed: int = 0, max_steps: int | None = None):
         N, n, m = A.shape[0], A.shape[-1], B.shape[-1]
-        dtype = A.dtype
-        super().__init__(batch_size=torch.Size([N]), device=torch.device("cpu"))
+        dtype, dev = A.dtype, A.device
+        super().__init__(batch_size=torch.Size([N]), device=dev)
         if mode not in ("train", "eval"):
             raise ValueError(f"mode must be 'train' or 'eval'; got {mode!r}")
         if level_rule not in ("trajectory", "fixed"):
@@ -69,7 +71,7 @@ class QuantizedPlantEnv(EnvBase):
         self.x0_box = x0_box
         self.levels, self.level_rule, self.gamma = levels, level_rule, gamma
         self.P = None if P is None else P.to(dtype).expand(N, n, n)
-        self.R = torch.eye(n, dtype=dtype) if R is None else R.to(dtype)
+        self.R = torch.eye(n, dtype=dtype, device=dev) if R is None else R.to(dtype)
         if levels is not None:
             self._m2_levels = levels.m2.to(dtype)
             if level_rule == "fixed":
@@ -80,9 +82,9 @@ class QuantizedPlantEnv(EnvBase):
             raise ValueError(f"max_steps must be ≥ 1; got {max_steps}")
         self.k_on, self.mode, self.T_h, self.psi, self.x_div = k_on, mode, T_h, psi, x_div
         self.max_steps = max_steps
-        self._x = torch.zeros(N, n, dtype=dtype)
-        self._k = torch.zeros(N, 1, dtype=torch.int64)
-        self._diverged = torch.zeros(N, 1, dtype=torch.bool)
+        self._x = torch.zeros(N, n, dtype=dtype, device=dev)
+        self._k = torch.zeros(N, 1, dtype=torch.int64, device=dev)
+        self._diverged = torch.zeros(N, 1, dtype=torch.bool, device=dev)
         self._gen = torch.Generator().manual_seed(seed)
 
         f = dict(shape=(N, m), dtype=dtype)
@@ -110,7 +112,7 @@ class QuantizedPlantEnv(EnvBase):
     def _draw_x0(self, count: int) -> Tensor:
         lo, hi = self.x0_box
         u = torch.rand(count, self._x.shape[-1], generator=self._gen, dtype=self._x.dtype)
-        return lo + (hi - lo) * u
+        return (lo + (hi - lo) * u).to(self._x.device)
 
     def _obs(self, **info: Tensor) -> TensorDict:
         """The step's output: the current state (the state tensors themselves: they are rebound,
@@ -121,19 +123,19 @@ class QuantizedPlantEnv(EnvBase):
 
     def _coarsest_info(self) -> dict[str, Tensor]:
         N, m = self.B.shape[0], self.B.shape[-1]
-        z = torch.zeros(N, m, dtype=self._x.dtype)
+        z = torch.zeros(N, m, dtype=self._x.dtype, device=self._x.device)
         if self.levels is None:
-            m2, level = torch.ones(N, 1, dtype=z.dtype), torch.zeros(N, 1, dtype=torch.int64)
+            m2, level = torch.ones_like(z[:, :1]), torch.zeros_like(self._k)
         else:
             m2 = self._m2_levels[0].expand(N, 1).clone()
             level = self.levels.j[0].expand(N, 1).clone()
         return dict(v=z, applied=z.clone(), q_s=z.clone(), m2=m2, level=level,
-                    sector_violation=torch.zeros(N, 1, dtype=torch.bool))
+                    sector_violation=torch.zeros_like(self._diverged))
 
     # ------------------------------------------------------------------ EnvBase API
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         mask = None if tensordict is None else tensordict.get("_reset", None)
-        mask = torch.ones(self.batch_size, dtype=torch.bool) if mask is None else mask.reshape(-1)
+        mask = torch.ones_like(self._diverged[:, 0]) if mask is None else mask.reshape(-1)
         idx = mask.nonzero().squeeze(-1)
         x0 = self.x0[idx] if self.x0 is not None else self._draw_x0(len(idx))
         # new tensors, so the observations handed out before the reset keep their values
@@ -141,7 +143,7 @@ class QuantizedPlantEnv(EnvBase):
         self._x[idx] = x0
         self._k[idx] = 0
         self._diverged[idx] = False
-        flags = {name: torch.zeros(*self.batch_size, 1, dtype=torch.bool) for name in self._flags}
+        flags = {name: torch.zeros_like(self._diverged) for name in self._flags}
         return self._obs(**self._coarsest_info(), **flags)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:

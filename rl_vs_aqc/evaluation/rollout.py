@@ -48,7 +48,7 @@ def rollout(env: EnvBase, policy: TensorDictModuleBase, horizon: int,
             return
         value = value.squeeze(-1) if squeeze else value
         if name not in bufs:
-            bufs[name] = torch.empty(steps, *value.shape, dtype=value.dtype)
+            bufs[name] = torch.empty(steps, *value.shape, dtype=value.dtype, device=value.device)
         bufs[name][k] = value
 
     def read(src: TensorDictBase, key: str) -> torch.Tensor | None:
@@ -72,5 +72,5 @@ def rollout(env: EnvBase, policy: TensorDictModuleBase, horizon: int,
                 put(name, k, read(nxt if where == "next" else td, key), sq)
         td = step_mdp(td)
     if "eta" in keep and "eta" not in bufs:  # no PacketLoss: every packet arrives
-        bufs["eta"] = torch.ones(H, N, dtype=torch.bool)
+        bufs["eta"] = torch.ones(H, N, dtype=torch.bool, device=td.device)
     return TensorDict({k: v.transpose(0, 1).contiguous() for k, v in bufs.items()}, batch_size=[N])

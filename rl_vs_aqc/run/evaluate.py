@@ -5,6 +5,7 @@ never trains."""
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,6 +20,7 @@ from rl_vs_aqc.controllers.actor_policy import ActorPolicy
 from rl_vs_aqc.controllers.aqc import AQCPolicy
 from rl_vs_aqc.controllers.callable import CallablePolicy
 from rl_vs_aqc.design import AQCDesign, max_guaranteed_loss
+from rl_vs_aqc.devices import moved
 from rl_vs_aqc.envs.build import DTYPE, Plants, fixed_level, make_design, make_env, make_levels, make_plants
 from rl_vs_aqc.evaluation.fused import fused_rollout, problem, supports
 from rl_vs_aqc.evaluation.grid import Grid, make_grid
@@ -33,18 +35,19 @@ from rl_vs_aqc.verdicts import rollout_metrics
 
 
 def make_aqc_policy(cfg: RunConfig, controller: str, design: AQCDesign, plants: Plants) -> AQCPolicy:
-    """AQC or AC for the grid's plants."""
-    N = plants.A.shape[0]
+    """AQC or AC for the grid's plants, on their device."""
+    N, dev = plants.A.shape[0], plants.A.device
+    design = moved(design, dev)
     c, q = cfg.controller, cfg.quantizer
     quantized = controller == "aqc" and q.enabled  # without the quantizer AQC's law is AC's
-    levels = make_levels(cfg)
+    levels = moved(make_levels(cfg), dev)
     fixed = fixed_level(cfg, levels) if quantized else None
     def expand(M):
         return (M.expand(N, *M.shape[1:]))
     return AQCPolicy(
         expand(design.A_s), plants.B, expand(design.P), design.Q, design.R, design.gamma,
         levels=levels if quantized else None,
-        K0=None if c.K0 is None else torch.tensor(c.K0, dtype=DTYPE),
+        K0=None if c.K0 is None else torch.tensor(c.K0, dtype=DTYPE, device=dev),
         quantized=quantized, fixed_level=fixed)
 
 
@@ -162,8 +165,8 @@ def _runs(cfg: RunConfig, controller: str, policies: dict[str, list[PolicyEntry]
     lcfg = cfg.for_learner(controller)
     entries = policies[controller]
     infos += [_policy_info(e, lcfg, s) for e, s in zip(entries, cfg.train_seeds, strict=True)]
-    return [(ActorPolicy(e.actor, gain=cfg.eval.trajectories, key=obs_key(lcfg), n_state=plants.A.shape[-1]), s)
-            for e, s in zip(entries, cfg.train_seeds, strict=True)]
+    return [(ActorPolicy(copy.deepcopy(e.actor).to(cfg.device), gain=cfg.eval.trajectories, key=obs_key(lcfg),
+                         n_state=plants.A.shape[-1]), s) for e, s in zip(entries, cfg.train_seeds, strict=True)]
 
 
 def _chunk(cfg: RunConfig, grid: Grid, plants: Plants, design: AQCDesign, controller: str, learned, seed,
@@ -200,17 +203,20 @@ def write_trajectory_part(traj_dir: Path, i: int, traj: TensorDict, controller: 
 
 def use_fused(cfg: RunConfig, controller: str, n_rollouts: int, n_inputs: int) -> bool:
     """Whether ``controller`` runs through the fused step: AQC or AC with one input, trajectories not
-    kept, and ``eval.fused`` true, or auto with at least ``AUTO_FUSED`` rollouts (below that, the
-    compilation is not paid back)."""
-    if cfg.eval.fused is False or cfg.eval.trajectories or not supports(controller, n_inputs):
+    kept, on the CPU (the kernel's), and ``eval.fused`` true, or auto with at least ``AUTO_FUSED``
+    rollouts (below that, the compilation is not paid back)."""
+    if (cfg.eval.fused is False or cfg.eval.trajectories or not supports(controller, n_inputs)
+            or cfg.device != "cpu"):
         return False
     return cfg.eval.fused is True or n_rollouts >= AUTO_FUSED
 
 
 def _env_rollout(cfg: RunConfig, g: Grid, pl: Plants, design: AQCDesign, controller: str,
                  learned: TensorDictModuleBase | None, keep) -> tuple[TensorDict, dict[str, torch.Tensor]]:
-    """The TorchRL path: env + policy rolled out, the trajectories (what the metrics need, or all
-    with ``keep=None``) and their metrics."""
+    """The TorchRL path on ``cfg.device``: env + policy rolled out, the trajectories (what the
+    metrics need, or all with ``keep=None``) and their metrics, both brought back to the CPU."""
+    dev = torch.device(cfg.device)
+    g, pl = moved(g, dev), moved(pl, dev)
     policy = learned if learned is not None else make_aqc_policy(cfg, controller, design, pl)
     env = make_env(cfg, g, pl, design, controller)
     if controller in ("aqc", "ac"):
@@ -219,4 +225,5 @@ def _env_rollout(cfg: RunConfig, g: Grid, pl: Plants, design: AQCDesign, control
     m = rollout_metrics(traj["x"], traj["v"], traj["eta"], traj["sector_violation"], traj["m2"],
                         traj["ctrl_on"], traj["diverged"], tol=cfg.eval.tol, x_div=cfg.eval.x_div,
                         tail_fraction=cfg.eval.tail_fraction, t_d=g.t_d)
-    return traj.exclude("ctrl_on", "diverged", "level", "sector_violation"), m
+    traj = traj.exclude("ctrl_on", "diverged", "level", "sector_violation")
+    return (traj, m) if dev.type == "cpu" else (traj.cpu(), {k: v.cpu() for k, v in m.items()})

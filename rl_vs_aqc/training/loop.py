@@ -69,8 +69,8 @@ def buffer_keys(cfg: RunConfig) -> tuple:
     return (key, "action", ("next", key), ("next", "reward"), ("next", "done"), ("next", "terminated"))
 
 
-def make_replay_buffer(t: TrainConfig) -> TensorDictReplayBuffer:
-    return TensorDictReplayBuffer(storage=LazyTensorStorage(t.buffer_size), sampler=RandomSampler(),
+def make_replay_buffer(t: TrainConfig, device: str) -> TensorDictReplayBuffer:
+    return TensorDictReplayBuffer(storage=LazyTensorStorage(t.buffer_size, device=device), sampler=RandomSampler(),
                                   batch_size=t.batch_size)
 
 
@@ -174,6 +174,7 @@ class Progress:
     attempt_start: int = 0       # the frames at which it began
     recent_tails: list = field(default_factory=list)  # its last evaluations' worst-x0 tails
     rng: torch.Tensor | None = None  # the member's random stream (Member.rng) at the checkpoint
+    cuda_rng: torch.Tensor | None = None  # and its CUDA generator's (Member.cuda_rng), on a GPU
 
     def state_dict(self) -> dict:
         return dict(self.__dict__)
@@ -253,7 +254,7 @@ def mirrored(data: TensorDictBase, key: str = "observation", n_state: int | None
     reflected to [−x, η, −ηv] (the channel does not depend on the sign; ``n_state`` = len(x))."""
     out = data.clone()
     obs = data.get(key)
-    sign = -torch.ones(obs.shape[-1], dtype=obs.dtype)
+    sign = -torch.ones(obs.shape[-1], dtype=obs.dtype, device=obs.device)
     if key != "observation":
         sign[n_state] = 1.0  # the ack
     for k in (key, ("next", key)):
@@ -264,9 +265,9 @@ def mirrored(data: TensorDictBase, key: str = "observation", n_state: int | None
 
 def _episode_stats(batch: TensorDictBase) -> tuple[float, float, int]:
     """Mean return and length of the trajectories in a batch, and how many diverged (T_h)."""
-    ids = batch["collector", "traj_ids"].reshape(-1)
+    ids = batch["collector", "traj_ids"].reshape(-1).cpu()
     ids = ids - ids.min()
-    r = batch["next", "reward"].reshape(-1).double()
+    r = batch["next", "reward"].reshape(-1).double().cpu()
     ret = torch.zeros(int(ids.max()) + 1, dtype=torch.float64).index_add_(0, ids, r)
     length = torch.bincount(ids).double()
     keep = length > 0
@@ -310,7 +311,8 @@ class Member:
     left), built from ``torch.manual_seed(seed + ATTEMPT_STRIDE · attempt)`` (attempt 0 is the seed
     itself), and its own copy of the global RNG state, swapped in around every draw it makes
     (collection, replay sampling, the update's noise): so a member sees the data its seed sees
-    alone, whatever else trains beside it."""
+    alone, whatever else trains beside it. On a GPU (``cfg.device``) the member's copy of the CUDA
+    generator's state is swapped in too (TorchRL's exploration modules draw there)."""
 
     def __init__(self, cfg: RunConfig, design: AQCDesign, prog: Progress):
         t, self.cfg, self.prog = cfg.train, cfg, prog
@@ -318,7 +320,7 @@ class Member:
         torch.manual_seed(acfg.seed)
         self.env = make_train_env(acfg, design)
         self.agent = learner(cfg).build(acfg, self.env)
-        self.buffer = make_replay_buffer(t)
+        self.buffer = make_replay_buffer(t, cfg.device)
         per_batch = t.n_envs * t.episode_len
         self.collector = Collector(self.env, self.agent.policy, frames_per_batch=per_batch,
                                    total_frames=math.ceil((t.frames - prog.frames) / per_batch) * per_batch,
@@ -327,21 +329,29 @@ class Member:
         key = obs_key(cfg)
         self.keys = {"observation": key, "action": "action", "next_observation": ("next", key),
                      "reward": ("next", "reward"), "terminated": ("next", "terminated")}
+        self.device = torch.device(cfg.device)
         self.rng = torch.get_rng_state()
+        self.cuda_rng = torch.cuda.get_rng_state(self.device) if self.device.type == "cuda" else None
 
     def run(self, fn: Callable):
         """``fn()`` on this member's RNG stream."""
         torch.set_rng_state(self.rng)
+        if self.cuda_rng is not None:
+            torch.cuda.set_rng_state(self.cuda_rng, self.device)
         try:
             return fn()
         finally:
             self.rng = torch.get_rng_state()
+            if self.cuda_rng is not None:
+                self.cuda_rng = torch.cuda.get_rng_state(self.device)
 
     def sample(self, batch_size: int) -> dict[str, torch.Tensor]:
-        """A batch as ``buffer.sample()`` draws it (the storage's own index draw, on this member's
-        stream), read straight from the storage's tensors."""
+        """A batch as ``buffer.sample()`` draws it on the CPU (``torch.randint`` over the stored
+        frames, on this member's stream, whatever the storage's device), read straight from the
+        storage's tensors."""
         storage = self.buffer._storage
-        idx = self.run(lambda: storage._rand_given_ndim(batch_size))
+        idx = self.run(lambda: torch.randint(0, len(storage), (batch_size,), generator=storage._rng))
+        idx = idx.to(self.device)
         return {name: storage._storage.get(k)[idx] for name, k in self.keys.items()}
 
     def objects(self, s: int) -> dict:
@@ -377,7 +387,7 @@ def _resume(cfgs: list[RunConfig], design: AQCDesign, members: list[Member], upd
     if later:
         _load_checkpoint(_checkpoint(members, upd), work_dir)
     for mb in members:  # the collectors' start-up drew: continue from the checkpoint's states
-        mb.rng = mb.prog.rng
+        mb.rng, mb.cuda_rng = mb.prog.rng, mb.prog.cuda_rng
         _set_env_state(mb.env, mb.prog.env_rng)
     return True
 
@@ -497,7 +507,7 @@ def _update(members: list[Member], upd, n_upd: int, batch_size: int) -> dict[str
 
 def _save(members: list[Member], upd, work_dir: Path) -> None:
     for mb in members:
-        mb.prog.env_rng, mb.prog.rng = _env_state(mb.env), mb.rng
+        mb.prog.env_rng, mb.prog.rng, mb.prog.cuda_rng = _env_state(mb.env), mb.rng, mb.cuda_rng
     _checkpoint(members, upd).save(work_dir / CHECKPOINT_NAME)
 
 
@@ -559,4 +569,4 @@ def log_curve(curve: list[dict], K_g: list[float], log_dir: Path) -> None:
 def untrained_actor(cfg: RunConfig, n: int = 2, m: int = 1) -> Actor:
     """DDPG's actor as initialised from ``cfg.seed`` (the baseline a trained one must beat)."""
     torch.manual_seed(cfg.seed)
-    return make_actor(cfg.train, n, m)
+    return make_actor(dataclasses.replace(cfg, device="cpu"), n, m)

@@ -104,8 +104,8 @@ class StackedAdam:
                 g, shape = p.grad, (-1,) + (1,) * (p.dim() - 1)
                 m.lerp_(g, 1 - b1)
                 v.mul_(b2).addcmul_(g, g, value=1 - b2)
-                denom = (v.sqrt() / bc2_sqrt.to(p.dtype).view(shape)).add_(self.eps)
-                p.sub_(step_size.to(p.dtype).view(shape) * (m / denom))
+                denom = (v.sqrt() / bc2_sqrt.to(p.device, p.dtype).view(shape)).add_(self.eps)
+                p.sub_(step_size.to(p.device, p.dtype).view(shape) * (m / denom))
 
     def reset(self, s: int) -> None:
         """Member s starts afresh: step 0, both moments zero."""

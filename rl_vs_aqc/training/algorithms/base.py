@@ -13,7 +13,7 @@ from torchrl.envs import EnvBase
 from torchrl.modules import ValueOperator
 from torchrl.objectives import LossModule
 
-from rl_vs_aqc.config import RunConfig, TrainConfig
+from rl_vs_aqc.config import RunConfig
 from rl_vs_aqc.controllers.networks import Actor, Critic
 from rl_vs_aqc.envs.transforms import LEARNER_OBS
 from rl_vs_aqc.training.stacked import named
@@ -64,11 +64,15 @@ def dims(cfg: RunConfig, env: EnvBase) -> tuple[int, int]:
     return env.observation_spec[obs_key(cfg)].shape[-1], env.action_spec.shape[-1]
 
 
-def make_critic(t: TrainConfig, n: int, m: int, key: str = "observation") -> ValueOperator:
-    """The paper's critic (eq:critic) as Q(``key``, action)."""
-    return ValueOperator(Critic(n, m, u_max=t.u_max, obs_scale=t.obs_scale), in_keys=[key, "action"])
+def make_critic(cfg: RunConfig, n: int, m: int) -> ValueOperator:
+    """The paper's critic (eq:critic) as Q(observation, action), on ``cfg.device`` (its weights
+    drawn on the CPU, so every device starts from the same ones)."""
+    t = cfg.train
+    critic = Critic(n, m, u_max=t.u_max, obs_scale=t.obs_scale).to(cfg.device)
+    return ValueOperator(critic, in_keys=[obs_key(cfg), "action"])
 
 
-def make_actor(t: TrainConfig, n: int, m: int) -> Actor:
-    """The paper's actor (eq:actor)."""
-    return Actor(n, m, u_max=t.u_max, obs_scale=t.obs_scale, last_init=t.last_init)
+def make_actor(cfg: RunConfig, n: int, m: int) -> Actor:
+    """The paper's actor (eq:actor), on ``cfg.device`` (drawn on the CPU, like the critic)."""
+    t = cfg.train
+    return Actor(n, m, u_max=t.u_max, obs_scale=t.obs_scale, last_init=t.last_init).to(cfg.device)

@@ -31,16 +31,17 @@ class DDPGConfig(AlgoConfig):
 
 def build(cfg: RunConfig, env: EnvBase) -> Agent:
     """One member: actor, critic, OU exploration (θ, σ in action units, dt = t_s = 1; its scale
-    decaying linearly to ``noise_end`` over ``noise_decay_frames``, constant when 0) and ``DDPGLoss``."""
+    decaying linearly to ``noise_end`` over ``noise_decay_frames``, constant when 0; drawn on
+    ``cfg.device``) and ``DDPGLoss``."""
     t, key = cfg.train, obs_key(cfg)
     n, m = dims(cfg, env)
-    actor = TensorDictModule(make_actor(t, n, m), in_keys=[key], out_keys=["action"])
+    actor = TensorDictModule(make_actor(cfg, n, m), in_keys=[key], out_keys=["action"])
     ou = OrnsteinUhlenbeckProcessModule(
         spec=env.action_spec.clone(), theta=t.noise_theta, sigma=t.noise_sigma, dt=1.0,
         eps_init=1.0, eps_end=t.noise_end if t.noise_decay_frames else 1.0,
-        annealing_num_steps=max(t.noise_decay_frames, 1))
+        annealing_num_steps=max(t.noise_decay_frames, 1), device=cfg.device)
     exploration = TensorDictSequential(actor, ou)
-    loss = DDPGLoss(actor, make_critic(t, n, m, key), loss_function="l2", delay_actor=True, delay_value=True)
+    loss = DDPGLoss(actor, make_critic(cfg, n, m), loss_function="l2", delay_actor=True, delay_value=True)
     loss.make_value_estimator(ValueEstimators.TD0, gamma=t.gamma)
     SoftUpdate(loss, tau=t.tau)  # tells the loss its targets are updated: by Update.soft_update, stacked
     return Agent(policy=exploration, loss=loss, actor=lambda: actor.module,

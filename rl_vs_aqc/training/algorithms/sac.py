@@ -78,13 +78,13 @@ def build(cfg: RunConfig, env: EnvBase) -> Agent:
     t, a = cfg.train, cfg.algo
     assert isinstance(a, SACConfig)
     n, m = dims(cfg, env)
-    net = GaussianActor(n, m, t.u_max, t.obs_scale, t.last_init)
+    net = GaussianActor(n, m, t.u_max, t.obs_scale, t.last_init).to(cfg.device)
     head = TensorDictModule(nn.Sequential(net, NormalParamExtractor(scale_mapping=f"biased_softplus_{a.init_scale}")),
                             in_keys=[obs_key(cfg)], out_keys=["loc", "scale"])
     actor = ProbabilisticActor(head, in_keys=["loc", "scale"], spec=env.action_spec.clone(),
                                distribution_class=TanhNormal,
                                distribution_kwargs={"low": -t.u_max, "high": t.u_max}, return_log_prob=False)
-    loss = SACLoss(actor, make_critic(t, n, m, obs_key(cfg)), num_qvalue_nets=2, loss_function="l2",
+    loss = SACLoss(actor, make_critic(cfg, n, m), num_qvalue_nets=2, loss_function="l2",
                    alpha_init=a.alpha_init, target_entropy=-float(m) if a.target_entropy is None else a.target_entropy)
     loss.make_value_estimator(ValueEstimators.TD0, gamma=t.gamma)
     SoftUpdate(loss, tau=t.tau)  # tells the loss its targets are updated: by Update.soft_update, stacked
@@ -150,8 +150,9 @@ class Update(StackedUpdate):
         h = torch.tanh(_linear(x * self.obs_scale, p["hidden.weight"], p["hidden.bias"]))
         loc, scale = self.extract(_linear(h, p["out.weight"], p["out.bias"]))
         # TanhNormal.rsample_and_log_prob, each member's standard normal drawn on its own stream as
-        # Normal.rsample draws it (torch.empty(shape).normal_())
-        eps = torch.stack([mb.run(lambda: torch.empty(loc.shape[1:], dtype=loc.dtype).normal_()) for mb in streams])
+        # Normal.rsample draws it (torch.empty(shape).normal_()), on the CPU whatever the device
+        eps = torch.stack([mb.run(lambda: torch.empty(loc.shape[1:], dtype=loc.dtype).normal_())
+                           for mb in streams]).to(loc.device)
         dist = TanhNormal(loc, scale, low=-self.u_max, high=self.u_max)
         normal = dist.base_dist.base_dist
         preimage = normal.loc + eps * normal.scale

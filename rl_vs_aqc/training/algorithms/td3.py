@@ -46,10 +46,11 @@ def build(cfg: RunConfig, env: EnvBase) -> Agent:
     t, a = cfg.train, cfg.algo
     assert isinstance(a, TD3Config)
     n, m = dims(cfg, env)
-    actor = TensorDictModule(make_actor(t, n, m), in_keys=[obs_key(cfg)], out_keys=["action"])
+    actor = TensorDictModule(make_actor(cfg, n, m), in_keys=[obs_key(cfg)], out_keys=["action"])
+    # its buffers stay on the CPU, where it draws its noise (then moved to the action's device)
     noise = AdditiveGaussianModule(spec=env.action_spec.clone(), sigma_init=1.0, sigma_end=1.0,
                                    annealing_num_steps=1, std=a.expl_sigma, safe=True)
-    loss = TD3Loss(actor, make_critic(t, n, m, obs_key(cfg)), bounds=(-t.u_max, t.u_max), num_qvalue_nets=2,
+    loss = TD3Loss(actor, make_critic(cfg, n, m), bounds=(-t.u_max, t.u_max), num_qvalue_nets=2,
                    policy_noise=a.policy_noise, noise_clip=a.noise_clip, loss_function="l2",
                    delay_actor=True, delay_qvalue=True)
     loss.make_value_estimator(ValueEstimators.TD0, gamma=t.gamma)
@@ -77,7 +78,7 @@ class Update(ddpg.Update):
     def update(self, batch: Batch, i: int, streams: list[Stream]) -> dict[str, Tensor]:
         s, a, st = batch["observation"], batch["action"], self.stacks
         noise = torch.stack([mb.run(lambda: (torch.randn(a.shape[1:], dtype=a.dtype) * self.noise).clamp(
-            -self.clip, self.clip)) for mb in streams])
+            -self.clip, self.clip)) for mb in streams]).to(a.device)  # drawn on the CPU streams
         with torch.no_grad():
             s2 = batch["next_observation"]
             a2 = (self.mu(st["t_actor"].stacked, s2) + noise).clamp(-self.u_max, self.u_max)

@@ -224,8 +224,9 @@ def is_cached(cfg: RunConfig, key: str | None = None) -> bool:
 def train_missing(cfgs: list[RunConfig], design: AQCDesign, log_dirs: list[Path | None] | None = None,
                   jobs: int = 0) -> list[RunConfig]:
     """Train the configs of ``cfgs`` whose policies are not cached (any learners, seeds and training
-    distributions mixed), ``jobs`` at a time (0: one per usable core) in joblib's worker processes,
-    each single-threaded, or, with ``train.ensemble``, the seeds of each config as one ensemble per
+    distributions mixed), ``jobs`` at a time (0: one per usable core, one on a GPU, where
+    ``train.ensemble`` is the way to train seeds together) in joblib's worker processes, each
+    single-threaded, or, with ``train.ensemble``, the seeds of each config as one ensemble per
     worker; returns those it trained. One pool for all, so no core idles between the groups of a
     sweep."""
     from joblib import Parallel, delayed
@@ -243,7 +244,7 @@ def train_missing(cfgs: list[RunConfig], design: AQCDesign, log_dirs: list[Path 
                  for g in groups.values()]
     else:
         tasks = [delayed(_train_in_child)(c, design, lg) for c, lg in todo]
-    n = min(len(tasks), jobs or usable_cores())
+    n = min(len(tasks), jobs or (usable_cores() if all(c.device == "cpu" for c in cfgs) else 1))
     if n > 1:
         Parallel(n_jobs=n, backend="loky")(tasks)
     else:

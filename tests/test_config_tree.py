@@ -84,3 +84,22 @@ def test_a_nested_list_where_the_schema_says_integers_is_still_refused():
     the group's check refuses it in one line rather than failing on a comparison."""
     with pytest.raises(ConfigError, match=r"^eval\.shard=\[\[\], \[-941, False, 0\]\]: must be \[i, n\]"):
         validate(compose_raw("eval.shard=[[],[-941,false,0]]"))
+
+
+@pytest.mark.parametrize(("override", "line"), [
+    ("eval.chunk=-1", "eval.chunk=-1: must be an integer ≥ 0 (0: the whole grid at once)"),
+    ("eval.horizon=0", "eval.horizon=0: must be an integer ≥ 1"),
+    ("eval.tb_traces=-2", "eval.tb_traces=-2: must be an integer ≥ 0"),
+    ("train.selection_states=0", "train.selection_states=0: must be an integer ≥ 1"),
+    ("train.restart_at=-1", "train.restart_at=-1: must be an integer ≥ 0"),
+    ("algo.quick_frames=-5 train.frames=800", "algo.quick_frames=-5: must be an integer ≥ 0"),
+    ("train.lr_actor=0", "train.lr_actor=0.0: must be > 0"),
+    ("train.noise_sigma=-0.5", "train.noise_sigma=-0.5: must be ≥ 0"),
+    ("eval.tol=0", "eval.tol=0.0: must be > 0"),
+])
+def test_a_value_below_its_range_is_one_line_with_the_bound(override, line):
+    """The lower bounds of the groups (``checks.at_least``): the bound, strict or not, an integer
+    where the schema says one, and the first offending key of a group's list."""
+    with pytest.raises(ConfigError) as e:
+        validate(compose_raw(*override.split()))
+    assert str(e.value) == line

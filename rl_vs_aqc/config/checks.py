@@ -60,12 +60,16 @@ def integer(key: str, value: Any) -> int:
     return int(value)
 
 
-def at_least(group: str, obj: Any, keys: Sequence[str], low: float, strict: bool = False) -> None:
-    """Each of ``keys`` of ``obj`` a finite number ≥ ``low`` (> with ``strict``)."""
+def at_least(group: str, obj: Any, keys: Sequence[str], low: float, strict: bool = False, whole: bool = False,
+             note: str = "") -> None:
+    """Each of ``keys`` of ``obj`` a finite number (an integer with ``whole``) ≥ ``low`` (> with
+    ``strict``); ``note`` ends the message."""
     for key in keys:
-        v = number(f"{group}.{key}", getattr(obj, key))
+        name, raw = f"{group}.{key}", getattr(obj, key)
+        v = integer(name, raw) if whole else number(name, raw)
         if v < low or strict and v == low:
-            raise ConfigError(f"{group}.{key}", getattr(obj, key), f"must be {'>' if strict else '≥'} {low:g}")
+            kind = "an integer " if whole else ""
+            raise ConfigError(name, raw, f"must be {kind}{'>' if strict else '≥'} {low:g}{note}")
 
 
 def axis(key: str, value: Any) -> list:

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import torch
 
-from rl_vs_aqc.config.checks import ConfigError, at_least, integer, interval, matrix, number, stabilizable
+from rl_vs_aqc.config.checks import ConfigError, at_least, interval, matrix, number, stabilizable
 from rl_vs_aqc.plant import second_order
 from rl_vs_aqc.quantizer import sector_levels
 
@@ -169,10 +169,9 @@ class EvalConfig:
     #                            rollouts a controller, when trajectories are not kept
 
     def check(self) -> None:
-        for key, low in (("horizon", 1), ("n_seeds", 1), ("tb_traces", 0), ("chunk", 0)):
-            if getattr(self, key) < low:
-                raise ConfigError(f"eval.{key}", getattr(self, key), f"must be an integer ≥ {low}"
-                                  + (" (0: the whole grid at once)" if key == "chunk" else ""))
+        at_least("eval", self, ("horizon", "n_seeds"), 1, whole=True)
+        at_least("eval", self, ("tb_traces",), 0, whole=True)
+        at_least("eval", self, ("chunk",), 0, whole=True, note=" (0: the whole grid at once)")
         at_least("eval", self, ("tol",), 0, strict=True)
         if number("eval.x_div", self.x_div) <= self.tol:
             raise ConfigError("eval.x_div", self.x_div, "must exceed eval.tol")
@@ -234,12 +233,9 @@ class TrainConfig:
     selection_seed: int            # ... a Latin hypercube of the training box drawn with this seed, not the test x0
 
     def check(self, plant: PlantConfig) -> None:
-        for keys, low in ((("frames", "n_envs", "episode_len", "batch_size", "buffer_size", "eval_every",
-                            "checkpoint_every", "threads", "attempts", "selection_states"), 1),
-                          (("learning_starts", "noise_decay_frames", "jobs", "restart_at"), 0)):
-            for key in keys:
-                if getattr(self, key) < low:
-                    raise ConfigError(f"train.{key}", getattr(self, key), f"must be an integer ≥ {low}")
+        at_least("train", self, ("frames", "n_envs", "episode_len", "batch_size", "buffer_size", "eval_every",
+                                 "checkpoint_every", "threads", "attempts", "selection_states"), 1, whole=True)
+        at_least("train", self, ("learning_starts", "noise_decay_frames", "jobs", "restart_at"), 0, whole=True)
         at_least("train", self, ("lr_actor", "lr_critic", "T_h", "psi", "obs_scale", "updates_per_frame",
                                  "u_max", "restart_tail"), 0, strict=True)
         at_least("train", self, ("noise_theta", "noise_sigma", "last_init"), 0)
@@ -277,9 +273,7 @@ class AlgoConfig:
         """What the fields' types cannot say (ranges, relations): ``ConfigError`` naming the key."""
         if self.updates_per_frame is not None and number("algo.updates_per_frame", self.updates_per_frame) <= 0:
             raise ConfigError("algo.updates_per_frame", self.updates_per_frame, "must be > 0 (or null)")
-        for key in ("quick_frames", "quick_restart_at"):
-            if integer(f"algo.{key}", getattr(self, key)) < 0:
-                raise ConfigError(f"algo.{key}", getattr(self, key), "must be an integer ≥ 0")
+        at_least("algo", self, ("quick_frames", "quick_restart_at"), 0, whole=True)
 
 
 SCHEMAS = {"plant": PlantConfig, "channel": ChannelConfig, "quantizer": QuantizerConfig,

@@ -145,12 +145,13 @@ def validate(cfg: dict) -> RunConfig:
     run = _run_keys(cfg, ev.horizon, n)
     channel.check(("p_bar", max(run["p_bar"])), *([("train.p_bar", train.p_bar[1])] if train.p_bar else []))
     trajectories = _experiment(cfg, run, plant, ev)
-    policy, sb3 = _policy(cfg, run, train)
+    trusted = _flag(cfg, "sb3_trusted")
+    policy, sb3 = _policy(cfg, run, train, trusted)
     groups["eval"] = dataclasses.replace(ev, trajectories=trajectories)
     return RunConfig(**run, **groups, algo=algo,
                      policy=policy, sb3=sb3, policy_cache=str(_given(cfg, "policy_cache")),
                      experiment=cfg.get("experiment"), certify=_flag(cfg, "certify"),
-                     sb3_trusted=_flag(cfg, "sb3_trusted"), device=_device(cfg))
+                     sb3_trusted=trusted, device=_device(cfg))
 
 
 def _given(cfg: dict, key: str) -> Any:
@@ -246,7 +247,7 @@ def _experiment(cfg: dict, run: dict, plant: PlantConfig, ev: EvalConfig) -> boo
     return bool(trajectories)
 
 
-def _policy(cfg: dict, run: dict, train: TrainConfig) -> tuple[str | None, str | None]:
+def _policy(cfg: dict, run: dict, train: TrainConfig, trusted: bool) -> tuple[str | None, str | None]:
     """``policy=``: a learner's cache entry (or its actor.pt), or ``sb3:PATH`` (then returned as the
     second item, read as data unless ``sb3_trusted``)."""
     policy, sb3 = _given(cfg, "policy"), None
@@ -258,7 +259,7 @@ def _policy(cfg: dict, run: dict, train: TrainConfig) -> tuple[str | None, str |
         if not path.is_file():
             raise ConfigError("policy", policy, f"names no file ({path})")
         try:
-            algorithm(path) if _flag(cfg, "sb3_trusted") else read_policy(path)  # read as data, unless trusted
+            algorithm(path) if trusted else read_policy(path)  # read as data, unless trusted
         except SB3PolicyError as e:
             raise ConfigError("policy", policy, str(e).split(": ", 1)[-1]) from None
         return None, str(path)

@@ -129,3 +129,17 @@ def test_the_env_lives_on_its_plants_device():
     assert env.observation_spec.device == env.action_spec.device == torch.device("meta")
     info = env._coarsest_info()
     assert {v.device.type for v in info.values()} == {"meta"}
+    assert env._draw_x0(4).device.type == "meta"  # drawn on the CPU generator, handed out on the device
+
+
+def test_the_verdicts_are_computed_where_the_rollouts_are():
+    """``rollout_metrics`` of rollouts on another device (``meta``) is there too: its step index
+    is made on the rollouts' device, not the CPU (mixing them raises)."""
+    from rl_vs_aqc.verdicts import rollout_metrics
+
+    N, H, meta = 3, 10, torch.device("meta")
+    f, b = dict(dtype=torch.float64, device=meta), dict(dtype=torch.bool, device=meta)
+    m = rollout_metrics(torch.zeros(N, H + 1, 2, **f), torch.zeros(N, H, 1, **f), torch.ones(N, H, **b),
+                        torch.zeros(N, H, **b), torch.ones(N, H, **f), torch.ones(N, H, **b),
+                        torch.zeros(N, H + 1, **b), t_d=torch.full((N,), 5, device=meta))
+    assert "peak_after_switch" in m and {v.device.type for v in m.values()} == {"meta"}

@@ -82,9 +82,9 @@ class QuantizedPlantEnv(EnvBase):
             raise ValueError(f"max_steps must be ≥ 1; got {max_steps}")
         self.k_on, self.mode, self.T_h, self.psi, self.x_div = k_on, mode, T_h, psi, x_div
         self.max_steps = max_steps
-        self._x = torch.zeros(N, n, dtype=dtype, device=dev)
-        self._k = torch.zeros(N, 1, dtype=torch.int64, device=dev)
-        self._diverged = torch.zeros(N, 1, dtype=torch.bool, device=dev)
+        self._x = A.new_zeros(N, n)  # A's dtype, on A's device
+        self._k = A.new_zeros(N, 1, dtype=torch.int64)
+        self._diverged = A.new_zeros(N, 1, dtype=torch.bool)
         self._gen = torch.Generator().manual_seed(seed)
 
         f = dict(shape=(N, m), dtype=dtype)

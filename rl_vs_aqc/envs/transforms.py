@@ -48,8 +48,8 @@ class PacketLoss(Transform):
         if bool(((self.p_bar < 0) | (self.p_bar >= 1)).any()):
             raise ValueError(f"p_bar must lie in [0, 1); got {self.p_bar.flatten().tolist()}")
         N = self.p_bar.shape[0]
-        self.stream_index = (torch.arange(N, device=self.p_bar.device) if stream_index is None
-                             else torch.as_tensor(stream_index, dtype=torch.int64)).reshape(-1, 1)
+        self.stream_index = (torch.arange(N) if stream_index is None
+                             else torch.as_tensor(stream_index, dtype=torch.int64)).reshape(-1, 1).to(self.p_bar.device)
         self.model, self.burst_len = model, float(burst_len)
         if model == "gilbert_elliott":
             if burst_len < 1:
@@ -59,7 +59,7 @@ class PacketLoss(Transform):
                 raise ValueError(f"burst_len={burst_len} is too short for p_bar up to "
                                  f"{float(self.p_bar.max())}: need burst_len ≥ p̄/(1−p̄)")
         self.set_seed(seed)
-        self._bad = torch.zeros(N, 1, dtype=torch.bool, device=self.p_bar.device)
+        self._bad = torch.zeros_like(self.p_bar, dtype=torch.bool)
 
     def set_seed(self, seed: int) -> None:
         self.seed = int(seed)
@@ -165,35 +165,35 @@ class EpisodeConditions(Transform):
         self.gen, self.alpha2_range, self.p_bar_range = generator, alpha2, p_bar
         self.beta2, self.b2 = plant if plant is not None else (None, None)
         self.switch, self.loss, self.t_d_range = switch, loss, t_d_range
-        ref = switch.t_d if switch is not None else loss.p_bar
-        N, dev = ref.shape[0], ref.device
-        self.alpha2 = torch.full((N,), math.nan, dtype=torch.float64, device=dev)
-        self.t_d = torch.full((N,), -1, dtype=torch.int64, device=dev)
-        self.p_bar = torch.zeros(N, dtype=torch.float64, device=dev)
+        ref = (switch.t_d if switch is not None else loss.p_bar)[:, 0]  # (N,) on the transforms' device
+        self.alpha2 = torch.full_like(ref, math.nan, dtype=torch.float64)
+        self.t_d = torch.full_like(ref, -1, dtype=torch.int64)
+        self.p_bar = torch.zeros_like(ref, dtype=torch.float64)
         self.episodes = 0  # episodes begun so far: the next channel stream's index
 
     def _uniform(self, count: int, lo: float, hi: float) -> Tensor:
-        return (lo + (hi - lo) * torch.rand(count, generator=self.gen, dtype=torch.float64)).to(self.t_d.device)
+        return lo + (hi - lo) * torch.rand(count, generator=self.gen, dtype=torch.float64)
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         mask = tensordict.get("_reset", None) if tensordict is not None else None
-        N = self.t_d.shape[0]
-        dev = self.t_d.device
-        idx = torch.arange(N, device=dev) if mask is None else mask.reshape(-1).nonzero().squeeze(-1)
+        mask = torch.ones_like(self.t_d, dtype=torch.bool) if mask is None else mask.reshape(-1)
+        idx = mask.nonzero().squeeze(-1)
         if len(idx) == 0:
             return tensordict_reset
-        if self.switch is not None:
+        if self.switch is not None:  # drawn on the generator's device (the CPU), then moved
             a2 = self._uniform(len(idx), *self.alpha2_range)
             lo, hi = self.t_d_range
-            t_d = torch.randint(lo, hi + 1, (len(idx),), generator=self.gen).to(dev)
-            A_w, _ = second_order(a2.cpu(), self.beta2, self.b2, dtype=self.switch.A_w.dtype)
+            t_d = torch.randint(lo, hi + 1, (len(idx),), generator=self.gen)
+            A_w, _ = second_order(a2, self.beta2, self.b2, dtype=self.switch.A_w.dtype)
+            a2, t_d, A_w = (v.to(self.t_d.device) for v in (a2, t_d, A_w))
             sw = self.switch
             sw.A_w, sw.t_d = sw.A_w.clone(), sw.t_d.clone()
-            sw.A_w[idx], sw.t_d[idx, 0] = A_w.to(dev), t_d
+            sw.A_w[idx], sw.t_d[idx, 0] = A_w, t_d
             self.alpha2[idx], self.t_d[idx] = a2, t_d
         if self.loss is not None:
             p = self._uniform(len(idx), *self.p_bar_range)
-            self.loss.restream(idx, self.episodes + torch.arange(len(idx), device=dev), p)
+            p, streams = (v.to(self.t_d.device) for v in (p, self.episodes + torch.arange(len(idx))))
+            self.loss.restream(idx, streams, p)
             self.p_bar[idx] = p
         self.episodes += len(idx)
         return tensordict_reset

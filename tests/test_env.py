@@ -541,6 +541,7 @@ def test_a_controllers_level_command_and_its_violation_flag_are_used():
     two = QuantizedPlantEnv(A2, torch.eye(2, dtype=F64).expand(2, 2, 2), torch.ones(2, 2, dtype=F64), levels=None,
                             k_on=0, T_h=20.0, psi=0.1)
     t = two.reset()
+    assert t["m2"].shape == t["level"].shape == (2, 1)  # the reset's too: one level per plant, not per input
     t["action"] = torch.ones(2, 2, dtype=F64)
     out = two.step(t)["next"]
     assert out["m2"].shape == (2, 1) and torch.equal(out["observation"], torch.full((2, 2), 1.5, dtype=F64))

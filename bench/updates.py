@@ -124,9 +124,11 @@ def vmapped_ddpg_per_s(S: int, n: int = 100) -> float:
 
 
 def _why(e: Exception) -> str:
-    """An exception's own error line (inductor's wraps it: ``backend='inductor' raised:`` first)."""
+    """An exception's own error line (inductor's wraps it: ``backend='inductor' raised:`` first;
+    another's is its type and first line)."""
     lines = str(e).splitlines()
-    return next((ln for ln in lines[1:] if "Error" in ln.split(":")[0]), lines[0] if lines else "")[:110]
+    own = f"{type(e).__name__}: {lines[0] if lines else ''}"
+    return next((ln for ln in lines[1:] if "Error" in ln.split(":")[0]), own)[:110]
 
 
 def compiled_row(algo: str, S: int, n: int = 300) -> tuple[str, str, str, str]:
@@ -179,7 +181,7 @@ def update_rows(reps: int = 3) -> list[tuple[str, str, str, str]]:
                          f"DDPGLoss vmapped {vm:,.0f}/s", f"{ours / vm:.2f}×"))
         except Exception as e:  # noqa: BLE001 - the row says why the vmapped form did not run
             rows.append((f"DDPG update, S={S}, batch 256", f"stacked {ours:,.0f} member-updates/s",
-                         f"DDPGLoss vmapped: fails ({type(e).__name__}: {str(e).splitlines()[0][:80]})", "n/a"))
+                         f"DDPGLoss vmapped: fails ({_why(e)})", "n/a"))
     rows += compiled_rows()
     torch.set_num_threads(threads)
     return rows

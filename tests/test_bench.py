@@ -20,3 +20,13 @@ def test_raw_loop_equals_env_path_on_plants_that_stay_bounded():
     assert 300 < int(bounded.sum()) < 1200  # both kinds are in the batch
     assert torch.equal(X[bounded], ours["x"][bounded])  # bit for bit
     assert bool(torch.isfinite(ours["x"]).all())
+
+
+def test_a_failing_row_says_the_errors_own_line():
+    """A bench row that cannot run says why in one line: inductor's wrapped error by its inner
+    line, any other by its type and first line."""
+    why = load_script("bench_updates", "bench/updates.py")._why
+    wrapped = RuntimeError("backend='inductor' raised:\nAssertionError: any_leaf\n\nSet TORCH_LOGS")
+    assert why(wrapped) == "AssertionError: any_leaf"
+    assert why(ValueError("vmap over a buffer\nmore")) == "ValueError: vmap over a buffer"
+    assert why(KeyError()) == "KeyError: " and len(why(ValueError("x" * 500))) == 110

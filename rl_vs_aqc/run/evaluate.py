@@ -216,7 +216,7 @@ def _env_rollout(cfg: RunConfig, g: Grid, pl: Plants, design: AQCDesign, control
     """The TorchRL path on ``cfg.device``: env + policy rolled out, the trajectories (what the
     metrics need, or all with ``keep=None``) and their metrics, both brought back to the CPU."""
     dev = torch.device(cfg.device)
-    g, pl = moved(g, dev), moved(pl, dev)
+    g, pl, design = moved(g, dev), moved(pl, dev), moved(design, dev)  # once: the policy and env take them as they are
     policy = learned if learned is not None else make_aqc_policy(cfg, controller, design, pl)
     env = make_env(cfg, g, pl, design, controller)
     if controller in ("aqc", "ac"):

@@ -101,7 +101,17 @@ def actor_forward(p: dict[str, Tensor], x: Tensor, u_max: float, obs_scale: floa
 
 def critic_forward(p: dict[str, Tensor], x: Tensor, u: Tensor, u_max: float, obs_scale: float) -> Tensor:
     """:class:`Critic` with stacked weights."""
-    s = _linear(torch.relu(_linear(x * obs_scale, p["state1.weight"], p["state1.bias"])),
-                p["state2.weight"], p["state2.bias"])
+    return critic_head(p, critic_state_path(p, x, obs_scale), u, u_max)
+
+
+def critic_state_path(p: dict[str, Tensor], x: Tensor, obs_scale: float) -> Tensor:
+    """The critic's state path ``x → 50 (ReLU) → 25`` (stacked weights): an update that evaluates
+    Q(x, ·) twice with the same weights computes it once."""
+    return _linear(torch.relu(_linear(x * obs_scale, p["state1.weight"], p["state1.bias"])),
+                   p["state2.weight"], p["state2.bias"])
+
+
+def critic_head(p: dict[str, Tensor], s: Tensor, u: Tensor, u_max: float) -> Tensor:
+    """The rest of the critic on its state path's output ``s``: the action path, the sum, ReLU, ``→ 1``."""
     a = _linear(u / u_max, p["action1.weight"], p["action1.bias"])
     return _linear(torch.relu(s + a), p["out.weight"], p["out.bias"])

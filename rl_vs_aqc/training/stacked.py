@@ -18,7 +18,7 @@ import torch
 from tensordict import TensorDictBase
 from torch import Tensor
 
-from rl_vs_aqc.controllers.networks import critic_forward
+from rl_vs_aqc.controllers.networks import critic_head, critic_state_path
 
 Batch = dict[str, Tensor]  # "observation", "action", "next_observation", "reward", "terminated": (S, B, ...)
 
@@ -52,6 +52,7 @@ class Stacked:
         for k, v in first.items():
             self.spans[k] = (offset, offset + v.numel())
             offset += v.numel()
+        self.sizes = [b - a for a, b in self.spans.values()]
         self.flat = torch.cat([torch.stack([p[k].detach().reshape(-1) for p in params]) for k in first], 1)
         self.flat.requires_grad_(grad)
         for s, p in enumerate(params):
@@ -60,7 +61,8 @@ class Stacked:
     @property
     def stacked(self) -> dict[str, Tensor]:
         S = self.flat.shape[0]
-        return {k: self.flat[:, a:b].view(S, *self.shapes[k]) for k, (a, b) in self.spans.items()}
+        return {k: part.view(S, *self.shapes[k])
+                for k, part in zip(self.spans, self.flat.split(self.sizes, 1), strict=True)}
 
     def point(self, s: int, params: dict[str, Tensor]) -> None:
         """Member s's tensors become views of row s (which takes their values first)."""
@@ -128,12 +130,29 @@ def td0_target(batch: Batch, gamma: float, q2: Tensor) -> Tensor:
 
 def twin_q(p: dict[str, Tensor], x: Tensor, u: Tensor, u_max: float, obs_scale: float) -> Tensor:
     """Both critics of every member: p (S, 2, ...), x (S, B, n), u (S, B, m) → (S, 2, B)."""
-    S, C = x.shape[0], next(iter(p.values())).shape[1]
-    flat = {k: v.reshape(S * C, *v.shape[2:]) for k, v in p.items()}
+    return twin_head(p, twin_state_path(p, x, obs_scale), u, u_max)
 
-    def twice(z: Tensor) -> Tensor:
-        return z.unsqueeze(1).expand(S, C, *z.shape[1:]).reshape(S * C, *z.shape[1:])
-    return critic_forward(flat, twice(x), twice(u), u_max, obs_scale).reshape(S, C, -1)
+
+def _twins(p: dict[str, Tensor]) -> dict[str, Tensor]:
+    """Twin critics' stacked weights (S, 2, ...) as 2S critics (S·2, ...)."""
+    return {k: v.reshape(-1, *v.shape[2:]) for k, v in p.items()}
+
+
+def _twice(z: Tensor, C: int) -> Tensor:
+    """Each member's input (S, ...) for its C critics (S·C, ...)."""
+    S = z.shape[0]
+    return z.unsqueeze(1).expand(S, C, *z.shape[1:]).reshape(S * C, *z.shape[1:])
+
+
+def twin_state_path(p: dict[str, Tensor], x: Tensor, obs_scale: float) -> Tensor:
+    """Both critics' state paths (:func:`critic_state_path`) → (S·2, B, ·)."""
+    return critic_state_path(_twins(p), _twice(x, next(iter(p.values())).shape[1]), obs_scale)
+
+
+def twin_head(p: dict[str, Tensor], path: Tensor, u: Tensor, u_max: float) -> Tensor:
+    """Both critics on their state paths' outputs (:func:`twin_state_path`) → (S, 2, B)."""
+    S, C = u.shape[0], next(iter(p.values())).shape[1]
+    return critic_head(_twins(p), path, _twice(u, C), u_max).reshape(S, C, -1)
 
 
 class StackedUpdate:

@@ -19,7 +19,7 @@ from torchrl.modules import OrnsteinUhlenbeckProcessModule
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 
 from rl_vs_aqc.config import AlgoConfig, RunConfig
-from rl_vs_aqc.controllers.networks import actor_forward, critic_forward
+from rl_vs_aqc.controllers.networks import actor_forward, critic_forward, critic_head, critic_state_path
 from rl_vs_aqc.training.algorithms.base import Agent, dims, make_actor, make_critic, obs_key, target_actor
 from rl_vs_aqc.training.stacked import Batch, StackedAdam, StackedUpdate, Stream, named, td0_target
 
@@ -80,9 +80,10 @@ class Update(StackedUpdate):
             s2 = batch["next_observation"]
             y = td0_target(batch, self.gamma, self._q(st["t_critic"].stacked, s2, self.mu(st["t_actor"].stacked, s2)))
         critic = st["critic"].stacked
-        loss_value = (self._q(critic, s, a) - y).pow(2).mean(-1)
+        path = critic_state_path(critic, s, self.obs_scale)  # Q(s, a) and Q(s, μ(s)): one state path
+        loss_value = (self._head(critic, path, a) - y).pow(2).mean(-1)
         frozen = {k: v.detach() for k, v in critic.items()}
-        loss_actor = -self._q(frozen, s, self.mu(st["actor"].stacked, s)).mean(-1)
+        loss_actor = -self._head(frozen, path.detach(), self.mu(st["actor"].stacked, s)).mean(-1)
         self.actor_opt.zero_grad()
         self.critic_opt.zero_grad()
         (loss_value.sum() + loss_actor.sum()).backward()
@@ -93,3 +94,6 @@ class Update(StackedUpdate):
 
     def _q(self, p: dict[str, Tensor], x: Tensor, u: Tensor) -> Tensor:
         return critic_forward(p, x, u, self.u_max, self.obs_scale).squeeze(-1)
+
+    def _head(self, p: dict[str, Tensor], path: Tensor, u: Tensor) -> Tensor:
+        return critic_head(p, path, u, self.u_max).squeeze(-1)

@@ -30,7 +30,17 @@ from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 from rl_vs_aqc.config import AlgoConfig, ConfigError, RunConfig
 from rl_vs_aqc.controllers.networks import Actor, _linear
 from rl_vs_aqc.training.algorithms.base import Agent, dims, make_critic, obs_key
-from rl_vs_aqc.training.stacked import Batch, StackedAdam, StackedUpdate, Stream, named, td0_target, twin_q
+from rl_vs_aqc.training.stacked import (
+    Batch,
+    StackedAdam,
+    StackedUpdate,
+    Stream,
+    named,
+    td0_target,
+    twin_head,
+    twin_q,
+    twin_state_path,
+)
 
 
 @dataclass(frozen=True)
@@ -133,7 +143,8 @@ class Update(StackedUpdate):
         return out
 
     def _trunk(self) -> dict[str, Tensor]:
-        return {k: self.stacks["actor"].stacked[v] for k, v in self.names.items()}
+        actor = self.stacks["actor"].stacked
+        return {k: actor[v] for k, v in self.names.items()}
 
     def _loc_rows(self, p: dict[str, Tensor]) -> dict[str, Tensor]:
         return {**p, "out.weight": p["out.weight"][:, : self.m], "out.bias": p["out.bias"][:, : self.m]}
@@ -172,11 +183,12 @@ class Update(StackedUpdate):
             q2 = twin_q(st["t_critic"].stacked, s2, a2, self.u_max, self.obs_scale)
             y = td0_target(batch, self.gamma, (q2 - alpha.unsqueeze(1) * logp2.unsqueeze(1)).min(1)[0])
         critic = st["critic"].stacked
-        q = twin_q(critic, s, a, self.u_max, self.obs_scale)
+        path = twin_state_path(critic, s, self.obs_scale)  # Q(s, a) and Q(s, ã): one state path
+        q = twin_head(critic, path, a, self.u_max)
         loss_value = (q - y.unsqueeze(1)).pow(2).sum(1).mean(-1)
         a_new, logp = self._sample(s, streams)
         frozen = {k: v.detach() for k, v in critic.items()}
-        q_new = twin_q(frozen, s, a_new, self.u_max, self.obs_scale).min(1)[0]
+        q_new = twin_head(frozen, path.detach(), a_new, self.u_max).min(1)[0]
         loss_actor = (alpha * logp - q_new).mean(-1)
         loss_alpha = (-log_alpha.unsqueeze(-1) * (logp.detach() + self.entropy)).mean(-1)
         self.opt.zero_grad()

@@ -90,7 +90,7 @@ class Update(ddpg.Update):
         self.critic_opt.step()
         out = {"loss_value": loss_value.detach()}
         if i % self.delay == 0:
-            first = {k: v[:, :1].detach() for k, v in critic.items()}
+            first = {k: v[:, :1].detach() for k, v in st["critic"].stacked.items()}  # after the step
             loss_actor = -self._q(first, s, self.mu(st["actor"].stacked, s))[:, 0].mean(-1)
             self.actor_opt.zero_grad()
             loss_actor.sum().backward()

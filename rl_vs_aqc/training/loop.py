@@ -324,7 +324,8 @@ class Member:
         per_batch = t.n_envs * t.episode_len
         self.collector = Collector(self.env, self.agent.policy, frames_per_batch=per_batch,
                                    total_frames=math.ceil((t.frames - prog.frames) / per_batch) * per_batch,
-                                   reset_at_each_iter=True, auto_register_policy_transforms=False)
+                                   reset_at_each_iter=True, auto_register_policy_transforms=False,
+                                   device=cfg.device)  # env, policy and batch on one device: no copy a step
         self.batches = iter(self.collector)
         key = obs_key(cfg)
         self.keys = {"observation": key, "action": "action", "next_observation": ("next", key),

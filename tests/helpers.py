@@ -1,6 +1,7 @@
 """Small builders shared by the tests."""
 
 import importlib.util
+import sys
 from pathlib import Path
 
 import torch
@@ -119,5 +120,6 @@ def load_script(name: str, relpath: str):
     """A script of the repository (``report.py``, ``bench/run.py``) imported as module ``name``."""
     spec = importlib.util.spec_from_file_location(name, ROOT / relpath)
     mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod  # as importlib's recipe: a dataclass looks its module up there
     spec.loader.exec_module(mod)
     return mod

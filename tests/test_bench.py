@@ -30,3 +30,28 @@ def test_a_failing_row_says_the_errors_own_line():
     assert why(wrapped) == "AssertionError: any_leaf"
     assert why(ValueError("vmap over a buffer\nmore")) == "ValueError: vmap over a buffer"
     assert why(KeyError()) == "KeyError: " and len(why(ValueError("x" * 500))) == 110
+
+
+def test_the_training_commands_rows_compare_medians_of_alternating_runs():
+    """bench/train_commands.py: both checkouts run every row's command with the same seeds in each
+    repetition, alternating; the ratio is of medians; the ensemble's target is per member."""
+    tc = load_script("bench_train_commands", "bench/train_commands.py")
+    calls = []
+    ens = "10 DDPG seeds, train.ensemble=true"
+    walls = {("ours", "DDPG seed"): [100.0, 300.0, 110.0], ("baseline", "DDPG seed"): [250.0, 240.0, 900.0],
+             ("ours", ens): [500.0], ("baseline", ens): [800.0]}
+
+    def run(checkout, row):
+        which = "ours" if checkout == tc.ROOT else "baseline"
+        calls.append((which, row.overrides))
+        return walls[which, row.name][sum(c[0] == which and c[1][:2] == row.overrides[:2] for c in calls) - 1], 600.0
+    out = tc.compare(["ddpg"], 3, run, tc.ROOT / "elsewhere")
+    assert [c[0] for c in calls] == ["ours", "baseline"] * 3
+    assert calls[0][1] == calls[1][1] and calls[0][1] != calls[2][1]  # same seed per repetition, a new one after
+    assert "seed=100" in calls[0][1] and "seed=101" in calls[2][1]
+    assert out[0][1].startswith("110 s wall") and out[0][2].startswith("baseline 250 s")
+    assert out[0][3] == "2.27× faster; target ≤ 120 s: met"
+    calls.clear()
+    (row,) = tc.compare(["ensemble"], 1, run, tc.ROOT / "elsewhere")
+    assert "50 s per member" in row[1] and row[3] == "1.60× faster; target ≤ 40 s per member: 1.25× over"
+    assert tc.command(tc.ROOT, tc.rows(0)["td3"], tc.ROOT / "w")[2:5] == ["scenario=rl", "algo=td3", "seed=100"]

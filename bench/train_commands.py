@@ -9,9 +9,9 @@ cache and on seeds the zoo does not ship (the zoo holds DDPG seeds 0–4), again
 
 Rows: ``ddpg`` and ``sac`` (``python train.py scenario=rl algo=<a> seed=<s>``: one seed, the quick
 preset's 80k frames), ``td3`` (its 120k), ``ensemble`` (10 DDPG seeds in one process,
-``train.ensemble=true``; the target is per member). The default baseline, 9249da2, is the code the
-issue measured (the commit before the one-learner-stack work). ``make report-learners`` (cold ≤ 45
-min) is not a row: it is its own hour."""
+``train.ensemble=true``; the target is per member). The default baseline, 9249da2, is the last
+commit before the one-learner-stack work (issue #24). ``make report-learners`` (cold ≤ 45 min) is
+not a row: it is its own hour."""
 
 from __future__ import annotations
 

@@ -253,11 +253,15 @@ def test_algorithm_and_distribution_enter_the_cache_key(tmp_path):
         compose_cfg(tmp_path, "train.observe_ack=true")[0])}
     assert len(keys) == 7
     # every value of the train and algo groups, at its default or not, but those that cannot change
-    # the trained policy (resume, checkpoint_every, jobs)
+    # the trained policy (resume, checkpoint_every, jobs) and train.compile, which names itself
+    # only when true (the eager entries, the zoo's among them, keep their keys)
     fp = training_fingerprint(base)
     assert fp["algo"] == dataclasses.asdict(base.algo) and fp["algo"]["name"] == "ddpg"
-    assert set(fp["train"]) == {f.name for f in dataclasses.fields(base.train)} - {"resume", "checkpoint_every", "jobs"}
+    assert set(fp["train"]) == {f.name for f in dataclasses.fields(base.train)} - {
+        "resume", "checkpoint_every", "jobs", "compile"}
     assert fp["train"] == {k: v for k, v in dataclasses.asdict(base.train).items() if k in fp["train"]}
+    compiled = training_fingerprint(compose_cfg(tmp_path, "train.compile=true")[0])
+    assert "compile" not in fp and compiled == {**fp, "compile": True}
 
 
 @pytest.mark.parametrize("override,key,allowed", [

@@ -95,13 +95,15 @@ def _build(cfg, algo_module, env, seed: int):
     return algo_module.build(cfg, env)
 
 
+@pytest.mark.parametrize("compiled", [False, pytest.param(True, marks=pytest.mark.slow)])  # inductor: 10–20 s
 @pytest.mark.parametrize("algo", ["ddpg", pytest.param("td3", marks=pytest.mark.slow),  # make test: < 4 minutes
                                   pytest.param("sac", marks=pytest.mark.slow)])
-def test_each_stacked_member_equals_its_own_torchrl_loss_training_through_a_restart(tmp_path, algo):
+def test_each_stacked_member_equals_its_own_torchrl_loss_training_through_a_restart(tmp_path, algo, compiled):
     """S = 3 members, 500 updates, member 1 restarting in its slot at update 250: each member's
     every weight equals its own training by TorchRL's loss on the same batches and random draws
-    to 1e-5; the members are different runs, and every weight moved."""
-    cfg, _ = compose_cfg(tmp_path, f"algo={algo}")
+    to 1e-5, eager and under ``train.compile``; the members are different runs, and every weight moved."""
+    cfg, _ = compose_cfg(tmp_path, f"algo={algo}", f"train.compile={str(compiled).lower()}")
+    assert cfg.train.compile is compiled
     env, mod = make_train_env(cfg, _design(cfg)), learner(cfg)
     g = torch.Generator().manual_seed(1)
     batches = [[transition_batch(g) for _ in SEEDS] for _ in range(100)]

@@ -220,6 +220,7 @@ class TrainConfig:
     checkpoint_every: int
     resume: bool
     threads: int
+    compile: bool                  # the update under torch.compile (the same update up to rounding: own cache key)
     jobs: int                      # processes that train missing seeds at once (0: one per usable core)
     ensemble: bool                 # train missing seeds together in one process (stacked, one update)
     alpha2: list[float] | None     # [lo, hi]: each episode switches to α2 ~ U[lo, hi] at t_d ~ U{10..30}

@@ -35,7 +35,7 @@ from rl_vs_aqc.training import loop
 CACHE_VERSION = 3  # 2: keep-best and restarts judge on held-out selection states, not the test x0;
 #                   3: one stacked update for every S (not bit-identical to version 2's per-seed update)
 # training settings left out of the fingerprint: they do not change the trained policy
-_NOT_HASHED = ("resume", "checkpoint_every", "jobs")
+_NOT_HASHED = ("resume", "checkpoint_every", "jobs", "compile")  # (a compiled training's key names it, below)
 
 
 class PolicyCacheError(RuntimeError):
@@ -73,6 +73,8 @@ def training_fingerprint(cfg: RunConfig) -> dict:
     }
     if cfg.device != "cpu":  # a GPU's rounding is not the CPU's; the CPU's entries keep their keys
         fp["device"] = torch.device(cfg.device).type
+    if cfg.train.compile:  # nor is a compiled update's (fused kernels); the eager entries keep theirs
+        fp["compile"] = True
     return fp
 
 

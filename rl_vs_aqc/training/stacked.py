@@ -1,7 +1,8 @@
 """The parts every learner's update shares, for S ≥ 1 members trained at once (a single seed is
 S = 1): parameters stacked along a leading member axis (:class:`Stacked`), Adam with one step count
 per member (:class:`StackedAdam`), the TD(0) target (:func:`td0_target`), the twin critics
-(:func:`twin_q`) and the base of every algorithm's update (:class:`StackedUpdate`).
+(:func:`twin_q`) and the base of every algorithm's update (:class:`StackedUpdate`); with
+``train.compile`` the losses and Adam's steps run under ``torch.compile`` (:func:`compiled`).
 
 Each member's own TorchRL modules (its loss, its collector's policy) keep their parameter tensors,
 which become views of the member's slice: the collector acts, the evaluation judges and a restart
@@ -21,6 +22,16 @@ from torch import Tensor
 from rl_vs_aqc.controllers.networks import critic_head, critic_state_path
 
 Batch = dict[str, Tensor]  # "observation", "action", "next_observation", "reward", "terminated": (S, B, ...)
+
+
+def compiled(fn: Callable, on: bool) -> Callable:
+    """``fn`` under ``torch.compile`` (inductor, static shapes) when ``on``, else ``fn`` itself.
+
+    What ``train.compile`` compiles: each update's differentiable losses (AOTAutograd compiles
+    their backward with them) and each optimizer's step; the random draws, ``backward()`` and the
+    soft update stay eager. The same operations in fused kernels: the same update up to float
+    rounding (``tests/test_stacked_update.py``), so a compiled training has its own cache key."""
+    return torch.compile(fn, dynamic=False) if on else fn
 
 
 class Stream(Protocol):
@@ -83,11 +94,12 @@ class StackedAdam:
     in torch's order, with t the member's own step (``test_stacked_adam_is_adam_per_member``)."""
 
     def __init__(self, groups: list[tuple[list[Tensor], float]], members: int,
-                 betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8):
+                 betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8, compile: bool = False):
         self.groups = groups
         self.betas, self.eps = betas, eps
         self.steps = torch.zeros(members, dtype=torch.float64)
         self.state = [[(torch.zeros_like(p), torch.zeros_like(p)) for p in ts] for ts, _ in groups]
+        self.step = compiled(self.step, compile)
 
     def zero_grad(self) -> None:
         for ts, _ in self.groups:
@@ -163,7 +175,8 @@ class StackedUpdate:
     agent), ``optimizers`` and :meth:`update`; ``actor_params``/``target_params`` are the stacked
     noise-free actors (and their Polyak averages) the evaluation runs."""
 
-    def __init__(self, agents: list):
+    def __init__(self, agents: list, compile: bool = False):
+        self.compile = compile  # train.compile: the subclass compiles its losses with :meth:`compiled`
         parts = [self.parts(a) for a in agents]
         self.stacks = {name: Stacked([p[name] for p in parts], not name.startswith("t_")) for name in parts[0]}
         self.opts: list[StackedAdam] = []
@@ -172,6 +185,10 @@ class StackedUpdate:
 
     def parts(self, agent) -> dict[str, dict[str, Tensor]]:
         raise NotImplementedError
+
+    def compiled(self, fn: Callable) -> Callable:
+        """``fn`` under ``torch.compile`` with ``train.compile`` (:func:`compiled`)."""
+        return compiled(fn, self.compile)
 
     def follow(self, *pairs: tuple[str, str]) -> None:
         """The targets: group ``t`` follows group ``o`` for each (o, t) (the same tensors, laid out alike)."""

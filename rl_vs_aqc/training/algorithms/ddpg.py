@@ -57,13 +57,14 @@ class Update(StackedUpdate):
     critic = "value"  # the loss's critic parameters: <critic>_network_params, target_<critic>_network_params
 
     def __init__(self, agents: list[Agent], cfg: RunConfig):
-        super().__init__(agents)
         t, S = cfg.train, len(agents)
-        self.actor_opt = StackedAdam([(self.stacks["actor"].tensors(), t.lr_actor)], S)
-        self.critic_opt = StackedAdam([(self.stacks["critic"].tensors(), t.lr_critic)], S)
+        super().__init__(agents, t.compile)
+        self.actor_opt = StackedAdam([(self.stacks["actor"].tensors(), t.lr_actor)], S, compile=t.compile)
+        self.critic_opt = StackedAdam([(self.stacks["critic"].tensors(), t.lr_critic)], S, compile=t.compile)
         self.opts = [self.actor_opt, self.critic_opt]
         self.follow(("actor", "t_actor"), ("critic", "t_critic"))
         self.gamma, self.tau, self.u_max, self.obs_scale = t.gamma, t.tau, t.u_max, t.obs_scale
+        self._losses = self.compiled(self.losses)
 
     def parts(self, agent: Agent) -> dict[str, dict[str, Tensor]]:
         loss, c = agent.loss, self.critic
@@ -74,7 +75,8 @@ class Update(StackedUpdate):
     def mu(self, p: dict[str, Tensor], x: Tensor) -> Tensor:
         return actor_forward(p, x, self.u_max, self.obs_scale)
 
-    def update(self, batch: Batch, i: int, streams: list[Stream]) -> dict[str, Tensor]:
+    def losses(self, batch: Batch) -> tuple[Tensor, Tensor]:
+        """Every member's critic and actor losses (S,), differentiable."""
         s, a, st = batch["observation"], batch["action"], self.stacks
         with torch.no_grad():
             s2 = batch["next_observation"]
@@ -84,6 +86,10 @@ class Update(StackedUpdate):
         loss_value = (self._head(critic, path, a) - y).pow(2).mean(-1)
         frozen = {k: v.detach() for k, v in critic.items()}
         loss_actor = -self._head(frozen, path.detach(), self.mu(st["actor"].stacked, s)).mean(-1)
+        return loss_value, loss_actor
+
+    def update(self, batch: Batch, i: int, streams: list[Stream]) -> dict[str, Tensor]:
+        loss_value, loss_actor = self._losses(batch)
         self.actor_opt.zero_grad()
         self.critic_opt.zero_grad()
         (loss_value.sum() + loss_actor.sum()).backward()

@@ -118,10 +118,10 @@ class Update(StackedUpdate):
         t, a = cfg.train, cfg.algo
         self.names = {k.rsplit(".", 2)[-2] + "." + k.rsplit(".", 1)[-1]: k
                       for k in named(agents[0].loss.actor_network_params)}  # hidden.weight → its loss name
-        super().__init__(agents)
+        super().__init__(agents, t.compile)
         self.opt = StackedAdam([(self.stacks["actor"].tensors(), t.lr_actor),
                                 (self.stacks["critic"].tensors(), t.lr_critic),
-                                (self.stacks["log_alpha"].tensors(), a.lr_alpha)], len(agents))
+                                (self.stacks["log_alpha"].tensors(), a.lr_alpha)], len(agents), compile=t.compile)
         self.opts = [self.opt]
         self.follow(("critic", "t_critic"))
         self.extract = NormalParamExtractor(scale_mapping=f"biased_softplus_{a.init_scale}")
@@ -133,6 +133,7 @@ class Update(StackedUpdate):
             assert [actor.spans[self.names[k]] for k in average.spans] == list(average.spans.values())
             self.online.append(actor.flat)
             self.target.append(average.flat)
+        self._losses = self.compiled(self.losses)
 
     def parts(self, agent: Agent) -> dict[str, dict[str, Tensor]]:
         loss, average = agent.loss, agent.average
@@ -156,14 +157,19 @@ class Update(StackedUpdate):
     def target_params(self) -> dict[str, Tensor] | None:
         return self._loc_rows(self.stacks["t_actor"].stacked) if "t_actor" in self.stacks else None
 
-    def _sample(self, x: Tensor, streams: list[Stream]) -> tuple[Tensor, Tensor]:
+    def _draws(self, batch: Batch, streams: list[Stream]) -> tuple[Tensor, Tensor]:
+        """Each member's standard normals (S, B, m) of its two samples, on its own stream, in
+        SACLoss's order (next state, then state), as ``Normal.rsample`` draws them
+        (``torch.empty(shape).normal_()``), on the CPU whatever the device."""
+        shape, flat = batch["action"].shape[1:], self.stacks["actor"].flat
+        draws = [mb.run(lambda: [torch.empty(shape, dtype=flat.dtype).normal_() for _ in range(2)]) for mb in streams]
+        return tuple(torch.stack([d[j] for d in draws]).to(flat.device) for j in range(2))
+
+    def _sample(self, x: Tensor, eps: Tensor) -> tuple[Tensor, Tensor]:
+        """``TanhNormal.rsample_and_log_prob`` of every member's actor at x with standard normals eps."""
         p = self._trunk()
         h = torch.tanh(_linear(x * self.obs_scale, p["hidden.weight"], p["hidden.bias"]))
         loc, scale = self.extract(_linear(h, p["out.weight"], p["out.bias"]))
-        # TanhNormal.rsample_and_log_prob, each member's standard normal drawn on its own stream as
-        # Normal.rsample draws it (torch.empty(shape).normal_()), on the CPU whatever the device
-        eps = torch.stack([mb.run(lambda: torch.empty(loc.shape[1:], dtype=loc.dtype).normal_())
-                           for mb in streams]).to(loc.device)
         dist = TanhNormal(loc, scale, low=-self.u_max, high=self.u_max)
         normal = dist.base_dist.base_dist
         preimage = normal.loc + eps * normal.scale
@@ -173,27 +179,32 @@ class Update(StackedUpdate):
             transform.log_abs_det_jacobian(preimage, sample), len(dist.event_shape))
         return sample, log_prob
 
-    def update(self, batch: Batch, i: int, streams: list[Stream]) -> dict[str, Tensor]:
+    def losses(self, batch: Batch, eps2: Tensor, eps: Tensor) -> dict[str, Tensor]:
+        """Every member's critic, actor and temperature losses (S,) and its α, differentiable."""
         s, a, st = batch["observation"], batch["action"], self.stacks
         log_alpha = st["log_alpha"].stacked["log_alpha"]
         alpha = log_alpha.detach().exp().unsqueeze(-1)  # (S, 1)
         with torch.no_grad():
             s2 = batch["next_observation"]
-            a2, logp2 = self._sample(s2, streams)
+            a2, logp2 = self._sample(s2, eps2)
             q2 = twin_q(st["t_critic"].stacked, s2, a2, self.u_max, self.obs_scale)
             y = td0_target(batch, self.gamma, (q2 - alpha.unsqueeze(1) * logp2.unsqueeze(1)).min(1)[0])
         critic = st["critic"].stacked
         path = twin_state_path(critic, s, self.obs_scale)  # Q(s, a) and Q(s, ã): one state path
         q = twin_head(critic, path, a, self.u_max)
         loss_value = (q - y.unsqueeze(1)).pow(2).sum(1).mean(-1)
-        a_new, logp = self._sample(s, streams)
+        a_new, logp = self._sample(s, eps)
         frozen = {k: v.detach() for k, v in critic.items()}
         q_new = twin_head(frozen, path.detach(), a_new, self.u_max).min(1)[0]
         loss_actor = (alpha * logp - q_new).mean(-1)
         loss_alpha = (-log_alpha.unsqueeze(-1) * (logp.detach() + self.entropy)).mean(-1)
+        return {"loss_value": loss_value, "loss_actor": loss_actor, "loss_alpha": loss_alpha,
+                "alpha": alpha.squeeze(-1)}
+
+    def update(self, batch: Batch, i: int, streams: list[Stream]) -> dict[str, Tensor]:
+        out = self._losses(batch, *self._draws(batch, streams))
         self.opt.zero_grad()
-        (loss_actor.sum() + loss_value.sum() + loss_alpha.sum()).backward()
+        (out["loss_actor"].sum() + out["loss_value"].sum() + out["loss_alpha"].sum()).backward()
         self.opt.step()
         self.soft_update(self.tau)
-        return {"loss_value": loss_value.detach(), "loss_actor": loss_actor.detach(),
-                "loss_alpha": loss_alpha.detach(), "alpha": alpha.squeeze(-1)}
+        return {k: v.detach() for k, v in out.items()}

@@ -71,27 +71,37 @@ class Update(ddpg.Update):
     def __init__(self, agents: list[Agent], cfg: RunConfig):
         super().__init__(agents, cfg)
         self.delay, self.noise, self.clip = cfg.algo.policy_delay, cfg.algo.policy_noise, cfg.algo.noise_clip
+        self._value_loss, self._actor_loss = self.compiled(self.value_loss), self.compiled(self.actor_loss)
 
     def _q(self, p: dict[str, Tensor], x: Tensor, u: Tensor) -> Tensor:
         return twin_q(p, x, u, self.u_max, self.obs_scale)
 
-    def update(self, batch: Batch, i: int, streams: list[Stream]) -> dict[str, Tensor]:
+    def value_loss(self, batch: Batch, noise: Tensor) -> Tensor:
+        """Every member's critic loss (S,) with its smoothing noise (S, B, m), differentiable."""
         s, a, st = batch["observation"], batch["action"], self.stacks
-        noise = torch.stack([mb.run(lambda: (torch.randn(a.shape[1:], dtype=a.dtype) * self.noise).clamp(
-            -self.clip, self.clip)) for mb in streams]).to(a.device)  # drawn on the CPU streams
         with torch.no_grad():
             s2 = batch["next_observation"]
             a2 = (self.mu(st["t_actor"].stacked, s2) + noise).clamp(-self.u_max, self.u_max)
             y = td0_target(batch, self.gamma, self._q(st["t_critic"].stacked, s2, a2).min(1)[0])
-        critic = st["critic"].stacked
-        loss_value = (self._q(critic, s, a) - y.unsqueeze(1)).pow(2).sum(1).mean(-1)
+        return (self._q(st["critic"].stacked, s, a) - y.unsqueeze(1)).pow(2).sum(1).mean(-1)
+
+    def actor_loss(self, s: Tensor) -> Tensor:
+        """Every member's actor loss (S,) through its first critic as it is now, differentiable."""
+        st = self.stacks
+        first = {k: v[:, :1].detach() for k, v in st["critic"].stacked.items()}
+        return -self._q(first, s, self.mu(st["actor"].stacked, s))[:, 0].mean(-1)
+
+    def update(self, batch: Batch, i: int, streams: list[Stream]) -> dict[str, Tensor]:
+        a = batch["action"]
+        noise = torch.stack([mb.run(lambda: (torch.randn(a.shape[1:], dtype=a.dtype) * self.noise).clamp(
+            -self.clip, self.clip)) for mb in streams]).to(a.device)  # drawn on the CPU streams
+        loss_value = self._value_loss(batch, noise)
         self.critic_opt.zero_grad()
         loss_value.sum().backward()
         self.critic_opt.step()
         out = {"loss_value": loss_value.detach()}
         if i % self.delay == 0:
-            first = {k: v[:, :1].detach() for k, v in st["critic"].stacked.items()}  # after the step
-            loss_actor = -self._q(first, s, self.mu(st["actor"].stacked, s))[:, 0].mean(-1)
+            loss_actor = self._actor_loss(batch["observation"])  # after the critics' step
             self.actor_opt.zero_grad()
             loss_actor.sum().backward()
             self.actor_opt.step()

@@ -6,12 +6,14 @@ cache and on seeds the zoo does not ship (the zoo holds DDPG seeds 0–4), again
     python bench/train_commands.py                          # every row, baseline 9249da2, 1 rep
     python bench/train_commands.py ddpg td3 --reps 3        # those rows, medians of 3 alternations
     python bench/train_commands.py ddpg --baseline HEAD~5
+    python bench/train_commands.py ddpg sac td3 --baseline HEAD --extra train.compile=true  # compiled vs eager
 
 Rows: ``ddpg`` and ``sac`` (``python train.py scenario=rl algo=<a> seed=<s>``: one seed, the quick
 preset's 80k frames), ``td3`` (its 120k), ``ensemble`` (10 DDPG seeds in one process,
 ``train.ensemble=true``; the target is per member). The default baseline, 9249da2, is the last
-commit before the one-learner-stack work (issue #24). ``make report-learners`` (cold ≤ 45 min) is
-not a row: it is its own hour."""
+commit before the one-learner-stack work (issue #24). ``--extra`` appends overrides to this
+checkout's commands only (``train.compile=true`` against the eager baseline). ``make
+report-learners`` (cold ≤ 45 min) is not a row: it is its own hour."""
 
 from __future__ import annotations
 
@@ -22,7 +24,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -72,17 +74,21 @@ def timed(checkout: Path, row: Row) -> tuple[float, float]:
     return wall, usage.ru_maxrss / 1024
 
 
-def compare(names: list[str], reps: int, run, baseline: Path) -> list[tuple[str, str, str, str]]:
-    """Each row at this checkout and the baseline, alternating over ``reps`` (``run(checkout, row)``
-    → (wall s, peak MiB)): median walls, the largest peak."""
+def compare(names: list[str], reps: int, run, baseline: Path,
+            extra: tuple[str, ...] = ()) -> list[tuple[str, str, str, str]]:
+    """Each row at this checkout (its overrides and ``extra``) and the baseline, alternating over
+    ``reps`` (``run(checkout, row)`` → (wall s, peak MiB)): median walls, the largest peak."""
     runs: dict[tuple[str, str], list[tuple[float, float]]] = {}
     for rep in range(reps):
         for name in names:
-            for which, checkout in (("ours", ROOT), ("baseline", baseline)):
-                runs.setdefault((name, which), []).append(run(checkout, rows(rep)[name]))
+            row = rows(rep)[name]
+            for which, checkout, r in (("ours", ROOT, replace(row, overrides=row.overrides + extra)),
+                                       ("baseline", baseline, row)):
+                runs.setdefault((name, which), []).append(run(checkout, r))
     out = []
     for name in names:
         row = rows(0)[name]
+        row = replace(row, overrides=row.overrides + extra)
         ours, base = (statistics.median(wall for wall, _ in runs[name, w]) for w in ("ours", "baseline"))
         peaks = [max(peak for _, peak in runs[name, w]) for w in ("ours", "baseline")]
         per = ours / row.members
@@ -100,20 +106,22 @@ def main() -> None:
     ap.add_argument("rows", nargs="*", default=list(rows(0)), choices=list(rows(0)))
     ap.add_argument("--baseline", default=BASELINE, help="the commit to compare with (default %(default)s)")
     ap.add_argument("--reps", type=int, default=1)
+    ap.add_argument("--extra", nargs="*", default=[], help="overrides for this checkout's commands only")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as d:
         base = Path(d) / "baseline"
         subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "-q", "--detach", str(base), args.baseline],
                        check=True)
         try:
-            out = compare(args.rows, args.reps, lambda c, r: _logged(c, r, base), base)
+            out = compare(args.rows, args.reps, lambda c, r: _logged(c, r, base), base, tuple(args.extra))
         finally:
             subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(base)], check=False)
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from run import _print
 
     _print(out)
-    print(f"baseline {args.baseline} (a worktree, this environment); medians of {args.reps} alternation(s); "
+    ours = f", ours with {' '.join(args.extra)}" if args.extra else ""
+    print(f"baseline {args.baseline} (a worktree, this environment){ours}; medians of {args.reps} alternation(s); "
           f"torch threads: the trainings' own (train.threads = 1)")
 
 

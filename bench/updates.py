@@ -3,8 +3,9 @@ loss run per member (``DDPGLoss``/``TD3Loss``/``SACLoss``, torch's Adam, ``SoftU
 implementations run it: the oracle of ``tests/test_stacked_update.py``) and, for DDPG, against that
 loss vmapped over the members' stacked parameters (``TensorDict.from_modules`` + ``torch.vmap`` of
 ``torch.func.grad``), at S = 1 and S = 10 members, batch 256 (the quick preset's), one thread; and
-the stacked update against itself under ``torch.compile`` (inductor; the training does not use it:
-the rows say how much it would give, its warm-up, and how far its float rounding moves the weights).
+the stacked update with ``train.compile`` (its losses and Adam steps under ``torch.compile``,
+inductor) against itself eager: how much it gives, its warm-up, and how far its float rounding
+moves the weights.
 
     python bench/updates.py            # every row; run.py prints them too
     python bench/updates.py compiled   # the torch.compile rows only
@@ -31,8 +32,8 @@ from rl_vs_aqc.envs.build import make_train_env, nominal_design  # noqa: E402
 from rl_vs_aqc.training.loop import learner  # noqa: E402
 
 
-def _setup(algo: str, S: int, batch: int = 256):
-    cfg, _ = compose_config([f"algo={algo}", f"train.batch_size={batch}"])
+def _setup(algo: str, S: int, batch: int = 256, compiled: bool = False):
+    cfg, _ = compose_config([f"algo={algo}", f"train.batch_size={batch}", f"train.compile={str(compiled).lower()}"])
     env, mod = make_train_env(cfg, nominal_design(cfg)), learner(cfg)
     agents = []
     for s in range(S):
@@ -132,29 +133,29 @@ def _why(e: Exception) -> str:
 
 
 def compiled_row(algo: str, S: int, n: int = 300) -> tuple[str, str, str, str]:
-    """The stacked update under ``torch.compile(update, dynamic=False)`` against itself eager: its
-    member-updates/s, the compile's warm-up, and the largest weight difference after 20 updates."""
+    """The stacked update with ``train.compile`` against itself eager: its member-updates/s, the
+    compile's warm-up (20 updates: each loss and each optimizer's step compiled once), and the
+    largest weight difference after those 20 updates."""
     runs = {}
-    for mode in ("eager", "compiled"):
-        cfg, mod, agents, tds = _setup(algo, S)
+    for compiled in (False, True):
+        cfg, mod, agents, tds = _setup(algo, S, compiled=compiled)
         upd, streams = mod.Update(agents, cfg), [Stream(s) for s in range(S)]
-        step = upd.update if mode == "eager" else torch.compile(upd.update, dynamic=False)
         batches = [stacked_batch(b) for b in tds]
         t0 = time.perf_counter()
         try:
             for i in range(20):
-                step(batches[i], i, streams)
+                upd.update(batches[i], i, streams)
         except Exception as e:  # noqa: BLE001 - the row says why the compiled form did not run
-            return (f"{algo.upper()} update, S={S}, batch 256", f"stacked {runs['eager'][0]:,.0f} member-updates/s",
-                    f"torch.compile: fails ({_why(e)})", "n/a")
+            return (f"{algo.upper()} update, S={S}, batch 256", f"stacked {runs[False][0]:,.0f} member-updates/s",
+                    f"train.compile: fails ({_why(e)})", "n/a")
         warm = time.perf_counter() - t0
-        weights = torch.cat([st.flat.detach().reshape(-1) for st in upd.stacks.values()])
+        weights = torch.cat([t.reshape(-1) for t in upd.state_dict().values()])
         t0 = time.perf_counter()
         for i in range(n):
-            step(batches[i % 20], 20 + i, streams)
-        runs[mode] = (n * S / (time.perf_counter() - t0), warm, weights)
-    (eager, _, w0), (comp, warm, w1) = runs["eager"], runs["compiled"]
-    return (f"{algo.upper()} update, S={S}, batch 256", f"torch.compile {comp:,.0f} member-updates/s "
+            upd.update(batches[i % 20], 20 + i, streams)
+        runs[compiled] = (n * S / (time.perf_counter() - t0), warm, weights)
+    (eager, _, w0), (comp, warm, w1) = runs[False], runs[True]
+    return (f"{algo.upper()} update, S={S}, batch 256", f"train.compile {comp:,.0f} member-updates/s "
             f"(warm-up {warm:.0f} s; weights after 20 updates within {float((w1 - w0).abs().max()):.0e})",
             f"stacked eager {eager:,.0f}/s", f"{comp / eager:.2f}×")
 

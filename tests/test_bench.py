@@ -55,3 +55,8 @@ def test_the_training_commands_rows_compare_medians_of_alternating_runs():
     (row,) = tc.compare(["ensemble"], 1, run, tc.ROOT / "elsewhere")
     assert "50 s per member" in row[1] and row[3] == "1.60× faster; target ≤ 40 s per member: 1.25× over"
     assert tc.command(tc.ROOT, tc.rows(0)["td3"], tc.ROOT / "w")[2:5] == ["scenario=rl", "algo=td3", "seed=100"]
+    calls.clear()  # --extra: this checkout's commands only, and its row says so
+    (row,) = tc.compare(["ddpg"], 1, run, tc.ROOT / "elsewhere", extra=("train.compile=true",))
+    assert calls == [("ours", ("scenario=rl", "algo=ddpg", "seed=100", "train.compile=true")),
+                     ("baseline", ("scenario=rl", "algo=ddpg", "seed=100"))]
+    assert row[0].endswith("seed=100 train.compile=true")

@@ -220,11 +220,13 @@ def test_mirrored_ack_transitions_keep_the_ack(tmp_path):
 
 
 @pytest.mark.slow  # make test stays under 4 minutes; .ci/run runs the slow tests after it
-@pytest.mark.parametrize("algo", ["td3", "sac"])
-def test_resume_is_exact_for(tmp_path, algo):
+@pytest.mark.parametrize(("algo", "compiled"), [("td3", False), ("sac", False), ("td3", True)])
+def test_resume_is_exact_for(tmp_path, algo, compiled):
     """Interrupted after 2 of 4 batches, then resumed: the remaining 2 batches only are collected and
-    their updates only are made, and the weights and curve equal the uninterrupted run's."""
-    over = [*TINY_TRAIN, f"algo={algo}", "train.alpha2=[1,5]", "train.p_bar=[0,0.3]"]
+    their updates only are made, and the weights and curve equal the uninterrupted run's (with
+    ``train.compile`` too: TD3's two compiled losses, its delay and the compiled Adam steps)."""
+    over = [*TINY_TRAIN, f"algo={algo}", "train.alpha2=[1,5]", "train.p_bar=[0,0.3]",
+            f"train.compile={str(compiled).lower()}"]
     cfg, _ = compose_cfg(tmp_path, *over)
     design = _design(cfg)
     full = train(cfg, design, tmp_path / "a", progress_bar=False)[0]

@@ -109,15 +109,21 @@ def test_each_stacked_member_equals_its_own_torchrl_loss_training_through_a_rest
     batches = [[transition_batch(g) for _ in SEEDS] for _ in range(100)]
     restart_seed = SEEDS[RESTARTED] + ATTEMPT_STRIDE
 
-    agents = [_build(cfg, mod, env, s) for s in SEEDS]
-    initial = [_weights(a) for a in agents]
-    upd, streams = mod.Update(agents, cfg), [Stream(100 + s) for s in SEEDS]
-    for i in range(UPDATES):
-        if i == RESTART:
-            agents[RESTARTED] = _build(cfg, mod, env, restart_seed)
-            upd.adopt(RESTARTED, agents[RESTARTED])
-        upd.update(stacked_batch([td.clone() for td in batches[i % 100]]), i, streams)
-    stacked = [_weights(a) for a in agents]
+    def run_stacked(cfg):
+        agents = [_build(cfg, mod, env, s) for s in SEEDS]
+        initial = [_weights(a) for a in agents]
+        upd, streams = mod.Update(agents, cfg), [Stream(100 + s) for s in SEEDS]
+        for i in range(UPDATES):
+            if i == RESTART:
+                agents[RESTARTED] = _build(cfg, mod, env, restart_seed)
+                upd.adopt(RESTARTED, agents[RESTARTED])
+            upd.update(stacked_batch([td.clone() for td in batches[i % 100]]), i, streams)
+        return initial, [_weights(a) for a in agents]
+
+    initial, stacked = run_stacked(cfg)
+    if compiled:  # inductor's kernels ran: close to the eager update, not its bits
+        _, eager = run_stacked(compose_cfg(tmp_path, f"algo={algo}")[0])
+        assert any(not torch.equal(stacked[s][k], eager[s][k]) for s in SEEDS for k in eager[s])
 
     for s in SEEDS:
         oracle, stream = Oracle(algo, _build(cfg, mod, env, s), cfg), Stream(100 + s)

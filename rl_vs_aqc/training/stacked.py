@@ -190,6 +190,11 @@ class StackedUpdate:
         """``fn`` under ``torch.compile`` with ``train.compile`` (:func:`compiled`)."""
         return compiled(fn, self.compile)
 
+    def adam(self, groups: list[tuple[list[Tensor], float]]) -> StackedAdam:
+        """:class:`StackedAdam` over ``groups`` [(tensors, lr)] for every member, its step compiled
+        with ``train.compile``."""
+        return StackedAdam(groups, next(iter(self.stacks.values())).flat.shape[0], compile=self.compile)
+
     def follow(self, *pairs: tuple[str, str]) -> None:
         """The targets: group ``t`` follows group ``o`` for each (o, t) (the same tensors, laid out alike)."""
         for o, t in pairs:

@@ -21,7 +21,7 @@ from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 from rl_vs_aqc.config import AlgoConfig, RunConfig
 from rl_vs_aqc.controllers.networks import actor_forward, critic_forward, critic_head, critic_state_path
 from rl_vs_aqc.training.algorithms.base import Agent, dims, make_actor, make_critic, obs_key, target_actor
-from rl_vs_aqc.training.stacked import Batch, StackedAdam, StackedUpdate, Stream, named, td0_target
+from rl_vs_aqc.training.stacked import Batch, StackedUpdate, Stream, named, td0_target
 
 
 @dataclass(frozen=True)
@@ -57,10 +57,10 @@ class Update(StackedUpdate):
     critic = "value"  # the loss's critic parameters: <critic>_network_params, target_<critic>_network_params
 
     def __init__(self, agents: list[Agent], cfg: RunConfig):
-        t, S = cfg.train, len(agents)
+        t = cfg.train
         super().__init__(agents, t.compile)
-        self.actor_opt = StackedAdam([(self.stacks["actor"].tensors(), t.lr_actor)], S, compile=t.compile)
-        self.critic_opt = StackedAdam([(self.stacks["critic"].tensors(), t.lr_critic)], S, compile=t.compile)
+        self.actor_opt = self.adam([(self.stacks["actor"].tensors(), t.lr_actor)])
+        self.critic_opt = self.adam([(self.stacks["critic"].tensors(), t.lr_critic)])
         self.opts = [self.actor_opt, self.critic_opt]
         self.follow(("actor", "t_actor"), ("critic", "t_critic"))
         self.gamma, self.tau, self.u_max, self.obs_scale = t.gamma, t.tau, t.u_max, t.obs_scale

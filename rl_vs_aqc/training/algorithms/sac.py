@@ -32,7 +32,6 @@ from rl_vs_aqc.controllers.networks import Actor, _linear
 from rl_vs_aqc.training.algorithms.base import Agent, dims, make_critic, obs_key
 from rl_vs_aqc.training.stacked import (
     Batch,
-    StackedAdam,
     StackedUpdate,
     Stream,
     named,
@@ -119,9 +118,9 @@ class Update(StackedUpdate):
         self.names = {k.rsplit(".", 2)[-2] + "." + k.rsplit(".", 1)[-1]: k
                       for k in named(agents[0].loss.actor_network_params)}  # hidden.weight → its loss name
         super().__init__(agents, t.compile)
-        self.opt = StackedAdam([(self.stacks["actor"].tensors(), t.lr_actor),
-                                (self.stacks["critic"].tensors(), t.lr_critic),
-                                (self.stacks["log_alpha"].tensors(), a.lr_alpha)], len(agents), compile=t.compile)
+        self.opt = self.adam([(self.stacks["actor"].tensors(), t.lr_actor),
+                              (self.stacks["critic"].tensors(), t.lr_critic),
+                              (self.stacks["log_alpha"].tensors(), a.lr_alpha)])
         self.opts = [self.opt]
         self.follow(("critic", "t_critic"))
         self.extract = NormalParamExtractor(scale_mapping=f"biased_softplus_{a.init_scale}")

@@ -7,13 +7,72 @@ import pytest
 import torch
 from helpers import compose_cfg
 from test_ddpg_training import _design as design_for
+from torchrl.collectors import Collector
 
-from rl_vs_aqc.training.loop import train
+from rl_vs_aqc.training.loop import Member, Progress, _collector, _restart, learner, train
 from rl_vs_aqc.training.stacked import named as _named
 
 # 4 plants × 25 steps = 100 frames a batch, one update a frame: batch 1 ends after 100 updates
 SMALL = ["train.frames=800", "train.n_envs=4", "train.episode_len=25", "train.eval_every=400",
          "train.checkpoint_every=400", "train.batch_size=32", "train.buffer_size=5000"]
+
+
+def _alone(cfgs, design, batches: int, restart: int | None = None) -> list[list]:
+    """Each member's batches on a collector of its own, as the loop ran them before the members' env:
+    the members and their stacked update built as the loop builds them (a member's networks are views
+    of the update's stacked tensors, whose layout its actions' rounding follows), then a collector per
+    member built on the member's stream; member ``restart`` restarts after the first batch."""
+    members = [Member(c, design, Progress()) for c in cfgs]
+    upd = learner(cfgs[0]).Update([mb.agent for mb in members], cfgs[0])
+    t = cfgs[0].train
+    per = t.n_envs * t.episode_len
+
+    def collector(mb):
+        return iter(mb.run(lambda: Collector(mb.env, mb.agent.policy, frames_per_batch=per, total_frames=per * batches,
+                                             reset_at_each_iter=True, auto_register_policy_transforms=False)))
+    its = [collector(mb) for mb in members]
+    out = [[] for _ in members]
+    for b in range(batches):
+        for s, mb in enumerate(members):
+            out[s].append(mb.run(lambda s=s: next(its[s])))
+        if b == 0 and restart is not None:
+            members[restart].prog.next_attempt()
+            members[restart] = Member(cfgs[restart], design, members[restart].prog)
+            upd.adopt(restart, members[restart].agent)
+            its[restart] = collector(members[restart])
+    return out
+
+
+@pytest.mark.parametrize("algo, extra", [
+    ("ddpg", []),
+    ("sac", ["train.alpha2=[1,3]", "train.p_bar=[0,0.3]", "channel=gilbert_elliott", "train.observe_ack=true"]),
+    ("td3", ["train.p_bar=[0.1,0.3]"])])
+def test_members_collect_what_each_collects_alone(tmp_path, algo, extra):
+    """One collector over three members' plants (their env stepped as one) gives each member the
+    batches its own env, policy and collector give it, key for key and bit for bit: its x0, episode
+    conditions (switch, loss stream, Gilbert–Elliott state), exploration noise and the plants'
+    arithmetic; also after member 1 restarts in its slot, whose next batch is its fresh attempt's
+    first. (A draw on another member's stream or generator, a condition on the wrong plants, or a
+    restart without a fresh collector's start-up fails it.)"""
+    cfg, _ = compose_cfg(tmp_path, "train.n_envs=3", "train.episode_len=40", f"algo={algo}", *extra)
+    design, n = design_for(cfg), cfg.train.n_envs
+    cfgs = [dataclasses.replace(cfg, seed=s) for s in range(3)]
+    members = [Member(c, design, Progress()) for c in cfgs]
+    upd = learner(cfg).Update([mb.agent for mb in members], cfg)
+    env, collector = _collector(cfg, design, members)
+    it = iter(collector)
+    ours = [next(it)]
+    _restart(members, [1], cfgs, design, upd, env)
+    ours.append(next(it))
+    alone = _alone(cfgs, design, 2, restart=1)
+    for b in range(2):
+        for s in range(3):
+            mine, theirs = ours[b][s * n:(s + 1) * n], alone[s][b]
+            keys = set(theirs.keys(True, True)) - {("collector", "traj_ids")}
+            assert keys == set(mine.keys(True, True)) - {("collector", "traj_ids")}
+            for k in keys:
+                assert torch.equal(mine[k], theirs[k]), f"batch {b}, member {s}: {k}"
+    assert not torch.equal(ours[1][n:2 * n]["observation"], ours[1][:n]["observation"])
 
 
 def _params(agent):

@@ -115,16 +115,26 @@ def make_train_env(cfg: RunConfig, design: AQCDesign) -> TransformedEnv:
     and loss (:class:`EpisodeConditions`), the lost command being what the plant does not get, as in
     evaluation; ``train.observe_ack`` adds ``"learner_obs"`` (:class:`LearnerObservation`). It runs
     on ``cfg.device``."""
+    base = training_plants(cfg, design, cfg.train.n_envs)
+    return TransformedEnv(base, Compose(*training_conditions(cfg, base, base.A, base.B), *episode_transforms(cfg)))
+
+
+def training_plants(cfg: RunConfig, design: AQCDesign, N: int, x0: Tensor | None = None) -> QuantizedPlantEnv:
+    """``N`` nominal training plants (float32, on ``cfg.device``): x0 uniform in the training box at
+    each reset, drawn with ``cfg.seed``, or the rows of ``x0`` (N, n) as they are at the reset."""
     t, q, dev = cfg.train, cfg.quantizer, torch.device(cfg.device)
     f32 = torch.float32
-    A, B = (M.to(dev) for M in nominal_plant(cfg, t.n_envs, f32))
-    base = QuantizedPlantEnv(
-        A, B, None, x0_box=(t.x0_low, t.x0_high), levels=moved(make_levels(cfg, f32), dev),
+    A, B = (M.to(dev) for M in nominal_plant(cfg, N, f32))
+    return QuantizedPlantEnv(
+        A, B, x0, x0_box=(t.x0_low, t.x0_high), levels=moved(make_levels(cfg, f32), dev),
         level_rule="fixed" if q.rule == "fixed" else "trajectory", fixed_m2=q.fixed_m2,
         P=design.P.to(dev, f32), R=design.R.to(dev, f32), gamma=design.gamma, k_on=0, mode="train",
         T_h=t.T_h, psi=t.psi, x_div=cfg.eval.x_div, action_bound=t.u_max, seed=cfg.seed)
-    return TransformedEnv(base, Compose(*training_conditions(cfg, base, A, B),
-                                        StepCounter(max_steps=t.episode_len), InitTracker()))
+
+
+def episode_transforms(cfg: RunConfig) -> list:
+    """The training episodes' step count, truncated at ``train.episode_len``, and start flag."""
+    return [StepCounter(max_steps=cfg.train.episode_len), InitTracker()]
 
 
 def training_conditions(cfg: RunConfig, base: QuantizedPlantEnv, A: Tensor, B: Tensor) -> list:

@@ -3,7 +3,9 @@
 every ``train.eval_every`` frames a frozen, noise-free evaluation with keep-best → a checkpoint.
 
 S ≥ 1 seeds train at once (:func:`train`; a single seed is S = 1), each a :class:`Member` with its
-own env, collector, buffer and random stream, their updates one stacked update. With
+own env, buffer and random stream, their plants stepped as one env (:mod:`rl_vs_aqc.envs.members`)
+by one collector whose policy runs each member's exploration on its plants and its stream
+(:class:`MembersPolicy`), their updates one stacked update. With
 ``train.restart_at`` > 0 a member's attempt at least ``restart_at`` frames old whose last three
 evaluations all left some selection state outside ``train.restart_tail`` over the tail on the
 nominal plant is abandoned while ``restart_at`` frames remain, and a new attempt (fresh networks,
@@ -49,6 +51,7 @@ from rl_vs_aqc.controllers.actor_policy import ActorPolicy, StackedActorPolicy
 from rl_vs_aqc.controllers.networks import Actor, policy_at_origin
 from rl_vs_aqc.design import AQCDesign
 from rl_vs_aqc.envs.build import make_env, make_plants, make_train_env
+from rl_vs_aqc.envs.members import MembersEnv, members_env
 from rl_vs_aqc.envs.transforms import SWITCH_STEPS, EpisodeConditions
 from rl_vs_aqc.evaluation.grid import make_grid
 from rl_vs_aqc.evaluation.rollout import METRIC_KEYS, rollout
@@ -307,10 +310,10 @@ def _set_env_state(env, state: dict) -> None:
 
 
 class Member:
-    """One seed's training for one attempt: its env, agent, buffer and collector (for the frames
-    left), built from ``torch.manual_seed(seed + ATTEMPT_STRIDE · attempt)`` (attempt 0 is the seed
-    itself), and its own copy of the global RNG state, swapped in around every draw it makes
-    (collection, replay sampling, the update's noise): so a member sees the data its seed sees
+    """One seed's training for one attempt: its env (whose plants the members' env steps), agent
+    and buffer, built from ``torch.manual_seed(seed + ATTEMPT_STRIDE · attempt)`` (attempt 0 is the
+    seed itself), and its own copy of the global RNG state, swapped in around every draw it makes
+    (exploration, replay sampling, the update's noise): so a member sees the data its seed sees
     alone, whatever else trains beside it. On a GPU (``cfg.device``) the member's copy of the CUDA
     generator's state is swapped in too (TorchRL's exploration modules draw there)."""
 
@@ -321,12 +324,6 @@ class Member:
         self.env = make_train_env(acfg, design)
         self.agent = learner(cfg).build(acfg, self.env)
         self.buffer = make_replay_buffer(t, cfg.device)
-        per_batch = t.n_envs * t.episode_len
-        self.collector = Collector(self.env, self.agent.policy, frames_per_batch=per_batch,
-                                   total_frames=math.ceil((t.frames - prog.frames) / per_batch) * per_batch,
-                                   reset_at_each_iter=True, auto_register_policy_transforms=False,
-                                   device=cfg.device)  # env, policy and batch on one device: no copy a step
-        self.batches = iter(self.collector)
         key = obs_key(cfg)
         self.keys = {"observation": key, "action": "action", "next_observation": ("next", key),
                      "reward": ("next", "reward"), "terminated": ("next", "terminated")}
@@ -346,6 +343,12 @@ class Member:
             if self.cuda_rng is not None:
                 self.cuda_rng = torch.cuda.get_rng_state(self.device)
 
+    def start(self) -> None:
+        """What a fresh TorchRL collector does on its env and policy before its first batch (one
+        reset, one policy step on it), so a fresh attempt's draws are those of its env collected
+        alone (``test_members_collect_what_each_collects_alone``)."""
+        self.run(lambda: self.agent.policy(self.env.reset()))
+
     def sample(self, batch_size: int) -> dict[str, torch.Tensor]:
         """A batch as ``buffer.sample()`` draws it on the CPU (``torch.randint`` over the stored
         frames, on this member's stream, whatever the storage's device), read straight from the
@@ -359,6 +362,33 @@ class Member:
         """What a checkpoint holds of member s besides the stacked update."""
         return {f"buffer{s}": self.buffer, f"progress{s}": self.prog,
                 **{f"{k}{s}": v for k, v in self.agent.state.items()}}
+
+
+class MembersPolicy(TensorDictModuleBase):
+    """Each member's exploration policy on its own plants of the members' env, on its own stream."""
+
+    def __init__(self, members: list[Member]):
+        super().__init__()
+        self.members = members  # the loop's list: a restarted slot's new member acts from then on
+        self.n = members[0].cfg.train.n_envs
+        self.in_keys, self.out_keys = members[0].agent.policy.in_keys, members[0].agent.policy.out_keys
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        parts = tensordict.split(self.n)
+        return torch.cat([mb.run(lambda mb=mb, td=td: mb.agent.policy(td))
+                          for mb, td in zip(self.members, parts, strict=True)])
+
+
+def _collector(cfg: RunConfig, design: AQCDesign, members: list[Member]) -> tuple[MembersEnv, Collector]:
+    """One collector over every member's plants: a batch is one episode of each (``reset_at_each_iter``)."""
+    t = cfg.train
+    env = members_env(cfg, design, [mb.env for mb in members])
+    per_batch = env.batch_size[0] * t.episode_len
+    collector = Collector(env, MembersPolicy(members), frames_per_batch=per_batch,
+                          total_frames=math.ceil(t.frames / t.n_envs / t.episode_len) * per_batch,
+                          reset_at_each_iter=True, auto_register_policy_transforms=False, trust_policy=True,
+                          device=cfg.device)  # env, policy and batch on one device: no copy a step
+    return env, collector
 
 
 def learner(cfg: RunConfig) -> ModuleType:
@@ -376,7 +406,8 @@ def _checkpoint(members: list[Member], upd) -> Checkpoint:
     return Checkpoint(format="archive", **objs)
 
 
-def _resume(cfgs: list[RunConfig], design: AQCDesign, members: list[Member], upd, work_dir: Path) -> bool:
+def _resume(cfgs: list[RunConfig], design: AQCDesign, members: list[Member], upd, env: MembersEnv,
+            work_dir: Path) -> bool:
     """Load the last checkpoint in ``work_dir`` into the members and the update; a member whose
     checkpoint is a later attempt's is rebuilt for that attempt first. False when there is none."""
     if not _load_checkpoint(_checkpoint(members, upd), work_dir):
@@ -385,11 +416,15 @@ def _resume(cfgs: list[RunConfig], design: AQCDesign, members: list[Member], upd
     for s in later:
         members[s] = Member(cfgs[s], design, members[s].prog)
         upd.adopt(s, members[s].agent)
+        env.adopt(s, members[s].env)
     if later:
         _load_checkpoint(_checkpoint(members, upd), work_dir)
-    for mb in members:  # the collectors' start-up drew: continue from the checkpoint's states
+    for mb in members:  # the collector's start-up drew: continue from the checkpoint's states
         mb.rng, mb.cuda_rng = mb.prog.rng, mb.prog.cuda_rng
         _set_env_state(mb.env, mb.prog.env_rng)
+    done = members[0].prog.frames
+    print(f"{cfgs[0].algo.name.upper()} seeds {[c.seed for c in cfgs]}: resumed from the checkpoint at "
+          f"{done} frames, {cfgs[0].train.frames - done} to go", flush=True)
     return True
 
 
@@ -409,11 +444,10 @@ def train(cfg: RunConfig, design: AQCDesign, work_dir: Path | None = None, seeds
     cfgs = [dataclasses.replace(cfg, seed=s) for s in (seeds or (cfg.seed,))]
     members = [Member(c, design, Progress()) for c in cfgs]
     upd = learner(cfg).Update([mb.agent for mb in members], cfg)
-    resumed_from = members[0].prog.frames if t.resume and work_dir and _resume(cfgs, design, members, upd,
+    env, collector = _collector(cfg, design, members)
+    collected = iter(collector)
+    resumed_from = members[0].prog.frames if t.resume and work_dir and _resume(cfgs, design, members, upd, env,
                                                                                  work_dir) else None
-    if resumed_from is not None:
-        print(f"{cfg.algo.name.upper()} seeds {[c.seed for c in cfgs]}: resumed from the checkpoint at "
-              f"{resumed_from} frames, {t.frames - resumed_from} to go", flush=True)
     evaluator = SelectionEvaluator(cfg, design)  # one batched rollout evaluates every member
     n_state, S = len(cfg.x0[0]), len(members)
     loggers = [TensorboardLogger(exp_name="train", log_dir=str(d)) if d else None for d in log_dirs or [None] * S]
@@ -421,7 +455,7 @@ def train(cfg: RunConfig, design: AQCDesign, work_dir: Path | None = None, seeds
                desc=cfg.algo.name.upper() + (f" ×{S}" if S > 1 else ""), disable=not progress_bar)
     K_g, start, t0 = design.K_g[0].flatten().tolist(), time.perf_counter(), members[0].prog.seconds
     while members[0].prog.frames < t.frames:
-        batches, f0, n_upd = _collect(members)
+        batches, f0, n_upd = _collect(members, next(collected))
         losses = _update(members, upd, n_upd, t.batch_size)
         evaluate = members[0].prog.frames // t.eval_every > f0 // t.eval_every or members[0].prog.frames >= t.frames
         evs, evs_t = _evaluate(evaluator, upd, cfg) if evaluate else (None, None)
@@ -433,7 +467,7 @@ def train(cfg: RunConfig, design: AQCDesign, work_dir: Path | None = None, seeds
                 restarts.append(s)
             if on_batch is not None:
                 on_batch(s, mb)
-        _restart(members, restarts, cfgs, design, upd)
+        _restart(members, restarts, cfgs, design, upd, env)
         lead = members[0].prog
         bar.update(batches[0].numel())
         bar.set_postfix(all_stable=f"{sum(mb.prog.best.get('n_stable') == evaluator.n_rollouts for mb in members)}/{S}",
@@ -448,7 +482,8 @@ def train(cfg: RunConfig, design: AQCDesign, work_dir: Path | None = None, seeds
         if stop_after_batches is not None and lead.batches >= stop_after_batches:
             break
     bar.close()
-    _close(members, loggers)
+    collector.shutdown()
+    _close(loggers)
     return [dataclasses.replace(mb.prog.result(t, mb.agent.actor(), K_g, n_state), ensemble_size=S,
                                 resumed_from=resumed_from) for mb in members]
 
@@ -465,30 +500,30 @@ def _evaluate(evaluator: SelectionEvaluator, upd, cfg: RunConfig) -> tuple[list[
     return evs[:S], None if target is None else evs[S:]
 
 
-def _restart(members: list[Member], slots: list[int], cfgs: list[RunConfig], design: AQCDesign, upd) -> None:
+def _restart(members: list[Member], slots: list[int], cfgs: list[RunConfig], design: AQCDesign, upd,
+             env: MembersEnv) -> None:
     """A fresh attempt in each of ``slots`` (networks, buffer, exploration, Adam state, the next
-    attempt's seed); the other members go on."""
+    attempt's seed, its plants); the other members go on."""
     for s in slots:
-        members[s].collector.shutdown()
         members[s].prog.next_attempt()
         members[s] = Member(cfgs[s], design, members[s].prog)
         upd.adopt(s, members[s].agent)
+        env.adopt(s, members[s].env)
+        members[s].start()
 
 
-def _close(members: list[Member], loggers: list[TensorboardLogger | None]) -> None:
-    for mb, lg in zip(members, loggers, strict=True):
-        mb.collector.shutdown()
+def _close(loggers: list[TensorboardLogger | None]) -> None:
+    for lg in loggers:
         if lg:
             lg.experiment.flush()
 
 
-def _collect(members: list[Member]) -> tuple[list[TensorDictBase], int, int]:
-    """One collector batch of every member, stored in its buffer → (the batches, the frames before
-    them, the updates they earn: the same for every member)."""
-    earned, batches = set(), []
-    for mb in members:
-        batches.append(mb.run(lambda mb=mb: next(mb.batches)))
-        f0, n_upd = mb.prog.take_batch(mb.cfg, batches[-1], mb.buffer, mb.agent.step_noise)
+def _collect(members: list[Member], batch: TensorDictBase) -> tuple[list[TensorDictBase], int, int]:
+    """One collector batch of every member's plants, member s's stored in its buffer → (the
+    members' batches, the frames before them, the updates they earn: the same for every member)."""
+    earned, batches = set(), list(batch.split(members[0].cfg.train.n_envs))
+    for mb, b in zip(members, batches, strict=True):
+        f0, n_upd = mb.prog.take_batch(mb.cfg, b, mb.buffer, mb.agent.step_noise)
         earned.add(n_upd)
     if len(earned) > 1:  # a fresh attempt's buffer below one sample: not in lockstep any more
         raise RuntimeError(f"members earned different update counts {sorted(earned)}; "

@@ -44,9 +44,10 @@ def _alone(cfgs, design, batches: int, restart: int | None = None) -> list[list]
 
 
 @pytest.mark.parametrize("algo, extra", [
-    ("ddpg", []),
-    ("sac", ["train.alpha2=[1,3]", "train.p_bar=[0,0.3]", "channel=gilbert_elliott", "train.observe_ack=true"]),
-    ("td3", ["train.p_bar=[0.1,0.3]"])])
+    ("ddpg", []),  # make test stays under 4 minutes; .ci/run runs the slow cases after it
+    pytest.param("sac", ["train.alpha2=[1,3]", "train.p_bar=[0,0.3]", "channel=gilbert_elliott",
+                         "train.observe_ack=true"], marks=pytest.mark.slow),
+    pytest.param("td3", ["train.p_bar=[0.1,0.3]"], marks=pytest.mark.slow)])
 def test_members_collect_what_each_collects_alone(tmp_path, algo, extra):
     """One collector over three members' plants (their env stepped as one) gives each member the
     batches its own env, policy and collector give it, key for key and bit for bit: its x0, episode

@@ -116,7 +116,7 @@ def make_train_env(cfg: RunConfig, design: AQCDesign) -> TransformedEnv:
     evaluation; ``train.observe_ack`` adds ``"learner_obs"`` (:class:`LearnerObservation`). It runs
     on ``cfg.device``."""
     base = training_plants(cfg, design, cfg.train.n_envs)
-    return TransformedEnv(base, Compose(*training_conditions(cfg, base, base.A, base.B), *episode_transforms(cfg)))
+    return TransformedEnv(base, Compose(*training_conditions(cfg, base), *episode_transforms(cfg)))
 
 
 def training_plants(cfg: RunConfig, design: AQCDesign, N: int, x0: Tensor | None = None) -> QuantizedPlantEnv:
@@ -137,9 +137,11 @@ def episode_transforms(cfg: RunConfig) -> list:
     return [StepCounter(max_steps=cfg.train.episode_len), InitTracker()]
 
 
-def training_conditions(cfg: RunConfig, base: QuantizedPlantEnv, A: Tensor, B: Tensor) -> list:
-    """The transforms of ``train.alpha2``, ``train.p_bar`` and ``train.observe_ack`` (none by default)."""
-    t, p, N, dev = cfg.train, cfg.plant, A.shape[0], A.device
+def training_conditions(cfg: RunConfig, base: QuantizedPlantEnv) -> list:
+    """The transforms of ``train.alpha2``, ``train.p_bar`` and ``train.observe_ack`` (none by default)
+    on the training plants ``base``."""
+    t, p, A, B = cfg.train, cfg.plant, base.A, base.B
+    N, dev = A.shape[0], A.device
     switch = loss = None
     if t.alpha2 is not None:
         _, B_w = second_order(torch.ones(N), p.beta2, p.b2, dtype=A.dtype)

@@ -5,10 +5,12 @@ loss vmapped over the members' stacked parameters (``TensorDict.from_modules`` +
 ``torch.func.grad``), at S = 1 and S = 10 members, batch 256 (the quick preset's), one thread; and
 the stacked update with ``train.compile`` (its losses and Adam steps under ``torch.compile``,
 inductor) against itself eager: how much it gives, its warm-up, and how far its float rounding
-moves the weights.
+moves the weights; and the stacked update on two torch threads against one (``train.threads``), with
+whether its weights are the same bits.
 
     python bench/updates.py            # every row; run.py prints them too
     python bench/updates.py compiled   # the torch.compile rows only
+    python bench/updates.py threads    # the two-thread rows only
 """
 
 from __future__ import annotations
@@ -164,6 +166,32 @@ def compiled_rows() -> list[tuple[str, str, str, str]]:
     return [compiled_row(algo, S) for algo in ("ddpg", "td3", "sac") for S in (1, 10)]
 
 
+def threads_row(algo: str, S: int, n: int = 200, reps: int = 3) -> tuple[str, str, str, str]:
+    """The stacked update on two torch threads against one, the two alternated ``reps`` times (best of
+    each), and whether two identical copies updated 20 + ``n`` times on one and on two threads end with
+    the same bits (a thread count that changed the rounding would need its own cache key)."""
+    rates: dict[int, list[float]] = {1: [], 2: []}
+    weights = {}
+    for _ in range(reps):
+        for nt in (1, 2):
+            cfg, mod, agents, tds = _setup(algo, S)
+            upd, streams = mod.Update(agents, cfg), [Stream(s) for s in range(S)]
+            batches = [stacked_batch(b) for b in tds]
+            torch.set_num_threads(nt)
+            for i in range(20):  # the first calls' allocations out of the timing
+                upd.update(batches[i], i, streams)
+            t0 = time.perf_counter()
+            for i in range(n):
+                upd.update(batches[i % 20], 20 + i, streams)
+            rates[nt].append(n * S / (time.perf_counter() - t0))
+            weights[nt] = torch.cat([t.reshape(-1) for t in upd.state_dict().values()])
+    torch.set_num_threads(1)
+    same = "the same bits" if torch.equal(weights[1], weights[2]) else "other rounding"
+    one, two = max(rates[1]), max(rates[2])
+    what = f"2 threads {two:,.0f} member-updates/s ({same} after {20 + n})"
+    return f"{algo.upper()} update, S={S}, batch 256", what, f"1 thread {one:,.0f}/s", f"{two / one:.2f}×"
+
+
 def update_rows(reps: int = 3) -> list[tuple[str, str, str, str]]:
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # the trainings are single-threaded (train.threads = 1)
@@ -194,5 +222,7 @@ if __name__ == "__main__":
     if sys.argv[1:] == ["compiled"]:
         torch.set_num_threads(1)
         _print(compiled_rows())
+    elif sys.argv[1:] == ["threads"]:
+        _print([threads_row(algo, S) for algo in ("ddpg", "td3", "sac") for S in (1, 10)])
     else:
         _print(update_rows())

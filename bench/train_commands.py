@@ -7,12 +7,15 @@ cache and on seeds the zoo does not ship (the zoo holds DDPG seeds 0–4), again
     python bench/train_commands.py ddpg td3 --reps 3        # those rows, medians of 3 alternations
     python bench/train_commands.py ddpg --baseline HEAD~5
     python bench/train_commands.py ddpg sac td3 --baseline HEAD --extra train.compile=true  # compiled vs eager
+    python bench/train_commands.py td3-ensemble --baseline 9c164b8 --both train.frames=8000 --reps 2
 
 Rows: ``ddpg`` and ``sac`` (``python train.py scenario=rl algo=<a> seed=<s>``: one seed, the quick
 preset's 80k frames), ``td3`` (its 120k), ``ensemble`` (10 DDPG seeds in one process,
-``train.ensemble=true``; the target is per member). The default baseline, 9249da2, is the last
-commit before the one-learner-stack work (issue #24). ``--extra`` appends overrides to this
-checkout's commands only (``train.compile=true`` against the eager baseline). ``make
+``train.ensemble=true``; the target is per member), ``td3-ensemble`` (the same with 10 TD3 seeds).
+The default baseline, 9249da2, is the last commit before the one-learner-stack work (issue #24).
+``--extra`` appends overrides to this checkout's commands only (``train.compile=true`` against the
+eager baseline); ``--both`` to both checkouts' (``train.frames=8000``: a shorter training for the
+ratio, whose wall then has no target). ``make
 report-learners`` (cold ≤ 45 min) is not a row: it is its own hour."""
 
 from __future__ import annotations
@@ -48,7 +51,9 @@ def rows(rep: int) -> dict[str, Row]:
             "td3": Row("TD3 seed", ("scenario=rl", "algo=td3", f"seed={s}"), 180.0),
             # ddpg_seeds: the baseline's name of `seeds` (this checkout reads it, with a notice)
             "ensemble": Row("10 DDPG seeds, train.ensemble=true", ("scenario=rl", "algo=ddpg", f"ddpg_seeds=[{ens}]",
-                                                                    "train.ensemble=true"), 40.0, members=10)}
+                                                                    "train.ensemble=true"), 40.0, members=10),
+            "td3-ensemble": Row("10 TD3 seeds, train.ensemble=true", ("scenario=rl", "algo=td3", f"ddpg_seeds=[{ens}]",
+                                                                      "train.ensemble=true"), 40.0, members=10)}
 
 
 def command(checkout: Path, row: Row, work: Path) -> list[str]:
@@ -74,30 +79,33 @@ def timed(checkout: Path, row: Row) -> tuple[float, float]:
     return wall, usage.ru_maxrss / 1024
 
 
-def compare(names: list[str], reps: int, run, baseline: Path,
-            extra: tuple[str, ...] = ()) -> list[tuple[str, str, str, str]]:
-    """Each row at this checkout (its overrides and ``extra``) and the baseline, alternating over
-    ``reps`` (``run(checkout, row)`` → (wall s, peak MiB)): median walls, the largest peak."""
+def compare(names: list[str], reps: int, run, baseline: Path, extra: tuple[str, ...] = (),
+            both: tuple[str, ...] = ()) -> list[tuple[str, str, str, str]]:
+    """Each row at this checkout (its overrides, ``both`` and ``extra``) and the baseline (its
+    overrides and ``both``), alternating over ``reps`` (``run(checkout, row)`` → (wall s, peak MiB)):
+    median walls, the largest peak; against the target only when ``both`` leaves the command as it is."""
     runs: dict[tuple[str, str], list[tuple[float, float]]] = {}
     for rep in range(reps):
         for name in names:
             row = rows(rep)[name]
+            row = replace(row, overrides=row.overrides + both)
             for which, checkout, r in (("ours", ROOT, replace(row, overrides=row.overrides + extra)),
                                        ("baseline", baseline, row)):
                 runs.setdefault((name, which), []).append(run(checkout, r))
     out = []
     for name in names:
         row = rows(0)[name]
-        row = replace(row, overrides=row.overrides + extra)
+        row = replace(row, overrides=row.overrides + both + extra)
         ours, base = (statistics.median(wall for wall, _ in runs[name, w]) for w in ("ours", "baseline"))
         peaks = [max(peak for _, peak in runs[name, w]) for w in ("ours", "baseline")]
         per = ours / row.members
         unit = " per member" if row.members > 1 else ""
         verdict = "met" if per <= row.target_s else f"{per / row.target_s:.2f}× over"
+        target = f"; target ≤ {row.target_s:.0f} s{unit}: {verdict}" if not both else ""
         out.append((f"{row.name}: python train.py {' '.join(row.overrides)}",
                     f"{ours:.0f} s wall" + (f", {per:.0f} s per member" if unit else "") + f", {peaks[0]:,.0f} MiB",
                     f"baseline {base:.0f} s, {peaks[1]:,.0f} MiB",
-                    f"{base / ours:.2f}× faster; target ≤ {row.target_s:.0f} s{unit}: {verdict}"))
+                    f"{base / ours:.2f}× faster{target}"))
     return out
 
 
@@ -107,13 +115,15 @@ def main() -> None:
     ap.add_argument("--baseline", default=BASELINE, help="the commit to compare with (default %(default)s)")
     ap.add_argument("--reps", type=int, default=1)
     ap.add_argument("--extra", nargs="*", default=[], help="overrides for this checkout's commands only")
+    ap.add_argument("--both", nargs="*", default=[], help="overrides for both checkouts' commands")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as d:
         base = Path(d) / "baseline"
         subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "-q", "--detach", str(base), args.baseline],
                        check=True)
         try:
-            out = compare(args.rows, args.reps, lambda c, r: _logged(c, r, base), base, tuple(args.extra))
+            out = compare(args.rows, args.reps, lambda c, r: _logged(c, r, base), base, tuple(args.extra),
+                          tuple(args.both))
         finally:
             subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(base)], check=False)
     sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -121,6 +131,7 @@ def main() -> None:
 
     _print(out)
     ours = f", ours with {' '.join(args.extra)}" if args.extra else ""
+    ours += f", both with {' '.join(args.both)}" if args.both else ""
     print(f"baseline {args.baseline} (a worktree, this environment){ours}; medians of {args.reps} alternation(s); "
           f"torch threads: the trainings' own (train.threads = 1)")
 

@@ -60,3 +60,9 @@ def test_the_training_commands_rows_compare_medians_of_alternating_runs():
     assert calls == [("ours", ("scenario=rl", "algo=ddpg", "seed=100", "train.compile=true")),
                      ("baseline", ("scenario=rl", "algo=ddpg", "seed=100"))]
     assert row[0].endswith("seed=100 train.compile=true")
+    calls.clear()  # --both: both checkouts' commands, and a shortened command has no target
+    (row,) = tc.compare(["ddpg"], 1, run, tc.ROOT / "elsewhere", both=("train.frames=8000",))
+    assert calls == [("ours", ("scenario=rl", "algo=ddpg", "seed=100", "train.frames=8000")),
+                     ("baseline", ("scenario=rl", "algo=ddpg", "seed=100", "train.frames=8000"))]
+    assert row[0].endswith("seed=100 train.frames=8000") and row[3] == "2.50× faster"  # 250 / 100, no target
+    assert tc.rows(0)["td3-ensemble"].overrides[1] == "algo=td3" and tc.rows(0)["td3-ensemble"].members == 10

@@ -46,11 +46,20 @@ def _setup(algo: str, S: int, batch: int = 256, compiled: bool = False):
     return cfg, mod, agents, tds
 
 
+def _stacked(algo: str, S: int, compiled: bool = False):
+    """A fresh stacked update of S members, their streams and 20 stacked batches."""
+    cfg, mod, agents, tds = _setup(algo, S, compiled=compiled)
+    return mod.Update(agents, cfg), [Stream(s) for s in range(S)], [stacked_batch(b) for b in tds]
+
+
+def _weights(upd) -> torch.Tensor:
+    """Every stacked tensor of an update, flat."""
+    return torch.cat([t.reshape(-1) for t in upd.state_dict().values()])
+
+
 def stacked_per_s(algo: str, S: int, n: int = 300) -> float:
     """Member-updates/s of the stacked update."""
-    cfg, mod, agents, tds = _setup(algo, S)
-    upd, streams = mod.Update(agents, cfg), [Stream(s) for s in range(S)]
-    batches = [stacked_batch(b) for b in tds]
+    upd, streams, batches = _stacked(algo, S)
     for i in range(20):
         upd.update(batches[i % 20], i, streams)
     t0 = time.perf_counter()
@@ -140,9 +149,7 @@ def compiled_row(algo: str, S: int, n: int = 300) -> tuple[str, str, str, str]:
     largest weight difference after those 20 updates."""
     runs = {}
     for compiled in (False, True):
-        cfg, mod, agents, tds = _setup(algo, S, compiled=compiled)
-        upd, streams = mod.Update(agents, cfg), [Stream(s) for s in range(S)]
-        batches = [stacked_batch(b) for b in tds]
+        upd, streams, batches = _stacked(algo, S, compiled)
         t0 = time.perf_counter()
         try:
             for i in range(20):
@@ -151,7 +158,7 @@ def compiled_row(algo: str, S: int, n: int = 300) -> tuple[str, str, str, str]:
             return (f"{algo.upper()} update, S={S}, batch 256", f"stacked {runs[False][0]:,.0f} member-updates/s",
                     f"train.compile: fails ({_why(e)})", "n/a")
         warm = time.perf_counter() - t0
-        weights = torch.cat([t.reshape(-1) for t in upd.state_dict().values()])
+        weights = _weights(upd)
         t0 = time.perf_counter()
         for i in range(n):
             upd.update(batches[i % 20], 20 + i, streams)
@@ -174,9 +181,7 @@ def threads_row(algo: str, S: int, n: int = 200, reps: int = 3) -> tuple[str, st
     weights = {}
     for _ in range(reps):
         for nt in (1, 2):
-            cfg, mod, agents, tds = _setup(algo, S)
-            upd, streams = mod.Update(agents, cfg), [Stream(s) for s in range(S)]
-            batches = [stacked_batch(b) for b in tds]
+            upd, streams, batches = _stacked(algo, S)
             torch.set_num_threads(nt)
             for i in range(20):  # the first calls' allocations out of the timing
                 upd.update(batches[i], i, streams)
@@ -184,12 +189,16 @@ def threads_row(algo: str, S: int, n: int = 200, reps: int = 3) -> tuple[str, st
             for i in range(n):
                 upd.update(batches[i % 20], 20 + i, streams)
             rates[nt].append(n * S / (time.perf_counter() - t0))
-            weights[nt] = torch.cat([t.reshape(-1) for t in upd.state_dict().values()])
+            weights[nt] = _weights(upd)
     torch.set_num_threads(1)
     same = "the same bits" if torch.equal(weights[1], weights[2]) else "other rounding"
     one, two = max(rates[1]), max(rates[2])
     what = f"2 threads {two:,.0f} member-updates/s ({same} after {20 + n})"
     return f"{algo.upper()} update, S={S}, batch 256", what, f"1 thread {one:,.0f}/s", f"{two / one:.2f}×"
+
+
+def threads_rows() -> list[tuple[str, str, str, str]]:
+    return [threads_row(algo, S) for algo in ("ddpg", "td3", "sac") for S in (1, 10)]
 
 
 def update_rows(reps: int = 3) -> list[tuple[str, str, str, str]]:
@@ -211,7 +220,7 @@ def update_rows(reps: int = 3) -> list[tuple[str, str, str, str]]:
         except Exception as e:  # noqa: BLE001 - the row says why the vmapped form did not run
             rows.append((f"DDPG update, S={S}, batch 256", f"stacked {ours:,.0f} member-updates/s",
                          f"DDPGLoss vmapped: fails ({_why(e)})", "n/a"))
-    rows += compiled_rows()
+    rows += compiled_rows() + threads_rows()
     torch.set_num_threads(threads)
     return rows
 
@@ -223,6 +232,6 @@ if __name__ == "__main__":
         torch.set_num_threads(1)
         _print(compiled_rows())
     elif sys.argv[1:] == ["threads"]:
-        _print([threads_row(algo, S) for algo in ("ddpg", "td3", "sac") for S in (1, 10)])
+        _print(threads_rows())
     else:
         _print(update_rows())

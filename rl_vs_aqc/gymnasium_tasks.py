@@ -20,7 +20,8 @@ plant, configured by Hydra ``overrides`` as on the command line (``overrides=["t
   (both) are its variants.
 
 Observations are the true state x(k) (a learner's scaling belongs to the learner), or
-[x, η(k−1), (ηv)(k−1)] with ``train.observe_ack``; the action is the commanded input u(k) in
+[x, η(k−1), (ηv)(k−1)] with ``train.observe_ack``, or the last k of those, oldest first, with
+``algo.history`` = k; the action is the commanded input u(k) in
 [−u_max, u_max]. ``reset(seed=…)`` seeds the x0 draws and the channel; ``reset(options={"x0": […]})``
 sets the initial state. A task runs on the CPU whatever ``device`` says (one plant a step).
 """
@@ -55,8 +56,9 @@ class _PlantTask(gym.Env):
         self.cfg = dataclasses.replace(cfg, device="cpu")  # one plant, NumPy in and out: the CPU's work
         t = self.cfg.train
         n, m = len(self.cfg.x0[0]), 1
-        self.key = LEARNER_OBS if t.observe_ack else "observation"
-        width = n + 1 + m if t.observe_ack else n
+        frames = self.cfg.learner_frames
+        self.key = LEARNER_OBS if frames else "observation"
+        width = frames * (n + 1 + m) if frames else n
         np_dtype = np.float32 if self.dtype == torch.float32 else np.float64
         self.observation_space = spaces.Box(-np.inf, np.inf, (width,), np_dtype)
         self.action_space = spaces.Box(-t.u_max, t.u_max, (m,), np.float64)

@@ -647,3 +647,40 @@ def test_specs_and_outputs_take_the_plants_dtype():
     assert set(free.done_spec.keys()) == {"done", "terminated"}
     horizon = QuantizedPlantEnv(A, B, levels=None, max_steps=5, T_h=20.0, psi=0.1)
     assert set(horizon.done_spec.keys()) == {"done", "terminated", "truncated"}
+
+
+def test_history_observation_is_the_last_k_frames_of_a_scripted_rollout(tmp_path):
+    """``algo.history`` = k: "learner_obs" = the last k frames [x, η(k−1), (ηv)(k−1)] of the plant's own
+    episode, oldest first, zeros before its start, restarted by a partial reset; built by hand from
+    the steps' own x, ack and applied input of a scripted rollout with loss and early terminations."""
+    from helpers import compose_cfg
+
+    from rl_vs_aqc.envs.build import make_train_env, nominal_design
+    from rl_vs_aqc.envs.transforms import LEARNER_OBS
+
+    k, N = 3, 3
+    cfg, _ = compose_cfg(tmp_path, "scenario=rl", f"algo.history={k}", f"train.n_envs={N}", "train.episode_len=9",
+                         "train.p_bar=[0.5,0.5]", "train.T_h=6")
+    env = make_train_env(cfg, nominal_design(cfg))
+    assert env.observation_spec[LEARNER_OBS].shape == (N, 4 * k)
+    td = env.reset()
+    frames = [[torch.cat([td["observation"][i], torch.tensor([1.0, 0.0])])] for i in range(N)]
+    resets = lost = partial = 0
+    for step in range(30):
+        for i in range(N):
+            want = torch.cat([torch.zeros(4 * max(k - len(frames[i]), 0)), *frames[i][-k:]])
+            assert torch.equal(td[LEARNER_OBS][i], want), (step, i)
+        # plant 0 is pushed out of ‖x‖ ≤ T_h every few steps (a partial reset), the others are not
+        td["action"] = torch.tensor([[40.0 * (-1) ** step], [0.5], [-0.3]])
+        full, td = env.step_and_maybe_reset(td)
+        nxt = full["next"]
+        for i in range(N):
+            if nxt["done"][i, 0]:
+                resets += 1
+                frames[i] = [torch.cat([td["observation"][i], torch.tensor([1.0, 0.0])])]
+            else:
+                frames[i].append(torch.cat([nxt["observation"][i], nxt["ack"][i].float(), nxt["applied"][i]]))
+        lost += int((~nxt["ack"]).sum())
+        partial += int(0 < int(nxt["done"].sum()) < N)
+        assert torch.equal(nxt[LEARNER_OBS][:, -4:-2], nxt["observation"])  # the newest frame is last
+    assert resets >= 3 and partial >= 2 and lost > 0

@@ -203,19 +203,26 @@ def test_ack_observation_is_the_channels_ack_and_the_applied_input(tmp_path):
     assert n_lost > 0
 
 
-def test_mirrored_ack_transitions_keep_the_ack(tmp_path):
-    cfg, _ = compose_cfg(tmp_path, "train.observe_ack=true", "train.p_bar=[0.5,0.5]", "train.n_envs=16")
+@pytest.mark.parametrize("frames", [1, 3])
+def test_mirrored_ack_transitions_keep_the_ack(tmp_path, frames):
+    """[x, η, ηv] → [−x, η, −ηv], in each of the k frames of ``algo.history`` (1: ``train.observe_ack``)."""
+    obs = "train.observe_ack=true" if frames == 1 else f"algo.history={frames}"
+    cfg, _ = compose_cfg(tmp_path, obs, "train.p_bar=[0.5,0.5]", "train.n_envs=16")
     env = make_train_env(cfg, _design(cfg))
     td = env.reset()
+    for _ in range(frames):  # every frame filled
+        td["action"] = torch.randn(16, 1) * 10
+        td = env._step_mdp(env.step(td))
     td["action"] = torch.randn(16, 1) * 10
-    td = env.step(td)
-    data = td.select(*buffer_keys(cfg))
+    data = env.step(td).select(*buffer_keys(cfg))
     mir = mirrored(data, LEARNER_OBS, 2)
     for key in (LEARNER_OBS, ("next", LEARNER_OBS)):
         o, mo = data[key], mir[key]
-        torch.testing.assert_close(mo[:, :2], -o[:, :2])
-        torch.testing.assert_close(mo[:, 2], o[:, 2])
-        torch.testing.assert_close(mo[:, 3], -o[:, 3])
+        assert o.shape == (16, 4 * frames) and (o[:, 2::4] == 1).any() and (o[:, 2::4] == 0).any()
+        for f in range(frames):
+            torch.testing.assert_close(mo[:, 4 * f:4 * f + 2], -o[:, 4 * f:4 * f + 2])
+            torch.testing.assert_close(mo[:, 4 * f + 2], o[:, 4 * f + 2])
+            torch.testing.assert_close(mo[:, 4 * f + 3], -o[:, 4 * f + 3])
     torch.testing.assert_close(mir["action"], -data["action"])
 
 
@@ -255,10 +262,11 @@ def test_algorithm_and_distribution_enter_the_cache_key(tmp_path):
         compose_cfg(tmp_path, "train.observe_ack=true")[0])}
     assert len(keys) == 7
     # every value of the train and algo groups, at its default or not, but those that cannot change
-    # the trained policy (resume, checkpoint_every, jobs) and train.compile, which names itself
-    # only when true (the eager entries, the zoo's among them, keep their keys)
+    # the trained policy (resume, checkpoint_every, jobs) and train.compile and algo.history, which
+    # name themselves only when set (the other entries, the zoo's among them, keep their keys)
     fp = training_fingerprint(base)
-    assert fp["algo"] == dataclasses.asdict(base.algo) and fp["algo"]["name"] == "ddpg"
+    assert fp["algo"] == {k: v for k, v in dataclasses.asdict(base.algo).items() if k != "history"}
+    assert fp["algo"]["name"] == "ddpg"
     assert set(fp["train"]) == {f.name for f in dataclasses.fields(base.train)} - {
         "resume", "checkpoint_every", "jobs", "compile"}
     assert fp["train"] == {k: v for k, v in dataclasses.asdict(base.train).items() if k in fp["train"]}
@@ -468,3 +476,4 @@ def test_quick_preset_length_and_restart_horizon_are_the_learners_own(tmp_path):
     assert set_by_user.for_learner("td3").train.frames == 4000
     paper, _ = compose_cfg(tmp_path, "train=paper", "algo=td3")
     assert paper.train.frames == 750_000 and paper.for_learner("sac").train.frames == 750_000
+

@@ -12,3 +12,4 @@ average_actor: true        # keep a Polyak average of the actor (τ = train.tau)
                            # DDPG's target actor with train.eval_target (SACLoss keeps no target actor)
 quick_frames: 80000        # the quick preset's train.frames for this learner
 quick_restart_at: 24000     # and its train.restart_at
+history: 0                 # k > 0: the learner observes its last k [x, η, ηv] (algo.history=4)

@@ -10,3 +10,4 @@ policy_noise: 0.1          # target-policy smoothing std: small, near x = 0 the 
 noise_clip: 0.3            # its clip
 quick_frames: 120000        # the quick preset's train.frames for this learner (the delayed actor learns at half DDPG's pace)
 quick_restart_at: 36000     # and its train.restart_at
+history: 0                 # k > 0: the learner observes its last k [x, η, ηv] (algo.history=4)

@@ -93,6 +93,12 @@ class RunConfig:
         return is_learner(controller) and controller in (*self.controllers, self.algo.name)
 
     @property
+    def learner_frames(self) -> int:
+        """How many frames [x(k−i), η(k−1−i), (ηv)(k−1−i)] the learner observes: ``algo.history``, 1
+        with ``train.observe_ack`` alone, 0 when it observes x(k) alone (the paper's)."""
+        return self.algo.history or int(self.train.observe_ack)
+
+    @property
     def train_seeds(self) -> tuple[int, ...]:
         """The learners' training seeds this run evaluates."""
         return self.seeds or (self.seed,)
@@ -146,7 +152,7 @@ def validate(cfg: dict) -> RunConfig:
     channel.check(("p_bar", max(run["p_bar"])), *([("train.p_bar", train.p_bar[1])] if train.p_bar else []))
     trajectories = _experiment(cfg, run, plant, ev)
     trusted = _flag(cfg, "sb3_trusted")
-    policy, sb3 = _policy(cfg, run, train, trusted)
+    policy, sb3 = _policy(cfg, run, train, algo, trusted)
     groups["eval"] = dataclasses.replace(ev, trajectories=trajectories)
     return RunConfig(**run, **groups, algo=algo,
                      policy=policy, sb3=sb3, policy_cache=str(_given(cfg, "policy_cache")),
@@ -247,7 +253,8 @@ def _experiment(cfg: dict, run: dict, plant: PlantConfig, ev: EvalConfig) -> boo
     return bool(trajectories)
 
 
-def _policy(cfg: dict, run: dict, train: TrainConfig, trusted: bool) -> tuple[str | None, str | None]:
+def _policy(cfg: dict, run: dict, train: TrainConfig, algo: AlgoConfig, trusted: bool
+            ) -> tuple[str | None, str | None]:
     """``policy=``: a learner's cache entry (or its actor.pt), or ``sb3:PATH`` (then returned as the
     second item, read as data unless ``sb3_trusted``)."""
     policy, sb3 = _given(cfg, "policy"), None
@@ -274,7 +281,7 @@ def _policy(cfg: dict, run: dict, train: TrainConfig, trusted: bool) -> tuple[st
     if not (Path(policy) / "actor.pt").is_file() and not (Path(policy).name == "actor.pt" and Path(policy).is_file()):
         raise ConfigError("policy", policy, "must be a policy entry (a directory with actor.pt and meta.json) "
                           "or its actor.pt")
-    _check_policy_observation(policy, train)
+    _check_policy_observation(policy, train, algo)
     return policy, None
 
 
@@ -285,7 +292,8 @@ def check_block_keys(block: str, raw: dict, spec: type) -> None:
     if unknown:
         raise ConfigError(f"{block}.{unknown[0]}", raw[unknown[0]], f"is not a key of {block} ({', '.join(keys)})")
     if missing:
-        raise ConfigError(f"{block}.{missing[0]}", None, f"must be given (conf/experiment/{block}.yaml sets it)")
+        home = block.split(".")[0]
+        raise ConfigError(f"{block}.{missing[0]}", None, f"must be given (conf/experiment/{home}.yaml sets it)")
 
 
 # ---------------------------------------------------------------------- the learner
@@ -321,16 +329,20 @@ def load_algo(name: str) -> AlgoConfig:
     return validate_algo(OmegaConf.to_container(OmegaConf.load(path), resolve=True))
 
 
-def _check_policy_observation(policy: str, train: TrainConfig) -> None:
-    """A loaded policy must see what it was trained on (x, or x with the ack and applied input)."""
+def _check_policy_observation(policy: str, train: TrainConfig, algo: AlgoConfig) -> None:
+    """A loaded policy must see what it was trained on (x, or x with the ack and applied input, or
+    its last ``algo.history`` of them)."""
     entry = Path(policy) if Path(policy).is_dir() else Path(policy).parent
     try:
-        trained = json.loads((entry / "meta.json").read_text())["fingerprint"]["train"].get("observe_ack", False)
-    except (OSError, ValueError, KeyError):
+        fp = json.loads((entry / "meta.json").read_text())["fingerprint"]
+        trained, history = fp["train"].get("observe_ack", False), fp["algo"].get("history", 0)
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
         return  # the cache's loader gives the precise message
     if bool(trained) != train.observe_ack:
         raise ConfigError("policy", policy, f"was trained with train.observe_ack={str(trained).lower()}; "
                           "set the same to evaluate it")
+    if history != algo.history:
+        raise ConfigError("policy", policy, f"was trained with algo.history={history}; set the same to evaluate it")
 
 
 # ---------------------------------------------------------------- experiment=sensitivity's block

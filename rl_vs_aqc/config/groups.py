@@ -269,12 +269,13 @@ class AlgoConfig:
     updates_per_frame: float | None   # null: train.updates_per_frame
     quick_frames: int                 # the quick preset's train.frames for this learner
     quick_restart_at: int             # and its train.restart_at
+    history: int                      # k: observe the last k frames [x, η, ηv] (0: x(k) alone, the paper's)
 
     def check(self) -> None:
         """What the fields' types cannot say (ranges, relations): ``ConfigError`` naming the key."""
         if self.updates_per_frame is not None and number("algo.updates_per_frame", self.updates_per_frame) <= 0:
             raise ConfigError("algo.updates_per_frame", self.updates_per_frame, "must be > 0 (or null)")
-        at_least("algo", self, ("quick_frames", "quick_restart_at"), 0, whole=True)
+        at_least("algo", self, ("quick_frames", "quick_restart_at", "history"), 0, whole=True)
 
 
 SCHEMAS = {"plant": PlantConfig, "channel": ChannelConfig, "quantizer": QuantizerConfig,

@@ -2,10 +2,11 @@
 module of the evaluation path.
 
 Reads ``key`` (x(k), or ``"learner_obs"`` = [x, η(k−1), (ηv)(k−1)] for a learner trained with
-``train.observe_ack``). Writes ``"action"`` = μ(·) and, unless ``gain=False``, ``"gain"`` = ∂μ/∂x at
-x(k) (the policy's local feedback gain w.r.t. the state, the counterpart of the AQC's K(k); large
-grids that record only the metrics skip it). The actor runs in its own precision (float32); the env's state may
-be float64.
+``train.observe_ack``, or its last k frames, oldest first, with ``algo.history`` = k). Writes
+``"action"`` = μ(·) and, unless ``gain=False``, ``"gain"`` = ∂μ/∂x(k) at the observation (the
+policy's local feedback gain w.r.t. the current state, columns ``state_at`` … ``state_at + n_state``
+of the observation; the counterpart of the AQC's K(k); large grids that record only the metrics skip
+it). The actor runs in its own precision (float32); the env's state may be float64.
 """
 
 from __future__ import annotations
@@ -19,10 +20,11 @@ from rl_vs_aqc.controllers.networks import Actor, actor_forward
 
 
 class ActorPolicy(TensorDictModuleBase):
-    def __init__(self, actor: Actor, gain: bool = True, key: str = "observation", n_state: int | None = None):
+    def __init__(self, actor: Actor, gain: bool = True, key: str = "observation", n_state: int | None = None,
+                 state_at: int = 0):
         super().__init__()
         self.actor = actor.eval()
-        self.gain, self.key = gain, key
+        self.gain, self.key, self.state_at = gain, key, state_at
         self.n_state = actor.hidden.in_features if n_state is None else n_state
         self.in_keys = [key]
         self.out_keys = ["action", "gain"] if gain else ["action"]
@@ -33,7 +35,7 @@ class ActorPolicy(TensorDictModuleBase):
         x = obs.to(self.actor.hidden.weight.dtype)
         if self.gain:
             u, K = self.actor.action_and_gain(x)
-            tensordict.set("gain", K[..., : self.n_state].to(obs.dtype))
+            tensordict.set("gain", K[..., self.state_at:self.state_at + self.n_state].to(obs.dtype))
         else:
             u = self.actor(x)
         tensordict.set("action", u.to(obs.dtype))

@@ -77,15 +77,18 @@ class Critic(nn.Module):
 
 def policy_at_origin(actor: Actor, n_state: int | None = None) -> tuple[Tensor, Tensor]:
     """μ(0) (m,) and ∂μ/∂x at 0 (m, n): the learned policy's bias and local gain (compare with K_g).
-    An actor that also observes [η(k−1), (ηv)(k−1)] (``n_state`` < its inputs) is read at x = 0
-    with the last packet delivered (η = 1) and no input."""
-    n_in = actor.hidden.in_features
+    An actor that also observes [η(k−1), (ηv)(k−1)] (``n_state`` < its inputs), or k such frames
+    (``algo.history``), is read at x = 0 with every packet delivered (η = 1) and no input, its gain
+    taken by the current state (the last frame's)."""
+    n_in, m = actor.hidden.in_features, actor.out.out_features
     n = n_in if n_state is None else n_state
     x0 = torch.zeros(n_in, dtype=actor.hidden.weight.dtype, device=actor.hidden.weight.device)
+    at = 0
     if n < n_in:
-        x0[n] = 1.0
+        x0[n::n + 1 + m] = 1.0
+        at = n_in - (n + 1 + m)
     with torch.no_grad():
-        return actor(x0), actor.local_gain(x0)[..., :n]
+        return actor(x0), actor.local_gain(x0)[..., at:at + n]
 
 
 def _linear(x: Tensor, W: Tensor, b: Tensor) -> Tensor:

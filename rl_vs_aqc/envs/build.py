@@ -6,13 +6,13 @@ from dataclasses import dataclass
 
 import torch
 from torch import Tensor
-from torchrl.envs import Compose, InitTracker, StepCounter, TransformedEnv
+from torchrl.envs import CatFrames, Compose, InitTracker, StepCounter, Transform, TransformedEnv
 
 from rl_vs_aqc.config import RunConfig
 from rl_vs_aqc.design import AQCDesign, design_aqc
 from rl_vs_aqc.devices import moved
 from rl_vs_aqc.envs.quantized_plant import QuantizedPlantEnv
-from rl_vs_aqc.envs.transforms import DynamicsSwitch, EpisodeConditions, LearnerObservation, PacketLoss
+from rl_vs_aqc.envs.transforms import LEARNER_OBS, DynamicsSwitch, EpisodeConditions, LearnerObservation, PacketLoss
 from rl_vs_aqc.evaluation.grid import Grid, make_grid
 from rl_vs_aqc.plant import second_order
 from rl_vs_aqc.quantizer import SectorLevels, sector_levels
@@ -87,7 +87,7 @@ def make_env(cfg: RunConfig, grid: Grid, plants: Plants, design: AQCDesign, cont
     and channel streams, the switch at t_d, and the horizon as the env's own truncation (a
     ``StepCounter`` would cost two more tensordict passes a step). The reward is eq:reward with
     ``train.T_h`` and ``train.psi`` (the verdicts do not read it). A learner's action space is
-    bounded by ``train.u_max``; with ``train.observe_ack`` it observes ``"learner_obs"``. It runs
+    bounded by ``train.u_max``; it observes :func:`learner_observation`. It runs
     on ``cfg.device``."""
     q, dev = cfg.quantizer, torch.device(cfg.device)
     grid, plants, design = moved(grid, dev), moved(plants, dev), moved(design, dev)
@@ -102,8 +102,20 @@ def make_env(cfg: RunConfig, grid: Grid, plants: Plants, design: AQCDesign, cont
     loss = PacketLoss(grid.p_bar, grid.seed, model=cfg.channel.model,
                       burst_len=cfg.channel.burst_len, seed=cfg.seed)
     switch = DynamicsSwitch(plants.A_w, plants.B_w, grid.t_d, plants.A, plants.B)
-    extra = [LearnerObservation()] if cfg.trains(controller) and cfg.train.observe_ack else []
+    extra = learner_observation(cfg) if cfg.trains(controller) else []
     return TransformedEnv(base, Compose(loss, switch, *extra))
+
+
+def learner_observation(cfg: RunConfig) -> list[Transform]:
+    """The transforms of the learner's ``"learner_obs"``: none when it observes x(k) alone; the frame
+    [x(k), η(k−1), (ηv)(k−1)] (:class:`LearnerObservation`) with ``train.observe_ack``; with
+    ``algo.history`` = k, the last k frames, oldest first, through TorchRL's ``CatFrames`` (the
+    frames before an episode's start are zeros: no state, no packet)."""
+    k = cfg.learner_frames
+    if not k:
+        return []
+    cat = [CatFrames(N=k, dim=-1, in_keys=[LEARNER_OBS], padding="constant", padding_value=0.0)] if k > 1 else []
+    return [LearnerObservation(), *cat]
 
 
 def make_train_env(cfg: RunConfig, design: AQCDesign) -> TransformedEnv:
@@ -113,7 +125,7 @@ def make_train_env(cfg: RunConfig, design: AQCDesign) -> TransformedEnv:
     every stored transition is one the commanded action produced. By default (the paper's) no loss,
     no switch, no acknowledgement; ``train.alpha2`` and ``train.p_bar`` draw each episode's switch
     and loss (:class:`EpisodeConditions`), the lost command being what the plant does not get, as in
-    evaluation; ``train.observe_ack`` adds ``"learner_obs"`` (:class:`LearnerObservation`). It runs
+    evaluation; ``train.observe_ack`` or ``algo.history`` add ``"learner_obs"`` (:func:`learner_observation`). It runs
     on ``cfg.device``."""
     base = training_plants(cfg, design, cfg.train.n_envs)
     return TransformedEnv(base, Compose(*training_conditions(cfg, base), *episode_transforms(cfg)))
@@ -138,8 +150,8 @@ def episode_transforms(cfg: RunConfig) -> list:
 
 
 def training_conditions(cfg: RunConfig, base: QuantizedPlantEnv) -> list:
-    """The transforms of ``train.alpha2``, ``train.p_bar`` and ``train.observe_ack`` (none by default)
-    on the training plants ``base``."""
+    """The transforms of ``train.alpha2``, ``train.p_bar``, ``train.observe_ack`` and ``algo.history``
+    (none by default) on the training plants ``base``."""
     t, p, A, B = cfg.train, cfg.plant, base.A, base.B
     N, dev = A.shape[0], A.device
     switch = loss = None
@@ -153,7 +165,4 @@ def training_conditions(cfg: RunConfig, base: QuantizedPlantEnv) -> list:
     if switch is not None or loss is not None:
         out.append(EpisodeConditions(base._gen, alpha2=t.alpha2, plant=(p.beta2, p.b2), switch=switch,
                                      p_bar=t.p_bar, loss=loss))
-    out += [x for x in (loss, switch) if x is not None]
-    if t.observe_ack:
-        out.append(LearnerObservation())
-    return out
+    return out + [x for x in (loss, switch) if x is not None] + learner_observation(cfg)

@@ -313,8 +313,8 @@ def for_run(cfg, design, learners: dict[tuple[str, int | None], Actor], give_up_
             if actor.hidden.in_features != Aw.shape[0]:
                 for quantized in (False, True):
                     out.append(Certificate(name, alpha2, quantized, False, "—", train_seed=seed, reason=(
-                        "the actor observes the acknowledgement and the applied input (train.observe_ack): "
-                        "a state-feedback certificate does not apply")).as_dict())
+                        "the actor observes the acknowledgement and the applied input (train.observe_ack, "
+                        "algo.history): a state-feedback certificate does not apply")).as_dict())
                 continue
             run = misses.setdefault((name, seed), [])
             if len(run) >= give_up_after:

@@ -254,12 +254,13 @@ def mirrored(data: TensorDictBase, key: str = "observation", n_state: int | None
     """The transitions reflected through the origin, (−x, −u, r, −x′, d): exact samples of the same
     MDP, since the plant is linear, q is odd (q(−u) = −q(u)), the level rules depend on x and u only
     through quadratic forms, and the reward depends on ‖x′‖ only. An observation [x, η, ηv] is
-    reflected to [−x, η, −ηv] (the channel does not depend on the sign; ``n_state`` = len(x))."""
+    reflected to [−x, η, −ηv] (the channel does not depend on the sign; ``n_state`` = len(x)), and
+    each of the k frames of ``algo.history`` alike."""
     out = data.clone()
     obs = data.get(key)
     sign = -torch.ones(obs.shape[-1], dtype=obs.dtype, device=obs.device)
     if key != "observation":
-        sign[n_state] = 1.0  # the ack
+        sign[n_state::n_state + 1 + data.get("action").shape[-1]] = 1.0  # each frame's ack
     for k in (key, ("next", key)):
         out.set(k, data.get(k) * sign)
     out.set("action", -data.get("action"))

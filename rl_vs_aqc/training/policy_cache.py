@@ -60,7 +60,8 @@ def training_fingerprint(cfg: RunConfig) -> dict:
     train = {k: v for k, v in dataclasses.asdict(cfg.train).items() if k not in _NOT_HASHED}
     fp = {
         "version": CACHE_VERSION,
-        "algo": dataclasses.asdict(cfg.algo),
+        # algo.history only when set: the memoryless learners' entries (the shipped zoo's) keep their keys
+        "algo": {k: v for k, v in dataclasses.asdict(cfg.algo).items() if k != "history" or v},
         "seed": cfg.seed,
         "train": train,
         "plant": plant,

@@ -55,8 +55,14 @@ def target_actor(loss: LossModule, actor: Actor) -> Callable[[], Actor]:
 
 
 def obs_key(cfg: RunConfig) -> str:
-    """The learner's observation: x(k), or ``"learner_obs"`` with ``train.observe_ack``."""
-    return LEARNER_OBS if cfg.train.observe_ack else "observation"
+    """The learner's observation: x(k), or ``"learner_obs"`` with ``train.observe_ack`` or ``algo.history``."""
+    return LEARNER_OBS if cfg.learner_frames else "observation"
+
+
+def state_at(cfg: RunConfig, n: int, m: int) -> int:
+    """Where x(k) starts in the learner's observation: the last of its frames [x, η, ηv] (CatFrames
+    puts the newest last)."""
+    return max(cfg.learner_frames - 1, 0) * (n + 1 + m)
 
 
 def dims(cfg: RunConfig, env: EnvBase) -> tuple[int, int]:

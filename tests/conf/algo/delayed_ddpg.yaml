@@ -5,4 +5,5 @@ name: delayed_ddpg
 updates_per_frame: null
 quick_frames: 80000
 quick_restart_at: 24000
+history: 0
 actor_every: 2

@@ -477,3 +477,26 @@ def test_quick_preset_length_and_restart_horizon_are_the_learners_own(tmp_path):
     paper, _ = compose_cfg(tmp_path, "train=paper", "algo=td3")
     assert paper.train.frames == 750_000 and paper.for_learner("sac").train.frames == 750_000
 
+
+def test_the_buffer_holds_what_a_training_writes_and_trains_as_a_full_size_one(tmp_path, monkeypatch):
+    """The storage allocates min(buffer_size, the frames a training writes: twice with the mirror),
+    and a training on it is the one on a storage of the full ``buffer_size``: the same weights and
+    curve (a capacity below what is written would overwrite transitions and change both)."""
+    from rl_vs_aqc.training import loop
+
+    cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN, "algo.history=2", "train.frames=700")  # 4 batches of 200
+    t = cfg.train
+    assert loop.make_replay_buffer(t, "cpu")._storage.max_size == 1600 and t.mirror
+    no_mirror = dataclasses.replace(t, mirror=False)
+    assert loop.make_replay_buffer(no_mirror, "cpu")._storage.max_size == 800
+    assert loop.make_replay_buffer(dataclasses.replace(t, buffer_size=1000), "cpu")._storage.max_size == 1000
+    capped = train(cfg, _design(cfg), tmp_path / "a", progress_bar=False)[0]
+    full = loop.TensorDictReplayBuffer
+    monkeypatch.setattr(loop, "make_replay_buffer", lambda t, device: full(
+        storage=loop.LazyTensorStorage(t.buffer_size, device=device), sampler=loop.RandomSampler(),
+        batch_size=t.batch_size))
+    wide = train(cfg, _design(cfg), tmp_path / "b", progress_bar=False)[0]
+    for k, v in capped.actor.state_dict().items():
+        assert torch.equal(v, wide.actor.state_dict()[k]), k
+    assert [{k: v for k, v in r.items() if k != "seconds"} for r in capped.curve] == [
+        {k: v for k, v in r.items() if k != "seconds"} for r in wide.curve]

@@ -72,8 +72,17 @@ def buffer_keys(cfg: RunConfig) -> tuple:
     return (key, "action", ("next", key), ("next", "reward"), ("next", "done"), ("next", "terminated"))
 
 
+def batches(t: TrainConfig) -> int:
+    """The collector batches of a training: ``train.frames`` in whole batches of n_envs episodes."""
+    return math.ceil(t.frames / t.n_envs / t.episode_len)
+
+
 def make_replay_buffer(t: TrainConfig, device: str) -> TensorDictReplayBuffer:
-    return TensorDictReplayBuffer(storage=LazyTensorStorage(t.buffer_size, device=device), sampler=RandomSampler(),
+    """``train.buffer_size`` transitions, or as many as a training writes when that is fewer (its
+    frames, twice with ``train.mirror``): the same buffer, since it never fills, without allocating
+    (and checkpointing) the capacity it never uses: 1M × the observation's width by default."""
+    capacity = min(t.buffer_size, batches(t) * t.n_envs * t.episode_len * (2 if t.mirror else 1))
+    return TensorDictReplayBuffer(storage=LazyTensorStorage(capacity, device=device), sampler=RandomSampler(),
                                   batch_size=t.batch_size)
 
 
@@ -386,7 +395,7 @@ def _collector(cfg: RunConfig, design: AQCDesign, members: list[Member]) -> tupl
     env = members_env(cfg, design, [mb.env for mb in members])
     per_batch = env.batch_size[0] * t.episode_len
     collector = Collector(env, MembersPolicy(members), frames_per_batch=per_batch,
-                          total_frames=math.ceil(t.frames / t.n_envs / t.episode_len) * per_batch,
+                          total_frames=batches(t) * per_batch,
                           reset_at_each_iter=True, auto_register_policy_transforms=False, trust_policy=True,
                           device=cfg.device)  # env, policy and batch on one device: no copy a step
     return env, collector

@@ -123,7 +123,7 @@ def run_learners(plan: tuple, out: Path, argv: list[str] | None, t0: float) -> i
         cfg = dataclasses.replace(r.cfg, experiment=None)
         run(cfg, runs / r.name, r.raw, progress_bar=False)
         run(nominal_config(cfg), runs / f"{r.name}_nominal", progress_bar=False)
-    table, maps, levels = learners.table(runs, spec, [(r.algo, r.distribution) for r in rows])
+    table, maps, levels = learners.table(runs, spec, [(r.algo, r.distribution, r.variant) for r in rows])
     meta = _meta(argv, t0, train_seeds=list(base.train_seeds), n_seeds=base.eval.n_seeds, trained=len(trained),
                  cached=len(cfgs) - len(trained), train_seconds=t_train)
     learners.write_outputs(out, table, maps, levels, spec, meta)

@@ -92,8 +92,17 @@ def test_rows_train_on_the_distributions_they_name():
     def compose(ov):
         return compose_raw(*ov)
     spec, base, _, rows = learners.compose_rows(compose, ["learners.alpha2=[1,4]", "learners.p_bar=[0,0.2]"])
-    assert base.controllers == ("aqc", "ac") and len(rows) == 12 and base.train_seeds == tuple(range(10))
-    by = {(r.algo, r.distribution): r.cfg for r in rows}
+    assert base.controllers == ("aqc", "ac") and len(rows) == 14 and base.train_seeds == tuple(range(10))
+    by = {(r.algo, r.distribution): r.cfg for r in rows if not r.variant}
+    # the yaml's variants: SAC on alpha2_loss with 4 and 16 frames of memory, each its own run
+    memory = {r.variant: r for r in rows if r.variant}
+    assert sorted(memory) == ["history16", "history4"] and base.algo.history == 0
+    for k in (4, 16):
+        r = memory[f"history{k}"]
+        assert (r.algo, r.distribution, r.name) == ("sac", "alpha2_loss", f"sac_alpha2_loss_history{k}")
+        assert r.cfg.algo.history == k and r.cfg.train.p_bar == [0.0, 0.2] and r.cfg.scenario == r.name.join(
+            ["learners_", ""])
+    assert all(r.cfg.algo.history == 0 for r in rows if not r.variant)
     for algo in ("ddpg", "td3", "sac"):
         nom, a2, loss, ack = (by[algo, d] for d in learners.DISTRIBUTIONS)
         assert all(c.algo.name == algo and c.controllers == (algo,) for c in (nom, a2, loss, ack))
@@ -115,6 +124,17 @@ def test_learners_bad_values_are_one_line():
         learners.compose_rows(compose, ["algo=td3"])
     with pytest.raises(ConfigError, match="train.alpha2"):  # the distribution's range is validated as train.alpha2
         learners.compose_rows(compose, ["learners.alpha2=[5,1]"])
+    for variant, key in (("{algos:[ppo],distributions:[nominal],overrides:['algo.history=2']}", "h.algos"),
+                         ("{algos:[ddpg],distributions:[wide],overrides:['algo.history=2']}", "h.distributions"),
+                         ("{algos:[ddpg],distributions:[nominal],overrides:['algo=td3']}", "h.overrides"),
+                         ("{algos:[ddpg],distributions:[nominal],overrides:[]}", "h.overrides"),
+                         ("{algos:[ddpg],distributions:[nominal]}", "h.overrides"),
+                         ("{algos:[ddpg],distributions:[nominal],overrides:['algo.history=-2']}", "algo.history")):
+        with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+            learners.compose_rows(compose, [f"+learners.variants.h={variant}"])
+    with pytest.raises(ConfigError, match="learners.variants.h-1"):
+        learners.compose_rows(compose, ["+learners.variants.h-1={algos:[ddpg],distributions:[nominal],overrides:[]}"])
+    assert len(learners.compose_rows(compose, ["learners.variants=null"])[3]) == 12  # no variant rows
 
 
 @pytest.mark.slow  # make test stays under 4 minutes; .ci/run runs the slow tests after it
@@ -123,7 +143,7 @@ def test_learners_cli_bad_values_one_line_exit_2():
                        capture_output=True, text=True, timeout=120)
     assert p.returncode == 2 and p.stderr.strip().splitlines() == [
         "error: learners.nope=1: is not a key of learners (algos, distributions, alpha2, p_bar, edge_p_bar, "
-        "at_alpha2)"]
+        "at_alpha2, variants)"]
     p = subprocess.run([sys.executable, "train.py", "experiment=learners"], cwd=ROOT, capture_output=True,
                        text=True, timeout=120)
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "report.py experiment=learners" in p.stderr
@@ -135,16 +155,30 @@ def test_learners_report_is_recomputed_from_its_records(tmp_path):
     p = subprocess.run([sys.executable, "report.py", "--out", str(out), "experiment=learners", *TINY_TRAIN,
                         "seeds=[0,1]", "eval.n_seeds=3", "alpha2=[1,2,3]", "p_bar=[0,0.3]", "t_d=[10,20]",
                         "eval.horizon=80", "learners.algos=[ddpg,sac]", "learners.distributions=[nominal,alpha2_loss]",
+                        "~learners.variants.history4", "~learners.variants.history16",  # a cheaper variant instead
+                        "+learners.variants.h2={algos:[ddpg],distributions:[nominal],overrides:['algo.history=2']}",
                         f"policy_cache={tmp_path / 'policies'}"], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-3000:]
     assert mpimg.imread(out / "learners.png").shape[0] > 200
-    rows = {(r["algo"], r["distribution"]): r for r in csv.DictReader(open(out / "learners.csv"))}
-    assert set(rows) == {("aqc", "model-based"), ("ac", "model-based"), ("ddpg", "nominal"),
-                         ("ddpg", "alpha2_loss"), ("sac", "nominal"), ("sac", "alpha2_loss")}
+    rows = {(r["algo"], r["distribution"], r["variant"] or ""): r for r in csv.DictReader(open(out / "learners.csv"))}
+    assert set(rows) == {("aqc", "model-based", ""), ("ac", "model-based", ""), ("ddpg", "nominal", ""),
+                         ("ddpg", "alpha2_loss", ""), ("sac", "nominal", ""), ("sac", "alpha2_loss", ""),
+                         ("ddpg", "nominal", "h2")}
     runs = out / "runs" / "learners"
-    for (algo, dist), row in rows.items():
-        name = "baselines" if dist == "model-based" else f"{algo}_{dist}"
+    aqc = {(r["alpha2"], r["p_bar"], r["t_d"], tuple(r["x0"]), r["channel_seed"]): r
+           for r in read_records(runs / "baselines") if r["controller"] == "aqc"}
+    for (algo, dist, variant), row in rows.items():
+        name = "baselines" if dist == "model-based" else f"{algo}_{dist}" + (f"_{variant}" if variant else "")
         recs = [r for r in read_records(runs / name) if r["controller"] == algo]
+        ratios = sorted(r["iae"] / a["iae"] for r in recs
+                        if r["stable"] and (a := aqc[r["alpha2"], r["p_bar"], r["t_d"], tuple(r["x0"]),
+                                                      r["channel_seed"]])["stable"])
+        assert int(row["iae_vs_aqc_rollouts"]) == len(ratios)
+        if ratios:  # the median of the pooled ratios, by hand
+            mid = len(ratios) // 2
+            median = ratios[mid] if len(ratios) % 2 else (ratios[mid - 1] + ratios[mid]) / 2
+            assert float(row["iae_vs_aqc"]) == pytest.approx(median, rel=1e-5)
+            assert float(row["iae_vs_aqc_low"]) <= float(row["iae_vs_aqc"]) <= float(row["iae_vs_aqc_high"])
         nom = [r for r in read_records(runs / f"{name}_nominal") if r["controller"] == algo]
         seeds = sorted({r["train_seed"] for r in recs}, key=lambda s: -1 if s is None else s)
         assert len(seeds) == (1 if dist == "model-based" else 2)
@@ -168,7 +202,8 @@ def test_learners_report_is_recomputed_from_its_records(tmp_path):
         assert float(row["p_check_0.3"]) == pytest.approx(k / n, abs=1e-6)
         assert float(row["p_check_0.3_low"]) == pytest.approx(_wilson(k, n)[0], abs=1e-5)
     j = json.loads((out / "learners.json").read_text())
-    assert j["meta"]["train_seeds"] == [0, 1] and j["meta"]["trained"] == 8
+    assert j["meta"]["train_seeds"] == [0, 1] and j["meta"]["trained"] == 10
+    assert float(rows["aqc", "model-based", ""]["iae_vs_aqc"]) == 1.0
     cells = stats.cells([{**r, "controller": "x"} for r in read_records(runs / "sac_alpha2_loss")])
     assert cells  # the map's panel data is the run's records
     md = (out / "learners.md").read_text()
@@ -207,3 +242,27 @@ def test_an_ensemble_members_wall_is_its_share():
     legacy = [{"train_seed": s, "train_seconds": t, "ensemble": True} for s, t in
               ((0, 600.2), (1, 600.5), (2, 600.9), (3, 80.0))] + [{"train_seed": 4, "train_seconds": 70.0}]
     assert _walls({"policies": legacy}) == pytest.approx({0: 200.07, 1: 200.17, 2: 200.3, 3: 80.0, 4: 70.0}, rel=1e-3)
+
+
+def test_iae_and_peak_relative_to_aqc_pair_each_rollout_where_both_are_stable():
+    """Hand-made records: AQC's IAE is 1, 2, 4, 8 on four rollouts (channel seeds 0–3); seed 0's is
+    twice AQC's on each, seed 1's three times, but seed 1 is unstable on rollout 3 and AQC on
+    rollout 2, so those two pairs drop out. Ratios: seed 0 [2, 2, 2] (rollout 2 dropped),
+    seed 1 [3, 3]: median 2 of five; resampling seeds gives medians 2 or 3, so [2, 3]. A pairing by
+    position instead of by rollout, or a ratio over an unstable rollout, gives other numbers."""
+    def rec(ch, iae, stable=True, seed=None):
+        return {"alpha2": 2.0, "p_bar": 0.3, "t_d": 10, "x0": [1.0, -1.0], "channel_seed": ch, "iae": iae,
+                "peak_norm": 2.0 * iae, "stable": stable, "train_seed": seed}
+    aqc = [rec(0, 1.0), rec(1, 2.0), rec(2, 4.0, stable=False), rec(3, 8.0)]
+    rows = ([rec(ch, 2.0 * v, seed=0) for ch, v in zip((3, 2, 1, 0), (8.0, 4.0, 2.0, 1.0), strict=True)]
+            + [rec(ch, 3.0 * v, ch != 3, seed=1) for ch, v in enumerate((1.0, 2.0, 4.0, 8.0))])
+    r = learners.relative_to(rows, aqc, "iae")
+    assert (r["median"], r["rollouts"]) == (2.0, 5) and (r["low"], r["high"]) == (2.0, 3.0)
+    assert learners.relative_to(rows, aqc, "peak_norm") == r  # peak is 2 × IAE on both sides
+    same = learners.relative_to(aqc, aqc, "iae")
+    assert (same["median"], same["low"], same["high"], same["rollouts"]) == (1.0, 1.0, 1.0, 3)
+    assert learners.relative_to([rec(0, 1.0, False, 0)], aqc, "iae")["rollouts"] == 0
+    # one training seed: the interval resamples its rollouts (ratios 2, 2, 5: median 2; a resample has
+    # two or three 5s with probability 7/27, so the 97.5th percentile is 5)
+    one = learners.relative_to([rec(ch, v, seed=0) for ch, v in enumerate((2.0, 4.0, 8.0, 40.0))], aqc, "iae")
+    assert (one["median"], one["rollouts"], one["low"], one["high"]) == (2.0, 3, 2.0, 5.0)

@@ -1,7 +1,9 @@
 """``experiment=learners``: every learner (``learners.algos``) trained on every training
 distribution (``learners.distributions``) for each training seed, evaluated on the Table-1 grid
 with loss and on the nominal plant, AQC and AC beside them; one row per (algorithm × distribution)
-in ``learners.csv``/``.md``, the robustness maps in ``learners.png``.
+in ``learners.csv``/``.md``, the robustness maps in ``learners.png``. Each of ``learners.variants``
+adds a row family (its own algorithms × distributions, trained with its overrides, such as
+``algo.history=4``: a learner with memory).
 
 A row's statistics, over its training seeds:
 - ``nominal_ok``: seeds meeting the nominal verdict (α2 = α1, η ≡ 1, stable from every test x0);
@@ -10,6 +12,10 @@ A row's statistics, over its training seeds:
   with a 95 % stratified-bootstrap interval (``rliable``);
 - P(✓) at α2 = ``learners.at_alpha2`` for every p̄ > 0: successes over trials (training seed ×
   channel seed, ✓ = stable for every t_d and x0), with a 95 % Wilson interval;
+- IAE and peak ‖x‖ relative to AQC's: on every rollout of the grid (α2, p̄, t_d, x0, channel seed)
+  where the row's policy and AQC are both stable, the ratio of the row's to AQC's; the median
+  ratio over those rollouts with a 95 % percentile-bootstrap interval that resamples training seeds
+  (the rollouts of one seed are not independent; a row of one seed resamples its rollouts);
 - the training wall per seed (the cache entry's ``train_seconds``, an ensemble's over its size): IQM
   with its interval, maximum.
 """
@@ -38,6 +44,16 @@ BOOTSTRAP_REPS = 2000
 
 
 @dataclass(frozen=True)
+class Variant:
+    """A row family of ``learners.variants``: ``algos`` × ``distributions``, each trained and
+    evaluated with ``overrides`` (``algo.history=4``) on top of its row's own."""
+
+    algos: tuple[str, ...]
+    distributions: tuple[str, ...]
+    overrides: tuple[str, ...]
+
+
+@dataclass(frozen=True)
 class LearnersSpec:
     """The ``learners`` block of ``conf/experiment/learners.yaml``."""
 
@@ -47,6 +63,21 @@ class LearnersSpec:
     p_bar: tuple[float, float]         # and their p̄ range
     edge_p_bar: float                  # the Table-1 α2 edge is read at this p̄
     at_alpha2: float                   # P(✓) is read at this α2 for every p̄ > 0 of the grid
+    variants: dict[str, Variant]       # label → a row family beyond algos × distributions
+
+    def row_keys(self) -> list[tuple[str, str, str]]:
+        """(algorithm, distribution, variant label) of every row, the memoryless ones first ("")."""
+        keys = [(a, d, "") for a in self.algos for d in self.distributions]
+        return keys + [(a, d, v) for v, f in self.variants.items() for a in f.algos for d in f.distributions]
+
+    def panel_rows(self) -> list[str]:
+        """The figure's rows: each algorithm, then each variant's algorithms (``<algo>+<label>``)."""
+        return [*self.algos, *(f"{a}+{v}" for v, f in self.variants.items() for a in f.algos)]
+
+
+def panel(algo: str, distribution: str, variant: str = "") -> str:
+    """A row's name in the figure, the answer and the tables: ``<algo>[+<variant>]/<distribution>``."""
+    return f"{algo}{'+' + variant if variant else ''}/{distribution}"
 
 
 def training_cost(cfg: RunConfig) -> float:
@@ -54,16 +85,39 @@ def training_cost(cfg: RunConfig) -> float:
     return cfg.train.frames * (cfg.algo.updates_per_frame or cfg.train.updates_per_frame)
 
 
+def _check_names(key: str, vals: tuple, allowed: tuple[str, ...] | None) -> None:
+    """``vals`` distinct names of ``allowed`` (``None``: any learner), at least one."""
+    bad = [v for v in vals if not (is_learner(v) if allowed is None else v in allowed)]
+    if bad or not vals or len(set(vals)) != len(vals):
+        names = ", ".join(allowed or (*learner_names(), "or any algo=<name> of the search path"))
+        raise ConfigError(key, list(vals), f"must be distinct names from {names}")
+
+
+def _variant(label: str, raw) -> Variant:
+    key = f"learners.variants.{label}"
+    if not label.isidentifier() or not isinstance(raw, dict):
+        raise ConfigError(key, raw, "must be a label (letters, digits, _) naming {algos, distributions, overrides}")
+    check_block_keys(key, raw, Variant)
+    v = Variant(**{k: tuple(x) if isinstance(x, list | tuple) else (x,) for k, x in raw.items()})
+    _check_names(f"{key}.algos", v.algos, None)
+    _check_names(f"{key}.distributions", v.distributions, DISTRIBUTIONS)
+    bad = [o for o in v.overrides if not isinstance(o, str) or "=" not in o or o.split("=")[0].lstrip("+~") in ROW_KEYS]
+    if bad or not v.overrides:
+        raise ConfigError(f"{key}.overrides", list(v.overrides), "must be key=value overrides, at least one, none of "
+                          f"{', '.join(ROW_KEYS)} (set per row)")
+    return v
+
+
 def validate_spec(raw: dict | None) -> LearnersSpec:
     raw = dict(raw or {})
     check_block_keys("learners", raw, LearnersSpec)
-    spec = LearnersSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()})
-    for key, allowed in (("algos", None), ("distributions", DISTRIBUTIONS)):  # algos: any learner
-        vals = getattr(spec, key)
-        bad = [v for v in vals if not (is_learner(v) if allowed is None else v in allowed)]
-        if bad or not vals or len(set(vals)) != len(vals):
-            names = ", ".join(allowed or (*learner_names(), "or any algo=<name> of the search path"))
-            raise ConfigError(f"learners.{key}", list(vals), f"must be distinct names from {names}")
+    variants = raw.pop("variants") or {}
+    if not isinstance(variants, dict):
+        raise ConfigError("learners.variants", variants, "must map labels to {algos, distributions, overrides}")
+    spec = LearnersSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()},
+                        variants={label: _variant(label, v) for label, v in variants.items()})
+    _check_names("learners.algos", spec.algos, None)  # any learner
+    _check_names("learners.distributions", spec.distributions, DISTRIBUTIONS)
     return spec
 
 
@@ -75,18 +129,23 @@ def distribution_overrides(name: str, spec: LearnersSpec) -> list[str]:
             "alpha2_loss_ack": [a, p, "train.observe_ack=true"]}[name]
 
 
+ROW_KEYS = ("algo", "scenario.controllers", "scenario.name", "experiment")  # set per row by the experiment
+
+
 @dataclass(frozen=True)
 class Row:
-    """One (algorithm × distribution) of the experiment: its run's name, config and resolved dict."""
+    """One (algorithm × distribution [× variant]) of the experiment: its run's name, config and
+    resolved dict."""
 
     algo: str
     distribution: str
     cfg: RunConfig
     raw: dict
+    variant: str = ""
 
     @property
     def name(self) -> str:
-        return f"{self.algo}_{self.distribution}"
+        return f"{self.algo}_{self.distribution}" + (f"_{self.variant}" if self.variant else "")
 
 
 def compose_rows(compose: Callable[[list[str]], dict], overrides: list[str]
@@ -102,15 +161,17 @@ def compose_rows(compose: Callable[[list[str]], dict], overrides: list[str]
     spec = validate_spec(base_raw.get("learners"))
     base = validate(base_raw)
     rows = []
-    for algo in spec.algos:
-        for dist in spec.distributions:
-            try:
-                raw = compose(["experiment=learners", *overrides, f"algo={algo}", f"scenario.controllers=[{algo}]",
-                               f"scenario.name=learners_{algo}_{dist}", *distribution_overrides(dist, spec)])
-            except MissingConfigException:
-                raise ConfigError("learners.algos", list(spec.algos), f"{algo} is not a learner of the algo group "
-                                  f"({', '.join(learner_names())}, or a search path's)") from None
-            rows.append(Row(algo, dist, validate(raw), raw))
+    for algo, dist, variant in spec.row_keys():
+        name = f"{algo}_{dist}" + (f"_{variant}" if variant else "")
+        extra = list(spec.variants[variant].overrides) if variant else []
+        try:
+            raw = compose(["experiment=learners", *overrides, f"algo={algo}", f"scenario.controllers=[{algo}]",
+                           f"scenario.name=learners_{name}", *distribution_overrides(dist, spec), *extra])
+        except MissingConfigException:
+            key = f"learners.variants.{variant}.algos" if variant else "learners.algos"
+            raise ConfigError(key, algo, f"is not a learner of the algo group "
+                              f"({', '.join(learner_names())}, or a search path's)") from None
+        rows.append(Row(algo, dist, validate(raw), raw, variant))
     return spec, base, base_raw, rows
 
 
@@ -159,9 +220,46 @@ def p_check(records: list[dict], alpha2: float, p_bar: float) -> dict:
     return {"successes": k, "trials": n, "p": k / n if n else math.nan, "low": lo, "high": hi}
 
 
+def _rollout(r: dict) -> tuple:
+    return r["alpha2"], r["p_bar"], r["t_d"], tuple(r["x0"]), r["channel_seed"]
+
+
+def relative_to(records: list[dict], reference: list[dict], field: str, seed: int = 0) -> dict:
+    """``field`` of ``records`` over the same rollout's of ``reference`` (AQC's), on the rollouts where
+    both are stable: the median ratio, its 95 % percentile-bootstrap interval resampling the
+    training seeds (the rollouts when there is one), and the number of rollouts compared."""
+    from scipy.stats import bootstrap
+
+    ref = {_rollout(r): r[field] for r in reference if r["stable"] and r[field]}
+    by_seed: dict = {}
+    for r in records:
+        den = ref.get(_rollout(r))
+        if r["stable"] and den is not None and r[field] is not None:
+            by_seed.setdefault(r.get("train_seed"), []).append(r[field] / den)
+    groups = [np.asarray(v) for v in by_seed.values()]
+    if not groups:
+        return {"median": math.nan, "low": math.nan, "high": math.nan, "rollouts": 0}
+    pooled = np.concatenate(groups)
+    med = float(np.median(pooled))
+    if len(groups) > 1:
+        def stat(idx):
+            return np.median(np.concatenate([groups[int(i)] for i in idx]))
+        data = (np.arange(len(groups)),)
+    else:
+        stat, data = np.median, (pooled,)
+    if len(data[0]) < 2 or np.ptp(pooled) == 0:
+        lo = hi = med
+    else:
+        ci = bootstrap(data, stat, vectorized=False, n_resamples=BOOTSTRAP_REPS, method="percentile",
+                       random_state=np.random.default_rng(seed)).confidence_interval
+        lo, hi = float(ci.low), float(ci.high)
+    return {"median": med, "low": lo, "high": hi, "rollouts": len(pooled)}
+
+
 def row_stats(grid_records: list[dict], nominal_records: list[dict], walls: dict, spec: LearnersSpec,
-              loss_levels: list[float]) -> dict:
-    """The statistics of one row (module docstring) from its records and per-seed training walls."""
+              loss_levels: list[float], aqc_records: list[dict] | None = None) -> dict:
+    """The statistics of one row (module docstring) from its records, its per-seed training walls
+    and AQC's records on the same grid (for IAE and peak relative to AQC's)."""
     edges = seed_edges(grid_records, spec.edge_p_bar)
     ok = nominal_ok(nominal_records)
     e = [edges[s] for s in sorted(edges, key=lambda s: -1 if s is None else s)]
@@ -170,6 +268,9 @@ def row_stats(grid_records: list[dict], nominal_records: list[dict], walls: dict
     out["edge_iqm"], out["edge_iqm_low"], out["edge_iqm_high"] = iqm_interval(e)
     for p in loss_levels:
         out[f"p{p:g}"] = p_check(grid_records, spec.at_alpha2, p)
+    if aqc_records is not None:
+        out["iae_vs_aqc"] = relative_to(grid_records, aqc_records, "iae")
+        out["peak_vs_aqc"] = relative_to(grid_records, aqc_records, "peak_norm")
     w = [walls[s] for s in sorted(walls)] if walls else []
     if w:
         out["wall_iqm"], out["wall_iqm_low"], out["wall_iqm_high"] = iqm_interval(w)
@@ -197,25 +298,29 @@ def _load(run_dir: Path) -> tuple[list[dict], dict]:
     return read_records(run_dir, m), m
 
 
-def table(runs_dir: Path, spec: LearnersSpec, rows: list[tuple[str, str]]) -> tuple[list[dict], dict, list[float]]:
-    """The experiment's rows, recomputed from its run directories (``<name>/`` on the grid and
-    ``<name>_nominal/``; ``baselines/`` for AQC and AC), every run's records for the maps (by panel
-    name), and the grid's loss levels p̄ > 0."""
+def table(runs_dir: Path, spec: LearnersSpec, rows: list[tuple[str, str, str]]
+          ) -> tuple[list[dict], dict, list[float]]:
+    """The experiment's rows (algorithm, distribution, variant), recomputed from its run directories
+    (``<name>/`` on the grid and ``<name>_nominal/``; ``baselines/`` for AQC and AC), every run's
+    records for the maps (by :func:`panel` name), and the grid's loss levels p̄ > 0."""
     base, base_m = _load(runs_dir / "baselines")
     base_nom, _ = _load(runs_dir / "baselines_nominal")
     loss_levels = sorted({r["p_bar"] for r in base if r["p_bar"] > 0})
+    aqc = [r for r in base if r["controller"] == "aqc"] or None
     out, maps = [], {}
     for c in BASELINES:
         sel = [r for r in base if r["controller"] == c]
         if sel:
-            out.append({"algo": c, "distribution": "model-based",
-                        **row_stats(sel, [r for r in base_nom if r["controller"] == c], {}, spec, loss_levels)})
+            out.append({"algo": c, "distribution": "model-based", "variant": "",
+                        **row_stats(sel, [r for r in base_nom if r["controller"] == c], {}, spec, loss_levels, aqc)})
             maps[c] = sel
-    for algo, dist in rows:
-        recs, m = _load(runs_dir / f"{algo}_{dist}")
-        nom, _ = _load(runs_dir / f"{algo}_{dist}_nominal")
-        out.append({"algo": algo, "distribution": dist, **row_stats(recs, nom, _walls(m), spec, loss_levels)})
-        maps[f"{algo}/{dist}"] = recs
+    for algo, dist, variant in rows:
+        name = f"{algo}_{dist}" + (f"_{variant}" if variant else "")
+        recs, m = _load(runs_dir / name)
+        nom, _ = _load(runs_dir / f"{name}_nominal")
+        out.append({"algo": algo, "distribution": dist, "variant": variant,
+                    **row_stats(recs, nom, _walls(m), spec, loss_levels, aqc)})
+        maps[panel(algo, dist, variant)] = recs
     return out, maps, loss_levels
 
 
@@ -228,43 +333,68 @@ def csv_rows(rows: list[dict], loss_levels: list[float]) -> list[dict]:
     """Flat rows of ``learners.csv``."""
     flat = []
     for r in rows:
-        f = {k: r.get(k) for k in ("algo", "distribution", "seeds", "nominal_ok", "edge_median", "edge_min",
+        f = {k: r.get(k) for k in ("algo", "distribution", "variant", "seeds", "nominal_ok", "edge_median", "edge_min",
                                     "edge_max", "edge_iqm", "edge_iqm_low", "edge_iqm_high")}
         for p in loss_levels:
             d = r[f"p{p:g}"]
             f.update({f"p_check_{p:g}": d["p"], f"p_check_{p:g}_low": d["low"], f"p_check_{p:g}_high": d["high"],
                       f"trials_{p:g}": d["trials"]})
+        for key in ("iae_vs_aqc", "peak_vs_aqc"):
+            d = r.get(key) or {}
+            f.update({key: d.get("median"), f"{key}_low": d.get("low"), f"{key}_high": d.get("high"),
+                      f"{key}_rollouts": d.get("rollouts")})
         f.update({k: r.get(k) for k in ("wall_iqm", "wall_iqm_low", "wall_iqm_high", "wall_max")})
         f["edges"] = " ".join(f"{e:g}" for e in r["edges"])
         flat.append(f)
     return flat
 
 
+def _ratio(d: dict | None) -> str:
+    if not d or not d["rollouts"]:
+        return "—"
+    return f"{d['median']:.2f} [{d['low']:.2f}, {d['high']:.2f}]"
+
+
+def row_label(r: dict) -> str:
+    """A table row's learner: ``SAC``, or ``SAC (history4)`` for a variant's row."""
+    return r["algo"].upper() + (f" ({r['variant']})" if r.get("variant") else "")
+
+
 def markdown(rows: list[dict], loss_levels: list[float], spec: LearnersSpec, meta: dict) -> str:
     head = ["| learner | training distribution | seeds meeting nominal | α2 edge median [range] | edge IQM [95 % CI] | "
             + " | ".join(f"P(✓) α2 = {spec.at_alpha2:g}, p̄ = {p:g} [95 % Wilson]" for p in loss_levels)
-            + " | training wall per seed (an ensemble's over its size), IQM [95 % CI] |",
-            "|---|---|---|---|---|" + "---|" * len(loss_levels) + "---|"]
+            + " | IAE / AQC's, median [95 % CI] | peak / AQC's | training wall per seed (an ensemble's over its "
+            "size), IQM [95 % CI] |",
+            "|---|---|---|---|---|" + "---|" * len(loss_levels) + "---|---|---|"]
     for r in rows:
         wall = (f"{r['wall_iqm']:.0f} s [{r['wall_iqm_low']:.0f}, {r['wall_iqm_high']:.0f}]"
                 if "wall_iqm" in r else "— (no training)")
-        head.append(f"| {r['algo'].upper()} | {r['distribution']} | {r['nominal_ok']}/{r['seeds']} | "
+        head.append(f"| {row_label(r)} | {r['distribution']} | {r['nominal_ok']}/{r['seeds']} | "
                     f"{r['edge_median']:g} [{r['edge_min']:g}, {r['edge_max']:g}] | "
                     f"{r['edge_iqm']:.1f} [{r['edge_iqm_low']:.1f}, {r['edge_iqm_high']:.1f}] | "
-                    + " | ".join(_ci(r[f"p{p:g}"]) for p in loss_levels) + f" | {wall} |")
+                    + " | ".join(_ci(r[f"p{p:g}"]) for p in loss_levels)
+                    + f" | {_ratio(r.get('iae_vs_aqc'))} | {_ratio(r.get('peak_vs_aqc'))} | {wall} |")
     a, p = spec.alpha2, spec.p_bar
     return "\n".join([
         "# Learners: is RL's fragility inherent, or an artefact of one recipe trained on the nominal plant?", "",
         f"Training distributions: nominal (the paper's); alpha2 (switch to α2 ~ U[{a[0]:g}, {a[1]:g}] at "
         f"t_d ~ U{{10..30}}); alpha2_loss (and p̄ ~ U[{p[0]:g}, {p[1]:g}] per episode); alpha2_loss_ack (and the "
-        "learner observes η(k−1), (ηv)(k−1)). Edge: the largest α2 up to which every α2 is ✓ (stable for every "
+        "learner observes η(k−1), (ηv)(k−1))"
+        + "".join(f"; {label}: {', '.join(v.overrides)}" for label, v in spec.variants.items())
+        + ". Edge: the largest α2 up to which every α2 is ✓ (stable for every "
         f"t_d and x0) at p̄ = {spec.edge_p_bar:g}, per training seed (0: ✗ at α2 = 1); IQM with a stratified-"
         "bootstrap interval (rliable). P(✓): over training seeds × channel seeds, Wilson interval "
-        "(the seeds' own spread is wider than the interval says when seeds differ).", "",
+        "(the seeds' own spread is wider than the interval says when seeds differ). IAE and peak ‖x‖ over AQC's: "
+        "the median ratio over the grid's rollouts where both are stable, bootstrap interval over training "
+        "seeds.", "",
         f"Run: `{meta.get('command', '')}`, commit {meta.get('commit', '?')}, {meta.get('machine', '')}, "
         f"{meta.get('date', '')}; training seeds {meta.get('train_seeds')}, {meta.get('n_seeds')} channel seeds "
         f"per p̄ > 0; {meta.get('trained', 0)} trained, {meta.get('cached', 0)} from the cache, "
         f"{meta.get('wall_seconds', 0):.0f} s in all.", "", *head, ""])
+
+
+def _name(r: dict) -> str:
+    return panel(r["algo"], r["distribution"], r.get("variant", ""))
 
 
 def answer(rows: list[dict], loss_levels: list[float], spec: LearnersSpec) -> dict:
@@ -280,15 +410,15 @@ def answer(rows: list[dict], loss_levels: list[float], spec: LearnersSpec) -> di
     return {
         "aqc_edge": aqc["edge_median"],
         "aqc_p": {f"{p:g}": aqc[f"p{p:g}"]["p"] for p in loss_levels},
-        "best": {k: {"row": f"{r['algo']}/{r['distribution']}", **r[f"p{k}"]} for k, r in best.items()},
-        "reaching": [f"{r['algo']}/{r['distribution']}" for r in learners
+        "best": {k: {"row": _name(r), **r[f"p{k}"]} for k, r in best.items()},
+        "reaching": [_name(r) for r in learners
                      if all(reaches(r, p) for p in loss_levels) and r["edge_median"] >= aqc["edge_median"]],
-        "reaching_at": {f"{p:g}": [f"{r['algo']}/{r['distribution']}" for r in learners if reaches(r, p)]
-                        for p in loss_levels},
+        "reaching_at": {f"{p:g}": [_name(r) for r in learners if reaches(r, p)] for p in loss_levels},
         "best_edge": max(r["edge_median"] for r in learners),
-        "best_edge_rows": [f"{r['algo']}/{r['distribution']}" for r in learners
-                           if r["edge_median"] == max(x["edge_median"] for x in learners)],
-        "wall_iqm": {f"{r['algo']}/{r['distribution']}": r.get("wall_iqm") for r in learners},
+        "best_edge_rows": [_name(r) for r in learners if r["edge_median"] == max(x["edge_median"] for x in learners)],
+        "wall_iqm": {_name(r): r.get("wall_iqm") for r in learners},
+        "transient": {_name(r): {"iae": r["iae_vs_aqc"], "peak": r["peak_vs_aqc"]} for r in best.values()
+                      if "iae_vs_aqc" in r},
     }
 
 
@@ -306,6 +436,11 @@ def render_answer(a: dict, spec: LearnersSpec) -> list[str]:
     lines.append("- Answer: " + (f"{', '.join(a['reaching'])} reach AQC's robustness at every loss level and its edge"
                                  if a["reaching"] else "no learner row reaches AQC's robustness at every loss level "
                                  "and its edge"))
+    for name, t in a.get("transient", {}).items():
+        if not t["iae"]["rollouts"]:
+            continue
+        lines.append(f"- Transient of {name} where it and AQC are both stable ({t['iae']['rollouts']} rollouts): "
+                     f"IAE {_ratio(t['iae'])}, peak {_ratio(t['peak'])} × AQC's (median [95 % CI]).")
     walls = {k: v for k, v in a["wall_iqm"].items() if v is not None}
     if walls:
         lines.append("- Cost: training wall per seed (IQM) " + ", ".join(f"{k} {v:.0f} s" for k, v in walls.items())
@@ -328,8 +463,10 @@ def write_outputs(out: Path, rows: list[dict], maps: dict, loss_levels: list[flo
     a = answer(rows, loss_levels, spec)
     write_text(paths["md"], markdown(rows, loss_levels, spec, meta) + "\n" + "\n".join(render_answer(a, spec)))
     write_json(paths["json"], {"meta": meta, "spec": dataclasses.asdict(spec), "rows": rows, "answer": a})
+    dists = [d for d in DISTRIBUTIONS if d in spec.distributions
+             or any(d in v.distributions for v in spec.variants.values())]
     fig = figures.robustness_maps({k: stats.cells([{**r, "controller": k} for r in recs]) for k, recs in maps.items()},
-                                  list(spec.algos), list(spec.distributions))
+                                  spec.panel_rows(), dists)
     with atomic_write(paths["png"]) as tmp:
         fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)

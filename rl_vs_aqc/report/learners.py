@@ -75,6 +75,11 @@ class LearnersSpec:
         return [*self.algos, *(f"{a}+{v}" for v, f in self.variants.items() for a in f.algos)]
 
 
+def row_name(algo: str, distribution: str, variant: str = "") -> str:
+    """A row's run directory and scenario suffix: ``<algo>_<distribution>[_<variant>]``."""
+    return f"{algo}_{distribution}" + (f"_{variant}" if variant else "")
+
+
 def panel(algo: str, distribution: str, variant: str = "") -> str:
     """A row's name in the figure, the answer and the tables: ``<algo>[+<variant>]/<distribution>``."""
     return f"{algo}{'+' + variant if variant else ''}/{distribution}"
@@ -145,7 +150,7 @@ class Row:
 
     @property
     def name(self) -> str:
-        return f"{self.algo}_{self.distribution}" + (f"_{self.variant}" if self.variant else "")
+        return row_name(self.algo, self.distribution, self.variant)
 
 
 def compose_rows(compose: Callable[[list[str]], dict], overrides: list[str]
@@ -162,7 +167,7 @@ def compose_rows(compose: Callable[[list[str]], dict], overrides: list[str]
     base = validate(base_raw)
     rows = []
     for algo, dist, variant in spec.row_keys():
-        name = f"{algo}_{dist}" + (f"_{variant}" if variant else "")
+        name = row_name(algo, dist, variant)
         extra = list(spec.variants[variant].overrides) if variant else []
         try:
             raw = compose(["experiment=learners", *overrides, f"algo={algo}", f"scenario.controllers=[{algo}]",
@@ -315,7 +320,7 @@ def table(runs_dir: Path, spec: LearnersSpec, rows: list[tuple[str, str, str]]
                         **row_stats(sel, [r for r in base_nom if r["controller"] == c], {}, spec, loss_levels, aqc)})
             maps[c] = sel
     for algo, dist, variant in rows:
-        name = f"{algo}_{dist}" + (f"_{variant}" if variant else "")
+        name = row_name(algo, dist, variant)
         recs, m = _load(runs_dir / name)
         nom, _ = _load(runs_dir / f"{name}_nominal")
         out.append({"algo": algo, "distribution": dist, "variant": variant,

@@ -92,16 +92,17 @@ def test_rows_train_on_the_distributions_they_name():
     def compose(ov):
         return compose_raw(*ov)
     spec, base, _, rows = learners.compose_rows(compose, ["learners.alpha2=[1,4]", "learners.p_bar=[0,0.2]"])
-    assert base.controllers == ("aqc", "ac") and len(rows) == 14 and base.train_seeds == tuple(range(10))
+    assert base.controllers == ("aqc", "ac") and len(rows) == 15 and base.train_seeds == tuple(range(10))
     by = {(r.algo, r.distribution): r.cfg for r in rows if not r.variant}
-    # the yaml's variants: SAC on alpha2_loss with 4 and 16 frames of memory, each its own run
-    memory = {r.variant: r for r in rows if r.variant}
-    assert sorted(memory) == ["history16", "history4"] and base.algo.history == 0
-    for k in (4, 16):
-        r = memory[f"history{k}"]
-        assert (r.algo, r.distribution, r.name) == ("sac", "alpha2_loss", f"sac_alpha2_loss_history{k}")
-        assert r.cfg.algo.history == k and r.cfg.train.p_bar == [0.0, 0.2] and r.cfg.scenario == r.name.join(
-            ["learners_", ""])
+    # the yaml's variants: SAC (and DDPG) on alpha2_loss with 4 and 16 frames of memory, each its own run
+    memory = {(r.algo, r.variant): r for r in rows if r.variant}
+    assert sorted(memory) == [("ddpg", "history4"), ("sac", "history16"), ("sac", "history4")]
+    assert base.algo.history == 0
+    for (algo, label), r in memory.items():
+        k = int(label.removeprefix("history"))
+        assert (r.algo, r.distribution, r.name) == (algo, "alpha2_loss", f"{algo}_alpha2_loss_history{k}")
+        assert r.cfg.algo.history == k and r.cfg.algo.name == algo and r.cfg.train.p_bar == [0.0, 0.2]
+        assert r.cfg.scenario == f"learners_{r.name}"
     assert all(r.cfg.algo.history == 0 for r in rows if not r.variant)
     for algo in ("ddpg", "td3", "sac"):
         nom, a2, loss, ack = (by[algo, d] for d in learners.DISTRIBUTIONS)

@@ -29,5 +29,5 @@ learners:
   # row families beyond algos × distributions: label → {algos, distributions, overrides} (issue #25).
   # history4/16: memory, the learner observes its last k [x, η, ηv] (algo.history = k, CatFrames)
   variants:
-    history4: {algos: [sac], distributions: [alpha2_loss], overrides: [algo.history=4]}
+    history4: {algos: [sac, ddpg], distributions: [alpha2_loss], overrides: [algo.history=4]}
     history16: {algos: [sac], distributions: [alpha2_loss], overrides: [algo.history=16]}

@@ -15,8 +15,8 @@ from tensordict import TensorDict
 import rl_vs_aqc.gymnasium_tasks  # noqa: F401 - registers the tasks
 from rl_vs_aqc.config import ConfigError, validate
 from rl_vs_aqc.controllers.actor_policy import ActorPolicy
-from rl_vs_aqc.controllers.networks import Actor
-from rl_vs_aqc.training.algorithms.base import obs_key, state_at
+from rl_vs_aqc.controllers.networks import Actor, state_at
+from rl_vs_aqc.training.algorithms.base import obs_key
 from rl_vs_aqc.training.policy_cache import fingerprint_hash, training_fingerprint
 
 
@@ -33,7 +33,7 @@ def test_history_is_in_the_key_only_when_set(tmp_path):
         keys.add(fingerprint_hash(training_fingerprint(cfg)))
     assert len(keys) == 4
     ack, _ = compose_cfg(tmp_path, "scenario=rl", "train.observe_ack=true")
-    assert ack.learner_frames == 1 and state_at(ack, 2, 1) == 0
+    assert ack.learner_frames == 1 and state_at(4, 2, 1) == 0 and state_at(2, 2, 1) == 0
 
 
 @pytest.mark.parametrize("value", ["-1", "1.5", "x"])
@@ -49,9 +49,10 @@ def test_the_gain_is_the_derivative_by_the_current_state():
     k = 3
     actor = Actor(4 * k, 1, last_init=None).double()
     obs = torch.randn(5, 4 * k, dtype=torch.float64)
-    at = state_at(validate(compose_raw("scenario=rl", f"algo.history={k}")), 2, 1)
+    policy = ActorPolicy(actor, key="learner_obs", n_state=2)
+    at = policy.state_at
     assert at == 8
-    out = ActorPolicy(actor, key="learner_obs", n_state=2, state_at=at)(TensorDict(learner_obs=obs, batch_size=[5]))
+    out = policy(TensorDict(learner_obs=obs, batch_size=[5]))
     jac = torch.stack([torch.autograd.functional.jacobian(actor, o) for o in obs])  # (5, 1, 12)
     torch.testing.assert_close(out["gain"], jac[..., at:at + 2])
     torch.testing.assert_close(out["action"], actor(obs))

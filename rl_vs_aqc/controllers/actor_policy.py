@@ -4,9 +4,9 @@ module of the evaluation path.
 Reads ``key`` (x(k), or ``"learner_obs"`` = [x, η(k−1), (ηv)(k−1)] for a learner trained with
 ``train.observe_ack``, or its last k frames, oldest first, with ``algo.history`` = k). Writes
 ``"action"`` = μ(·) and, unless ``gain=False``, ``"gain"`` = ∂μ/∂x(k) at the observation (the
-policy's local feedback gain w.r.t. the current state, columns ``state_at`` … ``state_at + n_state``
-of the observation; the counterpart of the AQC's K(k); large grids that record only the metrics skip
-it). The actor runs in its own precision (float32); the env's state may be float64.
+policy's local feedback gain w.r.t. the current state, the newest frame's x: :func:`state_at`; the
+counterpart of the AQC's K(k); large grids that record only the metrics skip it). The actor runs in
+its own precision (float32); the env's state may be float64.
 """
 
 from __future__ import annotations
@@ -16,16 +16,16 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import Tensor
 
-from rl_vs_aqc.controllers.networks import Actor, actor_forward
+from rl_vs_aqc.controllers.networks import Actor, actor_forward, state_at
 
 
 class ActorPolicy(TensorDictModuleBase):
-    def __init__(self, actor: Actor, gain: bool = True, key: str = "observation", n_state: int | None = None,
-                 state_at: int = 0):
+    def __init__(self, actor: Actor, gain: bool = True, key: str = "observation", n_state: int | None = None):
         super().__init__()
         self.actor = actor.eval()
-        self.gain, self.key, self.state_at = gain, key, state_at
+        self.gain, self.key = gain, key
         self.n_state = actor.hidden.in_features if n_state is None else n_state
+        self.state_at = state_at(actor.hidden.in_features, self.n_state, actor.out.out_features)
         self.in_keys = [key]
         self.out_keys = ["action", "gain"] if gain else ["action"]
 

@@ -75,6 +75,12 @@ class Critic(nn.Module):
         return self.out(torch.relu(s + self.action1(u / self.u_max)))
 
 
+def state_at(n_in: int, n: int, m: int) -> int:
+    """Where x(k) starts in an actor's input of ``n_in``: 0 when it observes x alone (n_in = n), else
+    in the newest of its frames [x, η, ηv] of width n + 1 + m, the last (``CatFrames`` puts it there)."""
+    return 0 if n_in == n else n_in - (n + 1 + m)
+
+
 def policy_at_origin(actor: Actor, n_state: int | None = None) -> tuple[Tensor, Tensor]:
     """μ(0) (m,) and ∂μ/∂x at 0 (m, n): the learned policy's bias and local gain (compare with K_g).
     An actor that also observes [η(k−1), (ηv)(k−1)] (``n_state`` < its inputs), or k such frames
@@ -83,10 +89,9 @@ def policy_at_origin(actor: Actor, n_state: int | None = None) -> tuple[Tensor, 
     n_in, m = actor.hidden.in_features, actor.out.out_features
     n = n_in if n_state is None else n_state
     x0 = torch.zeros(n_in, dtype=actor.hidden.weight.dtype, device=actor.hidden.weight.device)
-    at = 0
     if n < n_in:
         x0[n::n + 1 + m] = 1.0
-        at = n_in - (n + 1 + m)
+    at = state_at(n_in, n, m)
     with torch.no_grad():
         return actor(x0), actor.local_gain(x0)[..., at:at + n]
 

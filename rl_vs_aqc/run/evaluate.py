@@ -29,7 +29,7 @@ from rl_vs_aqc.file_formats import cat_trajectories, save_tensordict, write_json
 from rl_vs_aqc.run.records import gc_paused, make_records
 from rl_vs_aqc.run.tensorboard_log import trace_indices
 from rl_vs_aqc.sb3 import load
-from rl_vs_aqc.training.algorithms.base import obs_key, state_at
+from rl_vs_aqc.training.algorithms.base import obs_key
 from rl_vs_aqc.training.policy_cache import PolicyEntry, resolve_policies
 from rl_vs_aqc.verdicts import rollout_metrics
 
@@ -165,10 +165,8 @@ def _runs(cfg: RunConfig, controller: str, policies: dict[str, list[PolicyEntry]
     lcfg = cfg.for_learner(controller)
     entries = policies[controller]
     infos += [_policy_info(e, lcfg, s) for e, s in zip(entries, cfg.train_seeds, strict=True)]
-    n, m = plants.B.shape[-2:]
     return [(ActorPolicy(copy.deepcopy(e.actor).to(cfg.device), gain=cfg.eval.trajectories, key=obs_key(lcfg),
-                         n_state=n, state_at=state_at(lcfg, n, m)), s)
-            for e, s in zip(entries, cfg.train_seeds, strict=True)]
+                         n_state=plants.A.shape[-1]), s) for e, s in zip(entries, cfg.train_seeds, strict=True)]
 
 
 def _chunk(cfg: RunConfig, grid: Grid, plants: Plants, design: AQCDesign, controller: str, learned, seed,

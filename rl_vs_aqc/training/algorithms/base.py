@@ -59,12 +59,6 @@ def obs_key(cfg: RunConfig) -> str:
     return LEARNER_OBS if cfg.learner_frames else "observation"
 
 
-def state_at(cfg: RunConfig, n: int, m: int) -> int:
-    """Where x(k) starts in the learner's observation: the last of its frames [x, η, ηv] (CatFrames
-    puts the newest last)."""
-    return max(cfg.learner_frames - 1, 0) * (n + 1 + m)
-
-
 def dims(cfg: RunConfig, env: EnvBase) -> tuple[int, int]:
     """(observation size, action size) of the learner on ``env``."""
     return env.observation_spec[obs_key(cfg)].shape[-1], env.action_spec.shape[-1]

@@ -39,6 +39,8 @@ from rl_vs_aqc.file_formats import atomic_write, read_records, write_json, write
 from rl_vs_aqc.report import stats
 
 DISTRIBUTIONS = ("nominal", "alpha2", "alpha2_loss", "alpha2_loss_ack")
+USER_ROW_KEYS = ("algo", "scenario.controllers", "experiment")  # set per row: refused among the user's overrides
+ROW_KEYS = (*USER_ROW_KEYS, "scenario.name")                      # and in a variant's overrides
 BASELINES = ("aqc", "ac")
 BOOTSTRAP_REPS = 2000
 
@@ -90,6 +92,11 @@ def training_cost(cfg: RunConfig) -> float:
     return cfg.train.frames * (cfg.algo.updates_per_frame or cfg.train.updates_per_frame)
 
 
+def _override_key(override: str) -> str:
+    """The key of a Hydra override ``[+|~]key=value``."""
+    return override.split("=")[0].lstrip("+~")
+
+
 def _check_names(key: str, vals: tuple, allowed: tuple[str, ...] | None) -> None:
     """``vals`` distinct names of ``allowed`` (``None``: any learner), at least one."""
     bad = [v for v in vals if not (is_learner(v) if allowed is None else v in allowed)]
@@ -106,7 +113,7 @@ def _variant(label: str, raw) -> Variant:
     v = Variant(**{k: tuple(x) if isinstance(x, list | tuple) else (x,) for k, x in raw.items()})
     _check_names(f"{key}.algos", v.algos, None)
     _check_names(f"{key}.distributions", v.distributions, DISTRIBUTIONS)
-    bad = [o for o in v.overrides if not isinstance(o, str) or "=" not in o or o.split("=")[0].lstrip("+~") in ROW_KEYS]
+    bad = [o for o in v.overrides if not isinstance(o, str) or "=" not in o or _override_key(o) in ROW_KEYS]
     if bad or not v.overrides:
         raise ConfigError(f"{key}.overrides", list(v.overrides), "must be key=value overrides, at least one, none of "
                           f"{', '.join(ROW_KEYS)} (set per row)")
@@ -134,7 +141,6 @@ def distribution_overrides(name: str, spec: LearnersSpec) -> list[str]:
             "alpha2_loss_ack": [a, p, "train.observe_ack=true"]}[name]
 
 
-ROW_KEYS = ("algo", "scenario.controllers", "scenario.name", "experiment")  # set per row by the experiment
 
 
 @dataclass(frozen=True)
@@ -159,7 +165,7 @@ def compose_rows(compose: Callable[[list[str]], dict], overrides: list[str]
     each composed by Hydra from ``experiment=learners``, the user's ``overrides`` and its own
     ``algo=``, controller and ``train.*`` overrides, and validated."""
     for o in overrides:
-        if o.split("=")[0].lstrip("+~") in ("algo", "scenario.controllers", "experiment"):
+        if _override_key(o) in USER_ROW_KEYS:
             raise ConfigError(o.split("=")[0], o.split("=", 1)[-1], "is set per row by experiment=learners "
                               "(choose the learners with learners.algos)")
     base_raw = compose(["experiment=learners", *overrides])

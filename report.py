@@ -106,13 +106,14 @@ def run_learners(plan: tuple, out: Path, argv: list[str] | None, t0: float) -> i
     for f in ("learners.md", "learners.csv", "learners.json", "learners.png"):
         (out / f).unlink(missing_ok=True)
     cfgs, logs = [], []
-    for s in base.train_seeds:  # seed by seed, so an interrupted sweep leaves whole seeds in the cache
-        for r in sorted(rows, key=lambda r: -learners.training_cost(r.cfg)):
+    seeds = dict.fromkeys(s for r in rows for s in r.cfg.train_seeds)  # a variant may set its own seeds=
+    for s in seeds:  # seed by seed, so an interrupted sweep leaves whole seeds in the cache
+        for r in sorted((r for r in rows if s in r.cfg.train_seeds), key=lambda r: -learners.training_cost(r.cfg)):
             cfgs.append(dataclasses.replace(r.cfg, seed=s))
             logs.append(out / "runs" / "learners_training" / r.name / f"seed{s}")
     missing = [c for c in cfgs if not is_cached(c)]
     jobs = min(len(missing), base.train.jobs or usable_cores())
-    print(f"== experiment=learners: {len(rows)} rows × {len(base.train_seeds)} training seeds; "
+    print(f"== experiment=learners: {len(rows)} rows, {len(cfgs)} trainings; "
           f"{len(missing)} to train, {max(jobs, 1)} at a time")
     trained = train_missing(cfgs, nominal_design(base), logs, jobs=base.train.jobs)
     t_train = time.perf_counter() - t0

@@ -157,7 +157,7 @@ def test_learners_report_is_recomputed_from_its_records(tmp_path):
                         "seeds=[0,1]", "eval.n_seeds=3", "alpha2=[1,2,3]", "p_bar=[0,0.3]", "t_d=[10,20]",
                         "eval.horizon=80", "learners.algos=[ddpg,sac]", "learners.distributions=[nominal,alpha2_loss]",
                         "~learners.variants.history4", "~learners.variants.history16",  # a cheaper variant instead
-                        "+learners.variants.h2={algos:[ddpg],distributions:[nominal],overrides:['algo.history=2']}",
+                        "+learners.variants.h2={algos:[ddpg],distributions:[nominal],overrides:['algo.history=2','seeds=[1]']}",
                         f"policy_cache={tmp_path / 'policies'}"], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-3000:]
     assert mpimg.imread(out / "learners.png").shape[0] > 200
@@ -182,7 +182,7 @@ def test_learners_report_is_recomputed_from_its_records(tmp_path):
             assert float(row["iae_vs_aqc_low"]) <= float(row["iae_vs_aqc"]) <= float(row["iae_vs_aqc_high"])
         nom = [r for r in read_records(runs / f"{name}_nominal") if r["controller"] == algo]
         seeds = sorted({r["train_seed"] for r in recs}, key=lambda s: -1 if s is None else s)
-        assert len(seeds) == (1 if dist == "model-based" else 2)
+        assert seeds == ([None] if dist == "model-based" else [1] if variant else [0, 1])  # h2 names its own
         edges, ok = [], 0
         for s in seeds:  # recomputed here, from the records, without the module's helpers
             ok += all(r["stable"] for r in nom if r["train_seed"] == s)
@@ -203,7 +203,7 @@ def test_learners_report_is_recomputed_from_its_records(tmp_path):
         assert float(row["p_check_0.3"]) == pytest.approx(k / n, abs=1e-6)
         assert float(row["p_check_0.3_low"]) == pytest.approx(_wilson(k, n)[0], abs=1e-5)
     j = json.loads((out / "learners.json").read_text())
-    assert j["meta"]["train_seeds"] == [0, 1] and j["meta"]["trained"] == 10
+    assert j["meta"]["train_seeds"] == [0, 1] and j["meta"]["trained"] == 9
     assert float(rows["aqc", "model-based", ""]["iae_vs_aqc"]) == 1.0
     cells = stats.cells([{**r, "controller": "x"} for r in read_records(runs / "sac_alpha2_loss")])
     assert cells  # the map's panel data is the run's records

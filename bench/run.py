@@ -42,8 +42,8 @@ from rl_vs_aqc.evaluation.rollout import METRIC_KEYS, rollout  # noqa: E402
 from rl_vs_aqc.plant import plant_step  # noqa: E402
 from rl_vs_aqc.quantizer import choose_level_gain, log_quantize, quantizer_residual  # noqa: E402
 from rl_vs_aqc.random_streams import stream_keys, uniform  # noqa: E402
-from rl_vs_aqc.run.evaluate import make_aqc_policy  # noqa: E402
 from rl_vs_aqc.training.policy_cache import usable_cores  # noqa: E402
+from rl_vs_aqc.training.prior import make_aqc_policy  # noqa: E402
 from rl_vs_aqc.verdicts import tail_length  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -77,7 +77,7 @@ def ours(cfg, N: int, H: int, controller: str = "aqc", keep=None) -> tuple[float
     plants = make_plants(cfg, grid)
     design = make_design(cfg, plants)
     env = make_env(cfg, grid, plants, design, controller)
-    pol = make_aqc_policy(cfg, controller, design, plants)
+    pol = make_aqc_policy(cfg, controller, design, plants.B)
     env.append_transform(pol.make_tensordict_primer())
     t = time.perf_counter()
     out = rollout(env, pol, H, keep=keep)

@@ -21,9 +21,11 @@ plant, configured by Hydra ``overrides`` as on the command line (``overrides=["t
 
 Observations are the true state x(k) (a learner's scaling belongs to the learner), or
 [x, η(k−1), (ηv)(k−1)] with ``train.observe_ack``, or the last k of those, oldest first, with
-``algo.history`` = k; the action is the commanded input u(k) in
-[−u_max, u_max]. ``reset(seed=…)`` seeds the x0 draws and the channel; ``reset(options={"x0": […]})``
-sets the initial state. A task runs on the CPU whatever ``device`` says (one plant a step).
+``algo.history`` = k; the action is the commanded input u(k) in [−u_max, u_max], or with
+``algo.residual=aqc`` the correction π(k) in ±``algo.residual_bound`` that the env adds to AQC's
+command, AQC adapting in the loop (:class:`rl_vs_aqc.envs.residual.ResidualPrior`).
+``reset(seed=…)`` seeds the x0 draws and the channel; ``reset(options={"x0": […]})`` sets the
+initial state. A task runs on the CPU whatever ``device`` says (one plant a step).
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ from rl_vs_aqc.config.compose import compose_config
 from rl_vs_aqc.envs.build import DTYPE, make_design, make_env, make_plants, make_train_env, nominal_design
 from rl_vs_aqc.envs.transforms import LEARNER_OBS, EpisodeConditions
 from rl_vs_aqc.evaluation.grid import make_grid
+from rl_vs_aqc.training.prior import residual_prior
 
 LEARNER = "ddpg"  # the evaluation env's controller kind for an outside learner: bounded action, quantized
 
@@ -54,14 +57,13 @@ class _PlantTask(gym.Env):
     def __init__(self, overrides: Sequence[str]):
         cfg, _ = compose_config(list(overrides))
         self.cfg = dataclasses.replace(cfg, device="cpu")  # one plant, NumPy in and out: the CPU's work
-        t = self.cfg.train
         n, m = len(self.cfg.x0[0]), 1
         frames = self.cfg.learner_frames
         self.key = LEARNER_OBS if frames else "observation"
         width = frames * (n + 1 + m) if frames else n
         np_dtype = np.float32 if self.dtype == torch.float32 else np.float64
         self.observation_space = spaces.Box(-np.inf, np.inf, (width,), np_dtype)
-        self.action_space = spaces.Box(-t.u_max, t.u_max, (m,), np.float64)
+        self.action_space = spaces.Box(-self.cfg.action_bound, self.cfg.action_bound, (m,), np.float64)
         self._env = self._td = None
 
     def _obs(self, td) -> np.ndarray:
@@ -96,7 +98,8 @@ class TrainingTask(_PlantTask):
         super().reset(seed=seed)
         if self._env is None or seed is not None:  # a fresh env: its generator and channel from the seed
             s = int(self.np_random.integers(0, 2**31 - 1))
-            self._env = make_train_env(dataclasses.replace(self.cfg, seed=s), self._design)
+            self._env = make_train_env(dataclasses.replace(self.cfg, seed=s), self._design,
+                                       prior=residual_prior(self.cfg, self._design))
         x0 = (options or {}).get("x0")
         base = self._env.base_env
         if x0 is not None:  # this episode from x0 instead of a draw from the training box
@@ -136,7 +139,8 @@ class EvaluationTask(_PlantTask):
         grid = make_grid([self.alpha2], [self.p_bar], [self.t_d], [[float(v) for v in x0]], 1, dtype=DTYPE)
         grid = dataclasses.replace(grid, seed=torch.tensor([stream]))  # the episode's channel stream
         plants = make_plants(self.cfg, grid)
-        self._env = make_env(self.cfg, grid, plants, make_design(self.cfg, plants), LEARNER)
+        design = make_design(self.cfg, plants)
+        self._env = make_env(self.cfg, grid, plants, design, LEARNER, prior=residual_prior(self.cfg, design))
         self._td = self._env.reset()
         return self._obs(self._td), {"channel_stream": stream}
 

@@ -46,6 +46,7 @@ def _alone(cfgs, design, batches: int, restart: int | None = None) -> list[list]
 @pytest.mark.parametrize("algo, extra", [
     ("ddpg", []),  # make test stays under 4 minutes; .ci/run runs the slow cases after it
     ("ddpg", ["algo.history=3", "train.alpha2=[1,3]", "train.p_bar=[0,0.3]"]),  # each member's frames its own
+    ("ddpg", ["algo.residual=aqc", "train.alpha2=[1,3]", "train.p_bar=[0,0.3]"]),  # and its AQC prior's state
     pytest.param("sac", ["train.alpha2=[1,3]", "train.p_bar=[0,0.3]", "channel=gilbert_elliott",
                          "train.observe_ack=true"], marks=pytest.mark.slow),
     pytest.param("td3", ["train.p_bar=[0.1,0.3]"], marks=pytest.mark.slow)])

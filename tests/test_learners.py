@@ -262,10 +262,12 @@ def test_algorithm_and_distribution_enter_the_cache_key(tmp_path):
         compose_cfg(tmp_path, "train.observe_ack=true")[0])}
     assert len(keys) == 7
     # every value of the train and algo groups, at its default or not, but those that cannot change
-    # the trained policy (resume, checkpoint_every, jobs) and train.compile and algo.history, which
-    # name themselves only when set (the other entries, the zoo's among them, keep their keys)
+    # the trained policy (resume, checkpoint_every, jobs) and train.compile, algo.history and
+    # algo.residual(_bound), which name themselves only when set (the other entries, the zoo's among
+    # them, keep their keys)
     fp = training_fingerprint(base)
-    assert fp["algo"] == {k: v for k, v in dataclasses.asdict(base.algo).items() if k != "history"}
+    assert fp["algo"] == {k: v for k, v in dataclasses.asdict(base.algo).items()
+                          if k not in ("history", "residual", "residual_bound")}
     assert fp["algo"]["name"] == "ddpg"
     assert set(fp["train"]) == {f.name for f in dataclasses.fields(base.train)} - {
         "resume", "checkpoint_every", "jobs", "compile"}

@@ -6,3 +6,5 @@ updates_per_frame: null    # null: train.updates_per_frame
 quick_frames: 80000        # the quick preset's train.frames for this learner
 quick_restart_at: 24000     # and its train.restart_at
 history: 0                 # k > 0: the learner observes its last k [x, η, ηv] (algo.history=4)
+residual: null             # aqc: u = u_AQC + π, AQC's adaptation in the loop, π a correction (algo.residual=aqc)
+residual_bound: 10.0       # |π| ≤ this with algo.residual: the size of the stabilizing commands |K_g x| at x0 ∈ [−2, 2]²

@@ -99,6 +99,12 @@ class RunConfig:
         return self.algo.history or int(self.train.observe_ack)
 
     @property
+    def action_bound(self) -> float:
+        """The learner's action bound: ``train.u_max`` (|u| ≤ 100, the paper's), or |π| ≤
+        ``algo.residual_bound`` for a residual learner (``algo.residual``)."""
+        return self.algo.residual_bound if self.algo.residual else self.train.u_max
+
+    @property
     def train_seeds(self) -> tuple[int, ...]:
         """The learners' training seeds this run evaluates."""
         return self.seeds or (self.seed,)
@@ -336,6 +342,7 @@ def _check_policy_observation(policy: str, train: TrainConfig, algo: AlgoConfig)
     try:
         fp = json.loads((entry / "meta.json").read_text())["fingerprint"]
         trained, history = fp["train"].get("observe_ack", False), fp["algo"].get("history", 0)
+        residual = fp["algo"].get("residual"), fp["algo"].get("residual_bound")
     except (OSError, ValueError, KeyError, TypeError, AttributeError):
         return  # the cache's loader gives the precise message
     if bool(trained) != train.observe_ack:
@@ -343,6 +350,9 @@ def _check_policy_observation(policy: str, train: TrainConfig, algo: AlgoConfig)
                           "set the same to evaluate it")
     if history != algo.history:
         raise ConfigError("policy", policy, f"was trained with algo.history={history}; set the same to evaluate it")
+    if residual[0] != algo.residual or (algo.residual and residual[1] != algo.residual_bound):
+        given = f"algo.residual={residual[0]}" + (f", algo.residual_bound={residual[1]}" if residual[0] else "")
+        raise ConfigError("policy", policy, f"was trained with {given}; set the same to evaluate it")
 
 
 # ---------------------------------------------------------------- experiment=sensitivity's block

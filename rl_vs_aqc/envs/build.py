@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
+from tensordict.nn import TensorDictModuleBase
 from torch import Tensor
 from torchrl.envs import CatFrames, Compose, InitTracker, StepCounter, Transform, TransformedEnv
 
@@ -12,12 +14,14 @@ from rl_vs_aqc.config import RunConfig
 from rl_vs_aqc.design import AQCDesign, design_aqc
 from rl_vs_aqc.devices import moved
 from rl_vs_aqc.envs.quantized_plant import QuantizedPlantEnv
+from rl_vs_aqc.envs.residual import ResidualPrior
 from rl_vs_aqc.envs.transforms import LEARNER_OBS, DynamicsSwitch, EpisodeConditions, LearnerObservation, PacketLoss
 from rl_vs_aqc.evaluation.grid import Grid, make_grid
 from rl_vs_aqc.plant import second_order
 from rl_vs_aqc.quantizer import SectorLevels, sector_levels
 
 DTYPE = torch.float64
+Prior = Callable[[Tensor], TensorDictModuleBase]  # input matrices B (N, n, m) → the prior controller of those plants
 
 
 @dataclass(frozen=True)
@@ -82,13 +86,15 @@ def fixed_level(cfg: RunConfig, levels: SectorLevels) -> int | None:
 
 
 def make_env(cfg: RunConfig, grid: Grid, plants: Plants, design: AQCDesign, controller: str,
-             *, mode: str = "eval") -> TransformedEnv:
+             *, mode: str = "eval", prior: Prior | None = None) -> TransformedEnv:
     """The evaluation env of one controller: quantizer (none for AC), packet loss with per-plant p̄
     and channel streams, the switch at t_d, and the horizon as the env's own truncation (a
     ``StepCounter`` would cost two more tensordict passes a step). The reward is eq:reward with
     ``train.T_h`` and ``train.psi`` (the verdicts do not read it). A learner's action space is
-    bounded by ``train.u_max``; it observes :func:`learner_observation`. It runs
-    on ``cfg.device``."""
+    bounded by ``train.u_max``; it observes :func:`learner_observation`; a residual learner's
+    (``algo.residual``) acts through :class:`ResidualPrior` with ``prior(B)``, the prior controller
+    for the plants of input matrices B (:func:`rl_vs_aqc.training.prior.aqc_prior`). It runs on
+    ``cfg.device``."""
     q, dev = cfg.quantizer, torch.device(cfg.device)
     grid, plants, design = moved(grid, dev), moved(plants, dev), moved(design, dev)
     quantized = controller != "ac" and q.enabled
@@ -102,8 +108,18 @@ def make_env(cfg: RunConfig, grid: Grid, plants: Plants, design: AQCDesign, cont
     loss = PacketLoss(grid.p_bar, grid.seed, model=cfg.channel.model,
                       burst_len=cfg.channel.burst_len, seed=cfg.seed)
     switch = DynamicsSwitch(plants.A_w, plants.B_w, grid.t_d, plants.A, plants.B)
-    extra = learner_observation(cfg) if cfg.trains(controller) else []
+    extra = learner_observation(cfg) + residual(cfg, prior, base.B) if cfg.trains(controller) else []
     return TransformedEnv(base, Compose(loss, switch, *extra))
+
+
+def residual(cfg: RunConfig, prior: Prior | None, B: Tensor) -> list[Transform]:
+    """A residual learner's :class:`ResidualPrior` (``algo.residual``) around ``prior(B)`` for the
+    plants of input matrices ``B``; none otherwise."""
+    if not cfg.algo.residual:
+        return []
+    if prior is None:
+        raise ValueError(f"algo.residual={cfg.algo.residual}: the learner's env needs its prior controller")
+    return [ResidualPrior(prior(B), cfg.algo.residual_bound)]
 
 
 def learner_observation(cfg: RunConfig) -> list[Transform]:
@@ -118,17 +134,18 @@ def learner_observation(cfg: RunConfig) -> list[Transform]:
     return [LearnerObservation(), *cat]
 
 
-def make_train_env(cfg: RunConfig, design: AQCDesign) -> TransformedEnv:
+def make_train_env(cfg: RunConfig, design: AQCDesign, prior: Prior | None = None) -> TransformedEnv:
     """A learner's training env (SPEC §4): ``train.n_envs`` nominal plants in float32, the quantizer
     with the trajectory rule, x0 uniform in [x0_low, x0_high]ⁿ at each reset; termination when
     ‖x‖ > T_h (eq:reward), truncation at ``train.episode_len``. The controller is on from k = 0, so
     every stored transition is one the commanded action produced. By default (the paper's) no loss,
     no switch, no acknowledgement; ``train.alpha2`` and ``train.p_bar`` draw each episode's switch
     and loss (:class:`EpisodeConditions`), the lost command being what the plant does not get, as in
-    evaluation; ``train.observe_ack`` or ``algo.history`` add ``"learner_obs"`` (:func:`learner_observation`). It runs
-    on ``cfg.device``."""
+    evaluation; ``train.observe_ack`` or ``algo.history`` add ``"learner_obs"`` (:func:`learner_observation`);
+    ``algo.residual`` acts through :class:`ResidualPrior` with ``prior`` (as in :func:`make_env`). It
+    runs on ``cfg.device``."""
     base = training_plants(cfg, design, cfg.train.n_envs)
-    return TransformedEnv(base, Compose(*training_conditions(cfg, base), *episode_transforms(cfg)))
+    return TransformedEnv(base, Compose(*training_conditions(cfg, base, prior), *episode_transforms(cfg)))
 
 
 def training_plants(cfg: RunConfig, design: AQCDesign, N: int, x0: Tensor | None = None) -> QuantizedPlantEnv:
@@ -149,9 +166,9 @@ def episode_transforms(cfg: RunConfig) -> list:
     return [StepCounter(max_steps=cfg.train.episode_len), InitTracker()]
 
 
-def training_conditions(cfg: RunConfig, base: QuantizedPlantEnv) -> list:
-    """The transforms of ``train.alpha2``, ``train.p_bar``, ``train.observe_ack`` and ``algo.history``
-    (none by default) on the training plants ``base``."""
+def training_conditions(cfg: RunConfig, base: QuantizedPlantEnv, prior: Prior | None = None) -> list:
+    """The transforms of ``train.alpha2``, ``train.p_bar``, ``train.observe_ack``, ``algo.history``
+    and ``algo.residual`` (none by default) on the training plants ``base``."""
     t, p, A, B = cfg.train, cfg.plant, base.A, base.B
     N, dev = A.shape[0], A.device
     switch = loss = None
@@ -165,4 +182,5 @@ def training_conditions(cfg: RunConfig, base: QuantizedPlantEnv) -> list:
     if switch is not None or loss is not None:
         out.append(EpisodeConditions(base._gen, alpha2=t.alpha2, plant=(p.beta2, p.b2), switch=switch,
                                      p_bar=t.p_bar, loss=loss))
-    return out + [x for x in (loss, switch) if x is not None] + learner_observation(cfg)
+    out += [x for x in (loss, switch) if x is not None] + learner_observation(cfg)
+    return out + residual(cfg, prior, base.B)

@@ -3,9 +3,10 @@ every member is one TorchRL step, not S (issue #24, item 8).
 
 Each member keeps its own training env of n plants (``make_train_env``): its generator draws its
 plants' initial states (:class:`MemberStarts`) and its episode conditions, its condition transforms
-(switch, loss, acknowledgement) keep their state (:class:`MemberConditions`), in the order and on the
-counts its own env would, so member s's data are those of its env stepped alone. Only the plants'
-arithmetic, elementwise per plant, is batched: :func:`members_env`.
+(switch, loss, acknowledgement, a residual learner's prior) keep their state
+(:class:`MemberConditions`), in the order and on the counts its own env would, so member s's data
+are those of its env stepped alone. Only the plants' arithmetic, elementwise per plant, is batched:
+:func:`members_env`.
 """
 
 from __future__ import annotations
@@ -95,6 +96,11 @@ class MemberConditions(Transform):
         for t in self.members[0]:
             observation_spec = t.transform_observation_spec(observation_spec)
         return observation_spec
+
+    def transform_action_spec(self, action_spec: Composite) -> Composite:
+        for t in self.members[0]:
+            action_spec = t.transform_action_spec(action_spec)
+        return action_spec
 
 
 class MembersEnv(TransformedEnv):

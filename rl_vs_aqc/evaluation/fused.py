@@ -326,7 +326,7 @@ def supports(controller: str, n_inputs: int) -> bool:
 
 def problem(cfg, grid, plants, design, controller: str) -> tuple[Problem, Settings]:
     """The fused step's inputs for one chunk of the grid, from the same objects the env path uses
-    (``make_env``, ``make_aqc_policy``)."""
+    (``make_env``, :func:`rl_vs_aqc.training.prior.make_aqc_policy`)."""
     from rl_vs_aqc.design import pseudo_inverse
     from rl_vs_aqc.envs.build import DTYPE, fixed_level, make_levels
     from rl_vs_aqc.quantizer import gain_rule_factors

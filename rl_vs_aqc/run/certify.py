@@ -310,6 +310,12 @@ def for_run(cfg, design, learners: dict[tuple[str, int | None], Actor], give_up_
             if name in ("aqc", "ac"):
                 out.append(certify_aqc(name, alpha2, P, p_star, quantized=name == "aqc").as_dict())
         for (name, seed), actor in learners.items():
+            if cfg.for_learner(name).algo.residual:
+                for quantized in (False, True):
+                    out.append(Certificate(name, alpha2, quantized, False, "—", train_seed=seed, reason=(
+                        "the actor is a residual correction of AQC (algo.residual), whose gain adapts: the "
+                        "loop is not the state feedback u = μ(x) a certificate is about")).as_dict())
+                continue
             if actor.hidden.in_features != Aw.shape[0]:
                 for quantized in (False, True):
                     out.append(Certificate(name, alpha2, quantized, False, "—", train_seed=seed, reason=(

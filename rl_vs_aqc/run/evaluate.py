@@ -17,11 +17,10 @@ from tensordict.nn import TensorDictModuleBase
 
 from rl_vs_aqc.config import AUTO_FUSED, AUTO_TRAJECTORIES, RunConfig, evaluated_runs, is_learner
 from rl_vs_aqc.controllers.actor_policy import ActorPolicy
-from rl_vs_aqc.controllers.aqc import AQCPolicy
 from rl_vs_aqc.controllers.callable import CallablePolicy
 from rl_vs_aqc.design import AQCDesign, max_guaranteed_loss
 from rl_vs_aqc.devices import moved
-from rl_vs_aqc.envs.build import DTYPE, Plants, fixed_level, make_design, make_env, make_levels, make_plants
+from rl_vs_aqc.envs.build import DTYPE, Plants, make_design, make_env, make_plants
 from rl_vs_aqc.evaluation.fused import fused_rollout, problem, supports
 from rl_vs_aqc.evaluation.grid import Grid, make_grid
 from rl_vs_aqc.evaluation.rollout import METRIC_KEYS, rollout
@@ -31,24 +30,8 @@ from rl_vs_aqc.run.tensorboard_log import trace_indices
 from rl_vs_aqc.sb3 import load
 from rl_vs_aqc.training.algorithms.base import obs_key
 from rl_vs_aqc.training.policy_cache import PolicyEntry, resolve_policies
+from rl_vs_aqc.training.prior import make_aqc_policy, residual_prior
 from rl_vs_aqc.verdicts import rollout_metrics
-
-
-def make_aqc_policy(cfg: RunConfig, controller: str, design: AQCDesign, plants: Plants) -> AQCPolicy:
-    """AQC or AC for the grid's plants, on their device."""
-    N, dev = plants.A.shape[0], plants.A.device
-    design = moved(design, dev)
-    c, q = cfg.controller, cfg.quantizer
-    quantized = controller == "aqc" and q.enabled  # without the quantizer AQC's law is AC's
-    levels = moved(make_levels(cfg), dev)
-    fixed = fixed_level(cfg, levels) if quantized else None
-    def expand(M):
-        return (M.expand(N, *M.shape[1:]))
-    return AQCPolicy(
-        expand(design.A_s), plants.B, expand(design.P), design.Q, design.R, design.gamma,
-        levels=levels if quantized else None,
-        K0=None if c.K0 is None else torch.tensor(c.K0, dtype=DTYPE, device=dev),
-        quantized=quantized, fixed_level=fixed)
 
 
 def certificate(cfg: RunConfig, design: AQCDesign, plants: Plants) -> dict[str, Any]:
@@ -217,8 +200,8 @@ def _env_rollout(cfg: RunConfig, g: Grid, pl: Plants, design: AQCDesign, control
     metrics need, or all with ``keep=None``) and their metrics, both brought back to the CPU."""
     dev = torch.device(cfg.device)
     g, pl, design = moved(g, dev), moved(pl, dev), moved(design, dev)  # once: the policy and env take them as they are
-    policy = learned if learned is not None else make_aqc_policy(cfg, controller, design, pl)
-    env = make_env(cfg, g, pl, design, controller)
+    policy = learned if learned is not None else make_aqc_policy(cfg, controller, design, pl.B)
+    env = make_env(cfg, g, pl, design, controller, prior=residual_prior(cfg, design))
     if controller in ("aqc", "ac"):
         env.append_transform(policy.make_tensordict_primer())
     traj = rollout(env, policy, cfg.eval.horizon, keep=keep)

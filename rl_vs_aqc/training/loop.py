@@ -56,6 +56,7 @@ from rl_vs_aqc.envs.transforms import SWITCH_STEPS, EpisodeConditions
 from rl_vs_aqc.evaluation.grid import make_grid
 from rl_vs_aqc.evaluation.rollout import METRIC_KEYS, rollout
 from rl_vs_aqc.training.algorithms.base import make_actor, obs_key
+from rl_vs_aqc.training.prior import residual_prior
 from rl_vs_aqc.verdicts import rollout_metrics, tail_length
 
 CHECKPOINT_NAME = "checkpoint.zip"
@@ -135,7 +136,8 @@ class SelectionEvaluator:
         for (cfg, grid), plants in zip(self.parts, self.plants, strict=True):
             n0 = len(grid)
             g = grid if members == 1 else grid.subset(torch.arange(n0).repeat(members))
-            env = make_env(cfg, g, plants if members == 1 else make_plants(cfg, g), self.design, cfg.algo.name)
+            env = make_env(cfg, g, plants if members == 1 else make_plants(cfg, g), self.design, cfg.algo.name,
+                           prior=residual_prior(cfg, self.design))
             traj = rollout(env, policy, ev.horizon, keep=METRIC_KEYS)
             m = rollout_metrics(traj["x"], traj["v"], traj["eta"], traj["sector_violation"], traj["m2"],
                                 traj["ctrl_on"], traj["diverged"], tol=ev.tol, x_div=ev.x_div,
@@ -238,7 +240,7 @@ class Progress:
     def result(self, t: TrainConfig, actor: Actor, K_g: list[float], n_state: int | None = None) -> TrainResult:
         """The kept actor (the current one if none was evaluated) as the training's result."""
         n, m = actor.hidden.in_features, actor.out.out_features
-        best = Actor(n, m, u_max=t.u_max, obs_scale=t.obs_scale, last_init=None)
+        best = Actor(n, m, u_max=actor.u_max, obs_scale=t.obs_scale, last_init=None)
         best.load_state_dict(self.best_actor or actor.state_dict())
         mu0, J0 = policy_at_origin(best, n_state)
         return TrainResult(actor=best, best=self.best, curve=self.curve, frames=self.frames, updates=self.updates,
@@ -331,7 +333,7 @@ class Member:
         t, self.cfg, self.prog = cfg.train, cfg, prog
         acfg = dataclasses.replace(cfg, seed=cfg.seed + ATTEMPT_STRIDE * prog.attempt)
         torch.manual_seed(acfg.seed)
-        self.env = make_train_env(acfg, design)
+        self.env = make_train_env(acfg, design, prior=residual_prior(acfg, design))
         self.agent = learner(cfg).build(acfg, self.env)
         self.buffer = make_replay_buffer(t, cfg.device)
         key = obs_key(cfg)
@@ -505,7 +507,7 @@ def _evaluate(evaluator: SelectionEvaluator, upd, cfg: RunConfig) -> tuple[list[
     target = upd.target_params() if t.eval_target else None
     params = online if target is None else {k: torch.cat([v, target[k]]) for k, v in online.items()}
     S = next(iter(online.values())).shape[0]
-    evs = evaluator.many(StackedActorPolicy(params, t.u_max, t.obs_scale, key=obs_key(cfg)),
+    evs = evaluator.many(StackedActorPolicy(params, cfg.action_bound, t.obs_scale, key=obs_key(cfg)),
                          S if target is None else 2 * S)
     return evs[:S], None if target is None else evs[S:]
 

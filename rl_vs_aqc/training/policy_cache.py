@@ -25,7 +25,7 @@ import torch
 from filelock import FileLock
 
 from rl_vs_aqc import zoo
-from rl_vs_aqc.config import RunConfig, is_learner
+from rl_vs_aqc.config import AlgoConfig, RunConfig, is_learner
 from rl_vs_aqc.controllers.networks import Actor
 from rl_vs_aqc.design import AQCDesign
 from rl_vs_aqc.envs.build import nominal_design
@@ -50,6 +50,17 @@ class PolicyEntry:
     trained: bool  # True when this call trained it, False when it was loaded
 
 
+def algo_fingerprint(algo: AlgoConfig) -> dict:
+    """The learner's settings; ``history`` and the residual's only when set, so the memoryless,
+    plain learners' entries (the shipped zoo's) keep their keys."""
+    out = dataclasses.asdict(algo)
+    if not algo.history:
+        del out["history"]
+    if not algo.residual:
+        del out["residual"], out["residual_bound"]
+    return out
+
+
 def training_fingerprint(cfg: RunConfig) -> dict:
     """Everything the trained policy depends on, and nothing else."""
     p = cfg.plant
@@ -60,8 +71,7 @@ def training_fingerprint(cfg: RunConfig) -> dict:
     train = {k: v for k, v in dataclasses.asdict(cfg.train).items() if k not in _NOT_HASHED}
     fp = {
         "version": CACHE_VERSION,
-        # algo.history only when set: the memoryless learners' entries (the shipped zoo's) keep their keys
-        "algo": {k: v for k, v in dataclasses.asdict(cfg.algo).items() if k != "history" or v},
+        "algo": algo_fingerprint(cfg.algo),
         "seed": cfg.seed,
         "train": train,
         "plant": plant,
@@ -105,9 +115,10 @@ def load_policy(path: str | Path) -> tuple[Actor, dict]:
         raise PolicyCacheError(f"{meta_file}: unreadable ({e})") from None
     if _sha256(weights) != meta.get("actor_sha256"):
         raise PolicyCacheError(f"{weights}: checksum mismatch; the entry is damaged, delete {entry}")
-    t = meta["fingerprint"]["train"]
+    t, a = meta["fingerprint"]["train"], meta["fingerprint"]["algo"]
     meta.setdefault("algo", _algo_name(meta["fingerprint"]))
-    actor = Actor(meta["n"], meta["m"], u_max=t["u_max"], obs_scale=t["obs_scale"], last_init=None)
+    bound = a["residual_bound"] if a.get("residual") else t["u_max"]  # RunConfig.action_bound
+    actor = Actor(meta["n"], meta["m"], u_max=bound, obs_scale=t["obs_scale"], last_init=None)
     try:
         actor.load_state_dict(torch.load(weights, weights_only=True))
     except Exception as e:  # noqa: BLE001 - any failure to read weights is a damaged entry

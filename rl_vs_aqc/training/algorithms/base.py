@@ -64,15 +64,19 @@ def dims(cfg: RunConfig, env: EnvBase) -> tuple[int, int]:
     return env.observation_spec[obs_key(cfg)].shape[-1], env.action_spec.shape[-1]
 
 
+def last_init(cfg: RunConfig) -> float:
+    """The range ±init of the actor's last layer: ``train.last_init``, or 0 for a residual learner, so
+    its correction π starts at exactly 0 and the untrained loop is its prior's (``algo.residual``)."""
+    return 0.0 if cfg.algo.residual else cfg.train.last_init
+
+
 def make_critic(cfg: RunConfig, n: int, m: int) -> ValueOperator:
     """The paper's critic (eq:critic) as Q(observation, action), on ``cfg.device`` (its weights
     drawn on the CPU, so every device starts from the same ones)."""
-    t = cfg.train
-    critic = Critic(n, m, u_max=t.u_max, obs_scale=t.obs_scale).to(cfg.device)
+    critic = Critic(n, m, u_max=cfg.action_bound, obs_scale=cfg.train.obs_scale).to(cfg.device)
     return ValueOperator(critic, in_keys=[obs_key(cfg), "action"])
 
 
 def make_actor(cfg: RunConfig, n: int, m: int) -> Actor:
     """The paper's actor (eq:actor), on ``cfg.device`` (drawn on the CPU, like the critic)."""
-    t = cfg.train
-    return Actor(n, m, u_max=t.u_max, obs_scale=t.obs_scale, last_init=t.last_init).to(cfg.device)
+    return Actor(n, m, u_max=cfg.action_bound, obs_scale=cfg.train.obs_scale, last_init=last_init(cfg)).to(cfg.device)

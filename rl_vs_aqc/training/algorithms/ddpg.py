@@ -63,7 +63,7 @@ class Update(StackedUpdate):
         self.critic_opt = self.adam([(self.stacks["critic"].tensors(), t.lr_critic)])
         self.opts = [self.actor_opt, self.critic_opt]
         self.follow(("actor", "t_actor"), ("critic", "t_critic"))
-        self.gamma, self.tau, self.u_max, self.obs_scale = t.gamma, t.tau, t.u_max, t.obs_scale
+        self.gamma, self.tau, self.u_max, self.obs_scale = t.gamma, t.tau, cfg.action_bound, t.obs_scale
         self._losses = self.compiled(self.losses)
 
     def parts(self, agent: Agent) -> dict[str, dict[str, Tensor]]:

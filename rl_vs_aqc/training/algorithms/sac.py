@@ -29,7 +29,7 @@ from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 
 from rl_vs_aqc.config import AlgoConfig, ConfigError, RunConfig
 from rl_vs_aqc.controllers.networks import Actor, _linear
-from rl_vs_aqc.training.algorithms.base import Agent, dims, make_critic, obs_key
+from rl_vs_aqc.training.algorithms.base import Agent, dims, last_init, make_critic, obs_key
 from rl_vs_aqc.training.stacked import (
     Batch,
     StackedUpdate,
@@ -87,12 +87,13 @@ def build(cfg: RunConfig, env: EnvBase) -> Agent:
     t, a = cfg.train, cfg.algo
     assert isinstance(a, SACConfig)
     n, m = dims(cfg, env)
-    net = GaussianActor(n, m, t.u_max, t.obs_scale, t.last_init).to(cfg.device)
+    net = GaussianActor(n, m, cfg.action_bound, t.obs_scale, last_init(cfg)).to(cfg.device)
     head = TensorDictModule(nn.Sequential(net, NormalParamExtractor(scale_mapping=f"biased_softplus_{a.init_scale}")),
                             in_keys=[obs_key(cfg)], out_keys=["loc", "scale"])
     actor = ProbabilisticActor(head, in_keys=["loc", "scale"], spec=env.action_spec.clone(),
                                distribution_class=TanhNormal,
-                               distribution_kwargs={"low": -t.u_max, "high": t.u_max}, return_log_prob=False)
+                               distribution_kwargs={"low": -cfg.action_bound, "high": cfg.action_bound},
+                               return_log_prob=False)
     loss = SACLoss(actor, make_critic(cfg, n, m), num_qvalue_nets=2, loss_function="l2",
                    alpha_init=a.alpha_init, target_entropy=-float(m) if a.target_entropy is None else a.target_entropy)
     loss.make_value_estimator(ValueEstimators.TD0, gamma=t.gamma)
@@ -126,7 +127,7 @@ class Update(StackedUpdate):
         self.extract = NormalParamExtractor(scale_mapping=f"biased_softplus_{a.init_scale}")
         self.entropy = float(agents[0].loss.target_entropy)
         self.m = self.stacks["actor"].stacked[self.names["out.weight"]].shape[1] // 2
-        self.gamma, self.tau, self.u_max, self.obs_scale = t.gamma, t.tau, t.u_max, t.obs_scale
+        self.gamma, self.tau, self.u_max, self.obs_scale = t.gamma, t.tau, cfg.action_bound, t.obs_scale
         if "t_actor" in self.stacks:  # the averages follow the trunk (the same tensors in the same order)
             actor, average = self.stacks["actor"], self.stacks["t_actor"]
             assert [actor.spans[self.names[k]] for k in average.spans] == list(average.spans.values())

@@ -50,7 +50,7 @@ def build(cfg: RunConfig, env: EnvBase) -> Agent:
     # its buffers stay on the CPU, where it draws its noise (then moved to the action's device)
     noise = AdditiveGaussianModule(spec=env.action_spec.clone(), sigma_init=1.0, sigma_end=1.0,
                                    annealing_num_steps=1, std=a.expl_sigma, safe=True)
-    loss = TD3Loss(actor, make_critic(cfg, n, m), bounds=(-t.u_max, t.u_max), num_qvalue_nets=2,
+    loss = TD3Loss(actor, make_critic(cfg, n, m), bounds=(-cfg.action_bound, cfg.action_bound), num_qvalue_nets=2,
                    policy_noise=a.policy_noise, noise_clip=a.noise_clip, loss_function="l2",
                    delay_actor=True, delay_qvalue=True)
     loss.make_value_estimator(ValueEstimators.TD0, gamma=t.gamma)

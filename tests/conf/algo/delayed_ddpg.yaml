@@ -6,4 +6,6 @@ updates_per_frame: null
 quick_frames: 80000
 quick_restart_at: 24000
 history: 0
+residual: null
+residual_bound: 10.0
 actor_every: 2

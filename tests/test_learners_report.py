@@ -92,10 +92,10 @@ def test_rows_train_on_the_distributions_they_name():
     def compose(ov):
         return compose_raw(*ov)
     spec, base, _, rows = learners.compose_rows(compose, ["learners.alpha2=[1,4]", "learners.p_bar=[0,0.2]"])
-    assert base.controllers == ("aqc", "ac") and len(rows) == 15 and base.train_seeds == tuple(range(10))
+    assert base.controllers == ("aqc", "ac") and len(rows) == 17 and base.train_seeds == tuple(range(10))
     by = {(r.algo, r.distribution): r.cfg for r in rows if not r.variant}
     # the yaml's variants: SAC (and DDPG) on alpha2_loss with 4 and 16 frames of memory, each its own run
-    memory = {(r.algo, r.variant): r for r in rows if r.variant}
+    memory = {(r.algo, r.variant): r for r in rows if r.variant.startswith("history")}
     assert sorted(memory) == [("ddpg", "history4"), ("sac", "history16"), ("sac", "history4")]
     assert base.algo.history == 0
     for (algo, label), r in memory.items():
@@ -104,6 +104,13 @@ def test_rows_train_on_the_distributions_they_name():
         assert r.cfg.algo.history == k and r.cfg.algo.name == algo and r.cfg.train.p_bar == [0.0, 0.2]
         assert r.cfg.scenario == f"learners_{r.name}"
     assert all(r.cfg.algo.history == 0 for r in rows if not r.variant)
+    # and AQC as a prior: SAC and DDPG correcting AQC's command on alpha2_loss
+    residual = {r.algo: r for r in rows if r.variant == "residual"}
+    assert sorted(residual) == ["ddpg", "sac"]
+    for algo, r in residual.items():
+        assert (r.cfg.algo.residual, r.cfg.algo.history, r.cfg.action_bound) == ("aqc", 0, 10.0)
+        assert r.cfg.train.p_bar == [0.0, 0.2] and r.name == f"{algo}_alpha2_loss_residual"
+    assert not any(r.cfg.algo.residual for r in rows if r.variant != "residual")
     for algo in ("ddpg", "td3", "sac"):
         nom, a2, loss, ack = (by[algo, d] for d in learners.DISTRIBUTIONS)
         assert all(c.algo.name == algo and c.controllers == (algo,) for c in (nom, a2, loss, ack))
@@ -156,7 +163,7 @@ def test_learners_report_is_recomputed_from_its_records(tmp_path):
     p = subprocess.run([sys.executable, "report.py", "--out", str(out), "experiment=learners", *TINY_TRAIN,
                         "seeds=[0,1]", "eval.n_seeds=3", "alpha2=[1,2,3]", "p_bar=[0,0.3]", "t_d=[10,20]",
                         "eval.horizon=80", "learners.algos=[ddpg,sac]", "learners.distributions=[nominal,alpha2_loss]",
-                        "~learners.variants.history4", "~learners.variants.history16",  # a cheaper variant instead
+                        "~learners.variants.history4", "~learners.variants.history16", "~learners.variants.residual",
                         "+learners.variants.h2={algos:[ddpg],distributions:[nominal],overrides:['algo.history=2','seeds=[1]']}",
                         f"policy_cache={tmp_path / 'policies'}"], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-3000:]

@@ -7,6 +7,7 @@ only orders them.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 from rl_vs_aqc.config import RunConfig
@@ -47,8 +48,10 @@ def run(cfg: RunConfig, out_dir: Path, resolved: dict | None = None, progress_ba
         logger = write_outputs(cfg, ev, result, out_dir, staged, resolved)
         log_hparams(logger, run_hparams(cfg, overrides or []), run_summary(result["records"], result["summary"]))
         if cfg.experiment is not None:
-            write_experiment(cfg, ev, out_dir, logger, resolved=resolved, certificates=result.get("certificates"),
-                             learned=learned)
+            paths = write_experiment(cfg, ev, out_dir, logger, resolved=resolved,
+                                     certificates=result.get("certificates"), learned=learned)
+            if "tune_json" in paths:  # experiment=tune: the trial's objective, for the sweeper
+                result["tune"] = json.loads(paths["tune_json"].read_text())
         logger.experiment.close()  # every event on disk
     if cfg.experiment == "fig5":
         run(nominal_config(cfg), out_dir / "nominal", progress_bar=progress_bar)

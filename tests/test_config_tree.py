@@ -17,7 +17,7 @@ OPTIONS = [(g, p.stem) for g in GROUPS for p in sorted((CONF / g).glob("*.yaml")
 
 def test_the_tree_has_the_groups_and_options_the_docs_name():
     assert GROUPS == ["algo", "channel", "controller", "eval", "experiment", "plant", "quantizer", "scenario", "train"]
-    assert {o for g, o in OPTIONS if g == "experiment"} == {"fig5", "fig6", "table1", "sensitivity", "learners"}
+    assert {o for g, o in OPTIONS if g == "experiment"} == {"fig5", "fig6", "table1", "sensitivity", "learners", "tune"}
     assert len(OPTIONS) >= 25
 
 
@@ -34,7 +34,7 @@ def test_every_group_option_composes_and_validates(group, option):
         assert cfg.channel.model == option
 
 
-@pytest.mark.parametrize("experiment", ["fig5", "fig6", "table1", "sensitivity", "learners"])
+@pytest.mark.parametrize("experiment", ["fig5", "fig6", "table1", "sensitivity", "learners", "tune"])
 @pytest.mark.parametrize("train", ["quick", "paper"])
 def test_every_experiment_validates_with_every_train_preset_and_learner(experiment, train):
     for algo in ("ddpg", "td3", "sac"):

@@ -262,12 +262,12 @@ def test_algorithm_and_distribution_enter_the_cache_key(tmp_path):
         compose_cfg(tmp_path, "train.observe_ack=true")[0])}
     assert len(keys) == 7
     # every value of the train and algo groups, at its default or not, but those that cannot change
-    # the trained policy (resume, checkpoint_every, jobs) and train.compile, algo.history and
-    # algo.residual(_bound), which name themselves only when set (the other entries, the zoo's among
-    # them, keep their keys)
+    # the trained policy (resume, checkpoint_every, jobs, algo.search: what a tuning may vary) and
+    # train.compile, algo.history, algo.hidden and algo.residual(_bound), which name themselves only
+    # when not the paper's (the other entries, the zoo's among them, keep their keys)
     fp = training_fingerprint(base)
     assert fp["algo"] == {k: v for k, v in dataclasses.asdict(base.algo).items()
-                          if k not in ("history", "residual", "residual_bound")}
+                          if k not in ("history", "hidden", "residual", "residual_bound", "search")}
     assert fp["algo"]["name"] == "ddpg"
     assert set(fp["train"]) == {f.name for f in dataclasses.fields(base.train)} - {
         "resume", "checkpoint_every", "jobs", "compile"}
@@ -502,3 +502,26 @@ def test_the_buffer_holds_what_a_training_writes_and_trains_as_a_full_size_one(t
         assert torch.equal(v, wide.actor.state_dict()[k]), k
     assert [{k: v for k, v in r.items() if k != "seconds"} for r in capped.curve] == [
         {k: v for k, v in r.items() if k != "seconds"} for r in wide.curve]
+
+
+@pytest.mark.parametrize("algo", ["ddpg", "td3", "sac"])
+def test_the_hidden_width_sizes_every_network_and_names_itself_when_not_the_papers(tmp_path, algo):
+    """``algo.hidden`` = h: the actor x → h → m (SAC's head 2m), the critic's state path 2h → h and its
+    action path h; the cache key names h only when it is not the paper's 25, and the entry loads
+    back with its width (a loader that assumed 25 fails)."""
+    from rl_vs_aqc.training.policy_cache import load_policy
+
+    base, _ = compose_cfg(tmp_path, "scenario=rl", f"algo={algo}")
+    cfg, _ = compose_cfg(tmp_path, "scenario=rl", f"algo={algo}", "algo.hidden=7", *TINY_TRAIN, "train.restart_at=0")
+    assert "hidden" not in training_fingerprint(base)["algo"] and training_fingerprint(cfg)["algo"]["hidden"] == 7
+    agent = learner(cfg).build(cfg, make_train_env(cfg, _design(cfg)))
+    shapes = sorted(tuple(p.shape[-2:]) for p in agent.loss.parameters() if p.dim() >= 2)
+    m = 2 if algo == "sac" else 1
+    assert (7, 2) in shapes and (m, 7) in shapes and (14, 2) in shapes and (7, 14) in shapes and (7, 1) in shapes
+    assert all(w in (1, 2, 7, 14) for s in shapes for w in s)
+    entry = get_policy(cfg, _design(cfg), progress_bar=False)
+    actor, _ = load_policy(entry.path)
+    assert actor.hidden.out_features == 7
+    torch.testing.assert_close(actor(torch.ones(3, 2)), entry.actor(torch.ones(3, 2)))
+    with pytest.raises(ConfigError, match=r"algo\.hidden"):
+        validate(compose_raw("scenario=rl", f"algo={algo}", "algo.hidden=0"))

@@ -13,5 +13,9 @@ average_actor: true        # keep a Polyak average of the actor (τ = train.tau)
 quick_frames: 80000        # the quick preset's train.frames for this learner
 quick_restart_at: 24000     # and its train.restart_at
 history: 0                 # k > 0: the learner observes its last k [x, η, ηv] (algo.history=4)
+hidden: 25                 # the actor's hidden width h (paper); the critic's state path 2h → h, action path h
 residual: null             # aqc: u = u_AQC + π, AQC's adaptation in the loop, π a correction (algo.residual=aqc)
 residual_bound: 10.0       # |π| ≤ this with algo.residual: the size of the stabilizing commands |K_g x| at x0 ∈ [−2, 2]²
+search:                    # experiment=tune: this learner's own keys beside the shared ones (conf/experiment/tune.yaml)
+  algo.alpha_init: tag(log, interval(0.01, 1.0))     # initial temperature: how much it explores at first
+  algo.init_scale: tag(log, interval(0.01, 0.3))     # initial std before the tanh (× the action bound)

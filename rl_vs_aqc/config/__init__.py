@@ -40,7 +40,8 @@ __all__ = ["AlgoConfig", "ChannelConfig", "ConfigError", "ControllerConfig", "Ev
 CONF = Path(__file__).resolve().parents[2] / "conf"   # the package's Hydra config tree
 MODEL_CONTROLLERS = ("aqc", "ac")      # every other controller is a learner: conf/algo/<name>.yaml
 PAPER_EXPERIMENTS = ("fig5", "fig6", "table1", "sensitivity")   # make report
-EXPERIMENTS = (*PAPER_EXPERIMENTS, "learners")  # learners: python report.py experiment=learners
+EXPERIMENTS = (*PAPER_EXPERIMENTS, "learners", "tune")  # learners: python report.py experiment=learners;
+#                                                           tune: python train.py -m experiment=tune algo=<name>
 AUTO_TRAJECTORIES = 10_000  # eval.trajectories=auto keeps them for runs of at most this many rollouts
 AUTO_FUSED = 20_000  # eval.fused=auto runs AQC or AC through the fused step from this many rollouts
 
@@ -138,8 +139,17 @@ def run_name(scenario: str, p_bar: Any, seed: Any) -> str:
     return f"{scenario}_p{'-'.join(f'{p:g}' if isinstance(p, (int, float)) else str(p) for p in items)}_s{seed}"
 
 
-if not OmegaConf.has_resolver("run_name"):
-    OmegaConf.register_new_resolver("run_name", run_name)
+def sqlite_storage(directory: str, name: str) -> str:
+    """``sqlite:///<directory>/<name>``, the directory made first (a sweep's Optuna study is created
+    before Hydra makes the sweep dir)."""
+    path = Path(directory).absolute()
+    path.mkdir(parents=True, exist_ok=True)
+    return f"sqlite:///{path / name}"
+
+
+for _name, _fn in (("run_name", run_name), ("sqlite_storage", sqlite_storage)):
+    if not OmegaConf.has_resolver(_name):
+        OmegaConf.register_new_resolver(_name, _fn)
 
 
 # ---------------------------------------------------------------------- the run
@@ -332,7 +342,11 @@ def load_algo(name: str) -> AlgoConfig:
     path = CONF / "algo" / f"{name}.yaml"
     if not path.is_file():
         raise ConfigError("algo", name, f"must be a learner of conf/algo/ ({', '.join(learner_names())})")
-    return validate_algo(OmegaConf.to_container(OmegaConf.load(path), resolve=True))
+    raw = OmegaConf.to_container(OmegaConf.load(path), resolve=True)
+    if "defaults" in raw:  # a tuned recipe (experiment=tune): its training values come with it
+        raise ConfigError("algo", name, f"sets training values too (a tuned recipe): select it with algo={name} "
+                          "(or learners.algos), not beside another learner")
+    return validate_algo(raw)
 
 
 def _check_policy_observation(policy: str, train: TrainConfig, algo: AlgoConfig) -> None:

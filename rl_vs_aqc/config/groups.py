@@ -273,14 +273,17 @@ class AlgoConfig:
     quick_frames: int                 # the quick preset's train.frames for this learner
     quick_restart_at: int             # and its train.restart_at
     history: int                      # k: observe the last k frames [x, η, ηv] (0: x(k) alone, the paper's)
+    hidden: int                       # the actor's hidden width h (25, the paper's); the critic's 2h and h
     residual: str | None              # "aqc": u = u_AQC + π, the learner a bounded correction (null: u = π)
     residual_bound: float             # |π| ≤ this with algo.residual (the learner's action bound then)
+    search: dict[str, str]            # experiment=tune: the learner's own keys and their Optuna ranges
 
     def check(self) -> None:
         """What the fields' types cannot say (ranges, relations): ``ConfigError`` naming the key."""
         if self.updates_per_frame is not None and number("algo.updates_per_frame", self.updates_per_frame) <= 0:
             raise ConfigError("algo.updates_per_frame", self.updates_per_frame, "must be > 0 (or null)")
         at_least("algo", self, ("quick_frames", "quick_restart_at", "history"), 0, whole=True)
+        at_least("algo", self, ("hidden",), 1, whole=True)
         if self.residual not in RESIDUAL_PRIORS:
             raise ConfigError("algo.residual", self.residual, "must be null or one of "
                               + ", ".join(p for p in RESIDUAL_PRIORS if p))

@@ -13,9 +13,11 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
+PAPER_HIDDEN = 25  # the actor's hidden width (eq:actor); the critic's state path is twice it
+
 
 class Actor(nn.Module):
-    def __init__(self, n: int = 2, m: int = 1, hidden: int = 25, u_max: float = 100.0,
+    def __init__(self, n: int = 2, m: int = 1, hidden: int = PAPER_HIDDEN, u_max: float = 100.0,
                  obs_scale: float = 0.1, last_init: float = 3e-3):
         super().__init__()
         self.hidden = nn.Linear(n, hidden)
@@ -61,7 +63,7 @@ class Actor(nn.Module):
 
 
 class Critic(nn.Module):
-    def __init__(self, n: int = 2, m: int = 1, state_hidden: int = 50, common: int = 25,
+    def __init__(self, n: int = 2, m: int = 1, state_hidden: int = 2 * PAPER_HIDDEN, common: int = PAPER_HIDDEN,
                  u_max: float = 100.0, obs_scale: float = 0.1):
         super().__init__()
         self.state1 = nn.Linear(n, state_hidden)

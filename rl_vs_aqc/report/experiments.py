@@ -6,6 +6,7 @@ also logged to the run's TensorBoard as images.
 - fig6: ``fig6.png``.
 - table1: ``table1.md``/``.csv`` (η ≡ 1), ``table1_loss.md``/``.csv`` (p̄ > 0), ``robustness.png``.
 - sensitivity: ``sensitivity.csv``/``.md``/``.json``/``.png`` (:mod:`rl_vs_aqc.report.sensitivity`).
+- tune: ``tune.json``, the trial's validation objective and its cells (:mod:`rl_vs_aqc.report.tune`).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from torchrl.record.loggers import TensorboardLogger
 
 from rl_vs_aqc.config import RunConfig, validate_spec
 from rl_vs_aqc.file_formats import atomic_write, write_json, write_text
-from rl_vs_aqc.report import figures, stats, tables
+from rl_vs_aqc.report import figures, stats, tables, tune
 from rl_vs_aqc.report import sensitivity as sens
 from rl_vs_aqc.run.certify import check_against_simulation, table_rows
 from rl_vs_aqc.run.evaluate import evaluate
@@ -132,4 +133,7 @@ def write_experiment(cfg: RunConfig, ev, out_dir: Path, logger: TensorboardLogge
         return write_table1(ev.records, out_dir, logger, rows)
     if cfg.experiment == "sensitivity":
         return write_sensitivity(cfg, ev, out_dir, (resolved or {}).get("sensitivity"), logger)
+    if cfg.experiment == "tune":
+        write_json(out_dir / "tune.json", tune.validation(ev.records))
+        return {"tune_json": out_dir / "tune.json"}
     raise ValueError(f"unknown experiment {cfg.experiment!r}")

@@ -240,7 +240,7 @@ class Progress:
     def result(self, t: TrainConfig, actor: Actor, K_g: list[float], n_state: int | None = None) -> TrainResult:
         """The kept actor (the current one if none was evaluated) as the training's result."""
         n, m = actor.hidden.in_features, actor.out.out_features
-        best = Actor(n, m, u_max=actor.u_max, obs_scale=t.obs_scale, last_init=None)
+        best = Actor(n, m, hidden=actor.hidden.out_features, u_max=actor.u_max, obs_scale=t.obs_scale, last_init=None)
         best.load_state_dict(self.best_actor or actor.state_dict())
         mu0, J0 = policy_at_origin(best, n_state)
         return TrainResult(actor=best, best=self.best, curve=self.curve, frames=self.frames, updates=self.updates,

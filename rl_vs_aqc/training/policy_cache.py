@@ -26,7 +26,7 @@ from filelock import FileLock
 
 from rl_vs_aqc import zoo
 from rl_vs_aqc.config import AlgoConfig, RunConfig, is_learner
-from rl_vs_aqc.controllers.networks import Actor
+from rl_vs_aqc.controllers.networks import PAPER_HIDDEN, Actor
 from rl_vs_aqc.design import AQCDesign
 from rl_vs_aqc.envs.build import nominal_design
 from rl_vs_aqc.file_formats import write_json
@@ -51,11 +51,14 @@ class PolicyEntry:
 
 
 def algo_fingerprint(algo: AlgoConfig) -> dict:
-    """The learner's settings; ``history`` and the residual's only when set, so the memoryless,
-    plain learners' entries (the shipped zoo's) keep their keys."""
+    """The learner's settings; ``history``, ``hidden`` and the residual's only when not the paper's
+    (0, 25, none), so the memoryless, plain learners' entries (the shipped zoo's) keep their keys."""
     out = dataclasses.asdict(algo)
+    del out["search"]  # what experiment=tune may vary, not a setting of this training
     if not algo.history:
         del out["history"]
+    if algo.hidden == PAPER_HIDDEN:
+        del out["hidden"]
     if not algo.residual:
         del out["residual"], out["residual_bound"]
     return out
@@ -118,7 +121,8 @@ def load_policy(path: str | Path) -> tuple[Actor, dict]:
     t, a = meta["fingerprint"]["train"], meta["fingerprint"]["algo"]
     meta.setdefault("algo", _algo_name(meta["fingerprint"]))
     bound = a["residual_bound"] if a.get("residual") else t["u_max"]  # RunConfig.action_bound
-    actor = Actor(meta["n"], meta["m"], u_max=bound, obs_scale=t["obs_scale"], last_init=None)
+    actor = Actor(meta["n"], meta["m"], hidden=a.get("hidden", PAPER_HIDDEN), u_max=bound, obs_scale=t["obs_scale"],
+                  last_init=None)
     try:
         actor.load_state_dict(torch.load(weights, weights_only=True))
     except Exception as e:  # noqa: BLE001 - any failure to read weights is a damaged entry

@@ -73,10 +73,13 @@ def last_init(cfg: RunConfig) -> float:
 def make_critic(cfg: RunConfig, n: int, m: int) -> ValueOperator:
     """The paper's critic (eq:critic) as Q(observation, action), on ``cfg.device`` (its weights
     drawn on the CPU, so every device starts from the same ones)."""
-    critic = Critic(n, m, u_max=cfg.action_bound, obs_scale=cfg.train.obs_scale).to(cfg.device)
+    h = cfg.algo.hidden
+    critic = Critic(n, m, state_hidden=2 * h, common=h, u_max=cfg.action_bound, obs_scale=cfg.train.obs_scale)
+    critic = critic.to(cfg.device)
     return ValueOperator(critic, in_keys=[obs_key(cfg), "action"])
 
 
 def make_actor(cfg: RunConfig, n: int, m: int) -> Actor:
     """The paper's actor (eq:actor), on ``cfg.device`` (drawn on the CPU, like the critic)."""
-    return Actor(n, m, u_max=cfg.action_bound, obs_scale=cfg.train.obs_scale, last_init=last_init(cfg)).to(cfg.device)
+    return Actor(n, m, hidden=cfg.algo.hidden, u_max=cfg.action_bound, obs_scale=cfg.train.obs_scale,
+                 last_init=last_init(cfg)).to(cfg.device)

@@ -63,9 +63,9 @@ class SACConfig(AlgoConfig):
 class GaussianActor(nn.Module):
     """The paper's actor trunk with 2m outputs: (loc, pre-scale), before TanhNormal."""
 
-    def __init__(self, n: int, m: int, u_max: float, obs_scale: float, last_init: float | None):
+    def __init__(self, n: int, m: int, u_max: float, obs_scale: float, last_init: float | None, hidden: int):
         super().__init__()
-        trunk = Actor(n, 2 * m, u_max=u_max, obs_scale=obs_scale, last_init=last_init)
+        trunk = Actor(n, 2 * m, hidden=hidden, u_max=u_max, obs_scale=obs_scale, last_init=last_init)
         self.hidden, self.out = trunk.hidden, trunk.out
         self.m, self.u_max, self.obs_scale = m, u_max, obs_scale
 
@@ -75,7 +75,8 @@ class GaussianActor(nn.Module):
     def deterministic(self) -> Actor:
         """u_max·tanh(loc(x)) as an :class:`Actor` (a copy of the trunk and the loc rows)."""
         n = self.hidden.in_features
-        actor = Actor(n, self.m, u_max=self.u_max, obs_scale=self.obs_scale, last_init=None)
+        actor = Actor(n, self.m, hidden=self.hidden.out_features, u_max=self.u_max, obs_scale=self.obs_scale,
+                      last_init=None)
         with torch.no_grad():
             actor.hidden.load_state_dict(self.hidden.state_dict())
             actor.out.weight.copy_(self.out.weight[: self.m])
@@ -87,7 +88,7 @@ def build(cfg: RunConfig, env: EnvBase) -> Agent:
     t, a = cfg.train, cfg.algo
     assert isinstance(a, SACConfig)
     n, m = dims(cfg, env)
-    net = GaussianActor(n, m, cfg.action_bound, t.obs_scale, last_init(cfg)).to(cfg.device)
+    net = GaussianActor(n, m, cfg.action_bound, t.obs_scale, last_init(cfg), a.hidden).to(cfg.device)
     head = TensorDictModule(nn.Sequential(net, NormalParamExtractor(scale_mapping=f"biased_softplus_{a.init_scale}")),
                             in_keys=[obs_key(cfg)], out_keys=["loc", "scale"])
     actor = ProbabilisticActor(head, in_keys=["loc", "scale"], spec=env.action_spec.clone(),

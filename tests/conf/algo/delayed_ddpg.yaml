@@ -6,6 +6,8 @@ updates_per_frame: null
 quick_frames: 80000
 quick_restart_at: 24000
 history: 0
+hidden: 25
 residual: null
 residual_bound: 10.0
+search: {}
 actor_every: 2

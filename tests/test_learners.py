@@ -504,7 +504,8 @@ def test_the_buffer_holds_what_a_training_writes_and_trains_as_a_full_size_one(t
         {k: v for k, v in r.items() if k != "seconds"} for r in wide.curve]
 
 
-@pytest.mark.parametrize("algo", ["ddpg", "td3", "sac"])
+@pytest.mark.parametrize("algo", ["ddpg", pytest.param("td3", marks=pytest.mark.slow),
+                                  pytest.param("sac", marks=pytest.mark.slow)])
 def test_the_hidden_width_sizes_every_network_and_names_itself_when_not_the_papers(tmp_path, algo):
     """``algo.hidden`` = h: the actor x → h → m (SAC's head 2m), the critic's state path 2h → h and its
     action path h; the cache key names h only when it is not the paper's 25, and the entry loads

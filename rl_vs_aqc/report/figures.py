@@ -146,13 +146,17 @@ def robustness(grid: dict[tuple, Cell], controllers: tuple[str, ...] = ("ddpg", 
     return fig
 
 
-def robustness_maps(panels: dict[str, dict[tuple, Cell]], algos: list[str], distributions: list[str]) -> Figure:
+def robustness_maps(panels: dict[str, dict[tuple, Cell]], algos: list[str], distributions: list[str],
+                    extra: list[str] = ()) -> Figure:
     """``learners.png``: a P(✓) map over α2 × p̄ per learner (row) and training distribution (column),
-    over training seeds × channel seeds, and AQC's and AC's in the last row. ``panels`` maps
+    over training seeds × channel seeds; the ``extra`` panels (the variants' rows) after them, a row
+    of as many as there are columns; AQC's and AC's in the last row. ``panels`` maps
     ``"<algo>/<distribution>"`` (and ``"aqc"``, ``"ac"``) to its cells, keyed by that name."""
     base = [c for c in ("aqc", "ac") if c in panels]
-    ncol = max(len(distributions), len(base))
-    nrow = len(algos) + (1 if base else 0)
+    extra = [k for k in extra if k in panels]
+    ncol = max(len(distributions), len(base), 1)
+    n_extra = -(-len(extra) // ncol)
+    nrow = len(algos) + n_extra + (1 if base else 0)
     alphas, p_bars = _axes_of(next(iter(panels.values())))
     fig, axes = plt.subplots(nrow, ncol, figsize=(2.3 * ncol + 1.2, (0.2 * len(alphas) + 1.0) * nrow),
                              sharey=True, squeeze=False)
@@ -166,6 +170,13 @@ def robustness_maps(panels: dict[str, dict[tuple, Cell]], algos: list[str], dist
                 axes[i, j].axis("off")
         for j in range(len(distributions), ncol):
             axes[i, j].axis("off")
+    for k in range(n_extra * ncol):
+        ax = axes[len(algos) + k // ncol, k % ncol]
+        if k < len(extra):
+            algo, dist = extra[k].split("/")
+            im = _map_panel(ax, panels[extra[k]], extra[k], alphas, p_bars, f"{algo.upper()}\n{dist}")
+        else:
+            ax.axis("off")
     for j in range(ncol):
         if base and j < len(base):
             im = _map_panel(axes[-1, j], panels[base[j]], base[j], alphas, p_bars, NAMES[base[j]])

@@ -72,9 +72,9 @@ class LearnersSpec:
         keys = [(a, d, "") for a in self.algos for d in self.distributions]
         return keys + [(a, d, v) for v, f in self.variants.items() for a in f.algos for d in f.distributions]
 
-    def panel_rows(self) -> list[str]:
-        """The figure's rows: each algorithm, then each variant's algorithms (``<algo>+<label>``)."""
-        return [*self.algos, *(f"{a}+{v}" for v, f in self.variants.items() for a in f.algos)]
+    def variant_panels(self) -> list[str]:
+        """The figure's panels after the algorithms × distributions grid: each variant's rows."""
+        return [panel(a, d, v) for a, d, v in self.row_keys() if v]
 
 
 def row_name(algo: str, distribution: str, variant: str = "") -> str:
@@ -477,7 +477,7 @@ def write_outputs(out: Path, rows: list[dict], maps: dict, loss_levels: list[flo
     dists = [d for d in DISTRIBUTIONS if d in spec.distributions
              or any(d in v.distributions for v in spec.variants.values())]
     fig = figures.robustness_maps({k: stats.cells([{**r, "controller": k} for r in recs]) for k, recs in maps.items()},
-                                  spec.panel_rows(), dists)
+                                  list(spec.algos), dists, spec.variant_panels())
     with atomic_write(paths["png"]) as tmp:
         fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)

@@ -46,6 +46,7 @@ def test_a_validation_grid_touching_a_test_grid_is_refused(override, key):
         tune.check_disjoint(val, {name: _cfg(f"experiment={name}") for name in TESTS})
 
 
+@pytest.mark.slow  # make test stays under 4 minutes; .ci/run runs the slow tests after it
 def test_the_cli_refuses_it_before_a_trial_trains(tmp_path):
     p = subprocess.run([sys.executable, "train.py", "-m", "experiment=tune", "algo=ddpg", "alpha2=[3]",
                         f"hydra.sweep.dir={tmp_path / 'sweep'}", f"policy_cache={tmp_path / 'policies'}"],

@@ -93,8 +93,8 @@ def make_env(cfg: RunConfig, grid: Grid, plants: Plants, design: AQCDesign, cont
     ``train.T_h`` and ``train.psi`` (the verdicts do not read it). A learner's action space is
     bounded by ``train.u_max``; it observes :func:`learner_observation`; a residual learner's
     (``algo.residual``) acts through :class:`ResidualPrior` with ``prior(B)``, the prior controller
-    for the plants of input matrices B (:func:`rl_vs_aqc.training.prior.aqc_prior`). It runs on
-    ``cfg.device``."""
+    for the plants of input matrices B (:func:`rl_vs_aqc.training.prior.residual_prior`), its action
+    bounded by ``algo.residual_bound``. It runs on ``cfg.device``."""
     q, dev = cfg.quantizer, torch.device(cfg.device)
     grid, plants, design = moved(grid, dev), moved(plants, dev), moved(design, dev)
     quantized = controller != "ac" and q.enabled

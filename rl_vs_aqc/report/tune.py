@@ -56,15 +56,11 @@ def _value(v):
 
 def validation(records: list[dict]) -> dict:
     """The objective: P(✓) of each (α2, p̄) over training seed × channel seed, and their mean."""
-    trials = stats.trials(records)
-    cells: dict[tuple, list[bool]] = {}
-    for (_, alpha2, p_bar, _, _), ok in trials.items():
-        cells.setdefault((alpha2, p_bar), []).append(ok)
-    rows = [{"alpha2": a, "p_bar": p, "p_check": sum(v) / len(v), "trials": len(v)}
-            for (a, p), v in sorted(cells.items())]
+    rows = [{"alpha2": c.alpha2, "p_bar": c.p_bar, "p_check": c.p, "trials": c.trials}
+            for _, c in sorted(stats.cells(records).items())]
     objective = sum(r["p_check"] for r in rows) / len(rows) if rows else math.nan
     return {"objective": objective, "cells": rows,
-            "train_seeds": sorted({t[3] for t in trials}, key=lambda s: -1 if s is None else s)}
+            "train_seeds": sorted({r.get("train_seed") for r in records}, key=lambda s: -1 if s is None else s)}
 
 
 def learner_search_space(cfg: DictConfig, trial) -> None:

@@ -101,9 +101,8 @@ class RunConfig:
 
     @property
     def action_bound(self) -> float:
-        """The learner's action bound: ``train.u_max`` (|u| ≤ 100, the paper's), or |π| ≤
-        ``algo.residual_bound`` for a residual learner (``algo.residual``)."""
-        return self.algo.residual_bound if self.algo.residual else self.train.u_max
+        """The learner's action bound (:func:`action_bound`)."""
+        return action_bound(self.train.u_max, self.algo.residual, self.algo.residual_bound)
 
     @property
     def train_seeds(self) -> tuple[int, ...]:
@@ -131,6 +130,12 @@ def register_schemas() -> None:
 
 
 register_schemas()
+
+
+def action_bound(u_max: float, residual: str | None, residual_bound: float) -> float:
+    """A learner's action bound: ``train.u_max`` (|u| ≤ 100, the paper's), or |π| ≤
+    ``algo.residual_bound`` for a residual learner (``algo.residual``)."""
+    return residual_bound if residual else u_max
 
 
 def run_name(scenario: str, p_bar: Any, seed: Any) -> str:

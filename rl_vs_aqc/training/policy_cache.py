@@ -25,7 +25,7 @@ import torch
 from filelock import FileLock
 
 from rl_vs_aqc import zoo
-from rl_vs_aqc.config import AlgoConfig, RunConfig, is_learner
+from rl_vs_aqc.config import AlgoConfig, RunConfig, action_bound, is_learner
 from rl_vs_aqc.controllers.networks import PAPER_HIDDEN, Actor
 from rl_vs_aqc.design import AQCDesign
 from rl_vs_aqc.envs.build import nominal_design
@@ -120,7 +120,7 @@ def load_policy(path: str | Path) -> tuple[Actor, dict]:
         raise PolicyCacheError(f"{weights}: checksum mismatch; the entry is damaged, delete {entry}")
     t, a = meta["fingerprint"]["train"], meta["fingerprint"]["algo"]
     meta.setdefault("algo", _algo_name(meta["fingerprint"]))
-    bound = a["residual_bound"] if a.get("residual") else t["u_max"]  # RunConfig.action_bound
+    bound = action_bound(t["u_max"], a.get("residual"), a.get("residual_bound"))
     actor = Actor(meta["n"], meta["m"], hidden=a.get("hidden", PAPER_HIDDEN), u_max=bound, obs_scale=t["obs_scale"],
                   last_init=None)
     try:

@@ -177,3 +177,19 @@ def test_the_gymnasium_training_task_is_the_residual_env():
     torch.testing.assert_close(torch.as_tensor(x1), A @ torch.as_tensor(x0), rtol=1e-6, atol=1e-6)
     x2, *_ = env.step([0.0])
     assert not torch.allclose(torch.as_tensor(x2), A @ torch.as_tensor(x1), atol=1e-4)
+
+
+def test_a_residual_entry_loads_back_with_its_bound(tmp_path):
+    """The cache's loader rebuilds a residual actor with |π| ≤ residual_bound, not train.u_max (an
+    actor rebuilt with 100 would command ten times the correction it was trained to)."""
+    from helpers import TINY_TRAIN
+
+    from rl_vs_aqc.training.policy_cache import get_policy, load_policy
+
+    cfg, _ = compose_cfg(tmp_path, "scenario=rl", "algo=ddpg", "algo.residual=aqc", "algo.residual_bound=3",
+                         *TINY_TRAIN, "train.restart_at=0")
+    entry = get_policy(cfg, nominal_design(cfg), progress_bar=False)
+    actor, _ = load_policy(entry.path)
+    assert actor.u_max == entry.actor.u_max == 3.0
+    x = torch.randn(16, 2)
+    torch.testing.assert_close(actor(x), entry.actor(x))

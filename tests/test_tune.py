@@ -46,6 +46,34 @@ def test_a_validation_grid_touching_a_test_grid_is_refused(override, key):
         tune.check_disjoint(val, {name: _cfg(f"experiment={name}") for name in TESTS})
 
 
+def test_a_continued_study_seeds_its_sampler_past_the_trials_it_holds(tmp_path):
+    """study_seed: the base on an empty study, base + its trials after; with the seed fixed instead,
+    a rerun's TPE start-up repeats the first run's draws (the defect this seed avoids)."""
+    from rl_vs_aqc.config import study_seed
+
+    storage = f"sqlite:///{tmp_path / 'optuna.db'}"
+    objective = lambda t: t.suggest_float("x", 0.0, 1.0)  # noqa: E731
+
+    def run(seed):
+        study = optuna.create_study(storage=storage, study_name="tune_td3", load_if_exists=True,
+                                    sampler=optuna.samplers.TPESampler(seed=seed))
+        study.optimize(objective, n_trials=2)
+        return [t.params["x"] for t in study.trials]
+
+    assert study_seed(storage, "tune_td3", 0) == 0
+    first = run(study_seed(storage, "tune_td3", 0))
+    assert study_seed(storage, "tune_td3", 0) == 2 and study_seed(storage, "other", 5) == 5
+    xs = run(study_seed(storage, "tune_td3", 0))
+    assert xs[:2] == first and len(set(xs)) == 4
+    assert run(0)[4:] == first  # a fixed seed draws the first run's values again
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("config", overrides=["experiment=tune", "algo=td3", f"hydra.sweep.dir={tmp_path}"],
+                      return_hydra_config=True)
+    assert cfg.hydra.sweeper.sampler.seed == 6  # what the sweep's TPE gets: the study holds 6 trials
+
+
 @pytest.mark.slow  # make test stays under 4 minutes; .ci/run runs the slow tests after it
 def test_the_cli_refuses_it_before_a_trial_trains(tmp_path):
     p = subprocess.run([sys.executable, "train.py", "-m", "experiment=tune", "algo=ddpg", "alpha2=[3]",
@@ -116,6 +144,8 @@ def test_a_sweep_scores_its_trials_resumes_its_study_and_writes_the_best(tmp_pat
     study = optuna.load_study(study_name="tune_ddpg", storage=f"sqlite:///{sweep / 'optuna.db'}")
     done = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
     assert len(done) == 4
+    draws = [tuple(sorted(t.params.items())) for t in done]
+    assert len(set(draws)) == 4  # the rerun drew new recipes, not the first run's again
     values = sorted(json.loads(f.read_text())["objective"] for f in sweep.glob("trial*/tune.json"))
     assert values == sorted(t.value for t in done)  # the resumed run's trials beside the first ones'
     cells = json.loads(next(sweep.glob("trial*/tune.json")).read_text())["cells"]

@@ -31,8 +31,8 @@ hydra:
     dir: outputs/tune/${algo.name}
     subdir: trial_${now:%Y%m%d-%H%M%S}_${hydra.job.num}   # a resumed sweep's trials beside the first ones'
   sweeper:
-    sampler:
-      seed: 0                   # TPE, reproducible
+    sampler:                    # TPE seeded 0 + the trials the study holds: reproducible, and a
+      seed: ${study_seed:${hydra.sweeper.storage},${hydra.sweeper.study_name},0}   # rerun draws anew
     direction: maximize
     study_name: tune_${algo.name}
     storage: ${sqlite_storage:${hydra.sweep.dir},optuna.db}

@@ -152,7 +152,19 @@ def sqlite_storage(directory: str, name: str) -> str:
     return f"sqlite:///{path / name}"
 
 
-for _name, _fn in (("run_name", run_name), ("sqlite_storage", sqlite_storage)):
+def study_seed(storage: str, study_name: str, base: int) -> int:
+    """The sampler seed of a sweep's Optuna study: ``base`` plus the trials the study already holds.
+
+    A sampler seeded alike on every run would repeat its first draws when a stopped sweep is run again
+    (the random start-up of TPE), retraining trials the study has; counting them keeps the continued
+    sweep reproducible and new."""
+    import optuna
+
+    summaries = optuna.get_all_study_summaries(storage)
+    return int(base) + sum(s.n_trials for s in summaries if s.study_name == study_name)
+
+
+for _name, _fn in (("run_name", run_name), ("sqlite_storage", sqlite_storage), ("study_seed", study_seed)):
     if not OmegaConf.has_resolver(_name):
         OmegaConf.register_new_resolver(_name, _fn)
 

@@ -96,7 +96,7 @@ def run_learners(plan: tuple, out: Path, argv: list[str] | None, t0: float) -> i
     missing (learner × distribution × seed) in one pool, evaluate each row and the baselines, write
     the tables, the maps and the summary section."""
     from rl_vs_aqc.envs.build import nominal_design
-    from rl_vs_aqc.pipeline import run
+    from rl_vs_aqc.pipeline import run_all
     from rl_vs_aqc.report.experiments import nominal_config
     from rl_vs_aqc.training.policy_cache import is_cached, train_missing, usable_cores
 
@@ -118,12 +118,11 @@ def run_learners(plan: tuple, out: Path, argv: list[str] | None, t0: float) -> i
     trained = train_missing(cfgs, nominal_design(base), logs, jobs=base.train.jobs)
     t_train = time.perf_counter() - t0
     plain = dataclasses.replace(base, experiment=None)
-    run(plain, runs / "baselines", base_raw, progress_bar=False)
-    run(nominal_config(plain), runs / "baselines_nominal", progress_bar=False)
-    for r in rows:
+    evaluations = [(plain, runs / "baselines", base_raw), (nominal_config(plain), runs / "baselines_nominal", None)]
+    for r in rows:  # every policy is trained by now: the rows' evaluations, a core each
         cfg = dataclasses.replace(r.cfg, experiment=None)
-        run(cfg, runs / r.name, r.raw, progress_bar=False)
-        run(nominal_config(cfg), runs / f"{r.name}_nominal", progress_bar=False)
+        evaluations += [(cfg, runs / r.name, r.raw), (nominal_config(cfg), runs / f"{r.name}_nominal", None)]
+    run_all(evaluations, jobs=base.train.jobs)
     table, maps, levels = learners.table(runs, spec, [(r.algo, r.distribution, r.variant) for r in rows])
     meta = _meta(argv, t0, train_seeds=list(base.train_seeds), n_seeds=base.eval.n_seeds, trained=len(trained),
                  cached=len(cfgs) - len(trained), train_seconds=t_train)

@@ -7,6 +7,8 @@ only orders them.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 from pathlib import Path
 
@@ -19,7 +21,7 @@ from rl_vs_aqc.run.certify import for_run
 from rl_vs_aqc.run.evaluate import evaluate
 from rl_vs_aqc.run.outputs import run_result, write_outputs
 from rl_vs_aqc.run.tensorboard_log import log_hparams
-from rl_vs_aqc.training.policy_cache import resolve_policies
+from rl_vs_aqc.training.policy_cache import resolve_policies, usable_cores
 
 
 def run_hparams(cfg: RunConfig, overrides: list[str]) -> dict:
@@ -56,3 +58,32 @@ def run(cfg: RunConfig, out_dir: Path, resolved: dict | None = None, progress_ba
     if cfg.experiment == "fig5":
         run(nominal_config(cfg), out_dir / "nominal", progress_bar=progress_bar)
     return result
+
+
+def run_all(runs: list[tuple[RunConfig, Path, dict | None]], jobs: int = 0) -> None:
+    """:func:`run` of each (config, out_dir, resolved) of ``runs``, their learners' policies already
+    trained, ``jobs`` at a time (0: one per usable core; one when a run is on a GPU) in joblib's
+    worker processes, the cores shared out among them as torch threads. Each run's console output
+    is printed whole, in the order of ``runs``; a run's records do not depend on where it ran (its
+    grid's streams and seed are its own)."""
+    from joblib import Parallel, delayed
+
+    n = min(len(runs), jobs or (usable_cores() if all(c.device == "cpu" for c, _, _ in runs) else 1))
+    if n <= 1:
+        for cfg, out_dir, resolved in runs:
+            run(cfg, out_dir, resolved, progress_bar=False)
+        return
+    threads = max(1, usable_cores() // n)
+    tasks = (delayed(_run_captured)(cfg, out_dir, resolved, threads) for cfg, out_dir, resolved in runs)
+    for text in Parallel(n_jobs=n, backend="loky", return_as="generator")(tasks):
+        print(text, end="", flush=True)
+
+
+def _run_captured(cfg: RunConfig, out_dir: Path, resolved: dict | None, threads: int) -> str:
+    """:func:`run` in a worker with ``threads`` torch threads; its console output, returned."""
+    import torch
+
+    torch.set_num_threads(threads)
+    with contextlib.redirect_stdout(io.StringIO()) as text:
+        run(cfg, out_dir, resolved, progress_bar=False)
+    return text.getvalue()

@@ -35,7 +35,8 @@ checkpoint_every: 16000
 resume: false
 threads: 1
 compile: false           # true: each update's losses and Adam steps under torch.compile (inductor; warm-up 10–20 s, cached on disk)
-jobs: 0                  # processes training missing seeds at once (0: one per usable core; one on a GPU)
+jobs: 0                  # processes training missing seeds at once (0: one per usable core; one on a GPU);
+                         # also the learners report's row evaluations at once
 ensemble: false          # true: train missing seeds as one ensemble in this process (fused updates)
 alpha2: null             # [lo, hi]: each episode switches A → A_w(α2), α2 ~ U[lo, hi], at t_d ~ U{10,…,30}
 p_bar: null              # [lo, hi]: packet loss in training, p̄ ~ U[lo, hi] per episode (null: none)

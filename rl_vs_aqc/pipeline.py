@@ -21,7 +21,7 @@ from rl_vs_aqc.run.certify import for_run
 from rl_vs_aqc.run.evaluate import evaluate
 from rl_vs_aqc.run.outputs import run_result, write_outputs
 from rl_vs_aqc.run.tensorboard_log import log_hparams
-from rl_vs_aqc.training.policy_cache import resolve_policies, usable_cores
+from rl_vs_aqc.training.policy_cache import resolve_policies, usable_cores, worker_processes
 
 
 def run_hparams(cfg: RunConfig, overrides: list[str]) -> dict:
@@ -68,7 +68,7 @@ def run_all(runs: list[tuple[RunConfig, Path, dict | None]], jobs: int = 0) -> N
     grid's streams and seed are its own)."""
     from joblib import Parallel, delayed
 
-    n = min(len(runs), jobs or (usable_cores() if all(c.device == "cpu" for c, _, _ in runs) else 1))
+    n = worker_processes(len(runs), jobs, [c for c, _, _ in runs])
     if n <= 1:
         for cfg, out_dir, resolved in runs:
             run(cfg, out_dir, resolved, progress_bar=False)

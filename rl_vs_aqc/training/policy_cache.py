@@ -227,6 +227,12 @@ def usable_cores() -> int:
         return os.cpu_count() or 1
 
 
+def worker_processes(tasks: int, jobs: int, cfgs: list[RunConfig]) -> int:
+    """How many worker processes run ``tasks`` tasks of the configs ``cfgs``: ``jobs`` (0: one per
+    usable core, one when a config is on a GPU), never more than the tasks."""
+    return min(tasks, jobs or (usable_cores() if all(c.device == "cpu" for c in cfgs) else 1))
+
+
 def _train_in_child(cfg: RunConfig, design: AQCDesign, log_dir: Path | None) -> str:
     entry = get_policy(cfg, design, log_dir=log_dir, progress_bar=False)
     return str(entry.path)
@@ -262,7 +268,7 @@ def train_missing(cfgs: list[RunConfig], design: AQCDesign, log_dirs: list[Path 
                  for g in groups.values()]
     else:
         tasks = [delayed(_train_in_child)(c, design, lg) for c, lg in todo]
-    n = min(len(tasks), jobs or (usable_cores() if all(c.device == "cpu" for c in cfgs) else 1))
+    n = worker_processes(len(tasks), jobs, cfgs)
     if n > 1:
         Parallel(n_jobs=n, backend="loky")(tasks)
     else:

@@ -229,6 +229,33 @@ def test_trajectories_auto_keeps_them_for_small_runs_only(tmp_path, capsys):
         validate(compose_raw("eval.chunk=-1"))
 
 
+def test_a_learners_seeds_in_one_batch_give_each_seeds_own_records(tmp_path):
+    """A learner's training seeds roll out as one batch (seed i's policy on rows i·N … (i+1)·N − 1):
+    its records, bit for bit, and its traced rollouts are each seed's evaluated alone, with chunks
+    that split a seed's rows (7) and chunks that hold several seeds whole (0: the whole batch).
+    Fails when a block of rows goes to the wrong seed's policy or its records to the wrong train_seed."""
+    from rl_vs_aqc.run.evaluate import evaluate
+    from rl_vs_aqc.training.policy_cache import resolve_policies
+
+    base = ["scenario=ddpg_loss", "scenario.controllers=[ddpg]", "alpha2=[2,20]", "p_bar=[0,0.3]", "t_d=[10,25]",
+            "eval.n_seeds=3", "eval.horizon=40", "eval.tb_traces=2", *TINY_TRAIN,
+            f"policy_cache={tmp_path / 'policies'}"]
+    alone = []
+    for s in (0, 1, 2):
+        cfg = validate(compose_raw(*base, f"seeds=[{s}]"))
+        alone.append(evaluate(cfg, resolve_policies(cfg, progress_bar=False)))
+    assert alone[0].records != alone[1].records  # the seeds' policies differ
+    per_seed = len(alone[0].records)
+    for chunk in (7, 0):
+        cfg = validate(compose_raw(*base, "seeds=[0,1,2]", f"eval.chunk={chunk}"))
+        together = evaluate(cfg, resolve_policies(cfg, progress_bar=False))
+        assert together.records == [r for ev in alone for r in ev.records], chunk
+        assert [r["train_seed"] for r in together.records] == [s for s in (0, 1, 2) for _ in range(per_seed)]
+        assert together.trace_rows == [i * per_seed + r for i, ev in enumerate(alone) for r in ev.trace_rows]
+        assert torch.equal(together.traces["x"], torch.cat([ev.traces["x"] for ev in alone]))
+        assert torch.equal(together.traj["x"], torch.cat([ev.traj["x"] for ev in alone]))
+
+
 @pytest.mark.slow  # four runs (a minute on 2 cores): .ci/run runs it after make test
 def test_the_api_docs_run(tmp_path, monkeypatch, capsys):
     """docs/api.md's code, run as written (in a scratch copy of the repository's entry point)."""

@@ -1,5 +1,6 @@
 """``ActorPolicy``: a trained actor (DDPG's, or any learner's noise-free policy), frozen, as a policy
-module of the evaluation path.
+module of the evaluation path; ``BlockPolicy``: several such policies over consecutive blocks of
+one batch (a row's training seeds evaluated in one env).
 
 Reads ``key`` (x(k), or ``"learner_obs"`` = [x, η(k−1), (ηv)(k−1)] for a learner trained with
 ``train.observe_ack``, or its last k frames, oldest first, with ``algo.history`` = k). Writes
@@ -12,7 +13,7 @@ its own precision (float32); the env's state may be float64.
 from __future__ import annotations
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import Tensor
 
@@ -39,6 +40,32 @@ class ActorPolicy(TensorDictModuleBase):
         else:
             u = self.actor(x)
         tensordict.set("action", u.to(obs.dtype))
+        return tensordict
+
+
+class BlockPolicy(TensorDictModuleBase):
+    """``policies[i]`` acts on the next ``counts[i]`` plants of the batch, each on its own block of
+    its in-keys (a fresh tensordict of views), as it would alone on those plants: its outputs are
+    concatenated in block order, so one env rolls out several policies' plants at once."""
+
+    def __init__(self, policies: list[TensorDictModuleBase], counts: list[int]):
+        super().__init__()
+        if len(policies) != len(counts) or not policies:
+            raise ValueError(f"one count per policy; got {len(policies)} policies, {len(counts)} counts")
+        self.policies = torch.nn.ModuleList(policies)
+        self.bounds = [0, *torch.tensor(counts).cumsum(0).tolist()]
+        self.in_keys = list(dict.fromkeys(k for p in policies for k in p.in_keys))
+        self.out_keys = list(dict.fromkeys(k for p in policies for k in p.out_keys))
+
+    @torch.no_grad()
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        parts = []
+        for p, a, b in zip(self.policies, self.bounds, self.bounds[1:], strict=False):
+            block = TensorDict({k: tensordict.get(k)[a:b] for k in p.in_keys}, batch_size=[b - a],
+                               device=tensordict.device)
+            parts.append(p(block))
+        for key in self.out_keys:
+            tensordict.set(key, torch.cat([q.get(key) for q in parts]))
         return tensordict
 
 

@@ -1,7 +1,7 @@
-"""Evaluate a configuration: grid → env + policy per controller (a learner once per training seed)
-→ rollouts → records, chunk by chunk, on the env path or the fused step. The learners' policies
-are handed in (:func:`rl_vs_aqc.training.policy_cache.resolve_policies`): evaluation loads, it
-never trains."""
+"""Evaluate a configuration: grid → env + policy per controller (a learner's training seeds in one
+batch, each seed's policy on its own copy of the grid) → rollouts → records, chunk by chunk, on the
+env path or the fused step. The learners' policies are handed in
+(:func:`rl_vs_aqc.training.policy_cache.resolve_policies`): evaluation loads, it never trains."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase
 
 from rl_vs_aqc.config import AUTO_FUSED, AUTO_TRAJECTORIES, RunConfig, evaluated_runs, is_learner
-from rl_vs_aqc.controllers.actor_policy import ActorPolicy
+from rl_vs_aqc.controllers.actor_policy import ActorPolicy, BlockPolicy
 from rl_vs_aqc.controllers.callable import CallablePolicy
 from rl_vs_aqc.design import AQCDesign, max_guaranteed_loss
 from rl_vs_aqc.devices import moved
@@ -83,8 +83,9 @@ def chunks(n: int, size: int) -> list[torch.Tensor]:
 
 def evaluate(cfg: RunConfig, policies: dict[str, list[PolicyEntry]] | None = None,
              extra: dict[str, TensorDictModuleBase] | None = None, traj_dir: Path | None = None) -> Evaluation:
-    """Every controller of ``cfg`` (a learner once per training seed, with ``policies[learner]``
-    resolved beforehand; ``None``: loaded from the cache or the zoo, a missing one refused), then
+    """Every controller of ``cfg`` (a learner once per training seed, its seeds' copies of the grid
+    rolled out as one batch, with ``policies[learner]`` resolved beforehand; ``None``: loaded from the
+    cache or the zoo, a missing one refused), then
     each policy of ``extra`` (name → a policy module reading ``"observation"``, writing
     ``"action"``; it acts through the quantizer with the trajectory rule, as a learner does), on the
     grid α2 × p̄ × t_d × x0 × channel seed, ``eval.chunk`` plants at a time, each chunk reduced to
@@ -108,17 +109,19 @@ def evaluate(cfg: RunConfig, policies: dict[str, list[PolicyEntry]] | None = Non
     n_runs = evaluated_runs(cfg.controllers, len(cfg.train_seeds)) + len(extra or {})
     out = _Outputs(parts=[] if traj_dir is not None and cfg.eval.trajectories
                    and len(grid) * n_runs > AUTO_TRAJECTORIES else None)
+    N = len(grid)
     for controller in (*cfg.controllers, *(extra or {})):
-        rows = trace_indices(len(grid), cfg.eval.tb_traces)
-        fused = use_fused(cfg, controller, len(grid), plants.B.shape[-1])
-        for learned, seed in _runs(cfg, controller, policies, extra, plants, out.infos):
-            out.trace_rows += [len(out.records) + i for i in rows]
-            if fused and rows:  # the traced rows' steps from the env path, on those plants alone
-                traced = torch.tensor(rows, dtype=torch.long)
-                out.traces.append(_env_rollout(cfg, grid.subset(traced), plants.subset(traced), design, controller,
-                                               learned, keep)[0])
-            for idx in chunks(len(grid), cfg.eval.chunk):
-                _chunk(cfg, grid, plants, design, controller, learned, seed, idx, rows, fused, keep, out, traj_dir)
+        members = _runs(cfg, controller, policies, extra, plants, out.infos)
+        # a learner's seeds as one batch, member-major: seed i's policy acts on rows i·N … (i+1)·N − 1
+        rows = [i * N + r for i in range(len(members)) for r in trace_indices(N, cfg.eval.tb_traces)]
+        fused = use_fused(cfg, controller, N, plants.B.shape[-1])  # AQC or AC: one member
+        if fused and rows:  # the traced rows' steps from the env path, on those plants alone
+            traced = torch.tensor(rows, dtype=torch.long)
+            out.traces.append(_env_rollout(cfg, grid.subset(traced), plants.subset(traced), design, controller,
+                                           members[0][0], keep)[0])
+        out.trace_rows += [len(out.records) + i for i in rows]
+        for idx in chunks(len(members) * N, cfg.eval.chunk):
+            _chunk(cfg, grid, plants, design, controller, members, idx, rows, fused, keep, out, traj_dir)
     if out.parts is not None:
         write_json(traj_dir / "index.json", {"dtype": "float32", "rollouts": len(out.records), "parts": out.parts})
     return Evaluation(grid, plants, design, out.records, cat_trajectories(out.trajs), out.trace_rows,
@@ -152,14 +155,19 @@ def _runs(cfg: RunConfig, controller: str, policies: dict[str, list[PolicyEntry]
                          n_state=plants.A.shape[-1]), s) for e, s in zip(entries, cfg.train_seeds, strict=True)]
 
 
-def _chunk(cfg: RunConfig, grid: Grid, plants: Plants, design: AQCDesign, controller: str, learned, seed,
+def _chunk(cfg: RunConfig, grid: Grid, plants: Plants, design: AQCDesign, controller: str, members: list[tuple],
            idx: torch.Tensor, rows: list[int], fused: bool, keep, out: _Outputs, traj_dir: Path | None) -> None:
-    """One chunk of the grid rolled out and reduced to its records (its traced rows and, when kept,
-    its trajectories set aside or written)."""
-    g, pl = grid.subset(idx), plants.subset(idx)
+    """One chunk of the members' stacked grid (row i·N + j: member i, grid cell j) rolled out in one
+    env, each member's policy on its own rows (:class:`BlockPolicy`), and reduced to its records (its
+    traced rows and, when kept, its trajectories set aside or written)."""
+    member, cell = idx // len(grid), idx % len(grid)
+    present, counts = torch.unique_consecutive(member, return_counts=True)
+    g, pl = grid.subset(cell), plants.subset(cell)
+    blocks = [members[i] for i in present.tolist()]
     if fused:  # the same records as the env path
         m = fused_rollout(*problem(cfg, g, pl, design, controller), g.x0)
     else:
+        learned = blocks[0][0] if len(blocks) == 1 else BlockPolicy([p for p, _ in blocks], counts.tolist())
         traj, m = _env_rollout(cfg, g, pl, design, controller, learned, keep)
         start = int(idx[0])
         local = torch.tensor([i - start for i in rows if start <= i < start + len(idx)], dtype=torch.long)
@@ -170,9 +178,17 @@ def _chunk(cfg: RunConfig, grid: Grid, plants: Plants, design: AQCDesign, contro
         elif cfg.eval.trajectories:
             out.trajs.append(traj)
         del traj
-    with gc_paused():
-        out.records += make_records(controller, cfg, g, m, train_seed=seed)  # the chunk reduced to records
+    with gc_paused():  # the chunk reduced to records, member by member
+        for (_, seed), a, b in zip(blocks, *_bounds(counts), strict=True):
+            out.records += make_records(controller, cfg, g.subset(torch.arange(a, b)),
+                                        {k: v[a:b] for k, v in m.items()}, train_seed=seed)
     del m
+
+
+def _bounds(counts: torch.Tensor) -> tuple[list[int], list[int]]:
+    """The [start, end) of consecutive blocks of ``counts`` rows."""
+    ends = counts.cumsum(0).tolist()
+    return [0, *ends[:-1]], ends
 
 
 def write_trajectory_part(traj_dir: Path, i: int, traj: TensorDict, controller: str, first_row: int) -> dict:

@@ -190,7 +190,6 @@ def compose_rows(compose: Callable[[list[str]], dict], overrides: list[str]
 def iqm_interval(values: list[float], seed: int = 0) -> tuple[float, float, float]:
     """Interquartile mean of ``values`` and its 95 % stratified-bootstrap interval (rliable)."""
     from rliable import library as rly
-    from rliable import metrics
 
     x = np.asarray(values, dtype=float).reshape(-1, 1)
     # rliable's StratifiedBootstrap draws its resamples from numpy's global RNG (update_indices calls
@@ -200,7 +199,7 @@ def iqm_interval(values: list[float], seed: int = 0) -> tuple[float, float, floa
     try:
         with warnings.catch_warnings():  # arch deprecates the RandomState that rliable hands it
             warnings.simplefilter("ignore", FutureWarning)
-            point, ci = rly.get_interval_estimates({"x": x}, lambda s: np.array([metrics.aggregate_iqm(s)]),
+            point, ci = rly.get_interval_estimates({"x": x}, lambda s: np.array([stats.iqm(s)]),
                                                    reps=BOOTSTRAP_REPS, random_state=np.random.RandomState(seed))
     finally:
         np.random.set_state(state)
@@ -252,16 +251,14 @@ def relative_to(records: list[dict], reference: list[dict], field: str, seed: in
         return {"median": math.nan, "low": math.nan, "high": math.nan, "rollouts": 0}
     pooled = np.concatenate(groups)
     med = float(np.median(pooled))
-    if len(groups) > 1:
-        def stat(idx):
-            return np.median(np.concatenate([groups[int(i)] for i in idx]))
-        data = (np.arange(len(groups)),)
+    if len(groups) > 1:  # the seeds resampled: each resample's median of its seeds' pooled ratios
+        stat, data, vectorized = stats.PooledMedian(groups), (np.arange(len(groups)),), True
     else:
-        stat, data = np.median, (pooled,)
+        stat, data, vectorized = np.median, (pooled,), False
     if len(data[0]) < 2 or np.ptp(pooled) == 0:
         lo = hi = med
     else:
-        ci = bootstrap(data, stat, vectorized=False, n_resamples=BOOTSTRAP_REPS, method="percentile",
+        ci = bootstrap(data, stat, vectorized=vectorized, n_resamples=BOOTSTRAP_REPS, method="percentile",
                        random_state=np.random.default_rng(seed)).confidence_interval
         lo, hi = float(ci.low), float(ci.high)
     return {"median": med, "low": lo, "high": hi, "rollouts": len(pooled)}

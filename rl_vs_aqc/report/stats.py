@@ -10,6 +10,7 @@ from __future__ import annotations
 from collections import defaultdict
 from dataclasses import dataclass
 
+import numpy as np
 from scipy.stats import binomtest
 
 
@@ -86,3 +87,47 @@ def edge(checks: dict[float, bool]) -> float | None:
             break
         last = a
     return last
+
+
+def iqm(scores: np.ndarray) -> float:
+    """The interquartile mean of every score: rliable's ``metrics.aggregate_iqm``, computed as it is
+    (scipy's ``trim_mean(·, 0.25)``: the same partition, the same mean) without scipy's per-call
+    argument handling, which cost 20 s of a learners report's 2,000-replicate bootstraps."""
+    a = np.ravel(np.asarray(scores, dtype=float))
+    low = int(0.25 * a.size)
+    return float(np.mean(np.partition(a, (low, a.size - low - 1))[low:a.size - low]))
+
+
+class PooledMedian:
+    """``median(concatenate([groups[i] for i in idx]))`` for each row of ``idx`` (group indices, a
+    bootstrap's resamples: scipy's ``vectorized`` statistic), without concatenating: the pooled
+    values sorted once, each resample's median found by bisection on its count of values ≤ v (each
+    group's count weighted by how often the resample drew it); the same number as ``np.median``'s
+    (the middle value, or the mean of the two middle ones)."""
+
+    def __init__(self, groups: list[np.ndarray]):
+        sizes = np.array([len(g) for g in groups])
+        pooled = np.concatenate(groups)
+        order = np.argsort(pooled, kind="stable")
+        self.values = pooled[order]
+        label = np.repeat(np.arange(len(groups)), sizes)[order]
+        self.below = np.cumsum(np.eye(len(groups), dtype=np.int64)[label], axis=0)  # (P, G): per group, ≤ position
+        self.sizes = sizes
+
+    def __call__(self, idx: np.ndarray, axis: int = -1) -> np.ndarray:
+        idx = np.moveaxis(np.asarray(idx, dtype=np.int64), axis, -1)
+        flat = idx.reshape(-1, idx.shape[-1])
+        counts = (flat[:, :, None] == np.arange(len(self.sizes))).sum(axis=1)  # (R, G): draws of each group
+        total = counts @ self.sizes
+        middle = (self.kth(counts, (total - 1) // 2) + self.kth(counts, total // 2)) / 2
+        return middle.reshape(idx.shape[:-1])
+
+    def kth(self, counts: np.ndarray, k: np.ndarray) -> np.ndarray:
+        """Per resample, its k-th smallest value (0-based): the first position whose weighted count
+        of values at or before it exceeds k."""
+        lo, hi = np.zeros(len(k), dtype=np.int64), np.full(len(k), len(self.values) - 1)
+        while np.any(open_ := lo < hi):
+            mid = (lo + hi) // 2
+            past = np.einsum("rg,rg->r", self.below[mid], counts) > k
+            hi, lo = np.where(open_ & past, mid, hi), np.where(open_ & ~past, mid + 1, lo)
+        return self.values[lo]

@@ -63,19 +63,24 @@ def command(checkout: Path, row: Row, work: Path) -> list[str]:
 
 
 def timed(checkout: Path, row: Row) -> tuple[float, float]:
-    """Wall seconds and peak resident MiB (the child's own, from ``wait4``) of the row's command
-    run in ``checkout`` (its own package first on the path), as from a shell."""
+    """Wall seconds and peak resident MiB of the row's command run in ``checkout``, as from a shell."""
+    with tempfile.TemporaryDirectory() as work:
+        return timed_command(checkout, command(checkout, row, Path(work)), row.name)
+
+
+def timed_command(checkout: Path, argv: list[str], name: str) -> tuple[float, float]:
+    """Wall seconds and peak resident MiB (the largest of the child and the children it waited for,
+    from ``wait4``) of ``argv`` run in ``checkout`` (its own package first on the path)."""
     env = {**os.environ, "PYTHONPATH": str(checkout)}
-    with tempfile.TemporaryDirectory() as work, open(Path(work) / "stderr", "w+") as err:
+    with tempfile.TemporaryFile("w+") as err:
         t = time.perf_counter()
-        proc = subprocess.Popen(command(checkout, row, Path(work)), cwd=checkout, env=env,
-                                stdout=subprocess.DEVNULL, stderr=err)
+        proc = subprocess.Popen(argv, cwd=checkout, env=env, stdout=subprocess.DEVNULL, stderr=err)
         _, status, usage = os.wait4(proc.pid, 0)
         wall = time.perf_counter() - t
         proc.returncode = code = os.waitstatus_to_exitcode(status)
         if code != 0:
             err.seek(0)
-            raise RuntimeError(f"{row.name} at {checkout}: exit {code}\n{err.read()[-1500:]}")
+            raise RuntimeError(f"{name} at {checkout}: exit {code}\n{err.read()[-1500:]}")
     return wall, usage.ru_maxrss / 1024
 
 

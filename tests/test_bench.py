@@ -66,3 +66,21 @@ def test_the_training_commands_rows_compare_medians_of_alternating_runs():
                      ("baseline", ("scenario=rl", "algo=ddpg", "seed=100", "train.frames=8000"))]
     assert row[0].endswith("seed=100 train.frames=8000") and row[3] == "2.50× faster"  # 250 / 100, no target
     assert tc.rows(0)["td3-ensemble"].overrides[1] == "algo=td3" and tc.rows(0)["td3-ensemble"].members == 10
+
+
+def test_a_timed_command_imports_its_checkouts_package_and_says_why_it_failed(tmp_path):
+    """bench's shell timing (train_commands.timed_command, also the warm report's): the command runs
+    in the checkout with that checkout's package first on the path; a failure raises with its exit
+    code and the end of its stderr."""
+    import sys
+
+    import pytest
+
+    tc = load_script("bench_train_commands", "bench/train_commands.py")
+    (tmp_path / "rl_vs_aqc.py").write_text("WHERE = 'the other checkout'\n")
+    probe = "import rl_vs_aqc, sys; sys.exit(0 if rl_vs_aqc.WHERE == 'the other checkout' else 3)"
+    wall, peak = tc.timed_command(tmp_path, [sys.executable, "-c", probe], "probe")
+    assert wall > 0 and peak > 1
+    with pytest.raises(RuntimeError, match=r"fails at .*: exit 4\n.*no such thing"):
+        tc.timed_command(tmp_path, [sys.executable, "-c", "import sys; print('no such thing', file=sys.stderr); "
+                                    "sys.exit(4)"], "fails")

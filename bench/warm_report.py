@@ -2,7 +2,8 @@
 of its rows already in a policy cache, at this checkout and at a baseline commit (a ``git worktree``
 of it, run with this checkout's environment), alternating; each run's wall seconds and the largest
 process's peak memory, whether its ``learners.csv`` is byte for byte the baseline's, against the
-issue's target (≤ 5 min). The cache is read, never written (every entry is there).
+issue's target (≤ 5 min). A run that had to train (an entry missing from the cache: its
+``learners.json`` counts what it trained) is refused: it was not a warm report.
 
     python bench/warm_report.py CACHE                        # baseline b2f9b25, 1 alternation
     python bench/warm_report.py CACHE --reps 2 --baseline HEAD~3
@@ -12,6 +13,7 @@ CACHE: a ``policy_cache`` that ``make report-learners`` filled (all 170 entries 
 from __future__ import annotations
 
 import argparse
+import json
 import statistics
 import subprocess
 import sys
@@ -27,6 +29,7 @@ TARGET_S = 300.0
 
 
 def command(checkout: Path, cache: Path, out: Path) -> list[str]:
+    """The warm report of ``checkout`` on ``cache``, written to ``out``."""
     return [sys.executable, str(checkout / "report.py"), "--out", str(out), "experiment=learners",
             f"policy_cache={cache}"]
 
@@ -48,6 +51,9 @@ def main() -> None:
                 for which, checkout in (("ours", ROOT), ("baseline", base)):
                     out = Path(d) / f"{which}{rep}"
                     wall, peak = timed_command(checkout, command(checkout, args.cache.resolve(), out), which)
+                    trained = json.loads((out / "learners.json").read_text())["meta"]["trained"]
+                    if trained:
+                        raise SystemExit(f"{which} trained {trained} entries missing from {args.cache}: not warm")
                     runs[which].append((wall, peak))
                     print(f"  {which:8s} {wall:.1f} s, {peak:,.0f} MiB", flush=True)
                 csv = [(Path(d) / f"{w}{rep}" / "learners.csv").read_bytes() for w in ("ours", "baseline")]
@@ -57,12 +63,9 @@ def main() -> None:
     ours, baseline = (statistics.median(w for w, _ in runs[k]) for k in ("ours", "baseline"))
     peaks = [max(p for _, p in runs[k]) for k in ("ours", "baseline")]
     verdict = "met" if ours <= TARGET_S else f"{ours / TARGET_S:.2f}× over"
-    from run import _print
-
-    _print([("warm learners report: python report.py experiment=learners policy_cache=CACHE",
-             f"{ours:.0f} s wall, {peaks[0]:,.0f} MiB", f"baseline {baseline:.0f} s, {peaks[1]:,.0f} MiB",
-             f"{baseline / ours:.2f}× faster; target ≤ {TARGET_S:.0f} s: {verdict}; "
-             f"learners.csv {'identical' if all(same) else 'DIFFERS'}")])
+    print(f"warm learners report (python report.py experiment=learners policy_cache=CACHE): {ours:.0f} s wall, "
+          f"{peaks[0]:,.0f} MiB | baseline {baseline:.0f} s, {peaks[1]:,.0f} MiB | {baseline / ours:.2f}× faster; "
+          f"target ≤ {TARGET_S:.0f} s: {verdict}; learners.csv {'identical' if all(same) else 'DIFFERS'}")
     print(f"baseline {args.baseline} (a worktree, this environment); medians of {args.reps} alternation(s); "
           "peak: the largest process (a worker or the parent), not their sum")
 

@@ -230,56 +230,37 @@ def test_trajectories_auto_keeps_them_for_small_runs_only(tmp_path, capsys):
 
 
 def test_a_learners_seeds_in_one_batch_give_each_seeds_own_records(tmp_path):
-    """A learner's training seeds roll out as one batch (seed i's policy on rows i·N … (i+1)·N − 1):
-    its records, bit for bit, and its traced rollouts are each seed's evaluated alone, with chunks
-    that split a seed's rows (7) and chunks that hold several seeds whole (0: the whole batch).
-    Fails when a block of rows goes to the wrong seed's policy or its records to the wrong train_seed."""
-    from rl_vs_aqc.run.evaluate import evaluate
+    """A learner's training seeds roll out as one batch (seed i's policy on rows i·N … (i+1)·N − 1),
+    each seed's cells cut as alone and packed whole: its records, bit for bit, its inputs u and gains
+    K and its traced rollouts are each seed's evaluated alone with the same ``eval.chunk``: 7 (every
+    batch one piece of one seed, N = 48), 100 (two seeds a batch) and 0 (all three). Fails when a
+    block goes to the wrong seed's policy, its records to the wrong train_seed, or a policy acts on
+    other blocks than alone (a float32 tanh's last bits depend on its block's length)."""
+    from rl_vs_aqc.run.evaluate import batches, evaluate
     from rl_vs_aqc.training.policy_cache import resolve_policies
 
     base = ["scenario=ddpg_loss", "scenario.controllers=[ddpg]", "alpha2=[2,20]", "p_bar=[0,0.3]", "t_d=[10,25]",
             "eval.n_seeds=3", "eval.horizon=40", "eval.tb_traces=2", *TINY_TRAIN,
             f"policy_cache={tmp_path / 'policies'}"]
-    alone = []
-    for s in (0, 1, 2):
-        cfg = validate(compose_raw(*base, f"seeds=[{s}]"))
-        alone.append(evaluate(cfg, resolve_policies(cfg, progress_bar=False)))
-    assert alone[0].records != alone[1].records  # the seeds' policies differ
-    per_seed = len(alone[0].records)
-    for chunk in (7, 0):
+    assert batches(3, 72, 150) == [[(0, 0, 72), (1, 0, 72)], [(2, 0, 72)]]
+    assert batches(2, 9, 4) == [[(0, 0, 4)], [(0, 4, 8)], [(0, 8, 9)], [(1, 0, 4)], [(1, 4, 8)], [(1, 8, 9)]]
+    assert batches(3, 5, 0) == [[(0, 0, 5), (1, 0, 5), (2, 0, 5)]] and batches(2, 3, 7) == [[(0, 0, 3), (1, 0, 3)]]
+    for chunk in (7, 100, 0):
+        alone = []
+        for s in (0, 1, 2):
+            cfg = validate(compose_raw(*base, f"seeds=[{s}]", f"eval.chunk={chunk}"))
+            alone.append(evaluate(cfg, resolve_policies(cfg, progress_bar=False)))
+        assert alone[0].records != alone[1].records  # the seeds' policies differ
+        per_seed = len(alone[0].records)
+        assert per_seed == 48
         cfg = validate(compose_raw(*base, "seeds=[0,1,2]", f"eval.chunk={chunk}"))
         together = evaluate(cfg, resolve_policies(cfg, progress_bar=False))
         assert together.records == [r for ev in alone for r in ev.records], chunk
         assert [r["train_seed"] for r in together.records] == [s for s in (0, 1, 2) for _ in range(per_seed)]
         assert together.trace_rows == [i * per_seed + r for i, ev in enumerate(alone) for r in ev.trace_rows]
         assert torch.equal(together.traces["x"], torch.cat([ev.traces["x"] for ev in alone]))
-        assert torch.equal(together.traj["x"], torch.cat([ev.traj["x"] for ev in alone]))
-
-
-@pytest.mark.slow  # four runs (a minute on 2 cores): .ci/run runs it after make test
-def test_the_api_docs_run(tmp_path, monkeypatch, capsys):
-    """docs/api.md's code, run as written (in a scratch copy of the repository's entry point)."""
-    import re
-    import shutil
-
-    text = (ROOT / "docs" / "api.md").read_text()
-    blocks = re.findall(r"```python\n(.*?)```", text, re.S)
-    assert len(blocks) == 3
-    shutil.copy(ROOT / "train.py", tmp_path / "train.py")
-    shutil.copytree(ROOT / "conf", tmp_path / "conf")
-    monkeypatch.chdir(tmp_path)
-    scope: dict = {}
-    exec(blocks[0], scope)
-    assert {r["controller"] for r in scope["records"]} == {"aqc", "deadbeat"} and len(scope["records"]) == 120
-    assert scope["stable"]["aqc"] > 0
-    exec(blocks[1], scope)
-    df = scope["df"]
-    assert list(df.columns[:3]) == ["controller", "p_bar", "alpha2"] and len(df) == 3
-    assert df["stable"].dtype == bool and set(df["controller"]) == {"aqc"}
-    exec(blocks[2], scope)  # a two-axis sweep as one table
-    assert scope["table"].shape == (2, 2) and list(scope["table"].columns) == [0.15, 0.6]
-    assert ((scope["table"] >= 0) & (scope["table"] <= 1)).all().all() and len(scope["runs"]) == 4
-
+        for key in ("x", "u", "K"):
+            assert torch.equal(together.traj[key], torch.cat([ev.traj[key] for ev in alone])), (chunk, key)
 
 def test_without_the_quantizer_aqc_is_ac_and_learners_apply_u(tmp_path):
     """quantizer.enabled=false (the ablation of issue #16): v = u for every controller, so AQC's

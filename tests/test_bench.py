@@ -70,15 +70,17 @@ def test_the_training_commands_rows_compare_medians_of_alternating_runs():
 
 def test_a_timed_command_imports_its_checkouts_package_and_says_why_it_failed(tmp_path):
     """bench's shell timing (train_commands.timed_command, also the warm report's): the command runs
-    in the checkout with that checkout's package first on the path; a failure raises with its exit
-    code and the end of its stderr."""
+    in the checkout with that checkout's package first on the path, also for the processes it
+    starts elsewhere (a report's workers: their path's first entry is not the checkout); a failure
+    raises with its exit code and the end of its stderr."""
     import sys
 
     import pytest
 
     tc = load_script("bench_train_commands", "bench/train_commands.py")
     (tmp_path / "rl_vs_aqc.py").write_text("WHERE = 'the other checkout'\n")
-    probe = "import rl_vs_aqc, sys; sys.exit(0 if rl_vs_aqc.WHERE == 'the other checkout' else 3)"
+    worker = "import rl_vs_aqc, sys; sys.exit(0 if getattr(rl_vs_aqc, 'WHERE', '') == 'the other checkout' else 3)"
+    probe = f"import subprocess, sys; sys.exit(subprocess.call([sys.executable, '-c', {worker!r}], cwd='/'))"
     wall, peak = tc.timed_command(tmp_path, [sys.executable, "-c", probe], "probe")
     assert wall > 0 and peak > 1
     with pytest.raises(RuntimeError, match=r"fails at .*: exit 4\n.*no such thing"):

@@ -163,7 +163,7 @@ class EvalConfig:
     tb_traces: int
     trajectories: bool | str   # save trajectories.pt (every rollout); false: only what the metrics need;
     #                            auto: true up to AUTO_TRAJECTORIES rollouts (resolved by validate)
-    chunk: int                 # plants rolled out at once (0: the whole grid); memory is bounded by it
+    chunk: int                 # plants rolled out at once (0: all, a learner's seeds together); memory is bounded by it
     shard: list[int] | None    # [i, n]: only the i-th of n disjoint, balanced parts of the grid
     fused: bool | str          # AQC/AC through the fused C++ step (same records); auto: from AUTO_FUSED
     #                            rollouts a controller, when trajectories are not kept

@@ -60,7 +60,7 @@ class BlockPolicy(TensorDictModuleBase):
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         parts = []
-        for p, a, b in zip(self.policies, self.bounds, self.bounds[1:], strict=False):
+        for p, a, b in zip(self.policies, self.bounds[:-1], self.bounds[1:], strict=True):
             block = TensorDict({k: tensordict.get(k)[a:b] for k in p.in_keys}, batch_size=[b - a],
                                device=tensordict.device)
             parts.append(p(block))

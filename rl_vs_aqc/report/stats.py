@@ -90,7 +90,7 @@ def edge(checks: dict[float, bool]) -> float | None:
 
 
 def iqm(scores: np.ndarray) -> float:
-    """The interquartile mean of every score: rliable's ``metrics.aggregate_iqm``, computed as it is
+    """The interquartile mean of every (finite) score: rliable's ``metrics.aggregate_iqm``, computed as it is
     (scipy's ``trim_mean(·, 0.25)``: the same partition, the same mean) without scipy's per-call
     argument handling, which cost 20 s of a learners report's 2,000-replicate bootstraps."""
     a = np.ravel(np.asarray(scores, dtype=float))
@@ -99,7 +99,7 @@ def iqm(scores: np.ndarray) -> float:
 
 
 class PooledMedian:
-    """``median(concatenate([groups[i] for i in idx]))`` for each row of ``idx`` (group indices, a
+    """``median(concatenate([groups[i] for i in idx]))`` of finite values for each row of ``idx`` (group indices, a
     bootstrap's resamples: scipy's ``vectorized`` statistic), without concatenating: the pooled
     values sorted once, each resample's median found by bisection on its count of values ≤ v (each
     group's count weighted by how often the resample drew it); the same number as ``np.median``'s
@@ -119,8 +119,8 @@ class PooledMedian:
         flat = idx.reshape(-1, idx.shape[-1])
         counts = (flat[:, :, None] == np.arange(len(self.sizes))).sum(axis=1)  # (R, G): draws of each group
         total = counts @ self.sizes
-        middle = (self.kth(counts, (total - 1) // 2) + self.kth(counts, total // 2)) / 2
-        return middle.reshape(idx.shape[:-1])
+        low, high = self.kth(counts, (total - 1) // 2), self.kth(counts, total // 2)
+        return np.where(total % 2 == 1, high, (low + high) / 2).reshape(idx.shape[:-1])
 
     def kth(self, counts: np.ndarray, k: np.ndarray) -> np.ndarray:
         """Per resample, its k-th smallest value (0-based): the first position whose weighted count

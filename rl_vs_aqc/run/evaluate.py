@@ -81,14 +81,36 @@ def chunks(n: int, size: int) -> list[torch.Tensor]:
     return [torch.arange(a, min(n, a + size)) for a in range(0, n, size)]
 
 
+Piece = tuple[int, int, int]  # (member, first cell, end cell): rows member·N + first … member·N + end − 1
+
+
+def batches(members: int, n: int, size: int) -> list[list[Piece]]:
+    """The rows of ``members`` copies of an n-cell grid in batches of at most ``size`` rows (0: one
+    batch): each member's cells cut as :func:`chunks` cuts them alone, whole pieces packed in order.
+    Each policy so acts on the blocks it would act on alone (a float32 tanh's last bits depend on its
+    block's length: its tail is computed apart), and its records, gains and inputs are those."""
+    out: list[list[Piece]] = []
+    total = 0
+    for i in range(members):
+        for c in chunks(n, size):
+            piece = (i, int(c[0]), int(c[-1]) + 1)
+            if out and (size <= 0 or total + len(c) <= size):
+                out[-1].append(piece)
+                total += len(c)
+            else:
+                out.append([piece])
+                total = len(c)
+    return out
+
+
 def evaluate(cfg: RunConfig, policies: dict[str, list[PolicyEntry]] | None = None,
              extra: dict[str, TensorDictModuleBase] | None = None, traj_dir: Path | None = None) -> Evaluation:
     """Every controller of ``cfg`` (a learner once per training seed, its seeds' copies of the grid
     rolled out as one batch, with ``policies[learner]`` resolved beforehand; ``None``: loaded from the
-    cache or the zoo, a missing one refused), then
-    each policy of ``extra`` (name → a policy module reading ``"observation"``, writing
-    ``"action"``; it acts through the quantizer with the trajectory rule, as a learner does), on the
-    grid α2 × p̄ × t_d × x0 × channel seed, ``eval.chunk`` plants at a time, each chunk reduced to
+    cache or the zoo, a missing one refused), then each policy of ``extra`` (name → a policy module
+    reading ``"observation"``, writing ``"action"``; it acts through the quantizer with the trajectory
+    rule, as a learner does), on the grid α2 × p̄ × t_d × x0 × channel seed, at most ``eval.chunk``
+    plants at a time (:func:`batches`: a learner's seeds cut alike, whole pieces packed), each chunk reduced to
     its records as it finishes (peak memory is bounded by the chunk unless trajectories are kept;
     every plant's channel stream and dynamics are its own, so the records do not depend on the
     chunk size). With ``traj_dir``, kept trajectories of a run of more than ``AUTO_TRAJECTORIES``
@@ -120,8 +142,8 @@ def evaluate(cfg: RunConfig, policies: dict[str, list[PolicyEntry]] | None = Non
             out.traces.append(_env_rollout(cfg, grid.subset(traced), plants.subset(traced), design, controller,
                                            members[0][0], keep)[0])
         out.trace_rows += [len(out.records) + i for i in rows]
-        for idx in chunks(len(members) * N, cfg.eval.chunk):
-            _chunk(cfg, grid, plants, design, controller, members, idx, rows, fused, keep, out, traj_dir)
+        for pieces in batches(len(members), N, cfg.eval.chunk):
+            _chunk(cfg, grid, plants, design, controller, members, pieces, rows, fused, keep, out, traj_dir)
     if out.parts is not None:
         write_json(traj_dir / "index.json", {"dtype": "float32", "rollouts": len(out.records), "parts": out.parts})
     return Evaluation(grid, plants, design, out.records, cat_trajectories(out.trajs), out.trace_rows,
@@ -155,22 +177,24 @@ def _runs(cfg: RunConfig, controller: str, policies: dict[str, list[PolicyEntry]
                          n_state=plants.A.shape[-1]), s) for e, s in zip(entries, cfg.train_seeds, strict=True)]
 
 
-def _chunk(cfg: RunConfig, grid: Grid, plants: Plants, design: AQCDesign, controller: str, members: list[tuple],
-           idx: torch.Tensor, rows: list[int], fused: bool, keep, out: _Outputs, traj_dir: Path | None) -> None:
-    """One chunk of the members' stacked grid (row i·N + j: member i, grid cell j) rolled out in one
-    env, each member's policy on its own rows (:class:`BlockPolicy`), and reduced to its records (its
-    traced rows and, when kept, its trajectories set aside or written)."""
-    member, cell = idx // len(grid), idx % len(grid)
-    present, counts = torch.unique_consecutive(member, return_counts=True)
+def _chunk(cfg: RunConfig, grid: Grid, plants: Plants, design: AQCDesign, controller: str,
+           members: list[tuple[TensorDictModuleBase | None, int | None]], pieces: list[Piece], rows: list[int],
+           fused: bool, keep, out: _Outputs, traj_dir: Path | None) -> None:
+    """One batch of the members' stacked grid (row i·N + j: member i, grid cell j; ``pieces``, from
+    :func:`batches`) rolled out in one env, each piece's rows under its member's policy
+    (:class:`BlockPolicy`), and reduced to its records (its traced rows and, when kept, its
+    trajectories set aside or written)."""
+    cell = torch.cat([torch.arange(a, b) for _, a, b in pieces])
+    counts = [b - a for _, a, b in pieces]
     g, pl = grid.subset(cell), plants.subset(cell)
-    blocks = [members[i] for i in present.tolist()]
     if fused:  # the same records as the env path
         m = fused_rollout(*problem(cfg, g, pl, design, controller), g.x0)
     else:
-        learned = blocks[0][0] if len(blocks) == 1 else BlockPolicy([p for p, _ in blocks], counts.tolist())
+        policies = [members[i][0] for i, _, _ in pieces]
+        learned = policies[0] if len(pieces) == 1 else BlockPolicy(policies, counts)
         traj, m = _env_rollout(cfg, g, pl, design, controller, learned, keep)
-        start = int(idx[0])
-        local = torch.tensor([i - start for i in rows if start <= i < start + len(idx)], dtype=torch.long)
+        start = pieces[0][0] * len(grid) + pieces[0][1]  # the batch's first stacked row (pieces are consecutive)
+        local = torch.tensor([i - start for i in rows if start <= i < start + len(cell)], dtype=torch.long)
         if len(local):
             out.traces.append(traj[local])
         if out.parts is not None:
@@ -178,17 +202,13 @@ def _chunk(cfg: RunConfig, grid: Grid, plants: Plants, design: AQCDesign, contro
         elif cfg.eval.trajectories:
             out.trajs.append(traj)
         del traj
-    with gc_paused():  # the chunk reduced to records, member by member
-        for (_, seed), a, b in zip(blocks, *_bounds(counts), strict=True):
-            out.records += make_records(controller, cfg, g.subset(torch.arange(a, b)),
-                                        {k: v[a:b] for k, v in m.items()}, train_seed=seed)
+    with gc_paused():  # the batch reduced to records, piece by piece (each with its member's seed)
+        a = 0
+        for (i, _, _), n in zip(pieces, counts, strict=True):
+            out.records += make_records(controller, cfg, g.subset(torch.arange(a, a + n)),
+                                        {k: v[a:a + n] for k, v in m.items()}, train_seed=members[i][1])
+            a += n
     del m
-
-
-def _bounds(counts: torch.Tensor) -> tuple[list[int], list[int]]:
-    """The [start, end) of consecutive blocks of ``counts`` rows."""
-    ends = counts.cumsum(0).tolist()
-    return [0, *ends[:-1]], ends
 
 
 def write_trajectory_part(traj_dir: Path, i: int, traj: TensorDict, controller: str, first_row: int) -> dict:

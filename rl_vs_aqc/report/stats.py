@@ -1,4 +1,6 @@
-"""P(stable) over Monte Carlo trials with Wilson intervals, and Table 1's ✓/✗ cells.
+"""P(stable) over Monte Carlo trials with Wilson intervals, Table 1's ✓/✗ cells, and the two
+statistics the learners table's bootstraps call thousands of times (the IQM, the median of
+resampled seeds' pooled values), exact and cheap.
 
 A *trial* is one channel realisation (channel seed) for one DDPG training seed (AQC and AC have
 one "training seed"); it succeeds when the controller is stable for every t_d and every x0 of
@@ -90,17 +92,17 @@ def edge(checks: dict[float, bool]) -> float | None:
 
 
 def iqm(scores: np.ndarray) -> float:
-    """The interquartile mean of every (finite) score: rliable's ``metrics.aggregate_iqm``, computed as it is
-    (scipy's ``trim_mean(·, 0.25)``: the same partition, the same mean) without scipy's per-call
-    argument handling, which cost 20 s of a learners report's 2,000-replicate bootstraps."""
+    """The interquartile mean of every (finite) score: rliable's ``metrics.aggregate_iqm``, computed
+    as it is (scipy's ``trim_mean(·, 0.25)``: the same partition, the same mean) without scipy's
+    per-call argument handling, which cost 20 s of a learners report's 2,000-replicate bootstraps."""
     a = np.ravel(np.asarray(scores, dtype=float))
     low = int(0.25 * a.size)
     return float(np.mean(np.partition(a, (low, a.size - low - 1))[low:a.size - low]))
 
 
 class PooledMedian:
-    """``median(concatenate([groups[i] for i in idx]))`` of finite values for each row of ``idx`` (group indices, a
-    bootstrap's resamples: scipy's ``vectorized`` statistic), without concatenating: the pooled
+    """``median(concatenate([groups[i] for i in idx]))`` of finite values for each row of ``idx``
+    (group indices, a bootstrap's resamples: scipy's ``vectorized`` statistic), without concatenating: the pooled
     values sorted once, each resample's median found by bisection on its count of values ≤ v (each
     group's count weighted by how often the resample drew it); the same number as ``np.median``'s
     (the middle value, or the mean of the two middle ones)."""

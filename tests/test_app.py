@@ -262,6 +262,32 @@ def test_a_learners_seeds_in_one_batch_give_each_seeds_own_records(tmp_path):
         for key in ("x", "u", "K"):
             assert torch.equal(together.traj[key], torch.cat([ev.traj[key] for ev in alone])), (chunk, key)
 
+
+@pytest.mark.slow  # four runs (a minute on 2 cores): .ci/run runs it after make test
+def test_the_api_docs_run(tmp_path, monkeypatch, capsys):
+    """docs/api.md's code, run as written (in a scratch copy of the repository's entry point)."""
+    import re
+    import shutil
+
+    text = (ROOT / "docs" / "api.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", text, re.S)
+    assert len(blocks) == 3
+    shutil.copy(ROOT / "train.py", tmp_path / "train.py")
+    shutil.copytree(ROOT / "conf", tmp_path / "conf")
+    monkeypatch.chdir(tmp_path)
+    scope: dict = {}
+    exec(blocks[0], scope)
+    assert {r["controller"] for r in scope["records"]} == {"aqc", "deadbeat"} and len(scope["records"]) == 120
+    assert scope["stable"]["aqc"] > 0
+    exec(blocks[1], scope)
+    df = scope["df"]
+    assert list(df.columns[:3]) == ["controller", "p_bar", "alpha2"] and len(df) == 3
+    assert df["stable"].dtype == bool and set(df["controller"]) == {"aqc"}
+    exec(blocks[2], scope)  # a two-axis sweep as one table
+    assert scope["table"].shape == (2, 2) and list(scope["table"].columns) == [0.15, 0.6]
+    assert ((scope["table"] >= 0) & (scope["table"] <= 1)).all().all() and len(scope["runs"]) == 4
+
+
 def test_without_the_quantizer_aqc_is_ac_and_learners_apply_u(tmp_path):
     """quantizer.enabled=false (the ablation of issue #16): v = u for every controller, so AQC's
     records are AC's (its law without the quantizer), a learner's commands are applied unquantized,

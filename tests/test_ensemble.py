@@ -9,7 +9,7 @@ from helpers import compose_cfg
 from test_ddpg_training import _design as design_for
 from torchrl.collectors import Collector
 
-from rl_vs_aqc.training.loop import Member, Progress, _collector, _restart, learner, train
+from rl_vs_aqc.training.loop import Member, Progress, _collect, _collector, _restart, learner, train
 from rl_vs_aqc.training.stacked import named as _named
 
 # 4 plants × 25 steps = 100 frames a batch, one update a frame: batch 1 ends after 100 updates
@@ -296,3 +296,30 @@ def test_an_ensemble_resumes_exactly_from_its_checkpoint(tmp_path, over, stop):
             assert torch.equal(v, b.actor.state_dict()[k]), k
     if over:
         assert {r["attempt"] for r in full[0].curve} == {0, 1} and res[0].resumed_from == 1000
+
+
+def test_a_members_sample_is_what_its_torchrl_buffer_samples_on_its_stream(tmp_path):
+    """Row s of the stacked batch is ``buffer.sample()`` of member s drawn on its own stream (the
+    same transitions, every key), and both leave the stream in the same state: swapping two members'
+    streams, rows or keys, or drawing on the global generator, fails it."""
+    cfg, _ = compose_cfg(tmp_path, *SMALL)
+    design = design_for(cfg)
+    members = [Member(dataclasses.replace(cfg, seed=s), design, Progress()) for s in (0, 1)]
+    _, collector = _collector(cfg, design, members)
+    _collect(members, next(iter(collector)))
+    collector.shutdown()
+    states = [mb.rng.clone() for mb in members]
+    expected = [mb.run(lambda mb=mb: mb.buffer.sample()) for mb in members]
+    after = [mb.rng.clone() for mb in members]
+    for mb, st in zip(members, states, strict=True):
+        mb.rng = st
+    torch.manual_seed(12345)  # the global stream is not the members'
+    columns = [mb.columns() for mb in members]
+    batch = {k: c.new_full((2, 32, *c.shape[1:]), 7) for k, c in columns[0].items()}
+    for s, mb in enumerate(members):
+        mb.sample_into(batch, s, columns[s])
+    for s, (mb, td) in enumerate(zip(members, expected, strict=True)):
+        assert torch.equal(mb.rng, after[s])
+        for name, key in mb.keys.items():
+            assert torch.equal(batch[name][s], td.get(key)), (s, name)
+    assert not torch.equal(batch["observation"][0], batch["observation"][1])

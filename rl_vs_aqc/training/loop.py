@@ -340,18 +340,28 @@ class Member:
         self.keys = {"observation": key, "action": "action", "next_observation": ("next", key),
                      "reward": ("next", "reward"), "terminated": ("next", "terminated")}
         self.device = torch.device(cfg.device)
-        self.rng = torch.get_rng_state()
+        self.gen = torch.Generator()  # the member's CPU stream, between the draws it makes
+        self.gen.set_state(torch.get_rng_state())
         self.cuda_rng = torch.cuda.get_rng_state(self.device) if self.device.type == "cuda" else None
 
+    @property
+    def rng(self) -> torch.Tensor:
+        """The state of the member's CPU stream (what a checkpoint holds)."""
+        return self.gen.get_state()
+
+    @rng.setter
+    def rng(self, state: torch.Tensor) -> None:
+        self.gen.set_state(state)
+
     def run(self, fn: Callable):
-        """``fn()`` on this member's RNG stream."""
-        torch.set_rng_state(self.rng)
+        """``fn()`` on this member's RNG stream (torch's global generators set to it)."""
+        torch.set_rng_state(self.gen.get_state())
         if self.cuda_rng is not None:
             torch.cuda.set_rng_state(self.cuda_rng, self.device)
         try:
             return fn()
         finally:
-            self.rng = torch.get_rng_state()
+            self.gen.set_state(torch.get_rng_state())
             if self.cuda_rng is not None:
                 self.cuda_rng = torch.cuda.get_rng_state(self.device)
 
@@ -361,14 +371,21 @@ class Member:
         alone (``test_members_collect_what_each_collects_alone``)."""
         self.run(lambda: self.agent.policy(self.env.reset()))
 
-    def sample(self, batch_size: int) -> dict[str, torch.Tensor]:
-        """A batch as ``buffer.sample()`` draws it on the CPU (``torch.randint`` over the stored
-        frames, on this member's stream, whatever the storage's device), read straight from the
-        storage's tensors."""
+    def columns(self) -> dict[str, torch.Tensor]:
+        """The buffer's storage tensor of each batch key, by the update's names (all its rows; the
+        first ``len(storage)`` hold transitions)."""
+        stored = self.buffer._storage._storage
+        return {name: stored.get(k) for name, k in self.keys.items()}
+
+    def sample_into(self, batch: dict[str, torch.Tensor], s: int, columns: dict[str, torch.Tensor]) -> None:
+        """Row s of the stacked ``batch`` (S, B, ...) takes a sample as ``buffer.sample()`` draws it on
+        the CPU (``torch.randint`` over the stored frames, on this member's stream, whatever the
+        storage's device), read from the storage's ``columns``."""
         storage = self.buffer._storage
-        idx = self.run(lambda: torch.randint(0, len(storage), (batch_size,), generator=storage._rng))
-        idx = idx.to(self.device)
-        return {name: storage._storage.get(k)[idx] for name, k in self.keys.items()}
+        B = next(iter(batch.values())).shape[1]
+        idx = torch.randint(0, len(storage), (B,), generator=storage._rng or self.gen).to(self.device)
+        for name, col in columns.items():
+            torch.index_select(col, 0, idx, out=batch[name][s])
 
     def objects(self, s: int) -> dict:
         """What a checkpoint holds of member s besides the stacked update."""
@@ -545,10 +562,12 @@ def _collect(members: list[Member], batch: TensorDictBase) -> tuple[list[TensorD
 
 def _update(members: list[Member], upd, n_upd: int, batch_size: int) -> dict[str, torch.Tensor]:
     """``n_upd`` stacked updates, each member on its own sample → the last losses by name (S,)."""
-    i0, losses = members[0].prog.updates, {}
+    i0, losses, S = members[0].prog.updates, {}, len(members)
+    columns = [mb.columns() for mb in members]  # the buffers do not change during these updates
     for j in range(n_upd):
-        samples = [mb.sample(batch_size) for mb in members]
-        batch = {k: torch.stack([b[k] for b in samples]) for k in samples[0]}
+        batch = {k: c.new_empty((S, batch_size, *c.shape[1:])) for k, c in columns[0].items()}
+        for s, (mb, cols) in enumerate(zip(members, columns, strict=True)):
+            mb.sample_into(batch, s, cols)
         losses.update(upd.update(batch, i0 + j, members))
     return losses
 

@@ -323,3 +323,18 @@ def test_a_members_sample_is_what_its_torchrl_buffer_samples_on_its_stream(tmp_p
         for name, key in mb.keys.items():
             assert torch.equal(batch[name][s], td.get(key)), (s, name)
     assert not torch.equal(batch["observation"][0], batch["observation"][1])
+
+
+def test_the_members_env_refuses_member_envs_without_its_row_wise_transforms(tmp_path):
+    """The learner's observation and a residual learner's prior act once on all members' plants,
+    where each member's env has them last; member envs built for another learner are refused."""
+    from rl_vs_aqc.envs.build import make_train_env
+    from rl_vs_aqc.envs.members import members_env
+
+    cfg, _ = compose_cfg(tmp_path, "train.n_envs=2", "algo.history=2")
+    plain, _ = compose_cfg(tmp_path, "train.n_envs=2")
+    design = design_for(cfg)
+    env = members_env(cfg, design, [make_train_env(cfg, design) for _ in range(2)])
+    assert env.reset()["learner_obs"].shape == (4, 2 * 4)
+    with pytest.raises(ValueError, match="LearnerObservation"):
+        members_env(cfg, design, [make_train_env(plain, design) for _ in range(2)])

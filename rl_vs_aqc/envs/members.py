@@ -3,10 +3,10 @@ every member is one TorchRL step, not S (issue #24, item 8).
 
 Each member keeps its own training env of n plants (``make_train_env``): its generator draws its
 plants' initial states (:class:`MemberStarts`) and its episode conditions, its condition transforms
-(switch, loss, acknowledgement, a residual learner's prior) keep their state
-(:class:`MemberConditions`), in the order and on the counts its own env would, so member s's data
-are those of its env stepped alone. Only the plants' arithmetic, elementwise per plant, is batched:
-:func:`members_env`.
+(switch, loss) keep their state (:class:`MemberConditions`), in the order and on the counts its own
+env would, so member s's data are those of its env stepped alone. Only what is row-wise per plant
+is batched: the plants' arithmetic, the learner's observation (the ack frame, ``CatFrames``'s
+history) and a residual learner's prior controller: :func:`members_env`.
 """
 
 from __future__ import annotations
@@ -15,16 +15,22 @@ import torch
 from tensordict import TensorDictBase
 from torch import Tensor
 from torchrl.data import Composite
-from torchrl.envs import Compose, InitTracker, StepCounter, Transform, TransformedEnv
+from torchrl.envs import CatFrames, Compose, InitTracker, StepCounter, Transform, TransformedEnv
 
 from rl_vs_aqc.config import RunConfig
 from rl_vs_aqc.design import AQCDesign
-from rl_vs_aqc.envs.build import episode_transforms, training_plants
+from rl_vs_aqc.envs.build import Prior, episode_transforms, learner_observation, residual, training_plants
+from rl_vs_aqc.envs.residual import ResidualPrior
+from rl_vs_aqc.envs.transforms import LearnerObservation
+
+# deterministic, their state one row per plant: the members' envs end with them, batched over the members
+ROW_WISE = (LearnerObservation, CatFrames, ResidualPrior)
 
 
 def _conditions(env: TransformedEnv) -> list[Transform]:
-    """A member env's transforms other than its episodes' (the switch, loss and acknowledgement)."""
-    return [t for t in env.transform if not isinstance(t, (StepCounter, InitTracker))]
+    """A member env's transforms that draw or keep its own conditions (the switch, the loss with its
+    channel streams, the episode draws): all but its episodes' and the row-wise ones (``ROW_WISE``)."""
+    return [t for t in env.transform if not isinstance(t, (StepCounter, InitTracker, *ROW_WISE))]
 
 
 def _mask(td: TensorDictBase | None, N: int, device) -> Tensor:
@@ -50,8 +56,8 @@ class MemberStarts(Transform):
 
 
 class MemberConditions(Transform):
-    """Each member's condition transforms on its own n plants of the batch (a member's switch, loss
-    and acknowledgement keep their own state: their draws are its own)."""
+    """Each member's condition transforms on its own n plants of the batch (a member's episode
+    draws, switch and loss keep their own state: their draws are its own)."""
 
     def __init__(self, envs: list[TransformedEnv]):
         super().__init__(in_keys=[], out_keys=[])
@@ -115,9 +121,18 @@ class MembersEnv(TransformedEnv):
                 t.members[s] = _conditions(env)
 
 
-def members_env(cfg: RunConfig, design: AQCDesign, envs: list[TransformedEnv]) -> MembersEnv:
-    """The members' training envs ``envs`` (each of ``train.n_envs`` plants) stepped as one."""
+def members_env(cfg: RunConfig, design: AQCDesign, envs: list[TransformedEnv],
+                prior: Prior | None = None) -> MembersEnv:
+    """The members' training envs ``envs`` (each of ``train.n_envs`` plants) stepped as one. Each
+    member's env ends with the row-wise transforms (the learner's observation, a residual learner's
+    prior ``prior(B)``, as in :func:`make_train_env`); they act once on all S·n plants, in the same
+    place: after the members' own conditions on a step, before them on the action."""
     N = sum(e.batch_size[0] for e in envs)
     plants = training_plants(cfg, design, N, x0=torch.zeros(N, envs[0].base_env._x.shape[-1], device=cfg.device))
+    rows = [*learner_observation(cfg), *residual(cfg, prior, plants.B)]
+    own = [t for t in envs[0].transform if not isinstance(t, (StepCounter, InitTracker))]
+    if [type(t) for t in own[len(own) - len(rows):]] != [type(t) for t in rows]:
+        raise ValueError(f"a member's env must end with its row-wise transforms {[type(t).__name__ for t in rows]}; "
+                         f"its transforms are {[type(t).__name__ for t in own]}")
     conditions = [MemberConditions(envs)] if _conditions(envs[0]) else []
-    return MembersEnv(plants, Compose(MemberStarts(envs, plants.x0), *conditions, *episode_transforms(cfg)))
+    return MembersEnv(plants, Compose(MemberStarts(envs, plants.x0), *conditions, *rows, *episode_transforms(cfg)))

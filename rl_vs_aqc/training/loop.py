@@ -411,7 +411,7 @@ class MembersPolicy(TensorDictModuleBase):
 def _collector(cfg: RunConfig, design: AQCDesign, members: list[Member]) -> tuple[MembersEnv, Collector]:
     """One collector over every member's plants: a batch is one episode of each (``reset_at_each_iter``)."""
     t = cfg.train
-    env = members_env(cfg, design, [mb.env for mb in members])
+    env = members_env(cfg, design, [mb.env for mb in members], prior=residual_prior(cfg, design))
     per_batch = env.batch_size[0] * t.episode_len
     collector = Collector(env, MembersPolicy(members), frames_per_batch=per_batch,
                           total_frames=batches(t) * per_batch,

@@ -8,10 +8,13 @@ cache and on seeds the zoo does not ship (the zoo holds DDPG seeds 0–4), again
     python bench/train_commands.py ddpg --baseline HEAD~5
     python bench/train_commands.py ddpg sac td3 --baseline HEAD --extra train.compile=true  # compiled vs eager
     python bench/train_commands.py td3-ensemble --baseline 9c164b8 --both train.frames=8000 --reps 2
+    python bench/train_commands.py residual --baseline 25d5a6d
 
 Rows: ``ddpg`` and ``sac`` (``python train.py scenario=rl algo=<a> seed=<s>``: one seed, the quick
 preset's 80k frames), ``td3`` (its 120k), ``ensemble`` (10 DDPG seeds in one process,
-``train.ensemble=true``; the target is per member), ``td3-ensemble`` (the same with 10 TD3 seeds).
+``train.ensemble=true``; the target is per member), ``td3-ensemble`` (the same with 10 TD3 seeds),
+``residual`` (issue #25: the learners experiment's residual DDPG row, 10 seeds as one ensemble on
+α2 ~ U[1, 5], p̄ ~ U[0, 0.3]; ≤ 10 minutes for the row, 60 s a member; a baseline from 413c893 on).
 The default baseline, 9249da2, is the last commit before the one-learner-stack work (issue #24).
 ``--extra`` appends overrides to this checkout's commands only (``train.compile=true`` against the
 eager baseline); ``--both`` to both checkouts' (``train.frames=8000``: a shorter training for the
@@ -53,7 +56,11 @@ def rows(rep: int) -> dict[str, Row]:
             "ensemble": Row("10 DDPG seeds, train.ensemble=true", ("scenario=rl", "algo=ddpg", f"ddpg_seeds=[{ens}]",
                                                                     "train.ensemble=true"), 40.0, members=10),
             "td3-ensemble": Row("10 TD3 seeds, train.ensemble=true", ("scenario=rl", "algo=td3", f"ddpg_seeds=[{ens}]",
-                                                                      "train.ensemble=true"), 40.0, members=10)}
+                                                                      "train.ensemble=true"), 40.0, members=10),
+            # issue #25's new rows (a baseline from 413c893 on): one row's 10 seeds ≤ 10 min
+            "residual": Row("10 residual DDPG seeds on alpha2_loss, train.ensemble=true",
+                            ("scenario=rl", "algo=ddpg", "algo.residual=aqc", "train.alpha2=[1,5]",
+                             "train.p_bar=[0,0.3]", f"seeds=[{ens}]", "train.ensemble=true"), 60.0, members=10)}
 
 
 def command(checkout: Path, row: Row, work: Path) -> list[str]:

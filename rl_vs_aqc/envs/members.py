@@ -27,10 +27,15 @@ from rl_vs_aqc.envs.transforms import LearnerObservation
 ROW_WISE = (LearnerObservation, CatFrames, ResidualPrior)
 
 
+def _own(env: TransformedEnv) -> list[Transform]:
+    """A member env's transforms other than its episodes' (its step count and start flag)."""
+    return [t for t in env.transform if not isinstance(t, (StepCounter, InitTracker))]
+
+
 def _conditions(env: TransformedEnv) -> list[Transform]:
     """A member env's transforms that draw or keep its own conditions (the switch, the loss with its
-    channel streams, the episode draws): all but its episodes' and the row-wise ones (``ROW_WISE``)."""
-    return [t for t in env.transform if not isinstance(t, (StepCounter, InitTracker, *ROW_WISE))]
+    channel streams, the episode draws): its own but the row-wise ones (``ROW_WISE``)."""
+    return [t for t in _own(env) if not isinstance(t, ROW_WISE)]
 
 
 def _mask(td: TensorDictBase | None, N: int, device) -> Tensor:
@@ -130,7 +135,7 @@ def members_env(cfg: RunConfig, design: AQCDesign, envs: list[TransformedEnv],
     N = sum(e.batch_size[0] for e in envs)
     plants = training_plants(cfg, design, N, x0=torch.zeros(N, envs[0].base_env._x.shape[-1], device=cfg.device))
     rows = [*learner_observation(cfg), *residual(cfg, prior, plants.B)]
-    own = [t for t in envs[0].transform if not isinstance(t, (StepCounter, InitTracker))]
+    own = _own(envs[0])
     if [type(t) for t in own[len(own) - len(rows):]] != [type(t) for t in rows]:
         raise ValueError(f"a member's env must end with its row-wise transforms {[type(t).__name__ for t in rows]}; "
                          f"its transforms are {[type(t).__name__ for t in own]}")

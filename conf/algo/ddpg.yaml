@@ -9,5 +9,6 @@ history: 0                 # k > 0: the learner observes its last k [x, η, ηv]
 hidden: 25                 # the actor's hidden width h (paper); the critic's state path 2h → h, action path h
 residual: null             # aqc: u = u_AQC + π, AQC's adaptation in the loop, π a correction (algo.residual=aqc)
 residual_bound: 10.0       # |π| ≤ this with algo.residual: the size of the stabilizing commands |K_g x| at x0 ∈ [−2, 2]²
+recurrent: 0               # no recurrent form (SAC has one: algo.recurrent)
 search:                    # experiment=tune: this learner's own keys beside the shared ones (conf/experiment/tune.yaml)
   train.noise_sigma: tag(log, interval(0.05, 2.0))   # OU exploration σ, action units

@@ -96,8 +96,9 @@ class RunConfig:
     @property
     def learner_frames(self) -> int:
         """How many frames [x(k−i), η(k−1−i), (ηv)(k−1−i)] the learner observes: ``algo.history``, 1
-        with ``train.observe_ack`` alone, 0 when it observes x(k) alone (the paper's)."""
-        return self.algo.history or int(self.train.observe_ack)
+        with ``train.observe_ack`` alone or ``algo.recurrent`` (its LSTM reads one frame a step), 0 when
+        it observes x(k) alone (the paper's)."""
+        return self.algo.history or int(self.train.observe_ack or self.algo.recurrent > 0)
 
     @property
     def action_bound(self) -> float:
@@ -181,6 +182,9 @@ def validate(cfg: dict) -> RunConfig:
     ev.check()
     train.check(plant)
     algo = validate_algo(cfg.get("algo"))
+    if algo.recurrent and train.mirror:
+        raise ConfigError("train.mirror", True, "must be false with algo.recurrent: a mirrored transition has no "
+                          "state of the memory that saw it (set train.mirror=false)")
     run = _run_keys(cfg, ev.horizon, n)
     channel.check(("p_bar", max(run["p_bar"])), *([("train.p_bar", train.p_bar[1])] if train.p_bar else []))
     trajectories = _experiment(cfg, run, plant, ev)
@@ -374,6 +378,7 @@ def _check_policy_observation(policy: str, train: TrainConfig, algo: AlgoConfig)
         fp = json.loads((entry / "meta.json").read_text())["fingerprint"]
         trained, history = fp["train"].get("observe_ack", False), fp["algo"].get("history", 0)
         residual = fp["algo"].get("residual"), fp["algo"].get("residual_bound")
+        recurrent = fp["algo"].get("recurrent", 0)
     except (OSError, ValueError, KeyError, TypeError, AttributeError):
         return  # the cache's loader gives the precise message
     if bool(trained) != train.observe_ack:
@@ -381,6 +386,8 @@ def _check_policy_observation(policy: str, train: TrainConfig, algo: AlgoConfig)
                           "set the same to evaluate it")
     if history != algo.history:
         raise ConfigError("policy", policy, f"was trained with algo.history={history}; set the same to evaluate it")
+    if recurrent != algo.recurrent:
+        raise ConfigError("policy", policy, f"was trained with algo.recurrent={recurrent}; set the same to evaluate it")
     if residual[0] != algo.residual or (algo.residual and residual[1] != algo.residual_bound):
         given = f"algo.residual={residual[0]}" + (f", algo.residual_bound={residual[1]}" if residual[0] else "")
         raise ConfigError("policy", policy, f"was trained with {given}; set the same to evaluate it")

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from typing import ClassVar
 
 import torch
 
@@ -276,7 +277,10 @@ class AlgoConfig:
     hidden: int                       # the actor's hidden width h (25, the paper's); the critic's 2h and h
     residual: str | None              # "aqc": u = u_AQC + π, the learner a bounded correction (null: u = π)
     residual_bound: float             # |π| ≤ this with algo.residual (the learner's action bound then)
+    recurrent: int                    # H > 0: an LSTM memory of H units over the frames [x, η, ηv] (0: none)
     search: dict[str, str]            # experiment=tune: the learner's own keys and their Optuna ranges
+
+    RECURRENT: ClassVar[bool] = False  # whether the learner has a recurrent form (algo.recurrent > 0)
 
     def check(self) -> None:
         """What the fields' types cannot say (ranges, relations): ``ConfigError`` naming the key."""
@@ -288,6 +292,20 @@ class AlgoConfig:
             raise ConfigError("algo.residual", self.residual, "must be null or one of "
                               + ", ".join(p for p in RESIDUAL_PRIORS if p))
         at_least("algo", self, ("residual_bound",), 0, strict=True)
+        self.check_recurrent()
+
+    def check_recurrent(self) -> None:
+        """``algo.recurrent`` = H ≥ 0 units, for a learner with a recurrent form; the memory is the
+        LSTM's alone (no ``algo.history``, no residual)."""
+        at_least("algo", self, ("recurrent",), 0, whole=True)
+        if not self.recurrent:
+            return
+        if not self.RECURRENT:
+            raise ConfigError("algo.recurrent", self.recurrent, f"must be 0: {self.name} has no recurrent form (sac has)")
+        if self.history:
+            raise ConfigError("algo.history", self.history, "must be 0 with algo.recurrent (the LSTM is the memory)")
+        if self.residual:
+            raise ConfigError("algo.residual", self.residual, "must be null with algo.recurrent")
 
 
 SCHEMAS = {"plant": PlantConfig, "channel": ChannelConfig, "quantizer": QuantizerConfig,

@@ -61,6 +61,9 @@ def algo_fingerprint(algo: AlgoConfig) -> dict:
         del out["hidden"]
     if not algo.residual:
         del out["residual"], out["residual_bound"]
+    if not algo.recurrent:  # the memoryless learners' entries keep their keys
+        for key in ("recurrent", "seq_len", "burn_in"):
+            out.pop(key, None)
     return out
 
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass
+from typing import ClassVar
 
 import torch
 from tensordict.nn import NormalParamExtractor, TensorDictModule
@@ -52,12 +53,20 @@ class SACConfig(AlgoConfig):
     init_scale: float              # the Gaussian's initial std before the tanh (×u_max in action units)
     average_actor: bool            # keep a Polyak average of the actor (τ = train.tau): the target-actor
                                    # candidate of train.eval_target (SACLoss keeps no target actor)
+    seq_len: int                   # with algo.recurrent: the length L of the sequences an update samples
+    burn_in: int                   # and their first steps, which only warm the memory up (no loss)
+
+    RECURRENT: ClassVar[bool] = True
 
     def check(self) -> None:
         super().check()
         for key in ("alpha_init", "lr_alpha", "init_scale"):
             if getattr(self, key) <= 0:
                 raise ConfigError(f"algo.{key}", getattr(self, key), "must be > 0")
+        if self.recurrent and self.seq_len < 2:
+            raise ConfigError("algo.seq_len", self.seq_len, "must be ≥ 2 with algo.recurrent")
+        if self.recurrent and not 0 <= self.burn_in < self.seq_len:
+            raise ConfigError("algo.burn_in", self.burn_in, f"must lie in [0, algo.seq_len = {self.seq_len})")
 
 
 class GaussianActor(nn.Module):

@@ -9,5 +9,6 @@ history: 0
 hidden: 25
 residual: null
 residual_bound: 10.0
+recurrent: 0
 search: {}
 actor_every: 2

@@ -1,0 +1,121 @@
+"""A recurrent learner's policy (issue #25, item 1's step beyond the history): an LSTM memory over
+the frames f(k) = [x(k), η(k−1), (ηv)(k−1)] and the paper's actor on [f(k), h(k)].
+
+Memory (``algo.recurrent`` = H units): (h(k), c(k)) = LSTM(obs_scale · f(k), (h(k−1), c(k−1))),
+zero before an episode's first frame, in torch's gate order (input, forget, cell, output):
+i, f, g, o = W_ih x + b_ih + W_hh h + b_hh; c′ = σ(f) c + σ(i) tanh(g); h′ = σ(o) tanh(c′).
+Action: u(k) = μ([f(k), h(k)]), the paper's :class:`Actor` (eq:actor) on the frame and the memory.
+
+- :class:`RecurrentActor`: the noise-free policy as one module (what is evaluated, kept and cached);
+- :class:`RecurrentPolicy`: it as a policy module of the evaluation path, its memory the env's
+  recurrent state (``memory_h``, ``memory_c``), written over the one it read, as the AQC's gain is
+  (the primer carries it into ``"next"``; a reset zeroes it);
+- :func:`lstm_unroll`: the LSTM of S members at once with stacked weights, over sequences, resetting
+  where an episode starts (the update's form; TorchRL's ``LSTMModule`` in recurrent mode is its
+  oracle, ``tests/test_recurrent.py``).
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torch import Tensor, nn
+from torchrl.data import Composite, Unbounded
+from torchrl.envs import TensorDictPrimer
+
+from rl_vs_aqc.controllers.networks import PAPER_HIDDEN, Actor
+
+MEMORY = ("memory_h", "memory_c")  # the env's recurrent state of a recurrent learner: h(k−1), c(k−1)
+
+
+class RecurrentActor(nn.Module):
+    """``lstm`` (frame → H, one layer, batch first) and ``head``, the paper's actor on [f, h]."""
+
+    def __init__(self, frame: int, m: int, units: int, hidden: int = PAPER_HIDDEN, u_max: float = 100.0,
+                 obs_scale: float = 0.1, last_init: float | None = 3e-3, head: Actor | None = None):
+        super().__init__()
+        self.lstm = nn.LSTM(frame, units, batch_first=True)
+        self.head = head if head is not None else Actor(frame + units, m, hidden=hidden, u_max=u_max,
+                                                        obs_scale=obs_scale, last_init=last_init)
+        self.frame, self.units, self.obs_scale = frame, units, obs_scale
+
+    @property
+    def u_max(self) -> float:
+        return self.head.u_max
+
+    def step(self, f: Tensor, h: Tensor, c: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """One step: frames f (N, frame), memory (N, H) each → u (N, m) and the new memory."""
+        p = {k: v.unsqueeze(0) for k, v in lstm_params(self.lstm).items()}
+        h, c = lstm_cell(p, (f * self.obs_scale).unsqueeze(0), h.unsqueeze(0), c.unsqueeze(0))
+        h, c = h.squeeze(0), c.squeeze(0)
+        return self.head(torch.cat([f, h], -1)), h, c
+
+    def forward(self, frames: Tensor) -> Tensor:
+        """Actions along whole episodes from their start: frames (N, T, frame) → (N, T, m)."""
+        out, _ = self.lstm(frames * self.obs_scale)
+        return self.head(torch.cat([frames, out], -1))
+
+
+def lstm_params(lstm: nn.LSTM) -> dict[str, Tensor]:
+    """A one-layer ``nn.LSTM``'s tensors by the names :func:`lstm_cell` reads."""
+    return {"w_ih": lstm.weight_ih_l0, "w_hh": lstm.weight_hh_l0, "b_ih": lstm.bias_ih_l0, "b_hh": lstm.bias_hh_l0}
+
+
+def lstm_cell(p: dict[str, Tensor], x: Tensor, h: Tensor, c: Tensor) -> tuple[Tensor, Tensor]:
+    """One LSTM step of S members: x (S, N, d), h and c (S, N, H), weights (S, 4H, ·) → (h′, c′)."""
+    gates = torch.baddbmm((p["b_ih"] + p["b_hh"]).unsqueeze(1), x, p["w_ih"].transpose(1, 2))
+    return _gates(gates.baddbmm(h, p["w_hh"].transpose(1, 2)), c)
+
+
+def _gates(gates: Tensor, c: Tensor) -> tuple[Tensor, Tensor]:
+    i, f, g, o = gates.chunk(4, -1)
+    c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
+    return torch.sigmoid(o) * torch.tanh(c), c
+
+
+def lstm_unroll(p: dict[str, Tensor], x: Tensor, h0: Tensor, c0: Tensor, is_init: Tensor | None = None
+                ) -> tuple[Tensor, Tensor]:
+    """The LSTM of S members along sequences: x (S, B, L, d) from the states (h0, c0) (S, B, H) →
+    every step's (h, c) (S, B, L, H) each; where ``is_init`` (S, B, L) is true an episode starts and
+    the state before it is zero (as ``LSTMModule`` resets at ``is_init``)."""
+    S, B, L, _ = x.shape
+    proj = torch.baddbmm((p["b_ih"] + p["b_hh"]).unsqueeze(1), x.reshape(S, B * L, -1),
+                         p["w_ih"].transpose(1, 2)).view(S, B, L, -1)
+    h, c, hs, cs = h0, c0, [], []
+    keep = None if is_init is None else (~is_init).unsqueeze(-1).to(x.dtype)
+    for t in range(L):
+        if keep is not None:
+            h, c = h * keep[:, :, t], c * keep[:, :, t]
+        h, c = _gates(proj[:, :, t].baddbmm(h, p["w_hh"].transpose(1, 2)), c)
+        hs.append(h)
+        cs.append(c)
+    return torch.stack(hs, 2), torch.stack(cs, 2)
+
+
+def memory_primer(units: int, dtype: torch.dtype = torch.float32) -> TensorDictPrimer:
+    """The env's recurrent state of a recurrent learner (:data:`MEMORY`), zero at every reset."""
+    spec = Composite({k: Unbounded(shape=(units,), dtype=dtype) for k in MEMORY})
+    return TensorDictPrimer(spec, default_value=0.0, expand_specs=True)
+
+
+class RecurrentPolicy(TensorDictModuleBase):
+    """A frozen :class:`RecurrentActor` as a policy module: reads ``key`` (the frame) and the memory,
+    writes ``"action"`` and the new memory over the old (float32, like :class:`ActorPolicy`)."""
+
+    def __init__(self, actor: RecurrentActor, key: str):
+        super().__init__()
+        self.actor, self.key = actor.eval(), key
+        self.in_keys = [key, *MEMORY]
+        self.out_keys = ["action", *MEMORY]
+
+    @torch.no_grad()
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        obs = tensordict.get(self.key)
+        dtype = self.actor.head.hidden.weight.dtype
+        h, c = (tensordict.get(k).to(dtype) for k in MEMORY)
+        u, h, c = self.actor.step(obs.to(dtype), h, c)
+        tensordict.set("action", u.to(obs.dtype))
+        for k, v in zip(MEMORY, (h, c), strict=True):
+            tensordict.set(k, v.to(tensordict.get(k).dtype))
+        return tensordict

@@ -301,9 +301,10 @@ class AlgoConfig:
         if not self.recurrent:
             return
         if not self.RECURRENT:
-            raise ConfigError("algo.recurrent", self.recurrent, f"must be 0: {self.name} has no recurrent form (sac has)")
+            raise ConfigError("algo.recurrent", self.recurrent,
+                              f"must be 0: {self.name} has no recurrent form (sac has)")
         if self.history:
-            raise ConfigError("algo.history", self.history, "must be 0 with algo.recurrent (the LSTM is the memory)")
+            raise ConfigError("algo.history", self.history, "must be 0 with algo.recurrent (its LSTM is the memory)")
         if self.residual:
             raise ConfigError("algo.residual", self.residual, "must be null with algo.recurrent")
 

@@ -8,6 +8,7 @@ from helpers import compose_cfg, compose_raw
 from tensordict import TensorDict
 from torchrl.envs import Compose, TransformedEnv
 from torchrl.modules import LSTMModule, set_recurrent_mode
+from torchrl.objectives import SoftUpdate
 
 from rl_vs_aqc.config import ConfigError, validate
 from rl_vs_aqc.controllers.recurrent import (
@@ -21,6 +22,7 @@ from rl_vs_aqc.controllers.recurrent import (
 from rl_vs_aqc.envs.transforms import LearnerObservation
 from rl_vs_aqc.training.algorithms.base import obs_key
 from rl_vs_aqc.training.policy_cache import fingerprint_hash, training_fingerprint
+from rl_vs_aqc.training.stacked import named
 
 RECURRENT = ["scenario=rl", "algo=sac", "algo.recurrent=8", "train.mirror=false"]
 
@@ -109,8 +111,139 @@ def test_the_recurrent_policy_carries_its_memory_through_an_env_rollout():
     td = env.rollout(40, RecurrentPolicy(actor, "learner_obs"))
     frames = td["learner_obs"].float()
     torch.testing.assert_close(td["action"].float(), actor(frames).detach(), atol=1e-5, rtol=1e-5)
-    out, _ = actor.lstm(frames * actor.obs_scale)  # h(k) after frame k: what the policy wrote and the env carried
-    torch.testing.assert_close(td[MEMORY[0]].float(), out.detach(), atol=1e-5, rtol=1e-5)
-    torch.testing.assert_close(td["next", MEMORY[0]], td[MEMORY[0]])
+    out, _ = actor.lstm(frames * actor.obs_scale)  # h(k) after frame k: what the policy wrote, the env carried
+    torch.testing.assert_close(td["next", MEMORY[0]].squeeze(-2).float(), out.detach(), atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(td[MEMORY[0]][:, 1:], td["next", MEMORY[0]][:, :-1])
+    assert (td[MEMORY[0]][:, 0] == 0).all()
     memoryless = actor.head(torch.cat([frames, torch.zeros(*frames.shape[:2], 6)], -1))
     assert not torch.allclose(td["action"].float(), memoryless.detach(), atol=1e-3)
+
+
+# ------------------------------------------------------------------ the update against TorchRL's
+SEQ = {"algo.recurrent": 5, "algo.seq_len": 6, "algo.burn_in": 2}
+
+
+def _sequences(g: torch.Generator, B: int = 8, L: int = 6, d: int = 4, H: int = 5, b: int = 2) -> dict:
+    """B random stored sequences of one member, as the loop samples them: frames, actions, rewards,
+    terminations, episode starts (one inside, and the first sequence starting one), the state stored
+    before the first step (zero where an episode starts) and where the loss steps begin."""
+    init = torch.zeros(B, L, 1, dtype=torch.bool)
+    init[1, 3] = init[0, 0] = True
+    h0, c0 = (torch.randn(B, 1, H, generator=g) * 0.5 * (~init[:, :1]) for _ in range(2))
+    return {"observation": torch.randn(B, L, d, generator=g) * 5,
+            "next_observation": torch.randn(B, L, d, generator=g) * 5, "action": torch.randn(B, L, 1, generator=g) * 30, "reward": torch.rand(B, L, 1, generator=g),
+            "terminated": torch.rand(B, L, 1, generator=g) < 0.1, "is_init": init, "h0": h0, "c0": c0,
+            "first": torch.randint(0, b + 1, (B,), generator=g)}
+
+
+class RecurrentOracle:
+    """One member by TorchRL's modules: its memory through ``LSTMModule`` in recurrent mode (the
+    next memory: the average's LSTMModule over the frames up to each step and the next frame),
+    ``SACLoss.qvalue_v2_loss`` on [f, h] and ``actor_loss`` on [f, h] detached, one torch Adam
+    (the memory with the critics' rate), ``SoftUpdate`` and the averages' Polyak steps."""
+
+    def __init__(self, agent, cfg):
+        t, a = cfg.train, cfg.algo
+        self.agent, self.loss, self.tau, self.scale, self.b = agent, agent.loss, t.tau, t.obs_scale, a.burn_in
+        loss = self.loss
+        self.opt = torch.optim.Adam([
+            {"params": list(loss.actor_network_params.values(True, True)), "lr": t.lr_actor},
+            {"params": list(loss.qvalue_network_params.values(True, True)) + list(agent.encoder.parameters()),
+             "lr": t.lr_critic},
+            {"params": [loss.log_alpha], "lr": a.lr_alpha}])
+        self.target = SoftUpdate(loss, tau=t.tau)
+        self.memory = LSTMModule(lstm=agent.encoder, in_key="x", out_key="h")
+        self.average = LSTMModule(lstm=agent.target_encoder, in_key="x", out_key="h")
+
+    @staticmethod
+    def _run(module, x, init, h0, c0):
+        B, L = x.shape[:2]
+        # the state stored at each step (B, L, 1, H): read at the first and where an episode starts (zero)
+        stored = [torch.cat([z.unsqueeze(1), torch.zeros(B, L - 1, *z.shape[1:])], 1) for z in (h0, c0)]
+        td = TensorDict({"x": x, "is_init": init, "recurrent_state_h": stored[0], "recurrent_state_c": stored[1]},
+                        batch_size=[B, L])
+        with set_recurrent_mode(True):
+            return module(td)["h"]
+
+    def step(self, seq: dict) -> None:
+        from rl_vs_aqc.training.algorithms.sac_recurrent import ACTOR_IN
+
+        x, x2, init = seq["observation"] * self.scale, seq["next_observation"] * self.scale, seq["is_init"]
+        B, L = x.shape[:2]
+        hs = self._run(self.memory, x, init, seq["h0"], seq["c0"])
+        with torch.no_grad():
+            nxt = torch.stack([self._run(self.average, torch.cat([x[:, :t + 1], x2[:, t:t + 1]], 1),
+                                         torch.cat([init[:, :t + 1], torch.zeros(B, 1, 1, dtype=torch.bool)], 1),
+                                         seq["h0"], seq["c0"])[:, -1] for t in range(L)], 1)
+        steps = seq["first"].unsqueeze(-1) + torch.arange(L - self.b)
+
+        def pick(z):
+            return z.gather(1, steps.unsqueeze(-1).expand(*steps.shape, z.shape[-1])).reshape(-1, z.shape[-1])
+
+        term = pick(seq["terminated"])
+        td = TensorDict({ACTOR_IN: pick(torch.cat([seq["observation"], hs], -1)), "action": pick(seq["action"]),
+                         ("next", ACTOR_IN): pick(torch.cat([seq["next_observation"], nxt], -1)),
+                         ("next", "reward"): pick(seq["reward"]), ("next", "terminated"): term,
+                         ("next", "done"): term.clone()}, batch_size=[B * (L - self.b)])
+        value, _ = self.loss.qvalue_v2_loss(td)
+        detached = td.clone()
+        detached.set(ACTOR_IN, td[ACTOR_IN].detach())
+        actor, meta = self.loss.actor_loss(detached)
+        alpha = self.loss._alpha_loss(log_prob=meta["log_prob"]).mean()
+        self.opt.zero_grad()
+        (value + actor + alpha).backward()
+        self.opt.step()
+        self.target.step()
+        online = {k.rsplit(".", 2)[-2] + "." + k.rsplit(".", 1)[-1]: v
+                  for k, v in named(self.loss.actor_network_params).items()}
+        with torch.no_grad():
+            for k, p in self.agent.average.named_parameters():
+                p.lerp_(online[k], self.tau)
+            for p, q in zip(self.agent.target_encoder.parameters(), self.agent.encoder.parameters(), strict=True):
+                p.lerp_(q, self.tau)
+
+
+def _member_weights(agent) -> dict[str, torch.Tensor]:
+    out = {k: v.detach().clone() for k, v in agent.loss.state_dict().items()
+           if "network_params" in k or k == "log_alpha"}
+    for name in ("average", "encoder", "target_encoder"):
+        out.update({f"{name}.{k}": v.detach().clone() for k, v in getattr(agent, name).named_parameters()})
+    return out
+
+
+def test_each_member_of_the_recurrent_update_equals_its_torchrl_training(tmp_path):
+    """Two members, 30 updates on sequences with an episode starting inside one: each member's every
+    weight (heads, critics and their targets, memory and its average, temperature, the actor's
+    average) equals its training by TorchRL's modules on the same sequences and draws (1e-5); every
+    weight moved, and the memory moved through the critics' loss alone."""
+    from test_ddpg_training import _design
+    from test_stacked_update import Stream
+
+    from rl_vs_aqc.envs.build import make_train_env
+    from rl_vs_aqc.training.loop import learner
+
+    cfg, _ = compose_cfg(tmp_path, *RECURRENT, *(f"{k}={v}" for k, v in SEQ.items()))
+    env, mod = make_train_env(cfg, _design(cfg)), learner(cfg)
+    assert mod.__name__.endswith("sac_recurrent")
+    g = torch.Generator().manual_seed(3)
+    batches = [[_sequences(g) for _ in range(2)] for _ in range(10)]
+
+    def build(seed):
+        torch.manual_seed(seed)
+        return mod.build(cfg, env)
+
+    agents = [build(s) for s in (0, 1)]
+    initial = [_member_weights(a) for a in agents]
+    upd, streams = mod.Update(agents, cfg), [Stream(100 + s) for s in (0, 1)]
+    for i in range(30):
+        per = batches[i % 10]
+        upd.update({k: torch.stack([b[k] for b in per]) for k in per[0]}, i, streams)
+    for s in (0, 1):
+        oracle, stream = RecurrentOracle(build(s), cfg), Stream(100 + s)
+        for i in range(30):
+            stream.run(lambda i=i, o=oracle, s=s: o.step({k: v.clone() for k, v in batches[i % 10][s].items()}))
+        alone, stacked = _member_weights(oracle.agent), _member_weights(agents[s])
+        assert alone.keys() == stacked.keys()
+        for k, v in alone.items():
+            torch.testing.assert_close(stacked[k], v, atol=1e-5, rtol=0, msg=f"member {s}: {k}")
+            assert not torch.equal(v, initial[s][k]), f"member {s}: {k} did not move"

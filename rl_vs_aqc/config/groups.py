@@ -280,7 +280,7 @@ class AlgoConfig:
     recurrent: int                    # H > 0: an LSTM memory of H units over the frames [x, η, ηv] (0: none)
     search: dict[str, str]            # experiment=tune: the learner's own keys and their Optuna ranges
 
-    RECURRENT: ClassVar[bool] = False  # whether the learner has a recurrent form (algo.recurrent > 0)
+    RECURRENT: ClassVar[str | None] = None  # the module of the learner's recurrent form (algo.recurrent > 0)
 
     def check(self) -> None:
         """What the fields' types cannot say (ranges, relations): ``ConfigError`` naming the key."""
@@ -300,7 +300,7 @@ class AlgoConfig:
         at_least("algo", self, ("recurrent",), 0, whole=True)
         if not self.recurrent:
             return
-        if not self.RECURRENT:
+        if self.RECURRENT is None:
             raise ConfigError("algo.recurrent", self.recurrent,
                               f"must be 0: {self.name} has no recurrent form (sac has)")
         if self.history:

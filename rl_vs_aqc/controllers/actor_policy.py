@@ -18,6 +18,7 @@ from tensordict.nn import TensorDictModuleBase
 from torch import Tensor
 
 from rl_vs_aqc.controllers.networks import Actor, actor_forward, state_at
+from rl_vs_aqc.controllers.recurrent import RecurrentActor, RecurrentPolicy
 
 
 class ActorPolicy(TensorDictModuleBase):
@@ -41,6 +42,15 @@ class ActorPolicy(TensorDictModuleBase):
             u = self.actor(x)
         tensordict.set("action", u.to(obs.dtype))
         return tensordict
+
+
+def policy_for(actor: Actor | RecurrentActor, gain: bool = True, key: str = "observation",
+               n_state: int | None = None) -> TensorDictModuleBase:
+    """A learned actor as the evaluation path's policy: :class:`ActorPolicy`, or a recurrent
+    learner's :class:`RecurrentPolicy` (which writes no gain: its feedback depends on its memory)."""
+    if isinstance(actor, RecurrentActor):
+        return RecurrentPolicy(actor, key)
+    return ActorPolicy(actor, gain=gain, key=key, n_state=n_state)
 
 
 class BlockPolicy(TensorDictModuleBase):

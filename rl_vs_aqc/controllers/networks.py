@@ -30,6 +30,11 @@ class Actor(nn.Module):
     def forward(self, x: Tensor) -> Tensor:
         return self.u_max * torch.tanh(self.out(torch.tanh(self.hidden(x * self.obs_scale))))
 
+    @property
+    def dims(self) -> tuple[int, int]:
+        """(its input's width, its action's)."""
+        return self.hidden.in_features, self.out.out_features
+
     @torch.no_grad()
     def compact_form(self) -> tuple[Tensor, list[str], list[int]]:
         """N of eq:actor_compact / eq:actor_matrix: [u; v_q] = N [x; φ_q; 1], φ_q = Δ(v_q).
@@ -87,7 +92,10 @@ def policy_at_origin(actor: Actor, n_state: int | None = None) -> tuple[Tensor, 
     """μ(0) (m,) and ∂μ/∂x at 0 (m, n): the learned policy's bias and local gain (compare with K_g).
     An actor that also observes [η(k−1), (ηv)(k−1)] (``n_state`` < its inputs), or k such frames
     (``algo.history``), is read at x = 0 with every packet delivered (η = 1) and no input, its gain
-    taken by the current state (the last frame's)."""
+    taken by the current state (the last frame's). A recurrent actor is read at its first step from
+    zero memory (its ``at_origin``)."""
+    if hasattr(actor, "at_origin"):
+        return actor.at_origin(n_state)
     n_in, m = actor.hidden.in_features, actor.out.out_features
     n = n_in if n_state is None else n_state
     x0 = torch.zeros(n_in, dtype=actor.hidden.weight.dtype, device=actor.hidden.weight.device)

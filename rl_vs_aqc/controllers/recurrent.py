@@ -7,9 +7,11 @@ i, f, g, o = W_ih x + b_ih + W_hh h + b_hh; c′ = σ(f) c + σ(i) tanh(g); h′
 Action: u(k) = μ([f(k), h(k)]), the paper's :class:`Actor` (eq:actor) on the frame and the memory.
 
 - :class:`RecurrentActor`: the noise-free policy as one module (what is evaluated, kept and cached);
-- :class:`RecurrentPolicy`: it as a policy module of the evaluation path, its memory the env's
-  recurrent state (``memory_h``, ``memory_c``), written over the one it read, as the AQC's gain is
-  (the primer carries it into ``"next"``; a reset zeroes it);
+- :class:`RecurrentPolicy`: it as a policy module of the evaluation path; its memory is the env's
+  recurrent state under TorchRL's ``LSTMModule`` keys (``recurrent_state_h``, ``recurrent_state_c``,
+  (1, H) a plant), read at the root and written into ``"next"`` as ``LSTMModule`` writes it (the
+  env's step keeps it, a reset zeroes it: :func:`memory_primer`); :class:`StackedRecurrentPolicy`
+  the members' actors at once (the training's evaluations);
 - :func:`lstm_unroll`: the LSTM of S members at once with stacked weights, over sequences, resetting
   where an episode starts (the update's form; TorchRL's ``LSTMModule`` in recurrent mode is its
   oracle, ``tests/test_recurrent.py``).
@@ -24,9 +26,9 @@ from torch import Tensor, nn
 from torchrl.data import Composite, Unbounded
 from torchrl.envs import TensorDictPrimer
 
-from rl_vs_aqc.controllers.networks import PAPER_HIDDEN, Actor
+from rl_vs_aqc.controllers.networks import PAPER_HIDDEN, Actor, actor_forward
 
-MEMORY = ("memory_h", "memory_c")  # the env's recurrent state of a recurrent learner: h(k−1), c(k−1)
+MEMORY = ("recurrent_state_h", "recurrent_state_c")  # the env's recurrent state: h(k−1), c(k−1), (1, H)
 
 
 class RecurrentActor(nn.Module):
@@ -50,6 +52,25 @@ class RecurrentActor(nn.Module):
         h, c = lstm_cell(p, (f * self.obs_scale).unsqueeze(0), h.unsqueeze(0), c.unsqueeze(0))
         h, c = h.squeeze(0), c.squeeze(0)
         return self.head(torch.cat([f, h], -1)), h, c
+
+    @property
+    def dims(self) -> tuple[int, int]:
+        """(its frame's width, its action's)."""
+        return self.frame, self.head.out.out_features
+
+    def at_origin(self, n_state: int | None = None) -> tuple[Tensor, Tensor]:
+        """μ and ∂μ/∂x at x = 0 on its first step (zero memory, every packet delivered, no input):
+        the bias and local gain of its first action (autograd through the memory and the head)."""
+        n = self.frame - 1 - self.dims[1] if n_state is None else n_state
+        w = self.head.hidden.weight
+        f = torch.zeros(1, self.frame, dtype=w.dtype, device=w.device)
+        f[0, n] = 1.0
+        zero = torch.zeros(1, self.units, dtype=w.dtype, device=w.device)
+        x = torch.zeros(1, n, dtype=w.dtype, device=w.device, requires_grad=True)
+        with torch.enable_grad():
+            u = self.step(torch.cat([x, f[:, n:]], -1), zero, zero)[0]
+            gain = torch.stack([torch.autograd.grad(u[0, i], x, retain_graph=True)[0][0] for i in range(u.shape[1])])
+        return u[0].detach(), gain.detach()
 
     def forward(self, frames: Tensor) -> Tensor:
         """Actions along whole episodes from their start: frames (N, T, frame) → (N, T, m)."""
@@ -94,28 +115,59 @@ def lstm_unroll(p: dict[str, Tensor], x: Tensor, h0: Tensor, c0: Tensor, is_init
 
 
 def memory_primer(units: int, dtype: torch.dtype = torch.float32) -> TensorDictPrimer:
-    """The env's recurrent state of a recurrent learner (:data:`MEMORY`), zero at every reset."""
-    spec = Composite({k: Unbounded(shape=(units,), dtype=dtype) for k in MEMORY})
+    """The env's recurrent state of a recurrent learner (:data:`MEMORY`, (1, H) a plant, as
+    ``LSTMModule.make_tensordict_primer`` makes it), zero at every reset."""
+    spec = Composite({k: Unbounded(shape=(1, units), dtype=dtype) for k in MEMORY})
     return TensorDictPrimer(spec, default_value=0.0, expand_specs=True)
 
 
 class RecurrentPolicy(TensorDictModuleBase):
     """A frozen :class:`RecurrentActor` as a policy module: reads ``key`` (the frame) and the memory,
-    writes ``"action"`` and the new memory over the old (float32, like :class:`ActorPolicy`)."""
+    writes ``"action"`` and the new memory into ``"next"`` (in the actor's float32, like
+    :class:`~rl_vs_aqc.controllers.actor_policy.ActorPolicy`)."""
 
     def __init__(self, actor: RecurrentActor, key: str):
         super().__init__()
         self.actor, self.key = actor.eval(), key
         self.in_keys = [key, *MEMORY]
-        self.out_keys = ["action", *MEMORY]
+        self.out_keys = ["action", *(("next", k) for k in MEMORY)]
 
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         obs = tensordict.get(self.key)
         dtype = self.actor.head.hidden.weight.dtype
-        h, c = (tensordict.get(k).to(dtype) for k in MEMORY)
+        h, c = (tensordict.get(k).squeeze(-2).to(dtype) for k in MEMORY)
         u, h, c = self.actor.step(obs.to(dtype), h, c)
-        tensordict.set("action", u.to(obs.dtype))
-        for k, v in zip(MEMORY, (h, c), strict=True):
-            tensordict.set(k, v.to(tensordict.get(k).dtype))
-        return tensordict
+        return _write(tensordict, u.to(obs.dtype), h, c)
+
+
+def _write(tensordict: TensorDictBase, u: Tensor, h: Tensor, c: Tensor) -> TensorDictBase:
+    tensordict.set("action", u)
+    for k, v in zip(MEMORY, (h, c), strict=True):
+        tensordict.set(("next", k), v.unsqueeze(-2).to(tensordict.get(k).dtype))
+    return tensordict
+
+
+class StackedRecurrentPolicy(TensorDictModuleBase):
+    """S members' recurrent actors as one frozen policy over member-major plants (member s acts on
+    plants s·k … (s+1)·k − 1), from stacked weights: ``lstm`` (:func:`lstm_params`' names, (S, ·))
+    and ``head`` (the paper's actor's, as :func:`~rl_vs_aqc.controllers.networks.actor_forward` reads)."""
+
+    def __init__(self, lstm: dict[str, Tensor], head: dict[str, Tensor], u_max: float, obs_scale: float, key: str):
+        super().__init__()
+        self.lstm = {k: v.detach() for k, v in lstm.items()}
+        self.head = {k: v.detach() for k, v in head.items()}
+        self.u_max, self.obs_scale, self.key = u_max, obs_scale, key
+        self.in_keys = [key, *MEMORY]
+        self.out_keys = ["action", *(("next", k) for k in MEMORY)]
+
+    @torch.no_grad()
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        obs = tensordict.get(self.key)
+        S, N = self.head["out.weight"].shape[0], obs.shape[0]
+        dtype = self.head["out.weight"].dtype
+        f = obs.to(dtype).reshape(S, N // S, -1)
+        h, c = (tensordict.get(k).to(dtype).reshape(S, N // S, -1) for k in MEMORY)
+        h, c = lstm_cell(self.lstm, f * self.obs_scale, h, c)
+        u = actor_forward(self.head, torch.cat([f, h], -1), self.u_max, self.obs_scale)
+        return _write(tensordict, u.reshape(N, -1).to(obs.dtype), h.reshape(N, -1), c.reshape(N, -1))

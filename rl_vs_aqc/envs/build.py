@@ -11,6 +11,7 @@ from torch import Tensor
 from torchrl.envs import CatFrames, Compose, InitTracker, StepCounter, Transform, TransformedEnv
 
 from rl_vs_aqc.config import RunConfig
+from rl_vs_aqc.controllers.recurrent import memory_primer
 from rl_vs_aqc.design import AQCDesign, design_aqc
 from rl_vs_aqc.devices import moved
 from rl_vs_aqc.envs.quantized_plant import QuantizedPlantEnv
@@ -126,12 +127,14 @@ def learner_observation(cfg: RunConfig) -> list[Transform]:
     """The transforms of the learner's ``"learner_obs"``: none when it observes x(k) alone; the frame
     [x(k), η(k−1), (ηv)(k−1)] (:class:`LearnerObservation`) with ``train.observe_ack``; with
     ``algo.history`` = k, the last k frames, oldest first, through TorchRL's ``CatFrames`` (the
-    frames before an episode's start are zeros: no state, no packet)."""
+    frames before an episode's start are zeros: no state, no packet); with ``algo.recurrent`` the
+    frame and the LSTM's state, zero at each reset (:func:`memory_primer`)."""
     k = cfg.learner_frames
     if not k:
         return []
     cat = [CatFrames(N=k, dim=-1, in_keys=[LEARNER_OBS], padding="constant", padding_value=0.0)] if k > 1 else []
-    return [LearnerObservation(), *cat]
+    memory = [memory_primer(cfg.algo.recurrent)] if cfg.algo.recurrent else []
+    return [LearnerObservation(), *cat, *memory]
 
 
 def make_train_env(cfg: RunConfig, design: AQCDesign, prior: Prior | None = None) -> TransformedEnv:

@@ -6,7 +6,7 @@ plants' initial states (:class:`MemberStarts`) and its episode conditions, its c
 (switch, loss) keep their state (:class:`MemberConditions`), in the order and on the counts its own
 env would, so member s's data are those of its env stepped alone. Only what is row-wise per plant
 is batched: the plants' arithmetic, the learner's observation (the ack frame, ``CatFrames``'s
-history) and a residual learner's prior controller: :func:`members_env`.
+history, a recurrent learner's memory) and a residual learner's prior controller: :func:`members_env`.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import torch
 from tensordict import TensorDictBase
 from torch import Tensor
 from torchrl.data import Composite
-from torchrl.envs import CatFrames, Compose, InitTracker, StepCounter, Transform, TransformedEnv
+from torchrl.envs import CatFrames, Compose, InitTracker, StepCounter, TensorDictPrimer, Transform, TransformedEnv
 
 from rl_vs_aqc.config import RunConfig
 from rl_vs_aqc.design import AQCDesign
@@ -24,7 +24,8 @@ from rl_vs_aqc.envs.residual import ResidualPrior
 from rl_vs_aqc.envs.transforms import LearnerObservation
 
 # deterministic, their state one row per plant: the members' envs end with them, batched over the members
-ROW_WISE = (LearnerObservation, CatFrames, ResidualPrior)
+# (TensorDictPrimer: a recurrent learner's memory, zero at a reset)
+ROW_WISE = (LearnerObservation, CatFrames, TensorDictPrimer, ResidualPrior)
 
 
 def _own(env: TransformedEnv) -> list[Transform]:

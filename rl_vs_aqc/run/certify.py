@@ -62,6 +62,7 @@ from rl_vs_aqc.certificates import (
 )
 from rl_vs_aqc.controllers.actor_policy import ActorPolicy
 from rl_vs_aqc.controllers.networks import Actor
+from rl_vs_aqc.controllers.recurrent import RecurrentActor
 from rl_vs_aqc.design import max_guaranteed_loss
 from rl_vs_aqc.envs.build import make_levels, make_plants
 from rl_vs_aqc.evaluation.grid import make_grid
@@ -315,6 +316,12 @@ def for_run(cfg, design, learners: dict[tuple[str, int | None], Actor], give_up_
                     out.append(Certificate(name, alpha2, quantized, False, "—", train_seed=seed, reason=(
                         "the actor is a residual correction of AQC (algo.residual), whose gain adapts: the "
                         "loop is not the state feedback u = μ(x) a certificate is about")).as_dict())
+                continue
+            if isinstance(actor, RecurrentActor):
+                for quantized in (False, True):
+                    out.append(Certificate(name, alpha2, quantized, False, "—", train_seed=seed, reason=(
+                        "the actor has a memory (algo.recurrent): its command depends on the past, not on "
+                        "x(k) alone, so the state-feedback certificate does not apply")).as_dict())
                 continue
             if actor.hidden.in_features != Aw.shape[0]:
                 for quantized in (False, True):

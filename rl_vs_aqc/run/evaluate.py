@@ -16,7 +16,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase
 
 from rl_vs_aqc.config import AUTO_FUSED, AUTO_TRAJECTORIES, RunConfig, evaluated_runs, is_learner
-from rl_vs_aqc.controllers.actor_policy import ActorPolicy, BlockPolicy
+from rl_vs_aqc.controllers.actor_policy import BlockPolicy, policy_for
 from rl_vs_aqc.controllers.callable import CallablePolicy
 from rl_vs_aqc.design import AQCDesign, max_guaranteed_loss
 from rl_vs_aqc.devices import moved
@@ -173,8 +173,8 @@ def _runs(cfg: RunConfig, controller: str, policies: dict[str, list[PolicyEntry]
     lcfg = cfg.for_learner(controller)
     entries = policies[controller]
     infos += [_policy_info(e, lcfg, s) for e, s in zip(entries, cfg.train_seeds, strict=True)]
-    return [(ActorPolicy(copy.deepcopy(e.actor).to(cfg.device), gain=cfg.eval.trajectories, key=obs_key(lcfg),
-                         n_state=plants.A.shape[-1]), s) for e, s in zip(entries, cfg.train_seeds, strict=True)]
+    return [(policy_for(copy.deepcopy(e.actor).to(cfg.device), gain=cfg.eval.trajectories, key=obs_key(lcfg),
+                        n_state=plants.A.shape[-1]), s) for e, s in zip(entries, cfg.train_seeds, strict=True)]
 
 
 def _chunk(cfg: RunConfig, grid: Grid, plants: Plants, design: AQCDesign, controller: str,

@@ -47,14 +47,16 @@ from torchrl.record.loggers import TensorboardLogger
 from tqdm import tqdm
 
 from rl_vs_aqc.config import RunConfig, TrainConfig
-from rl_vs_aqc.controllers.actor_policy import ActorPolicy, StackedActorPolicy
+from rl_vs_aqc.controllers.actor_policy import StackedActorPolicy, policy_for
 from rl_vs_aqc.controllers.networks import Actor, policy_at_origin
+from rl_vs_aqc.controllers.recurrent import MEMORY, StackedRecurrentPolicy
 from rl_vs_aqc.design import AQCDesign
 from rl_vs_aqc.envs.build import make_env, make_plants, make_train_env
 from rl_vs_aqc.envs.members import MembersEnv, members_env
 from rl_vs_aqc.envs.transforms import SWITCH_STEPS, EpisodeConditions
 from rl_vs_aqc.evaluation.grid import make_grid
 from rl_vs_aqc.evaluation.rollout import METRIC_KEYS, rollout
+from rl_vs_aqc.training.algorithms import sac_recurrent
 from rl_vs_aqc.training.algorithms.base import make_actor, obs_key
 from rl_vs_aqc.training.prior import residual_prior
 from rl_vs_aqc.verdicts import rollout_metrics, tail_length
@@ -69,8 +71,11 @@ class CheckpointDamaged(RuntimeError):
 
 
 def buffer_keys(cfg: RunConfig) -> tuple:
+    """What a member's buffer stores of each transition (a recurrent learner: with the memory's state
+    before it and whether an episode starts there)."""
     key = obs_key(cfg)
-    return (key, "action", ("next", key), ("next", "reward"), ("next", "done"), ("next", "terminated"))
+    stored = sac_recurrent.STORED if cfg.algo.recurrent else ()
+    return (key, "action", ("next", key), ("next", "reward"), ("next", "done"), ("next", "terminated"), *stored)
 
 
 def batches(t: TrainConfig) -> int:
@@ -125,7 +130,7 @@ class SelectionEvaluator:
         self.cfg, self.design, self.n_state = nominal, design, len(x0[0])
 
     def __call__(self, actor: Actor) -> dict[str, float]:
-        return self.many(ActorPolicy(copy.deepcopy(actor).float(), gain=False, key=obs_key(self.cfg),
+        return self.many(policy_for(copy.deepcopy(actor).float(), gain=False, key=obs_key(self.cfg),
                                     n_state=self.n_state), 1)[0]
 
     def many(self, policy: TensorDictModuleBase, members: int) -> list[dict[str, float]]:
@@ -239,8 +244,7 @@ class Progress:
 
     def result(self, t: TrainConfig, actor: Actor, K_g: list[float], n_state: int | None = None) -> TrainResult:
         """The kept actor (the current one if none was evaluated) as the training's result."""
-        n, m = actor.hidden.in_features, actor.out.out_features
-        best = Actor(n, m, hidden=actor.hidden.out_features, u_max=actor.u_max, obs_scale=t.obs_scale, last_init=None)
+        best = copy.deepcopy(actor)
         best.load_state_dict(self.best_actor or actor.state_dict())
         mu0, J0 = policy_at_origin(best, n_state)
         return TrainResult(actor=best, best=self.best, curve=self.curve, frames=self.frames, updates=self.updates,
@@ -339,6 +343,8 @@ class Member:
         key = obs_key(cfg)
         self.keys = {"observation": key, "action": "action", "next_observation": ("next", key),
                      "reward": ("next", "reward"), "terminated": ("next", "terminated")}
+        if cfg.algo.recurrent:
+            self.keys.update(is_init="is_init", h0=MEMORY[0], c0=MEMORY[1])
         self.device = torch.device(cfg.device)
         self.gen = torch.Generator()  # the member's CPU stream, between the draws it makes
         self.gen.set_state(torch.get_rng_state())
@@ -377,15 +383,43 @@ class Member:
         stored = self.buffer._storage._storage
         return {name: stored.get(k) for name, k in self.keys.items()}
 
+    def new_batch(self, S: int, columns: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """An empty stacked batch for S members: (S, B, ...) per key; a recurrent learner's, its
+        sequences (S, n, L, ...), their stored states (S, n, 1, H) and loss steps' starts (S, n)."""
+        t, a = self.cfg.train, self.cfg.algo
+        if not a.recurrent:
+            return {k: c.new_empty((S, t.batch_size, *c.shape[1:])) for k, c in columns.items()}
+        n = sac_recurrent.sequences(t.batch_size, a.seq_len, a.burn_in)
+        out = {k: c.new_empty((S, n, *(() if k in ("h0", "c0") else (a.seq_len,)), *c.shape[1:]))
+               for k, c in columns.items()}
+        out["first"] = torch.empty((S, n), dtype=torch.long, device=self.device)
+        return out
+
     def sample_into(self, batch: dict[str, torch.Tensor], s: int, columns: dict[str, torch.Tensor]) -> None:
         """Row s of the stacked ``batch`` (S, B, ...) takes a sample as ``buffer.sample()`` draws it on
         the CPU (``torch.randint`` over the stored frames, on this member's stream, whatever the
-        storage's device), read from the storage's ``columns``."""
+        storage's device), read from the storage's ``columns``; a recurrent learner's, its sequences
+        (:func:`~rl_vs_aqc.training.algorithms.sac_recurrent.sample_starts`, on the same stream)."""
+        if self.cfg.algo.recurrent:
+            return self._sample_sequences(batch, s, columns)
         storage = self.buffer._storage
         B = next(iter(batch.values())).shape[1]
         idx = torch.randint(0, len(storage), (B,), generator=storage._rng or self.gen).to(self.device)
         for name, col in columns.items():
             torch.index_select(col, 0, idx, out=batch[name][s])
+
+    def _sample_sequences(self, batch: dict[str, torch.Tensor], s: int, columns: dict[str, torch.Tensor]) -> None:
+        a, T = self.cfg.algo, self.cfg.train.episode_len
+        storage = self.buffer._storage
+        n = batch["first"].shape[1]
+        starts, first = sac_recurrent.sample_starts(len(storage) // T, T, a.seq_len, a.burn_in, n,
+                                                    storage._rng or self.gen)
+        starts = starts.to(self.device)
+        idx = (starts.unsqueeze(-1) + torch.arange(a.seq_len, device=self.device)).reshape(-1)
+        for name, col in columns.items():
+            rows = starts if name in ("h0", "c0") else idx
+            torch.index_select(col, 0, rows, out=batch[name][s].view(-1, *col.shape[1:]))
+        batch["first"][s] = first.to(self.device)
 
     def objects(self, s: int) -> dict:
         """What a checkpoint holds of member s besides the stacked update."""
@@ -422,8 +456,9 @@ def _collector(cfg: RunConfig, design: AQCDesign, members: list[Member]) -> tupl
 
 def learner(cfg: RunConfig) -> ModuleType:
     """The module of the learner ``cfg.algo``: the one that defines its settings class (``build``,
-    ``Update``), whichever package it sits in."""
-    return importlib.import_module(type(cfg.algo).__module__)
+    ``Update``), whichever package it sits in; with ``algo.recurrent`` the module its settings name
+    for its recurrent form."""
+    return importlib.import_module(cfg.algo.RECURRENT if cfg.algo.recurrent else type(cfg.algo).__module__)
 
 
 def _checkpoint(members: list[Member], upd) -> Checkpoint:
@@ -524,8 +559,13 @@ def _evaluate(evaluator: SelectionEvaluator, upd, cfg: RunConfig) -> tuple[list[
     target = upd.target_params() if t.eval_target else None
     params = online if target is None else {k: torch.cat([v, target[k]]) for k, v in online.items()}
     S = next(iter(online.values())).shape[0]
-    evs = evaluator.many(StackedActorPolicy(params, cfg.action_bound, t.obs_scale, key=obs_key(cfg)),
-                         S if target is None else 2 * S)
+    if cfg.algo.recurrent:  # each candidate's memory: the online one, the average with the averaged head
+        lstm = upd.encoder_params()
+        lstm = lstm if target is None else {k: torch.cat([v, upd.encoder_params(True)[k]]) for k, v in lstm.items()}
+        policy = StackedRecurrentPolicy(lstm, params, cfg.action_bound, t.obs_scale, key=obs_key(cfg))
+    else:
+        policy = StackedActorPolicy(params, cfg.action_bound, t.obs_scale, key=obs_key(cfg))
+    evs = evaluator.many(policy, S if target is None else 2 * S)
     return evs[:S], None if target is None else evs[S:]
 
 
@@ -565,7 +605,7 @@ def _update(members: list[Member], upd, n_upd: int, batch_size: int) -> dict[str
     i0, losses, S = members[0].prog.updates, {}, len(members)
     columns = [mb.columns() for mb in members]  # the buffers do not change during these updates
     for j in range(n_upd):
-        batch = {k: c.new_empty((S, batch_size, *c.shape[1:])) for k, c in columns[0].items()}
+        batch = members[0].new_batch(S, columns[0])
         for s, (mb, cols) in enumerate(zip(members, columns, strict=True)):
             mb.sample_into(batch, s, cols)
         losses.update(upd.update(batch, i0 + j, members))

@@ -27,6 +27,7 @@ from filelock import FileLock
 from rl_vs_aqc import zoo
 from rl_vs_aqc.config import AlgoConfig, RunConfig, action_bound, is_learner
 from rl_vs_aqc.controllers.networks import PAPER_HIDDEN, Actor
+from rl_vs_aqc.controllers.recurrent import RecurrentActor
 from rl_vs_aqc.design import AQCDesign
 from rl_vs_aqc.envs.build import nominal_design
 from rl_vs_aqc.file_formats import write_json
@@ -45,7 +46,7 @@ class PolicyCacheError(RuntimeError):
 @dataclass
 class PolicyEntry:
     path: Path
-    actor: Actor
+    actor: Actor | RecurrentActor
     meta: dict
     trained: bool  # True when this call trained it, False when it was loaded
 
@@ -108,7 +109,7 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def load_policy(path: str | Path) -> tuple[Actor, dict]:
+def load_policy(path: str | Path) -> tuple[Actor | RecurrentActor, dict]:
     """Load a cache entry (its directory, or the ``actor.pt`` inside it)."""
     path = Path(path)
     entry = path if path.is_dir() else path.parent
@@ -124,8 +125,11 @@ def load_policy(path: str | Path) -> tuple[Actor, dict]:
     t, a = meta["fingerprint"]["train"], meta["fingerprint"]["algo"]
     meta.setdefault("algo", _algo_name(meta["fingerprint"]))
     bound = action_bound(t["u_max"], a.get("residual"), a.get("residual_bound"))
-    actor = Actor(meta["n"], meta["m"], hidden=a.get("hidden", PAPER_HIDDEN), u_max=bound, obs_scale=t["obs_scale"],
-                  last_init=None)
+    shape = {"hidden": a.get("hidden", PAPER_HIDDEN), "u_max": bound, "obs_scale": t["obs_scale"], "last_init": None}
+    if a.get("recurrent"):  # the memory and the head (algo.recurrent)
+        actor = RecurrentActor(meta["n"], meta["m"], a["recurrent"], **shape)
+    else:
+        actor = Actor(meta["n"], meta["m"], **shape)
     try:
         actor.load_state_dict(torch.load(weights, weights_only=True))
     except Exception as e:  # noqa: BLE001 - any failure to read weights is a damaged entry
@@ -133,7 +137,7 @@ def load_policy(path: str | Path) -> tuple[Actor, dict]:
     return actor, meta
 
 
-def _write_entry(dest: Path, actor: Actor, meta: dict, curve: list) -> None:
+def _write_entry(dest: Path, actor: Actor | RecurrentActor, meta: dict, curve: list) -> None:
     tmp = dest.parent / f".{dest.name}.tmp-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
@@ -150,7 +154,7 @@ def _write_entry(dest: Path, actor: Actor, meta: dict, curve: list) -> None:
 
 def _store(dest: Path, fp: dict, res) -> None:
     """A training result as the cache entry ``dest``."""
-    n, m = res.actor.hidden.in_features, res.actor.out.out_features
+    n, m = res.actor.dims
     meta = {"fingerprint": fp, "key": dest.name, "algo": _algo_name(fp),
             "n": n, "m": m, "best": res.best, "origin": res.origin,
             "frames": res.frames, "updates": res.updates, "train_seconds": res.seconds,

@@ -32,7 +32,8 @@ class Agent:
     advances the exploration schedule; ``noise_scale()`` is its current scale in action units.
     ``target_actor()``: the target actor (Polyak average) as an :class:`Actor`, for algorithms that
     keep one (``train.eval_target`` evaluates it as a candidate too); ``average``: a module that
-    holds such an average outside the loss (SAC's).
+    holds such an average outside the loss (SAC's). ``encoder``/``target_encoder``: a recurrent
+    learner's LSTM memory and its average (:mod:`rl_vs_aqc.training.algorithms.sac_recurrent`).
     """
 
     policy: TensorDictModuleBase
@@ -43,6 +44,8 @@ class Agent:
     noise_scale: Callable[[], float] = lambda: float("nan")
     target_actor: Callable[[], Actor] | None = None
     average: nn.Module | None = None
+    encoder: nn.LSTM | None = None         # a recurrent learner's memory (``algo.recurrent``) ...
+    target_encoder: nn.LSTM | None = None  # ... and its Polyak average, the target critics' memory
 
 
 def target_actor(loss: LossModule, actor: Actor) -> Callable[[], Actor]:
@@ -70,13 +73,14 @@ def last_init(cfg: RunConfig) -> float:
     return 0.0 if cfg.algo.residual else cfg.train.last_init
 
 
-def make_critic(cfg: RunConfig, n: int, m: int) -> ValueOperator:
+def make_critic(cfg: RunConfig, n: int, m: int, key: str | None = None) -> ValueOperator:
     """The paper's critic (eq:critic) as Q(observation, action), on ``cfg.device`` (its weights
-    drawn on the CPU, so every device starts from the same ones)."""
+    drawn on the CPU, so every device starts from the same ones); ``key``: its input, the learner's
+    observation by default."""
     h = cfg.algo.hidden
     critic = Critic(n, m, state_hidden=2 * h, common=h, u_max=cfg.action_bound, obs_scale=cfg.train.obs_scale)
     critic = critic.to(cfg.device)
-    return ValueOperator(critic, in_keys=[obs_key(cfg), "action"])
+    return ValueOperator(critic, in_keys=[key or obs_key(cfg), "action"])
 
 
 def make_actor(cfg: RunConfig, n: int, m: int) -> Actor:

@@ -56,7 +56,7 @@ class SACConfig(AlgoConfig):
     seq_len: int                   # with algo.recurrent: the length L of the sequences an update samples
     burn_in: int                   # and their first steps, which only warm the memory up (no loss)
 
-    RECURRENT: ClassVar[bool] = True
+    RECURRENT: ClassVar[str | None] = "rl_vs_aqc.training.algorithms.sac_recurrent"
 
     def check(self) -> None:
         super().check()
@@ -203,7 +203,7 @@ class Update(StackedUpdate):
         path = twin_state_path(critic, s, self.obs_scale)  # Q(s, a) and Q(s, ã): one state path
         q = twin_head(critic, path, a, self.u_max)
         loss_value = (q - y.unsqueeze(1)).pow(2).sum(1).mean(-1)
-        a_new, logp = self._sample(s, eps)
+        a_new, logp = self._sample(s.detach(), eps)  # (a recurrent learner's memory is trained by the critic)
         frozen = {k: v.detach() for k, v in critic.items()}
         q_new = twin_head(frozen, path.detach(), a_new, self.u_max).min(1)[0]
         loss_actor = (alpha * logp - q_new).mean(-1)

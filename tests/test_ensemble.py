@@ -47,6 +47,8 @@ def _alone(cfgs, design, batches: int, restart: int | None = None) -> list[list]
     ("ddpg", []),  # make test stays under 4 minutes; .ci/run runs the slow cases after it
     ("ddpg", ["algo.history=3", "train.alpha2=[1,3]", "train.p_bar=[0,0.3]"]),  # each member's frames its own
     ("ddpg", ["algo.residual=aqc", "train.alpha2=[1,3]", "train.p_bar=[0,0.3]"]),  # and its AQC prior's state
+    # and its memory's state (algo.recurrent: the LSTMModule's, through the env's primer)
+    ("sac", ["algo.recurrent=5", "train.mirror=false", "train.alpha2=[1,3]", "train.p_bar=[0,0.3]"]),
     pytest.param("sac", ["train.alpha2=[1,3]", "train.p_bar=[0,0.3]", "channel=gilbert_elliott",
                          "train.observe_ack=true"], marks=pytest.mark.slow),
     pytest.param("td3", ["train.p_bar=[0.1,0.3]"], marks=pytest.mark.slow)])
@@ -92,6 +94,9 @@ def _params(agent):
         out["log_alpha"] = loss.log_alpha.detach().clone()
     if agent.average is not None:
         out.update({f"average.{k}": v.detach().clone() for k, v in agent.average.named_parameters()})
+    for name in ("encoder", "target_encoder"):  # a recurrent learner's memory and its average
+        if getattr(agent, name) is not None:
+            out.update({f"{name}.{k}": v.detach().clone() for k, v in getattr(agent, name).named_parameters()})
     return out
 
 
@@ -101,7 +106,9 @@ def _params(agent):
     # randomized switch and loss with the ack observation: episodes of 40 steps (switches at 10…30)
     ("td3", ["train.episode_len=40", "train.alpha2=[1,3]", "train.p_bar=[0,0.3]", "train.observe_ack=true"], 160),
     pytest.param("sac", ["train.episode_len=40", "train.alpha2=[1,3]", "train.observe_ack=true"], 80,
-                 marks=pytest.mark.slow)])
+                 marks=pytest.mark.slow),
+    ("sac", ["train.episode_len=40", "algo.recurrent=5", "algo.seq_len=8", "train.mirror=false",
+             "train.p_bar=[0,0.3]"], 80)])
 def test_ensemble_members_follow_single_seed_training(tmp_path, algo, extra, updates):
     cfg, _ = compose_cfg(tmp_path, *SMALL, f"algo={algo}", *extra)
     design = design_for(cfg)

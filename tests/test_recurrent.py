@@ -48,6 +48,7 @@ def test_recurrent_is_in_the_key_only_when_set(tmp_path):
     (["algo=sac", "algo.recurrent=8", "algo.burn_in=16", "train.mirror=false"], r"algo\.burn_in"),
     (["algo=sac", "algo.recurrent=8", "algo.history=4", "train.mirror=false"], r"algo\.history"),
     (["algo=sac", "algo.recurrent=8", "algo.residual=aqc", "train.mirror=false"], r"algo\.residual"),
+    (["algo=sac", "algo.recurrent=8", "train.episode_len=10", "train.mirror=false"], r"algo\.seq_len.*episode_len"),
 ])
 def test_a_bad_recurrent_setting_names_the_key(overrides, key):
     with pytest.raises(ConfigError, match=key):
@@ -131,7 +132,8 @@ def _sequences(g: torch.Generator, B: int = 8, L: int = 6, d: int = 4, H: int = 
     init[1, 3] = init[0, 0] = True
     h0, c0 = (torch.randn(B, 1, H, generator=g) * 0.5 * (~init[:, :1]) for _ in range(2))
     return {"observation": torch.randn(B, L, d, generator=g) * 5,
-            "next_observation": torch.randn(B, L, d, generator=g) * 5, "action": torch.randn(B, L, 1, generator=g) * 30, "reward": torch.rand(B, L, 1, generator=g),
+            "next_observation": torch.randn(B, L, d, generator=g) * 5,
+            "action": torch.randn(B, L, 1, generator=g) * 30, "reward": torch.rand(B, L, 1, generator=g),
             "terminated": torch.rand(B, L, 1, generator=g) < 0.1, "is_init": init, "h0": h0, "c0": c0,
             "first": torch.randint(0, b + 1, (B,), generator=g)}
 
@@ -247,3 +249,84 @@ def test_each_member_of_the_recurrent_update_equals_its_torchrl_training(tmp_pat
         for k, v in alone.items():
             torch.testing.assert_close(stacked[k], v, atol=1e-5, rtol=0, msg=f"member {s}: {k}")
             assert not torch.equal(v, initial[s][k]), f"member {s}: {k} did not move"
+
+
+# ------------------------------------------------------------------ collection, evaluation, the CLI
+def test_the_buffer_holds_the_memorys_state_before_each_stored_step(tmp_path):
+    """One collector batch of a recurrent member (episodes that diverge and restart inside it): each
+    stored step's state is its LSTM's after the episode's frames before it (zero at a start), torch's
+    ``nn.LSTM`` run over the stored frames being the second method; the episodes do restart."""
+    from test_ddpg_training import _design
+
+    from rl_vs_aqc.training.loop import Member, Progress, _collect, _collector
+
+    cfg, _ = compose_cfg(tmp_path, *RECURRENT, "train.n_envs=3", "train.episode_len=40", "train.p_bar=[0,0.3]")
+    member = Member(cfg, _design(cfg), Progress())
+    _, collector = _collector(cfg, _design(cfg), [member])
+    _collect([member], next(iter(collector)))
+    stored = member.buffer._storage._storage[: len(member.buffer)]
+    frames, init = stored["learner_obs"].view(3, 40, -1), stored["is_init"].view(3, 40)
+    h_stored = stored["recurrent_state_h"].view(3, 40, -1)
+    assert init[:, 0].all() and init[:, 1:].any()  # every row starts an episode; some restart inside
+    lstm = member.agent.encoder
+    for row in range(3):
+        starts = [*init[row].nonzero().flatten().tolist(), 40]
+        for a, b in zip(starts[:-1], starts[1:], strict=True):
+            out, _ = lstm(frames[row, a:b].unsqueeze(0) * cfg.train.obs_scale)
+            before = torch.cat([torch.zeros(1, lstm.hidden_size), out[0, :-1]])
+            torch.testing.assert_close(h_stored[row, a:b], before.detach(), atol=1e-6, rtol=1e-5)
+
+
+def test_the_members_recurrent_actors_evaluate_in_one_rollout_as_each_alone(tmp_path):
+    """The training's evaluation: three members' recurrent actors stacked in one rollout give each
+    member's own evaluation (its :class:`RecurrentPolicy` alone)."""
+    from test_ddpg_training import _design
+
+    from rl_vs_aqc.controllers.recurrent import StackedRecurrentPolicy
+    from rl_vs_aqc.training.loop import SelectionEvaluator
+
+    cfg, _ = compose_cfg(tmp_path, *RECURRENT, "eval.horizon=60", "train.p_bar=[0,0.3]")
+    ev = SelectionEvaluator(cfg, _design(cfg))
+    torch.manual_seed(4)
+    actors = [RecurrentActor(4, 1, 8, last_init=None) for _ in range(3)]
+    lstm = {k: torch.stack([lstm_params(a.lstm)[k].detach() for a in actors]) for k in lstm_params(actors[0].lstm)}
+    head = {k: torch.stack([dict(a.head.named_parameters())[k].detach() for a in actors])
+            for k, _ in actors[0].head.named_parameters()}
+    together = ev.many(StackedRecurrentPolicy(lstm, head, 100.0, cfg.train.obs_scale, "learner_obs"), 3)
+    alone = [ev(a) for a in actors]
+    assert len({round(e["iae"], 3) for e in alone}) == 3
+    for a, b in zip(alone, together, strict=True):
+        assert a["n_stable"] == b["n_stable"]
+        for k in ("iae", "worst_tail"):
+            assert b[k] == pytest.approx(a[k], rel=1e-4)
+
+
+def test_a_recurrent_learner_trains_caches_and_evaluates_from_the_cli(tmp_path):
+    """``python train.py … algo.recurrent=8``: the entry trains, is cached and read back as data
+    (the memory and the head), evaluates again from the cache to the same records, and its
+    certificates say why none applies."""
+    import json
+    import subprocess
+    import sys
+
+    from helpers import ROOT, TINY_TRAIN
+
+    from rl_vs_aqc.training.policy_cache import load_policy
+
+    cache = tmp_path / "cache"
+    args = [sys.executable, str(ROOT / "train.py"), *RECURRENT, *TINY_TRAIN, "eval.horizon=40",
+            f"policy_cache={cache}", "train.p_bar=[0,0.3]", "certify=true"]
+    runs, said = [], []
+    for i in range(2):
+        out = subprocess.run([*args, f"hydra.run.dir={tmp_path / f'run{i}'}"], capture_output=True, text=True,
+                             cwd=tmp_path, timeout=600)
+        assert out.returncode == 0, out.stderr[-2000:]
+        runs.append(json.loads((tmp_path / f"run{i}" / "metrics.json").read_text()))
+        said.append(out.stdout)
+    assert "SAC policy (seed 0) trained" in said[0] and "SAC policy (seed 0) loaded" in said[1]
+    entry = next(p for p in cache.iterdir() if p.is_dir())
+    actor, meta = load_policy(entry)
+    assert isinstance(actor, RecurrentActor) and actor.units == 8 and meta["fingerprint"]["algo"]["recurrent"] == 8
+    assert [r["iae"] for r in runs[0]["records"]] == [r["iae"] for r in runs[1]["records"]]
+    certs = [c for c in runs[0].get("certificates", []) if c.get("controller") == "sac"]
+    assert certs and all("memory" in c["reason"] for c in certs)

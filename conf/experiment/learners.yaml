@@ -28,8 +28,10 @@ learners:
   at_alpha2: 2           # P(✓) is read at this α2 for every p̄ > 0 of the grid
   # row families beyond algos × distributions: label → {algos, distributions, overrides} (issue #25).
   # history4/16: memory, the learner observes its last k [x, η, ηv] (algo.history = k, CatFrames);
-  # residual: AQC as a prior, u = u_AQC + π with |π| ≤ algo.residual_bound, AQC adapting in the loop
+  # residual: AQC as a prior, u = u_AQC + π with |π| ≤ algo.residual_bound, AQC adapting in the loop;
+  # recurrent: an LSTM memory of 25 units over [x, η, ηv] (algo.recurrent, SAC's recurrent form)
   variants:
     history4: {algos: [sac, ddpg], distributions: [alpha2_loss], overrides: [algo.history=4]}
     history16: {algos: [sac], distributions: [alpha2_loss], overrides: [algo.history=16]}
     residual: {algos: [sac, ddpg], distributions: [alpha2_loss], overrides: [algo.residual=aqc]}
+    recurrent: {algos: [sac], distributions: [alpha2_loss], overrides: [algo.recurrent=25, train.mirror=false]}

@@ -185,6 +185,9 @@ def validate(cfg: dict) -> RunConfig:
     if algo.recurrent and train.mirror:
         raise ConfigError("train.mirror", True, "must be false with algo.recurrent: a mirrored transition has no "
                           "state of the memory that saw it (set train.mirror=false)")
+    if algo.recurrent and algo.seq_len > train.episode_len:
+        raise ConfigError("algo.seq_len", algo.seq_len, f"must be ≤ train.episode_len = {train.episode_len} "
+                          "(a sequence lies in one plant's row of a collector batch)")
     run = _run_keys(cfg, ev.horizon, n)
     channel.check(("p_bar", max(run["p_bar"])), *([("train.p_bar", train.p_bar[1])] if train.p_bar else []))
     trajectories = _experiment(cfg, run, plant, ev)

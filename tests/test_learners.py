@@ -263,11 +263,11 @@ def test_algorithm_and_distribution_enter_the_cache_key(tmp_path):
     assert len(keys) == 7
     # every value of the train and algo groups, at its default or not, but those that cannot change
     # the trained policy (resume, checkpoint_every, jobs, algo.search: what a tuning may vary) and
-    # train.compile, algo.history, algo.hidden and algo.residual(_bound), which name themselves only
-    # when not the paper's (the other entries, the zoo's among them, keep their keys)
+    # train.compile, algo.history, algo.hidden, algo.residual(_bound) and algo.recurrent, which name
+    # themselves only when not the paper's (the other entries, the zoo's among them, keep their keys)
     fp = training_fingerprint(base)
     assert fp["algo"] == {k: v for k, v in dataclasses.asdict(base.algo).items()
-                          if k not in ("history", "hidden", "residual", "residual_bound", "search")}
+                          if k not in ("history", "hidden", "residual", "residual_bound", "recurrent", "search")}
     assert fp["algo"]["name"] == "ddpg"
     assert set(fp["train"]) == {f.name for f in dataclasses.fields(base.train)} - {
         "resume", "checkpoint_every", "jobs", "compile"}

@@ -92,7 +92,7 @@ def test_rows_train_on_the_distributions_they_name():
     def compose(ov):
         return compose_raw(*ov)
     spec, base, _, rows = learners.compose_rows(compose, ["learners.alpha2=[1,4]", "learners.p_bar=[0,0.2]"])
-    assert base.controllers == ("aqc", "ac") and len(rows) == 17 and base.train_seeds == tuple(range(10))
+    assert base.controllers == ("aqc", "ac") and len(rows) == 18 and base.train_seeds == tuple(range(10))
     by = {(r.algo, r.distribution): r.cfg for r in rows if not r.variant}
     # the yaml's variants: SAC (and DDPG) on alpha2_loss with 4 and 16 frames of memory, each its own run
     memory = {(r.algo, r.variant): r for r in rows if r.variant.startswith("history")}
@@ -111,6 +111,11 @@ def test_rows_train_on_the_distributions_they_name():
         assert (r.cfg.algo.residual, r.cfg.algo.history, r.cfg.action_bound) == ("aqc", 0, 10.0)
         assert r.cfg.train.p_bar == [0.0, 0.2] and r.name == f"{algo}_alpha2_loss_residual"
     assert not any(r.cfg.algo.residual for r in rows if r.variant != "residual")
+    # and memory in an LSTM: SAC's recurrent form on alpha2_loss, without mirrored transitions
+    (rec,) = [r for r in rows if r.variant == "recurrent"]
+    assert (rec.algo, rec.cfg.algo.recurrent, rec.cfg.train.mirror, rec.cfg.learner_frames) == ("sac", 25, False, 1)
+    assert rec.name == "sac_alpha2_loss_recurrent" and rec.cfg.train.p_bar == [0.0, 0.2]
+    assert not any(r.cfg.algo.recurrent for r in rows if r.variant != "recurrent")
     for algo in ("ddpg", "td3", "sac"):
         nom, a2, loss, ack = (by[algo, d] for d in learners.DISTRIBUTIONS)
         assert all(c.algo.name == algo and c.controllers == (algo,) for c in (nom, a2, loss, ack))

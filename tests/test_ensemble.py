@@ -107,8 +107,8 @@ def _params(agent):
     ("td3", ["train.episode_len=40", "train.alpha2=[1,3]", "train.p_bar=[0,0.3]", "train.observe_ack=true"], 160),
     pytest.param("sac", ["train.episode_len=40", "train.alpha2=[1,3]", "train.observe_ack=true"], 80,
                  marks=pytest.mark.slow),
-    ("sac", ["train.episode_len=40", "algo.recurrent=5", "algo.seq_len=8", "train.mirror=false",
-             "train.p_bar=[0,0.3]"], 80)])
+    pytest.param("sac", ["train.episode_len=40", "algo.recurrent=5", "algo.seq_len=8", "train.mirror=false",
+                         "train.p_bar=[0,0.3]"], 80, marks=pytest.mark.slow)])
 def test_ensemble_members_follow_single_seed_training(tmp_path, algo, extra, updates):
     cfg, _ = compose_cfg(tmp_path, *SMALL, f"algo={algo}", *extra)
     design = design_for(cfg)

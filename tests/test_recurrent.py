@@ -301,6 +301,7 @@ def test_the_members_recurrent_actors_evaluate_in_one_rollout_as_each_alone(tmp_
             assert b[k] == pytest.approx(a[k], rel=1e-4)
 
 
+@pytest.mark.slow  # two processes from the shell
 def test_a_recurrent_learner_trains_caches_and_evaluates_from_the_cli(tmp_path):
     """``python train.py … algo.recurrent=8``: the entry trains, is cached and read back as data
     (the memory and the head), evaluates again from the cache to the same records, and its
@@ -330,3 +331,28 @@ def test_a_recurrent_learner_trains_caches_and_evaluates_from_the_cli(tmp_path):
     assert [r["iae"] for r in runs[0]["records"]] == [r["iae"] for r in runs[1]["records"]]
     certs = [c for c in runs[0].get("certificates", []) if c.get("controller") == "sac"]
     assert certs and all("memory" in c["reason"] for c in certs)
+
+
+@pytest.mark.slow  # make test stays under 4 minutes; .ci/run runs the slow tests after it
+def test_a_recurrent_training_resumes_exactly(tmp_path):
+    """Interrupted after 2 of 4 batches and resumed: the memory, its average, the heads and the
+    buffer's stored states come back from the checkpoint, so the kept policy (memory and head) and
+    the curve equal the uninterrupted run's."""
+    from helpers import TINY_TRAIN
+    from test_ddpg_training import _design
+
+    from rl_vs_aqc.training.loop import train
+
+    over = [*RECURRENT, *TINY_TRAIN, "train.alpha2=[1,5]", "train.p_bar=[0,0.3]"]
+    cfg, _ = compose_cfg(tmp_path, *over)
+    design = _design(cfg)
+    full = train(cfg, design, tmp_path / "a", progress_bar=False)[0]
+    train(cfg, design, tmp_path / "b", progress_bar=False, stop_after_batches=2)
+    resumed, _ = compose_cfg(tmp_path, *over, "train.resume=true")
+    (res,) = train(resumed, design, tmp_path / "b", progress_bar=False)
+    assert res.resumed_from == 400 and res.updates == full.updates
+    assert isinstance(res.actor, RecurrentActor)
+    for k, v in full.actor.state_dict().items():
+        assert torch.equal(v, res.actor.state_dict()[k]), k
+    assert [r["episode_return"] for r in res.curve] == [r["episode_return"] for r in full.curve]
+    assert [r.get("eval_target_worst_tail") for r in res.curve] == [r.get("eval_target_worst_tail") for r in full.curve]

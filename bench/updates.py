@@ -11,6 +11,7 @@ whether its weights are the same bits.
     python bench/updates.py            # every row; run.py prints them too
     python bench/updates.py compiled   # the torch.compile rows only
     python bench/updates.py threads    # the two-thread rows only
+    python bench/updates.py recurrent  # SAC's recurrent form (algo.recurrent=25) against SAC's
 """
 
 from __future__ import annotations
@@ -201,6 +202,53 @@ def threads_rows() -> list[tuple[str, str, str, str]]:
     return [threads_row(algo, S) for algo in ("ddpg", "td3", "sac") for S in (1, 10)]
 
 
+def recurrent_per_s(S: int, n: int = 100, oracle: bool = False) -> float:
+    """Member-updates/s of SAC's recurrent form (25 units, sequences of 16 with 4 of burn-in: 22 a
+    member, 264 loss steps), stacked, or (``oracle``) by TorchRL's modules one member at a time."""
+    from test_recurrent import RecurrentOracle, _sequences
+
+    cfg, _ = compose_config(["algo=sac", "algo.recurrent=25", "train.mirror=false"])
+    env, mod = make_train_env(cfg, nominal_design(cfg)), learner(cfg)
+    agents = []
+    for s in range(S):
+        torch.manual_seed(s)
+        agents.append(mod.build(cfg, env))
+    g = torch.Generator().manual_seed(1)
+    seqs = [[_sequences(g, B=22, L=16, d=4, H=25, b=4) for _ in range(S)] for _ in range(10)]
+    if oracle:
+        oracles = [RecurrentOracle(a, cfg) for a in agents]
+        def step(i):
+            for o, seq in zip(oracles, seqs[i % 10], strict=True):
+                o.step({k: v.clone() for k, v in seq.items()})
+    else:
+        upd, streams = mod.Update(agents, cfg), [Stream(s) for s in range(S)]
+        batches = [{k: torch.stack([b[k] for b in per]) for k in per[0]} for per in seqs]
+        def step(i):
+            upd.update(batches[i % 10], i, streams)
+    for i in range(5):
+        step(i)
+    t0 = time.perf_counter()
+    for i in range(n):
+        step(i)
+    return n * S / (time.perf_counter() - t0)
+
+
+def recurrent_rows(reps: int = 3) -> list[tuple[str, str, str, str]]:
+    """The recurrent update against the memoryless SAC's (batch 256) and against its oracle."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    rows = []
+    for S in (1, 10):
+        ours = statistics.median(recurrent_per_s(S) for _ in range(reps))
+        plain = statistics.median(stacked_per_s("sac", S) for _ in range(reps))
+        stock = statistics.median(recurrent_per_s(S, n=30, oracle=True) for _ in range(reps))
+        rows.append((f"SAC recurrent update (25 units, 22 × 16 steps), S={S}", f"stacked {ours:,.0f} member-updates/s",
+                     f"SAC stacked {plain:,.0f}/s; TorchRL modules per member {stock:,.0f}/s",
+                     f"{ours / plain:.2f}× SAC's, {ours / stock:.2f}× the modules'"))
+    torch.set_num_threads(threads)
+    return rows
+
+
 def update_rows(reps: int = 3) -> list[tuple[str, str, str, str]]:
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # the trainings are single-threaded (train.threads = 1)
@@ -220,7 +268,7 @@ def update_rows(reps: int = 3) -> list[tuple[str, str, str, str]]:
         except Exception as e:  # noqa: BLE001 - the row says why the vmapped form did not run
             rows.append((f"DDPG update, S={S}, batch 256", f"stacked {ours:,.0f} member-updates/s",
                          f"DDPGLoss vmapped: fails ({_why(e)})", "n/a"))
-    rows += compiled_rows() + threads_rows()
+    rows += compiled_rows() + threads_rows() + recurrent_rows()
     torch.set_num_threads(threads)
     return rows
 
@@ -233,5 +281,7 @@ if __name__ == "__main__":
         _print(compiled_rows())
     elif sys.argv[1:] == ["threads"]:
         _print(threads_rows())
+    elif sys.argv[1:] == ["recurrent"]:
+        _print(recurrent_rows())
     else:
         _print(update_rows())

@@ -112,11 +112,11 @@ def test_the_recurrent_policy_carries_its_memory_through_an_env_rollout():
     td = env.rollout(40, RecurrentPolicy(actor, "learner_obs"))
     frames = td["learner_obs"].float()
     torch.testing.assert_close(td["action"].float(), actor(frames).detach(), atol=1e-5, rtol=1e-5)
-    out, _ = actor.lstm(frames * actor.obs_scale)  # h(k) after frame k: what the policy wrote, the env carried
+    out, _ = actor.lstm(frames * actor.scale)  # h(k) after frame k: what the policy wrote, the env carried
     torch.testing.assert_close(td["next", MEMORY[0]].squeeze(-2).float(), out.detach(), atol=1e-5, rtol=1e-5)
     torch.testing.assert_close(td[MEMORY[0]][:, 1:], td["next", MEMORY[0]][:, :-1])
     assert (td[MEMORY[0]][:, 0] == 0).all()
-    memoryless = actor.head(torch.cat([frames, torch.zeros(*frames.shape[:2], 6)], -1))
+    memoryless = actor.head(torch.cat([frames * actor.scale, torch.zeros(*frames.shape[:2], 6)], -1))
     assert not torch.allclose(td["action"].float(), memoryless.detach(), atol=1e-3)
 
 
@@ -146,7 +146,8 @@ class RecurrentOracle:
 
     def __init__(self, agent, cfg):
         t, a = cfg.train, cfg.algo
-        self.agent, self.loss, self.tau, self.scale, self.b = agent, agent.loss, t.tau, t.obs_scale, a.burn_in
+        self.agent, self.loss, self.tau, self.b = agent, agent.loss, t.tau, a.burn_in
+        self.scale = torch.tensor([t.obs_scale, t.obs_scale, 1.0, 1.0 / cfg.action_bound])  # D, by hand
         loss = self.loss
         self.opt = torch.optim.Adam([
             {"params": list(loss.actor_network_params.values(True, True)), "lr": t.lr_actor},
@@ -183,8 +184,8 @@ class RecurrentOracle:
             return z.gather(1, steps.unsqueeze(-1).expand(*steps.shape, z.shape[-1])).reshape(-1, z.shape[-1])
 
         term = pick(seq["terminated"])
-        td = TensorDict({ACTOR_IN: pick(torch.cat([seq["observation"], hs], -1)), "action": pick(seq["action"]),
-                         ("next", ACTOR_IN): pick(torch.cat([seq["next_observation"], nxt], -1)),
+        td = TensorDict({ACTOR_IN: pick(torch.cat([x, hs], -1)), "action": pick(seq["action"]),
+                         ("next", ACTOR_IN): pick(torch.cat([x2, nxt], -1)),
                          ("next", "reward"): pick(seq["reward"]), ("next", "terminated"): term,
                          ("next", "done"): term.clone()}, batch_size=[B * (L - self.b)])
         value, _ = self.loss.qvalue_v2_loss(td)
@@ -269,10 +270,11 @@ def test_the_buffer_holds_the_memorys_state_before_each_stored_step(tmp_path):
     h_stored = stored["recurrent_state_h"].view(3, 40, -1)
     assert init[:, 0].all() and init[:, 1:].any()  # every row starts an episode; some restart inside
     lstm = member.agent.encoder
+    scale = torch.tensor([cfg.train.obs_scale] * 2 + [1.0, 1.0 / cfg.action_bound])  # D: x, η, ηv
     for row in range(3):
         starts = [*init[row].nonzero().flatten().tolist(), 40]
         for a, b in zip(starts[:-1], starts[1:], strict=True):
-            out, _ = lstm(frames[row, a:b].unsqueeze(0) * cfg.train.obs_scale)
+            out, _ = lstm(frames[row, a:b].unsqueeze(0) * scale)
             before = torch.cat([torch.zeros(1, lstm.hidden_size), out[0, :-1]])
             torch.testing.assert_close(h_stored[row, a:b], before.detach(), atol=1e-6, rtol=1e-5)
 
@@ -292,7 +294,7 @@ def test_the_members_recurrent_actors_evaluate_in_one_rollout_as_each_alone(tmp_
     lstm = {k: torch.stack([lstm_params(a.lstm)[k].detach() for a in actors]) for k in lstm_params(actors[0].lstm)}
     head = {k: torch.stack([dict(a.head.named_parameters())[k].detach() for a in actors])
             for k, _ in actors[0].head.named_parameters()}
-    together = ev.many(StackedRecurrentPolicy(lstm, head, 100.0, cfg.train.obs_scale, "learner_obs"), 3)
+    together = ev.many(StackedRecurrentPolicy(lstm, head, 100.0, actors[0].scale, "learner_obs"), 3)
     alone = [ev(a) for a in actors]
     assert len({round(e["iae"], 3) for e in alone}) == 3
     for a, b in zip(alone, together, strict=True):

@@ -1,10 +1,13 @@
 """A recurrent learner's policy (issue #25, item 1's step beyond the history): an LSTM memory over
 the frames f(k) = [x(k), η(k−1), (ηv)(k−1)] and the paper's actor on [f(k), h(k)].
 
-Memory (``algo.recurrent`` = H units): (h(k), c(k)) = LSTM(obs_scale · f(k), (h(k−1), c(k−1))),
-zero before an episode's first frame, in torch's gate order (input, forget, cell, output):
+Memory (``algo.recurrent`` = H units): (h(k), c(k)) = LSTM(D f(k), (h(k−1), c(k−1))), zero before
+an episode's first frame, with D = diag(obs_scale, …, obs_scale, 1, 1/u_max) the frame's scaling
+(x as the memoryless learners scale it, the applied input as the critic scales actions: every
+input of order one), in torch's gate order (input, forget, cell, output):
 i, f, g, o = W_ih x + b_ih + W_hh h + b_hh; c′ = σ(f) c + σ(i) tanh(g); h′ = σ(o) tanh(c′).
-Action: u(k) = μ([f(k), h(k)]), the paper's :class:`Actor` (eq:actor) on the frame and the memory.
+Action: u(k) = μ([D f(k), h(k)]), the paper's :class:`Actor` (eq:actor) on the scaled frame and the
+memory (its own input scale 1).
 
 - :class:`RecurrentActor`: the noise-free policy as one module (what is evaluated, kept and cached);
 - :class:`RecurrentPolicy`: it as a policy module of the evaluation path; its memory is the env's
@@ -31,16 +34,24 @@ from rl_vs_aqc.controllers.networks import PAPER_HIDDEN, Actor, actor_forward
 MEMORY = ("recurrent_state_h", "recurrent_state_c")  # the env's recurrent state: h(k−1), c(k−1), (1, H)
 
 
+def frame_scale(frame: int, m: int, obs_scale: float, u_max: float) -> Tensor:
+    """D of a frame [x, η, ηv] of width ``frame`` (m inputs): obs_scale for x, 1 for η, 1/u_max for ηv."""
+    n = frame - 1 - m
+    return torch.tensor([obs_scale] * n + [1.0] + [1.0 / u_max] * m)
+
+
 class RecurrentActor(nn.Module):
-    """``lstm`` (frame → H, one layer, batch first) and ``head``, the paper's actor on [f, h]."""
+    """``lstm`` (frame → H, one layer, batch first) and ``head``, the paper's actor on [D f, h]
+    (input scale 1); ``scale`` (a buffer) is D."""
 
     def __init__(self, frame: int, m: int, units: int, hidden: int = PAPER_HIDDEN, u_max: float = 100.0,
                  obs_scale: float = 0.1, last_init: float | None = 3e-3, head: Actor | None = None):
         super().__init__()
         self.lstm = nn.LSTM(frame, units, batch_first=True)
         self.head = head if head is not None else Actor(frame + units, m, hidden=hidden, u_max=u_max,
-                                                        obs_scale=obs_scale, last_init=last_init)
-        self.frame, self.units, self.obs_scale = frame, units, obs_scale
+                                                        obs_scale=1.0, last_init=last_init)
+        self.register_buffer("scale", frame_scale(frame, m, obs_scale, self.head.u_max))
+        self.frame, self.units = frame, units
 
     @property
     def u_max(self) -> float:
@@ -49,9 +60,10 @@ class RecurrentActor(nn.Module):
     def step(self, f: Tensor, h: Tensor, c: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """One step: frames f (N, frame), memory (N, H) each → u (N, m) and the new memory."""
         p = {k: v.unsqueeze(0) for k, v in lstm_params(self.lstm).items()}
-        h, c = lstm_cell(p, (f * self.obs_scale).unsqueeze(0), h.unsqueeze(0), c.unsqueeze(0))
+        x = f * self.scale
+        h, c = lstm_cell(p, x.unsqueeze(0), h.unsqueeze(0), c.unsqueeze(0))
         h, c = h.squeeze(0), c.squeeze(0)
-        return self.head(torch.cat([f, h], -1)), h, c
+        return self.head(torch.cat([x, h], -1)), h, c
 
     @property
     def dims(self) -> tuple[int, int]:
@@ -74,8 +86,9 @@ class RecurrentActor(nn.Module):
 
     def forward(self, frames: Tensor) -> Tensor:
         """Actions along whole episodes from their start: frames (N, T, frame) → (N, T, m)."""
-        out, _ = self.lstm(frames * self.obs_scale)
-        return self.head(torch.cat([frames, out], -1))
+        x = frames * self.scale
+        out, _ = self.lstm(x)
+        return self.head(torch.cat([x, out], -1))
 
 
 def lstm_params(lstm: nn.LSTM) -> dict[str, Tensor]:
@@ -151,13 +164,14 @@ def _write(tensordict: TensorDictBase, u: Tensor, h: Tensor, c: Tensor) -> Tenso
 class StackedRecurrentPolicy(TensorDictModuleBase):
     """S members' recurrent actors as one frozen policy over member-major plants (member s acts on
     plants s·k … (s+1)·k − 1), from stacked weights: ``lstm`` (:func:`lstm_params`' names, (S, ·))
-    and ``head`` (the paper's actor's, as :func:`~rl_vs_aqc.controllers.networks.actor_forward` reads)."""
+    and ``head`` (the paper's actor's, as :func:`~rl_vs_aqc.controllers.networks.actor_forward` reads),
+    the frames scaled by ``scale`` (D)."""
 
-    def __init__(self, lstm: dict[str, Tensor], head: dict[str, Tensor], u_max: float, obs_scale: float, key: str):
+    def __init__(self, lstm: dict[str, Tensor], head: dict[str, Tensor], u_max: float, scale: Tensor, key: str):
         super().__init__()
         self.lstm = {k: v.detach() for k, v in lstm.items()}
         self.head = {k: v.detach() for k, v in head.items()}
-        self.u_max, self.obs_scale, self.key = u_max, obs_scale, key
+        self.u_max, self.scale, self.key = u_max, scale, key
         self.in_keys = [key, *MEMORY]
         self.out_keys = ["action", *(("next", k) for k in MEMORY)]
 
@@ -166,8 +180,8 @@ class StackedRecurrentPolicy(TensorDictModuleBase):
         obs = tensordict.get(self.key)
         S, N = self.head["out.weight"].shape[0], obs.shape[0]
         dtype = self.head["out.weight"].dtype
-        f = obs.to(dtype).reshape(S, N // S, -1)
+        x = obs.to(dtype).reshape(S, N // S, -1) * self.scale.to(obs.device, dtype)
         h, c = (tensordict.get(k).to(dtype).reshape(S, N // S, -1) for k in MEMORY)
-        h, c = lstm_cell(self.lstm, f * self.obs_scale, h, c)
-        u = actor_forward(self.head, torch.cat([f, h], -1), self.u_max, self.obs_scale)
+        h, c = lstm_cell(self.lstm, x, h, c)
+        u = actor_forward(self.head, torch.cat([x, h], -1), self.u_max, 1.0)
         return _write(tensordict, u.reshape(N, -1).to(obs.dtype), h.reshape(N, -1), c.reshape(N, -1))

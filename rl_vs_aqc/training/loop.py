@@ -562,7 +562,7 @@ def _evaluate(evaluator: SelectionEvaluator, upd, cfg: RunConfig) -> tuple[list[
     if cfg.algo.recurrent:  # each candidate's memory: the online one, the average with the averaged head
         lstm = upd.encoder_params()
         lstm = lstm if target is None else {k: torch.cat([v, upd.encoder_params(True)[k]]) for k, v in lstm.items()}
-        policy = StackedRecurrentPolicy(lstm, params, cfg.action_bound, t.obs_scale, key=obs_key(cfg))
+        policy = StackedRecurrentPolicy(lstm, params, cfg.action_bound, upd.frame_scale, key=obs_key(cfg))
     else:
         policy = StackedActorPolicy(params, cfg.action_bound, t.obs_scale, key=obs_key(cfg))
     evs = evaluator.many(policy, S if target is None else 2 * S)

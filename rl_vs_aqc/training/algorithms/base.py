@@ -73,12 +73,14 @@ def last_init(cfg: RunConfig) -> float:
     return 0.0 if cfg.algo.residual else cfg.train.last_init
 
 
-def make_critic(cfg: RunConfig, n: int, m: int, key: str | None = None) -> ValueOperator:
+def make_critic(cfg: RunConfig, n: int, m: int, key: str | None = None, obs_scale: float | None = None
+                ) -> ValueOperator:
     """The paper's critic (eq:critic) as Q(observation, action), on ``cfg.device`` (its weights
     drawn on the CPU, so every device starts from the same ones); ``key``: its input, the learner's
-    observation by default."""
+    observation by default, scaled by ``obs_scale`` (``train.obs_scale`` by default)."""
     h = cfg.algo.hidden
-    critic = Critic(n, m, state_hidden=2 * h, common=h, u_max=cfg.action_bound, obs_scale=cfg.train.obs_scale)
+    scale = cfg.train.obs_scale if obs_scale is None else obs_scale
+    critic = Critic(n, m, state_hidden=2 * h, common=h, u_max=cfg.action_bound, obs_scale=scale)
     critic = critic.to(cfg.device)
     return ValueOperator(critic, in_keys=[key or obs_key(cfg), "action"])
 

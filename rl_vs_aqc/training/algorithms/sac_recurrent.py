@@ -1,6 +1,7 @@
 """SAC with memory (``algo.recurrent`` = H, issue #25 item 1's step beyond the history): an LSTM
-over the frames f(k) = [x(k), η(k−1), (ηv)(k−1)] (TorchRL's ``LSTMModule``; its state in the env,
-the collector's batches and the replay buffer) and SAC's networks on [f(k), h(k)].
+over the scaled frames D f(k), f(k) = [x(k), η(k−1), (ηv)(k−1)] (TorchRL's ``LSTMModule``; its state
+in the env, the collector's batches and the replay buffer; D: :func:`frame_scale`) and SAC's
+networks on [D f(k), h(k)] (input scale 1).
 
 The memory is the critics' (as an encoder is the critics' in SAC-AE/DrQ, Yarats et al.): the
 critic loss trains it through Q([f, h], a); the actor reads h detached. The target critics read
@@ -30,19 +31,19 @@ from torchrl.modules import LSTMModule, ProbabilisticActor, TanhNormal
 from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 
 from rl_vs_aqc.config import RunConfig
-from rl_vs_aqc.controllers.recurrent import MEMORY, RecurrentActor, lstm_cell, lstm_params, lstm_unroll
+from rl_vs_aqc.controllers.recurrent import MEMORY, RecurrentActor, frame_scale, lstm_cell, lstm_params, lstm_unroll
 from rl_vs_aqc.envs.transforms import LEARNER_OBS
 from rl_vs_aqc.training.algorithms import sac
 from rl_vs_aqc.training.algorithms.base import Agent, dims, last_init, make_critic
 from rl_vs_aqc.training.stacked import Batch, Stream
 
-FRAME_IN, MEMORY_OUT, ACTOR_IN = "frame_in", "memory", "actor_in"  # obs_scale·f, h, [f, h]
+FRAME_IN, MEMORY_OUT, ACTOR_IN = "frame_in", "memory", "actor_in"  # D f, h, [D f, h]
 
 
 class _Scale(nn.Module):
-    def __init__(self, scale: float):
+    def __init__(self, scale: Tensor):
         super().__init__()
-        self.scale = scale
+        self.register_buffer("scale", scale)
 
     def forward(self, x: Tensor) -> Tensor:
         return x * self.scale
@@ -55,25 +56,27 @@ class _Join(nn.Module):
 
 def build(cfg: RunConfig, env: EnvBase) -> Agent:
     """One member: the memory (``LSTMModule``, step mode in the collector), SAC's actor and twin
-    critics on [f, h] (``SACLoss`` holds them: the oracle of the heads), and the averages."""
+    critics on [D f, h] (``SACLoss`` holds them: the oracle of the heads), and the averages."""
     t, a = cfg.train, cfg.algo
     d, m = dims(cfg, env)
     H = a.recurrent
-    net = sac.GaussianActor(d + H, m, cfg.action_bound, t.obs_scale, last_init(cfg), a.hidden).to(cfg.device)
+    scale = frame_scale(d, m, t.obs_scale, cfg.action_bound).to(cfg.device)
+    net = sac.GaussianActor(d + H, m, cfg.action_bound, 1.0, last_init(cfg), a.hidden).to(cfg.device)
     head = TensorDictModule(nn.Sequential(net, NormalParamExtractor(scale_mapping=f"biased_softplus_{a.init_scale}")),
                             in_keys=[ACTOR_IN], out_keys=["loc", "scale"])
     actor = ProbabilisticActor(head, in_keys=["loc", "scale"], spec=env.action_spec.clone(),
                                distribution_class=TanhNormal,
                                distribution_kwargs={"low": -cfg.action_bound, "high": cfg.action_bound},
                                return_log_prob=False)
-    loss = SACLoss(actor, make_critic(cfg, d + H, m, key=ACTOR_IN), num_qvalue_nets=2, loss_function="l2",
+    loss = SACLoss(actor, make_critic(cfg, d + H, m, key=ACTOR_IN, obs_scale=1.0), num_qvalue_nets=2,
+                   loss_function="l2",
                    alpha_init=a.alpha_init, target_entropy=-float(m) if a.target_entropy is None else a.target_entropy)
     loss.make_value_estimator(ValueEstimators.TD0, gamma=t.gamma)
     SoftUpdate(loss, tau=t.tau)  # its targets are updated by Update.soft_update, stacked
     encoder = LSTMModule(input_size=d, hidden_size=H, in_key=FRAME_IN, out_key=MEMORY_OUT, device=cfg.device)
     target = _frozen(encoder.lstm)
-    policy = TensorDictSequential(TensorDictModule(_Scale(t.obs_scale), in_keys=[LEARNER_OBS], out_keys=[FRAME_IN]),
-                                  encoder, TensorDictModule(_Join(), in_keys=[LEARNER_OBS, MEMORY_OUT],
+    policy = TensorDictSequential(TensorDictModule(_Scale(scale), in_keys=[LEARNER_OBS], out_keys=[FRAME_IN]),
+                                  encoder, TensorDictModule(_Join(), in_keys=[FRAME_IN, MEMORY_OUT],
                                                             out_keys=[ACTOR_IN]), actor)
     average = _frozen(net) if a.average_actor else None
 
@@ -111,6 +114,9 @@ class Update(sac.Update):
         self.opts = [self.opt]
         self.follow(("encoder", "t_encoder"))
         self.L, self.burn_in = a.seq_len, a.burn_in
+        n, m = agents[0].actor().dims
+        self.frame_scale = frame_scale(n, m, t.obs_scale, cfg.action_bound).to(st["actor"].flat.device)
+        self.obs_scale = 1.0  # the heads read [D f, h]
 
     def parts(self, agent: Agent) -> dict[str, dict[str, Tensor]]:
         out = super().parts(agent)
@@ -123,8 +129,8 @@ class Update(sac.Update):
 
     def memories(self, batch: Batch) -> Batch:
         """A batch of sequences → the memoryless batch of their loss steps (S, N, ...), N = the
-        sequences × (L − b): ``observation`` [f, h] (h differentiable), ``next_observation``
-        [f′, h̄′] (the average memory one frame on), ``action``, ``reward``, ``terminated``.
+        sequences × (L − b): ``observation`` [D f, h] (h differentiable), ``next_observation``
+        [D f′, h̄′] (the average memory one frame on), ``action``, ``reward``, ``terminated``.
 
         ``batch``: ``observation``, ``next_observation`` (S, B, L, d), ``action`` (S, B, L, m),
         ``reward``, ``terminated``, ``is_init`` (S, B, L, 1), the stored state ``h0``, ``c0`` (S, B, 1, H)
@@ -132,7 +138,7 @@ class Update(sac.Update):
         f, f2, init = batch["observation"], batch["next_observation"], batch["is_init"].squeeze(-1)
         h0, c0 = batch["h0"].squeeze(-2), batch["c0"].squeeze(-2)
         S, B, L, _ = f.shape
-        x, x2 = f * self.obs_scale, f2 * self.obs_scale
+        x, x2 = f * self.frame_scale, f2 * self.frame_scale
         hs, _ = lstm_unroll(self.encoder_params(), x, h0, c0, init)
         with torch.no_grad():
             average = self.encoder_params(target=True)
@@ -144,8 +150,8 @@ class Update(sac.Update):
             picked = z.gather(2, steps.unsqueeze(-1).expand(*steps.shape, z.shape[-1]))
             return picked.reshape(S, -1, z.shape[-1])
 
-        return {"observation": loss_steps(torch.cat([f, hs], -1)),
-                "next_observation": loss_steps(torch.cat([f2, h2.view(S, B, L, -1)], -1)),
+        return {"observation": loss_steps(torch.cat([x, hs], -1)),
+                "next_observation": loss_steps(torch.cat([x2, h2.view(S, B, L, -1)], -1)),
                 **{k: loss_steps(batch[k]) for k in ("action", "reward", "terminated")}}
 
     def update(self, batch: Batch, i: int, streams: list[Stream]) -> dict[str, Tensor]:

@@ -35,13 +35,20 @@ from rl_vs_aqc.envs.build import make_train_env, nominal_design  # noqa: E402
 from rl_vs_aqc.training.loop import learner  # noqa: E402
 
 
-def _setup(algo: str, S: int, batch: int = 256, compiled: bool = False):
-    cfg, _ = compose_config([f"algo={algo}", f"train.batch_size={batch}", f"train.compile={str(compiled).lower()}"])
+def _agents(overrides: list[str], S: int):
+    """The config of ``overrides``, its learner's module and S members built from seeds 0 … S − 1."""
+    cfg, _ = compose_config(overrides)
     env, mod = make_train_env(cfg, nominal_design(cfg)), learner(cfg)
     agents = []
     for s in range(S):
         torch.manual_seed(s)
         agents.append(mod.build(cfg, env))
+    return cfg, mod, agents
+
+
+def _setup(algo: str, S: int, batch: int = 256, compiled: bool = False):
+    cfg, mod, agents = _agents([f"algo={algo}", f"train.batch_size={batch}",
+                                f"train.compile={str(compiled).lower()}"], S)
     g = torch.Generator().manual_seed(1)
     tds = [[transition_batch(g, batch) for _ in range(S)] for _ in range(20)]
     return cfg, mod, agents, tds
@@ -207,12 +214,7 @@ def recurrent_per_s(S: int, n: int = 100, oracle: bool = False) -> float:
     member, 264 loss steps), stacked, or (``oracle``) by TorchRL's modules one member at a time."""
     from test_recurrent import RecurrentOracle, _sequences
 
-    cfg, _ = compose_config(["algo=sac", "algo.recurrent=25", "train.mirror=false"])
-    env, mod = make_train_env(cfg, nominal_design(cfg)), learner(cfg)
-    agents = []
-    for s in range(S):
-        torch.manual_seed(s)
-        agents.append(mod.build(cfg, env))
+    cfg, mod, agents = _agents(["algo=sac", "algo.recurrent=25", "train.mirror=false"], S)
     g = torch.Generator().manual_seed(1)
     seqs = [[_sequences(g, B=22, L=16, d=4, H=25, b=4) for _ in range(S)] for _ in range(10)]
     if oracle:

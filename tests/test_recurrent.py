@@ -358,3 +358,23 @@ def test_a_recurrent_training_resumes_exactly(tmp_path):
         assert torch.equal(v, res.actor.state_dict()[k]), k
     assert [r["episode_return"] for r in res.curve] == [r["episode_return"] for r in full.curve]
     assert [r.get("eval_target_worst_tail") for r in res.curve] == [r.get("eval_target_worst_tail") for r in full.curve]
+
+
+def test_sequences_lie_in_one_row_and_cover_each_step_as_its_windows_do():
+    """200,000 draws over 5 rows of 40 steps, L = 16, b = 4: every sequence lies in one row; its
+    loss steps begin b steps in, or earlier at a row's start (where the stored state is exact); a
+    step's share of loss steps is the share of loss windows holding it, counted by hand."""
+    from rl_vs_aqc.training.sequences import count, sample_starts
+
+    T, L, b, n = 40, 16, 4, 200_000
+    assert count(256, L, b) == 22
+    starts, first = sample_starts(5, T, L, b, n, torch.Generator().manual_seed(0))
+    assert ((starts // T) == ((starts + L - 1) // T)).all()
+    offset = starts % T
+    assert ((first == b) | ((offset == 0) & (first < b))).all() and (first < b).any()
+    loss = (offset + first).unsqueeze(-1) + torch.arange(L - b)  # each draw's loss steps in its row
+    share = torch.bincount(loss.flatten(), minlength=T).double() / (n * (L - b))
+    windows = T - (L - b) + 1
+    by_hand = torch.tensor([min(p, T - (L - b)) - max(0, p - (L - b) + 1) + 1 for p in range(T)],
+                           dtype=torch.float64) / (windows * (L - b))
+    torch.testing.assert_close(share, by_hand, atol=2e-3, rtol=0)

@@ -56,7 +56,7 @@ from rl_vs_aqc.envs.members import MembersEnv, members_env
 from rl_vs_aqc.envs.transforms import SWITCH_STEPS, EpisodeConditions
 from rl_vs_aqc.evaluation.grid import make_grid
 from rl_vs_aqc.evaluation.rollout import METRIC_KEYS, rollout
-from rl_vs_aqc.training.algorithms import sac_recurrent
+from rl_vs_aqc.training import sequences
 from rl_vs_aqc.training.algorithms.base import make_actor, obs_key
 from rl_vs_aqc.training.prior import residual_prior
 from rl_vs_aqc.verdicts import rollout_metrics, tail_length
@@ -74,7 +74,7 @@ def buffer_keys(cfg: RunConfig) -> tuple:
     """What a member's buffer stores of each transition (a recurrent learner: with the memory's state
     before it and whether an episode starts there)."""
     key = obs_key(cfg)
-    stored = sac_recurrent.STORED if cfg.algo.recurrent else ()
+    stored = sequences.STORED if cfg.algo.recurrent else ()
     return (key, "action", ("next", key), ("next", "reward"), ("next", "done"), ("next", "terminated"), *stored)
 
 
@@ -242,7 +242,7 @@ class Progress:
     def next_attempt(self) -> None:
         self.attempt, self.attempt_start, self.recent_tails = self.attempt + 1, self.frames, []
 
-    def result(self, t: TrainConfig, actor: Actor, K_g: list[float], n_state: int | None = None) -> TrainResult:
+    def result(self, actor: Actor, K_g: list[float], n_state: int | None = None) -> TrainResult:
         """The kept actor (the current one if none was evaluated) as the training's result."""
         best = copy.deepcopy(actor)
         best.load_state_dict(self.best_actor or actor.state_dict())
@@ -389,7 +389,7 @@ class Member:
         t, a = self.cfg.train, self.cfg.algo
         if not a.recurrent:
             return {k: c.new_empty((S, t.batch_size, *c.shape[1:])) for k, c in columns.items()}
-        n = sac_recurrent.sequences(t.batch_size, a.seq_len, a.burn_in)
+        n = sequences.count(t.batch_size, a.seq_len, a.burn_in)
         out = {k: c.new_empty((S, n, *(() if k in ("h0", "c0") else (a.seq_len,)), *c.shape[1:]))
                for k, c in columns.items()}
         out["first"] = torch.empty((S, n), dtype=torch.long, device=self.device)
@@ -399,7 +399,7 @@ class Member:
         """Row s of the stacked ``batch`` (S, B, ...) takes a sample as ``buffer.sample()`` draws it on
         the CPU (``torch.randint`` over the stored frames, on this member's stream, whatever the
         storage's device), read from the storage's ``columns``; a recurrent learner's, its sequences
-        (:func:`~rl_vs_aqc.training.algorithms.sac_recurrent.sample_starts`, on the same stream)."""
+        (:func:`~rl_vs_aqc.training.sequences.sample_starts`, on the same stream)."""
         if self.cfg.algo.recurrent:
             return self._sample_sequences(batch, s, columns)
         storage = self.buffer._storage
@@ -412,7 +412,7 @@ class Member:
         a, T = self.cfg.algo, self.cfg.train.episode_len
         storage = self.buffer._storage
         n = batch["first"].shape[1]
-        starts, first = sac_recurrent.sample_starts(len(storage) // T, T, a.seq_len, a.burn_in, n,
+        starts, first = sequences.sample_starts(len(storage) // T, T, a.seq_len, a.burn_in, n,
                                                     storage._rng or self.gen)
         starts = starts.to(self.device)
         idx = (starts.unsqueeze(-1) + torch.arange(a.seq_len, device=self.device)).reshape(-1)
@@ -548,7 +548,7 @@ def train(cfg: RunConfig, design: AQCDesign, work_dir: Path | None = None, seeds
     bar.close()
     collector.shutdown()
     _close(loggers)
-    return [dataclasses.replace(mb.prog.result(t, mb.agent.actor(), K_g, n_state), ensemble_size=S,
+    return [dataclasses.replace(mb.prog.result(mb.agent.actor(), K_g, n_state), ensemble_size=S,
                                 resumed_from=resumed_from) for mb in members]
 
 

@@ -21,7 +21,6 @@ head on the averaged memory)."""
 from __future__ import annotations
 
 import copy
-import math
 
 import torch
 from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictSequential
@@ -31,7 +30,7 @@ from torchrl.modules import LSTMModule, ProbabilisticActor, TanhNormal
 from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 
 from rl_vs_aqc.config import RunConfig
-from rl_vs_aqc.controllers.recurrent import MEMORY, RecurrentActor, frame_scale, lstm_cell, lstm_params, lstm_unroll
+from rl_vs_aqc.controllers.recurrent import RecurrentActor, frame_scale, lstm_cell, lstm_params, lstm_unroll
 from rl_vs_aqc.envs.transforms import LEARNER_OBS
 from rl_vs_aqc.training.algorithms import sac
 from rl_vs_aqc.training.algorithms.base import Agent, dims, last_init, make_critic
@@ -156,22 +155,3 @@ class Update(sac.Update):
 
     def update(self, batch: Batch, i: int, streams: list[Stream]) -> dict[str, Tensor]:
         return super().update(self.memories(batch), i, streams)
-
-
-def sequences(batch_size: int, seq_len: int, burn_in: int) -> int:
-    """How many sequences an update samples: about ``batch_size`` loss steps in all."""
-    return math.ceil(batch_size / (seq_len - burn_in))
-
-
-def sample_starts(n_rows: int, row_len: int, seq_len: int, burn_in: int, count: int,
-                  generator: torch.Generator) -> tuple[Tensor, Tensor]:
-    """``count`` sequences of the stored rows (``n_rows`` rows of ``row_len`` steps, end to end):
-    the loss steps' start t0 ~ U{0, …, row_len − (L − b)} in a row ~ U{rows}, the sequence from
-    max(t0 − b, 0) → (each sequence's first index in the storage, where its loss steps begin in it)."""
-    rows = torch.randint(0, n_rows, (count,), generator=generator)
-    t0 = torch.randint(0, row_len - (seq_len - burn_in) + 1, (count,), generator=generator)
-    start = (t0 - burn_in).clamp(min=0)
-    return rows * row_len + start, t0 - start
-
-
-STORED = (*MEMORY, "is_init")  # what a recurrent learner's buffer keeps beside the transitions

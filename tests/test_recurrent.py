@@ -6,6 +6,7 @@ import pytest
 import torch
 from helpers import compose_cfg, compose_raw
 from tensordict import TensorDict
+from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import Compose, TransformedEnv
 from torchrl.modules import LSTMModule, set_recurrent_mode
 from torchrl.objectives import SoftUpdate
@@ -378,3 +379,48 @@ def test_sequences_lie_in_one_row_and_cover_each_step_as_its_windows_do():
     by_hand = torch.tensor([min(p, T - (L - b)) - max(0, p - (L - b) + 1) + 1 for p in range(T)],
                            dtype=torch.float64) / (windows * (L - b))
     torch.testing.assert_close(share, by_hand, atol=2e-3, rtol=0)
+
+
+def test_a_rows_recurrent_seeds_roll_out_in_one_env_as_each_alone():
+    """The grid's evaluation of a row: two seeds' recurrent policies over consecutive blocks of one
+    env (``BlockPolicy``) give each block the actions and memory its policy gives alone (to float32
+    rounding: the products run over blocks of another size)."""
+    from helpers import paper_setup
+
+    from rl_vs_aqc.controllers.actor_policy import BlockPolicy
+
+    def env_of(x0s):
+        env, _, _ = paper_setup([1.5] * len(x0s), 12, x0s, p_bar=0.3, controller="ddpg", seeds=list(range(len(x0s))))
+        return TransformedEnv(env.base_env, Compose(*[t.clone() for t in env.transform], LearnerObservation(),
+                                                    memory_primer(6, torch.float64)))
+
+    torch.manual_seed(5)
+    actors = [RecurrentActor(4, 1, units=6, last_init=None) for _ in range(2)]
+    for a in actors:
+        with torch.no_grad():
+            a.head.out.weight.mul_(30)
+    x0s = [[1.0, -1.0], [-1.5, 0.5], [2.0, 1.0], [0.5, 0.5]]
+    both = env_of(x0s).rollout(25, BlockPolicy([RecurrentPolicy(a, "learner_obs") for a in actors], [2, 2]))
+    for i, a in enumerate(actors):
+        env = env_of(x0s)
+        alone = env.rollout(25, _Rows(RecurrentPolicy(a, "learner_obs"), slice(2 * i, 2 * i + 2)))
+        for key in ("action", ("next", MEMORY[0])):
+            torch.testing.assert_close(both[key][2 * i:2 * i + 2], alone[key][2 * i:2 * i + 2], rtol=1e-5, atol=1e-5)
+    assert not torch.allclose(both["action"][:2], both["action"][2:])
+
+
+class _Rows(TensorDictModuleBase):
+    """A policy acting on the rows ``rows`` of a batch (the others: zero action, their memory kept)."""
+
+    def __init__(self, policy, rows):
+        super().__init__()
+        self.policy, self.rows = policy, rows
+        self.in_keys, self.out_keys = policy.in_keys, policy.out_keys
+
+    def forward(self, td):
+        out = self.policy(td.clone())
+        td.set("action", torch.zeros_like(out["action"]))
+        td["action"][self.rows] = out["action"][self.rows]
+        for k in MEMORY:
+            td.set(("next", k), out["next", k])
+        return td

@@ -169,6 +169,7 @@ def test_learners_report_is_recomputed_from_its_records(tmp_path):
                         "seeds=[0,1]", "eval.n_seeds=3", "alpha2=[1,2,3]", "p_bar=[0,0.3]", "t_d=[10,20]",
                         "eval.horizon=80", "learners.algos=[ddpg,sac]", "learners.distributions=[nominal,alpha2_loss]",
                         "~learners.variants.history4", "~learners.variants.history16", "~learners.variants.residual",
+                        "~learners.variants.recurrent",
                         "+learners.variants.h2={algos:[ddpg],distributions:[nominal],overrides:['algo.history=2','seeds=[1]']}",
                         f"policy_cache={tmp_path / 'policies'}"], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-3000:]

@@ -4,7 +4,7 @@ in the env, the collector's batches and the replay buffer; D: :func:`frame_scale
 networks on [D f(k), h(k)] (input scale 1).
 
 The memory is the critics' (as an encoder is the critics' in SAC-AE/DrQ, Yarats et al.): the
-critic loss trains it through Q([f, h], a); the actor reads h detached. The target critics read
+critic loss trains it through Q([D f, h], a); the actor reads h detached. The target critics read
 the memory's Polyak average (τ = ``train.tau``), run over the same frames. An update samples
 sequences of L = ``algo.seq_len`` consecutive steps of one plant's row of a collector batch, from
 the state the collection stored at their first step (zero at an episode's start; the LSTM resets
@@ -15,7 +15,7 @@ when it began less than b steps before them (where the stored state is exact); �
 With the memory and the next memory in hand, the losses are :class:`sac.Update`'s, unchanged.
 
 The policy kept and evaluated is :class:`~rl_vs_aqc.controllers.recurrent.RecurrentActor`: the
-memory and u_max·tanh(loc([f, h])) (its Polyak average with ``algo.average_actor``: the averaged
+memory and u_max·tanh(loc([D f, h])) (its Polyak average with ``algo.average_actor``: the averaged
 head on the averaged memory)."""
 
 from __future__ import annotations

@@ -281,10 +281,12 @@ def test_the_buffer_holds_the_memorys_state_before_each_stored_step(tmp_path):
 
 
 def test_the_members_recurrent_actors_evaluate_in_one_rollout_as_each_alone(tmp_path):
-    """The training's evaluation: three members' recurrent actors stacked in one rollout give each
-    member's own evaluation (its :class:`RecurrentPolicy` alone)."""
+    """The training's evaluation: three members' recurrent actors stacked in one rollout (the policy
+    the loop builds from the update's ``actor_params``) give each member's own evaluation (its
+    :class:`RecurrentPolicy` alone)."""
     from test_ddpg_training import _design
 
+    from rl_vs_aqc.controllers.actor_policy import stacked_policy
     from rl_vs_aqc.controllers.recurrent import StackedRecurrentPolicy
     from rl_vs_aqc.training.loop import SelectionEvaluator
 
@@ -295,7 +297,10 @@ def test_the_members_recurrent_actors_evaluate_in_one_rollout_as_each_alone(tmp_
     lstm = {k: torch.stack([lstm_params(a.lstm)[k].detach() for a in actors]) for k in lstm_params(actors[0].lstm)}
     head = {k: torch.stack([dict(a.head.named_parameters())[k].detach() for a in actors])
             for k, _ in actors[0].head.named_parameters()}
-    together = ev.many(StackedRecurrentPolicy(lstm, head, 100.0, actors[0].scale, "learner_obs"), 3)
+    params = {**head, **{f"lstm.{k}": v for k, v in lstm.items()}}  # as the update's actor_params() holds them
+    policy = stacked_policy(params, 100.0, cfg.train.obs_scale, "learner_obs")  # the loop's choice of policy
+    assert isinstance(policy, StackedRecurrentPolicy)
+    together = ev.many(policy, 3)
     alone = [ev(a) for a in actors]
     assert len({round(e["iae"], 3) for e in alone}) == 3
     for a, b in zip(alone, together, strict=True):

@@ -18,7 +18,7 @@ from tensordict.nn import TensorDictModuleBase
 from torch import Tensor
 
 from rl_vs_aqc.controllers.networks import Actor, actor_forward, state_at
-from rl_vs_aqc.controllers.recurrent import RecurrentActor, RecurrentPolicy
+from rl_vs_aqc.controllers.recurrent import LSTM, RecurrentActor, RecurrentPolicy, StackedRecurrentPolicy
 
 
 class ActorPolicy(TensorDictModuleBase):
@@ -97,3 +97,11 @@ class StackedActorPolicy(TensorDictModuleBase):
         u = actor_forward({k: v.detach() for k, v in self.params.items()}, x, self.u_max, self.obs_scale)
         tensordict.set("action", u.reshape(obs.shape[0], -1).to(obs.dtype))
         return tensordict
+
+
+def stacked_policy(params: dict[str, Tensor], u_max: float, obs_scale: float, key: str) -> TensorDictModuleBase:
+    """Stacked members' actors as one frozen policy: :class:`StackedActorPolicy`, or, when ``params``
+    hold a memory (``lstm.`` tensors), :class:`StackedRecurrentPolicy`."""
+    if any(k.startswith(LSTM) for k in params):
+        return StackedRecurrentPolicy(params, u_max, obs_scale, key)
+    return StackedActorPolicy(params, u_max, obs_scale, key=key)

@@ -32,6 +32,7 @@ from torchrl.envs import TensorDictPrimer
 from rl_vs_aqc.controllers.networks import PAPER_HIDDEN, Actor, actor_forward
 
 MEMORY = ("recurrent_state_h", "recurrent_state_c")  # the env's recurrent state: h(k−1), c(k−1), (1, H)
+LSTM = "lstm."  # a stacked recurrent actor's memory tensors beside its head's (StackedRecurrentPolicy)
 
 
 def frame_scale(frame: int, m: int, obs_scale: float, u_max: float) -> Tensor:
@@ -163,15 +164,16 @@ def _write(tensordict: TensorDictBase, u: Tensor, h: Tensor, c: Tensor) -> Tenso
 
 class StackedRecurrentPolicy(TensorDictModuleBase):
     """S members' recurrent actors as one frozen policy over member-major plants (member s acts on
-    plants s·k … (s+1)·k − 1), from stacked weights: ``lstm`` (:func:`lstm_params`' names, (S, ·))
-    and ``head`` (the paper's actor's, as :func:`~rl_vs_aqc.controllers.networks.actor_forward` reads),
-    the frames scaled by ``scale`` (D)."""
+    plants s·k … (s+1)·k − 1), from stacked weights (S, ·): the head's (the paper's actor's, as
+    :func:`~rl_vs_aqc.controllers.networks.actor_forward` reads them) and the memory's, named
+    ``lstm.`` + :func:`lstm_params`' names; the frames scaled by D (:func:`frame_scale`)."""
 
-    def __init__(self, lstm: dict[str, Tensor], head: dict[str, Tensor], u_max: float, scale: Tensor, key: str):
+    def __init__(self, params: dict[str, Tensor], u_max: float, obs_scale: float, key: str):
         super().__init__()
-        self.lstm = {k: v.detach() for k, v in lstm.items()}
-        self.head = {k: v.detach() for k, v in head.items()}
-        self.u_max, self.scale, self.key = u_max, scale, key
+        self.lstm = {k.removeprefix(LSTM): v.detach() for k, v in params.items() if k.startswith(LSTM)}
+        self.head = {k: v.detach() for k, v in params.items() if not k.startswith(LSTM)}
+        frame, m = self.lstm["w_ih"].shape[-1], self.head["out.weight"].shape[1]
+        self.u_max, self.scale, self.key = u_max, frame_scale(frame, m, obs_scale, u_max), key
         self.in_keys = [key, *MEMORY]
         self.out_keys = ["action", *(("next", k) for k in MEMORY)]
 

@@ -47,9 +47,9 @@ from torchrl.record.loggers import TensorboardLogger
 from tqdm import tqdm
 
 from rl_vs_aqc.config import RunConfig, TrainConfig
-from rl_vs_aqc.controllers.actor_policy import StackedActorPolicy, policy_for
+from rl_vs_aqc.controllers.actor_policy import policy_for, stacked_policy
 from rl_vs_aqc.controllers.networks import Actor, policy_at_origin
-from rl_vs_aqc.controllers.recurrent import MEMORY, StackedRecurrentPolicy
+from rl_vs_aqc.controllers.recurrent import MEMORY
 from rl_vs_aqc.design import AQCDesign
 from rl_vs_aqc.envs.build import make_env, make_plants, make_train_env
 from rl_vs_aqc.envs.members import MembersEnv, members_env
@@ -344,7 +344,7 @@ class Member:
         self.keys = {"observation": key, "action": "action", "next_observation": ("next", key),
                      "reward": ("next", "reward"), "terminated": ("next", "terminated")}
         if cfg.algo.recurrent:
-            self.keys.update(is_init="is_init", h0=MEMORY[0], c0=MEMORY[1])
+            self.keys.update(is_init="is_init", **dict(zip(sequences.AT_START, MEMORY, strict=True)))
         self.device = torch.device(cfg.device)
         self.gen = torch.Generator()  # the member's CPU stream, between the draws it makes
         self.gen.set_state(torch.get_rng_state())
@@ -390,7 +390,7 @@ class Member:
         if not a.recurrent:
             return {k: c.new_empty((S, t.batch_size, *c.shape[1:])) for k, c in columns.items()}
         n = sequences.count(t.batch_size, a.seq_len, a.burn_in)
-        out = {k: c.new_empty((S, n, *(() if k in ("h0", "c0") else (a.seq_len,)), *c.shape[1:]))
+        out = {k: c.new_empty((S, n, *(() if k in sequences.AT_START else (a.seq_len,)), *c.shape[1:]))
                for k, c in columns.items()}
         out["first"] = torch.empty((S, n), dtype=torch.long, device=self.device)
         return out
@@ -417,7 +417,7 @@ class Member:
         starts = starts.to(self.device)
         idx = (starts.unsqueeze(-1) + torch.arange(a.seq_len, device=self.device)).reshape(-1)
         for name, col in columns.items():
-            rows = starts if name in ("h0", "c0") else idx
+            rows = starts if name in sequences.AT_START else idx
             torch.index_select(col, 0, rows, out=batch[name][s].view(-1, *col.shape[1:]))
         batch["first"][s] = first.to(self.device)
 
@@ -559,13 +559,8 @@ def _evaluate(evaluator: SelectionEvaluator, upd, cfg: RunConfig) -> tuple[list[
     target = upd.target_params() if t.eval_target else None
     params = online if target is None else {k: torch.cat([v, target[k]]) for k, v in online.items()}
     S = next(iter(online.values())).shape[0]
-    if cfg.algo.recurrent:  # each candidate's memory: the online one, the average with the averaged head
-        lstm = upd.encoder_params()
-        lstm = lstm if target is None else {k: torch.cat([v, upd.encoder_params(True)[k]]) for k, v in lstm.items()}
-        policy = StackedRecurrentPolicy(lstm, params, cfg.action_bound, upd.frame_scale, key=obs_key(cfg))
-    else:
-        policy = StackedActorPolicy(params, cfg.action_bound, t.obs_scale, key=obs_key(cfg))
-    evs = evaluator.many(policy, S if target is None else 2 * S)
+    evs = evaluator.many(stacked_policy(params, cfg.action_bound, t.obs_scale, key=obs_key(cfg)),
+                         S if target is None else 2 * S)
     return evs[:S], None if target is None else evs[S:]
 
 

@@ -31,3 +31,4 @@ def sample_starts(n_rows: int, row_len: int, seq_len: int, burn_in: int, n: int,
 
 
 STORED = (*MEMORY, "is_init")  # what a recurrent learner's buffer keeps beside the transitions
+AT_START = ("h0", "c0")  # a sequence's stored state: read at its first step only

@@ -30,7 +30,14 @@ from torchrl.modules import LSTMModule, ProbabilisticActor, TanhNormal
 from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 
 from rl_vs_aqc.config import RunConfig
-from rl_vs_aqc.controllers.recurrent import RecurrentActor, frame_scale, lstm_cell, lstm_params, lstm_unroll
+from rl_vs_aqc.controllers.recurrent import (
+    LSTM,
+    RecurrentActor,
+    frame_scale,
+    lstm_cell,
+    lstm_params,
+    lstm_unroll,
+)
 from rl_vs_aqc.envs.transforms import LEARNER_OBS
 from rl_vs_aqc.training.algorithms import sac
 from rl_vs_aqc.training.algorithms.base import Agent, dims, last_init, make_critic
@@ -112,9 +119,9 @@ class Update(sac.Update):
                               (st["log_alpha"].tensors(), a.lr_alpha)])
         self.opts = [self.opt]
         self.follow(("encoder", "t_encoder"))
-        self.L, self.burn_in = a.seq_len, a.burn_in
-        n, m = agents[0].actor().dims
-        self.frame_scale = frame_scale(n, m, t.obs_scale, cfg.action_bound).to(st["actor"].flat.device)
+        self.burn_in = a.burn_in
+        frame = self.encoder_params()["w_ih"].shape[-1]
+        self.frame_scale = frame_scale(frame, self.m, t.obs_scale, cfg.action_bound).to(st["actor"].flat.device)
         self.obs_scale = 1.0  # the heads read [D f, h]
 
     def parts(self, agent: Agent) -> dict[str, dict[str, Tensor]]:
@@ -125,6 +132,15 @@ class Update(sac.Update):
     def encoder_params(self, target: bool = False) -> dict[str, Tensor]:
         """The members' stacked memories (their averages with ``target``), :func:`lstm_params`' names."""
         return self.stacks["t_encoder" if target else "encoder"].stacked
+
+    def actor_params(self) -> dict[str, Tensor]:
+        """The noise-free actors: the heads' loc rows and the memories (``lstm.`` names)."""
+        return {**super().actor_params(), **{LSTM + k: v for k, v in self.encoder_params().items()}}
+
+    def target_params(self) -> dict[str, Tensor] | None:
+        """Their Polyak averages: the averaged heads on the averaged memories."""
+        head = super().target_params()
+        return None if head is None else {**head, **{LSTM + k: v for k, v in self.encoder_params(True).items()}}
 
     def memories(self, batch: Batch) -> Batch:
         """A batch of sequences → the memoryless batch of their loss steps (S, N, ...), N = the

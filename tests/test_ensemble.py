@@ -48,7 +48,8 @@ def _alone(cfgs, design, batches: int, restart: int | None = None) -> list[list]
     ("ddpg", ["algo.history=3", "train.alpha2=[1,3]", "train.p_bar=[0,0.3]"]),  # each member's frames its own
     ("ddpg", ["algo.residual=aqc", "train.alpha2=[1,3]", "train.p_bar=[0,0.3]"]),  # and its AQC prior's state
     # and its memory's state (algo.recurrent: the LSTMModule's, through the env's primer)
-    ("sac", ["algo.recurrent=5", "train.mirror=false", "train.alpha2=[1,3]", "train.p_bar=[0,0.3]"]),
+    pytest.param("sac", ["algo.recurrent=5", "train.mirror=false", "train.alpha2=[1,3]", "train.p_bar=[0,0.3]"],
+                 marks=pytest.mark.slow),
     pytest.param("sac", ["train.alpha2=[1,3]", "train.p_bar=[0,0.3]", "channel=gilbert_elliott",
                          "train.observe_ack=true"], marks=pytest.mark.slow),
     pytest.param("td3", ["train.p_bar=[0.1,0.3]"], marks=pytest.mark.slow)])

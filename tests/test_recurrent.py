@@ -280,6 +280,7 @@ def test_the_buffer_holds_the_memorys_state_before_each_stored_step(tmp_path):
             torch.testing.assert_close(h_stored[row, a:b], before.detach(), atol=1e-6, rtol=1e-5)
 
 
+@pytest.mark.slow  # make test stays under 4 minutes; .ci/run runs the slow tests after it
 def test_the_members_recurrent_actors_evaluate_in_one_rollout_as_each_alone(tmp_path):
     """The training's evaluation: three members' recurrent actors stacked in one rollout (the policy
     the loop builds from the update's ``actor_params``) give each member's own evaluation (its

@@ -43,7 +43,6 @@ def test_recurrent_is_in_the_key_only_when_set(tmp_path):
 
 @pytest.mark.parametrize("overrides, key", [
     (["algo=ddpg", "algo.recurrent=8", "train.mirror=false"], r"algo\.recurrent.*ddpg has no recurrent form"),
-    (["algo=sac", "algo.recurrent=8"], r"train\.mirror"),
     (["algo=sac", "algo.recurrent=-1", "train.mirror=false"], r"algo\.recurrent"),
     (["algo=sac", "algo.recurrent=8", "algo.seq_len=1", "train.mirror=false"], r"algo\.seq_len"),
     (["algo=sac", "algo.recurrent=8", "algo.burn_in=16", "train.mirror=false"], r"algo\.burn_in"),
@@ -278,6 +277,43 @@ def test_the_buffer_holds_the_memorys_state_before_each_stored_step(tmp_path):
             out, _ = lstm(frames[row, a:b].unsqueeze(0) * scale)
             before = torch.cat([torch.zeros(1, lstm.hidden_size), out[0, :-1]])
             torch.testing.assert_close(h_stored[row, a:b], before.detach(), atol=1e-6, rtol=1e-5)
+
+
+def test_mirrored_transitions_hold_the_memorys_state_over_the_mirrored_frames(tmp_path):
+    """With ``train.mirror`` the buffer's second half is the batch reflected through the origin
+    ([−x, η, −ηv], −u) with the state the memory would have held over those frames: TorchRL's
+    ``LSTMModule`` in recurrent mode (resetting at ``is_init``) run over them is the second method.
+    Keeping the collected states, reflecting the states, or storing the state after a frame for the
+    one before it each fails it."""
+    from test_ddpg_training import _design
+
+    from rl_vs_aqc.training.loop import Member, Progress, _collect, _collector
+
+    cfg, _ = compose_cfg(tmp_path, "scenario=rl", "algo=sac", "algo.recurrent=8", "train.n_envs=3",
+                         "train.episode_len=40", "train.p_bar=[0,0.3]")
+    member = Member(cfg, _design(cfg), Progress())
+    _, collector = _collector(cfg, _design(cfg), [member])
+    _collect([member], next(iter(collector)))
+    stored = member.buffer._storage._storage[: len(member.buffer)]
+    assert len(member.buffer) == 2 * 3 * 40
+    first, second = stored[:120], stored[120:]
+    sign = torch.tensor([-1.0, -1.0, 1.0, -1.0])
+    torch.testing.assert_close(second["learner_obs"], first["learner_obs"] * sign, rtol=0, atol=0)
+    torch.testing.assert_close(second["action"], -first["action"], rtol=0, atol=0)
+    assert torch.equal(second["is_init"], first["is_init"]) and first["is_init"].view(3, 40)[:, 1:].any()
+    lstm = LSTMModule(input_size=4, hidden_size=8, in_key="f", out_key="h", device="cpu")
+    lstm.lstm.load_state_dict(member.agent.encoder.state_dict())
+    scale = torch.tensor([cfg.train.obs_scale] * 2 + [1.0, 1.0 / cfg.action_bound])
+    seq = TensorDict({"f": second["learner_obs"].view(3, 40, 4) * scale, "is_init": second["is_init"].view(3, 40, 1),
+                      **{k: torch.zeros(3, 40, 1, 8) for k in MEMORY}}, [3, 40])
+    with set_recurrent_mode(True), torch.no_grad():
+        out = lstm(seq)
+    h_after = out["h"]  # the memory after each mirrored frame
+    h_stored = second["recurrent_state_h"].view(3, 40, 8)
+    init = second["is_init"].view(3, 40)
+    expected = torch.cat([torch.zeros(3, 1, 8), h_after[:, :-1]], 1) * (~init).unsqueeze(-1)
+    torch.testing.assert_close(h_stored, expected, atol=1e-6, rtol=1e-5)
+    assert (h_stored - first["recurrent_state_h"].view(3, 40, 8)).abs().max() > 1e-3  # not the collected ones
 
 
 @pytest.mark.slow  # make test stays under 4 minutes; .ci/run runs the slow tests after it

@@ -16,7 +16,7 @@ history: 0                 # k > 0: the learner observes its last k [x, η, ηv]
 hidden: 25                 # the actor's hidden width h (paper); the critic's state path 2h → h, action path h
 residual: null             # aqc: u = u_AQC + π, AQC's adaptation in the loop, π a correction (algo.residual=aqc)
 residual_bound: 10.0       # |π| ≤ this with algo.residual: the size of the stabilizing commands |K_g x| at x0 ∈ [−2, 2]²
-recurrent: 0               # H > 0: an LSTM memory of H units over [x, η, ηv] (algo.recurrent=25; needs train.mirror=false)
+recurrent: 0               # H > 0: an LSTM memory of H units over [x, η, ηv] (algo.recurrent=25)
 seq_len: 16                # with algo.recurrent: the sequences an update samples (steps of one plant's episode row)
 burn_in: 4                 # and their first steps, which only warm the memory up from its stored state
 search:                    # experiment=tune: this learner's own keys beside the shared ones (conf/experiment/tune.yaml)

@@ -34,4 +34,4 @@ learners:
     history4: {algos: [sac, ddpg], distributions: [alpha2_loss], overrides: [algo.history=4]}
     history16: {algos: [sac], distributions: [alpha2_loss], overrides: [algo.history=16]}
     residual: {algos: [sac, ddpg], distributions: [alpha2_loss], overrides: [algo.residual=aqc]}
-    recurrent: {algos: [sac], distributions: [alpha2_loss], overrides: [algo.recurrent=25, train.mirror=false]}
+    recurrent: {algos: [sac], distributions: [alpha2_loss], overrides: [algo.recurrent=25]}

@@ -182,9 +182,6 @@ def validate(cfg: dict) -> RunConfig:
     ev.check()
     train.check(plant)
     algo = validate_algo(cfg.get("algo"))
-    if algo.recurrent and train.mirror:
-        raise ConfigError("train.mirror", True, "must be false with algo.recurrent: a mirrored transition has no "
-                          "state of the memory that saw it (set train.mirror=false)")
     if algo.recurrent and algo.seq_len > train.episode_len:
         raise ConfigError("algo.seq_len", algo.seq_len, f"must be ≤ train.episode_len = {train.episode_len} "
                           "(a sequence lies in one plant's row of a collector batch)")

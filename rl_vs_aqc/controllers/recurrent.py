@@ -128,6 +128,22 @@ def lstm_unroll(p: dict[str, Tensor], x: Tensor, h0: Tensor, c0: Tensor, is_init
     return torch.stack(hs, 2), torch.stack(cs, 2)
 
 
+@torch.no_grad()
+def memory_before(lstm: nn.LSTM, f: Tensor, is_init: Tensor, scale: Tensor) -> tuple[Tensor, Tensor]:
+    """The memory's state before each frame of B rows that each begin an episode, as the collection's
+    ``LSTMModule`` holds it: f (B, L, frame), ``is_init`` (B, L) → (h, c) (B, L, H), zero where an
+    episode starts, elsewhere the LSTM's after the episode's frames before it (on D f, D = ``scale``)."""
+    if not bool(is_init[:, 0].all()):
+        raise ValueError("memory_before: each row must begin an episode (is_init at its first step)")
+    p = {k: v.unsqueeze(0) for k, v in lstm_params(lstm).items()}
+    x = (f.to(p["w_ih"].dtype) * scale.to(f.device, p["w_ih"].dtype)).unsqueeze(0)
+    zero = x.new_zeros(1, x.shape[1], lstm.hidden_size)
+    hs, cs = lstm_unroll(p, x, zero, zero, is_init.unsqueeze(0))
+    keep = (~is_init).unsqueeze(-1).to(x.dtype)
+    h, c = (torch.cat([zero.unsqueeze(2), z[:, :, :-1]], 2)[0] * keep for z in (hs, cs))
+    return h, c
+
+
 def memory_primer(units: int, dtype: torch.dtype = torch.float32) -> TensorDictPrimer:
     """The env's recurrent state of a recurrent learner (:data:`MEMORY`, (1, H) a plant, as
     ``LSTMModule.make_tensordict_primer`` makes it), zero at every reset."""

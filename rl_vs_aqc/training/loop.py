@@ -49,7 +49,7 @@ from tqdm import tqdm
 from rl_vs_aqc.config import RunConfig, TrainConfig
 from rl_vs_aqc.controllers.actor_policy import policy_for, stacked_policy
 from rl_vs_aqc.controllers.networks import Actor, policy_at_origin
-from rl_vs_aqc.controllers.recurrent import MEMORY
+from rl_vs_aqc.controllers.recurrent import MEMORY, frame_scale, memory_before
 from rl_vs_aqc.design import AQCDesign
 from rl_vs_aqc.envs.build import make_env, make_plants, make_train_env
 from rl_vs_aqc.envs.members import MembersEnv, members_env
@@ -57,7 +57,7 @@ from rl_vs_aqc.envs.transforms import SWITCH_STEPS, EpisodeConditions
 from rl_vs_aqc.evaluation.grid import make_grid
 from rl_vs_aqc.evaluation.rollout import METRIC_KEYS, rollout
 from rl_vs_aqc.training import sequences
-from rl_vs_aqc.training.algorithms.base import make_actor, obs_key
+from rl_vs_aqc.training.algorithms.base import Agent, make_actor, obs_key
 from rl_vs_aqc.training.prior import residual_prior
 from rl_vs_aqc.verdicts import rollout_metrics, tail_length
 
@@ -202,17 +202,16 @@ class Progress:
         self.__dict__.update(state)
 
     def take_batch(self, cfg: RunConfig, batch: TensorDictBase, buffer: TensorDictReplayBuffer,
-                   step_noise: Callable[[int], None]) -> tuple[int, int]:
-        """Count a collected batch, step the noise schedule and store its transitions (mirrored too
-        with ``train.mirror``); returns the frames before it and the updates it earns."""
+                   agent: Agent) -> tuple[int, int]:
+        """Count a collected batch, step the agent's noise schedule and store its transitions
+        (mirrored too with ``train.mirror``); returns the frames before it and the updates it earns."""
         t = cfg.train
         f0 = self.frames
         self.frames += batch.numel()
         self.batches += 1
-        step_noise(batch.numel())
-        key = obs_key(cfg)
+        agent.step_noise(batch.numel())
         data = batch.reshape(-1).select(*buffer_keys(cfg))
-        buffer.extend(torch.cat([data, mirrored(data, key, len(cfg.x0[0]))]) if t.mirror else data)
+        buffer.extend(torch.cat([data, reflected(cfg, data, agent)]) if t.mirror else data)
         if self.frames > t.learning_starts and len(buffer) >= t.batch_size:
             return f0, int(round(batch.numel() * (cfg.algo.updates_per_frame or t.updates_per_frame)))
         return f0, 0
@@ -279,6 +278,23 @@ def mirrored(data: TensorDictBase, key: str = "observation", n_state: int | None
     for k in (key, ("next", key)):
         out.set(k, data.get(k) * sign)
     out.set("action", -data.get("action"))
+    return out
+
+
+def reflected(cfg: RunConfig, data: TensorDictBase, agent: Agent) -> TensorDictBase:
+    """A collector batch's transitions (its rows end to end, one episode's start each) mirrored
+    (:func:`mirrored`); a recurrent learner's with the memory's state over the mirrored frames, as if
+    that trajectory had been collected (:func:`~rl_vs_aqc.controllers.recurrent.memory_before`, the
+    agent's memory being the one that collected the batch)."""
+    key, n_state = obs_key(cfg), len(cfg.x0[0])
+    out = mirrored(data, key, n_state)
+    if agent.encoder is None:
+        return out
+    f = out.get(key).view(-1, cfg.train.episode_len, out.get(key).shape[-1])
+    scale = frame_scale(f.shape[-1], out.get("action").shape[-1], cfg.train.obs_scale, cfg.action_bound)
+    states = memory_before(agent.encoder, f, out.get("is_init").view(f.shape[:2]), scale)
+    for k, v in zip(MEMORY, states, strict=True):
+        out.set(k, v.reshape(out.get(k).shape).to(out.get(k).dtype))
     return out
 
 
@@ -587,7 +603,7 @@ def _collect(members: list[Member], batch: TensorDictBase) -> tuple[list[TensorD
     members' batches, the frames before them, the updates they earn: the same for every member)."""
     earned, batches = set(), list(batch.split(members[0].cfg.train.n_envs))
     for mb, b in zip(members, batches, strict=True):
-        f0, n_upd = mb.prog.take_batch(mb.cfg, b, mb.buffer, mb.agent.step_noise)
+        f0, n_upd = mb.prog.take_batch(mb.cfg, b, mb.buffer, mb.agent)
         earned.add(n_upd)
     if len(earned) > 1:  # a fresh attempt's buffer below one sample: not in lockstep any more
         raise RuntimeError(f"members earned different update counts {sorted(earned)}; "

@@ -125,6 +125,43 @@ def load_tensordict(path: Path) -> Any:
                                  f"it ({type(e).__name__})") from None
 
 
+# the pickle opcodes that import, call or build an object: a pickle without them makes plain data only
+_OBJECT_OPCODES = frozenset({"GLOBAL", "STACK_GLOBAL", "REDUCE", "BUILD", "INST", "OBJ", "NEWOBJ", "NEWOBJ_EX",
+                             "EXT1", "EXT2", "EXT4", "PERSID", "BINPERSID"})
+ARCHIVE_DATA = (".json", ".memmap")  # what a training checkpoint's members are, besides plain-data pickles
+
+
+def plain_data_pickle(data: bytes) -> bool:
+    """Whether a pickle builds dicts, lists, tuples, strings and numbers only (none of
+    :data:`_OBJECT_OPCODES`), read by ``pickletools`` opcode by opcode: nothing is unpickled."""
+    import pickletools
+
+    try:
+        return all(op.name not in _OBJECT_OPCODES for op, _, _ in pickletools.genops(data))
+    except Exception:  # noqa: BLE001 (a malformed pickle is not plain data, whatever genops raises)
+        return False
+
+
+def check_archive(path: Path) -> None:
+    """A training checkpoint (TorchRL's ``Checkpoint`` archive, a zip) holds data only: every member a
+    relative path inside it, and a ``.json`` or ``.memmap`` file or a plain-data pickle (TorchRL
+    writes each replay buffer's empty prefetch queue as one, and TorchRL and tensordict unpickle what
+    they find there). Else :class:`UntrustedFileError` naming the member; nothing is unpickled."""
+    import zipfile
+    from pathlib import PurePosixPath
+
+    with zipfile.ZipFile(path) as archive:
+        for info in archive.infolist():
+            name, parts = info.filename, PurePosixPath(info.filename)
+            if parts.is_absolute() or ".." in parts.parts or "\\" in name:
+                raise UntrustedFileError(f"{path}: its member {name!r} leaves the archive; refused")
+            if info.is_dir() or name.endswith(ARCHIVE_DATA):
+                continue
+            if not (name.endswith(".pkl") and plain_data_pickle(archive.read(info))):
+                raise UntrustedFileError(f"{path}: its member {name!r} is not data (.json, .memmap or a "
+                                         "plain-data pickle) and could run code when read; refused")
+
+
 def inside_dir(root: Path, name: str) -> Path:
     """``root/name`` when ``name`` is a plain file name (no separator) that resolves directly inside
     ``root`` (not '', '.', '..', nor a link out of it); else :class:`UntrustedFileError`."""

@@ -215,3 +215,61 @@ def test_the_cli_refuses_a_malicious_sb3_zip_in_one_line_and_runs_nothing(tmp_pa
     lines = p.stderr.strip().splitlines()
     assert p.returncode == 2 and len(lines) == 1 and lines[0].startswith("error: policy="), p.stderr[-800:]
     assert not marker.exists() and not (tmp_path / "run" / "metrics.json").exists()
+
+
+def _rewritten(src, dst, replace=None, add=None):
+    """A copy of the zip ``src`` with the members whose names end as a key of ``replace`` holding its
+    bytes instead, and the members of ``add`` appended."""
+    with zipfile.ZipFile(src) as a, zipfile.ZipFile(dst, "w") as b:
+        for name in a.namelist():
+            data = next((v for k, v in (replace or {}).items() if name.endswith(k)), a.read(name))
+            b.writestr(name, data)
+        for name, data in (add or {}).items():
+            b.writestr(name, data)
+
+
+@pytest.mark.parametrize("tamper", ["prefetch", "tensordict_pickle", "torch_file", "leaves"])
+def test_a_checkpoint_that_would_run_code_when_resumed_is_refused_and_runs_nothing(tmp_path, tamper):
+    """A received policy cache's unfinished training (``<key>.partial/checkpoint.zip``) is resumed by
+    whoever trains that config. TorchRL unpickles each replay buffer's ``prefetch.pkl`` and tensordict
+    a memmap's ``pickle.pkl``: a checkpoint whose member would run code (here, write a marker) is
+    refused naming the member, and the marker is never written; an untouched one resumes
+    (``test_resume_continues_exactly``)."""
+    import pickle
+
+    from helpers import TINY_TRAIN, compose_cfg
+    from test_ddpg_training import _design
+
+    from rl_vs_aqc.training.loop import CheckpointDamaged, train
+
+    cfg, _ = compose_cfg(tmp_path, *TINY_TRAIN)
+    train(cfg, _design(cfg), tmp_path / "w", progress_bar=False, stop_after_batches=1)
+    ckpt, marker = tmp_path / "w" / "checkpoint.zip", tmp_path / "marker"
+    evil = pickle.dumps(Payload(marker))
+    names = zipfile.ZipFile(ckpt).namelist()
+    prefetch = next(n for n in names if n.endswith("prefetch.pkl"))
+    change = {"prefetch": ({"prefetch.pkl": evil}, None, "prefetch.pkl"),
+              "tensordict_pickle": (None, {prefetch.replace("prefetch.pkl", "storage/pickle.pkl"): evil}, "pickle.pkl"),
+              "torch_file": (None, {prefetch.replace("prefetch.pkl", "0_transform.pt"): evil}, "0_transform.pt"),
+              "leaves": (None, {"../outside.json": b"{}"}, "leaves the archive")}[tamper]
+    _rewritten(ckpt, tmp_path / "t.zip", *change[:2])
+    os.replace(tmp_path / "t.zip", ckpt)
+    resumed, _ = compose_cfg(tmp_path, *TINY_TRAIN, "train.resume=true")
+    with pytest.raises(CheckpointDamaged, match=change[2]):
+        train(resumed, _design(cfg), tmp_path / "w", progress_bar=False)
+    assert not marker.exists()
+
+
+def test_plain_data_pickles_are_told_from_object_pickles_without_unpickling(tmp_path):
+    """The opcode reading accepts what TorchRL writes for an unused prefetch queue and other plain
+    data, at every protocol, and refuses a pickle that calls (or is no pickle), running nothing."""
+    import pickle
+
+    from rl_vs_aqc.file_formats import plain_data_pickle
+
+    for proto in range(pickle.HIGHEST_PROTOCOL + 1):
+        assert plain_data_pickle(pickle.dumps({"version": 1, "capacity": 0, "queue": ()}, protocol=proto))
+        assert plain_data_pickle(pickle.dumps([1, 2.5, "x", None, True, (3,), {"k": []}], protocol=proto))
+        assert not plain_data_pickle(pickle.dumps(Payload(tmp_path / "m"), protocol=proto))
+        assert not plain_data_pickle(pickle.dumps(complex(1, 2), protocol=proto))  # a class, called
+    assert not plain_data_pickle(b"not a pickle") and not (tmp_path / "m").exists()

@@ -56,6 +56,7 @@ from rl_vs_aqc.envs.members import MembersEnv, members_env
 from rl_vs_aqc.envs.transforms import SWITCH_STEPS, EpisodeConditions
 from rl_vs_aqc.evaluation.grid import make_grid
 from rl_vs_aqc.evaluation.rollout import METRIC_KEYS, rollout
+from rl_vs_aqc.file_formats import UntrustedFileError, check_archive
 from rl_vs_aqc.training import sequences
 from rl_vs_aqc.training.algorithms.base import Agent, make_actor, obs_key
 from rl_vs_aqc.training.prior import residual_prior
@@ -67,7 +68,8 @@ RESTART_EVALS = 3           # an attempt restarts when this many evaluations in 
 
 
 class CheckpointDamaged(RuntimeError):
-    """A training checkpoint that fails its integrity checks; it is never loaded."""
+    """A training checkpoint that fails its integrity checks, or holds a member that is not data
+    (:func:`~rl_vs_aqc.file_formats.check_archive`); it is never loaded."""
 
 
 def buffer_keys(cfg: RunConfig) -> tuple:
@@ -320,7 +322,11 @@ def _load_checkpoint(ckpt: Checkpoint, work_dir: Path) -> bool:
             return False
         source = backups[-1]
     try:
+        check_archive(source)  # TorchRL and tensordict unpickle what they find in it
         ckpt.load(source)
+    except UntrustedFileError as e:
+        raise CheckpointDamaged(f"checkpoint {source} was not loaded ({e}); "
+                                "delete it to train from the start") from None
     except (CheckpointError, zipfile.BadZipFile, OSError, RuntimeError, ValueError, KeyError) as e:
         raise CheckpointDamaged(f"checkpoint {source} is damaged and was not loaded ({e}); "
                                 "delete it to train from the start") from None

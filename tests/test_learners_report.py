@@ -111,9 +111,9 @@ def test_rows_train_on_the_distributions_they_name():
         assert (r.cfg.algo.residual, r.cfg.algo.history, r.cfg.action_bound) == ("aqc", 0, 10.0)
         assert r.cfg.train.p_bar == [0.0, 0.2] and r.name == f"{algo}_alpha2_loss_residual"
     assert not any(r.cfg.algo.residual for r in rows if r.variant != "residual")
-    # and memory in an LSTM: SAC's recurrent form on alpha2_loss, without mirrored transitions
+    # and memory in an LSTM: SAC's recurrent form on alpha2_loss, with mirrored transitions
     (rec,) = [r for r in rows if r.variant == "recurrent"]
-    assert (rec.algo, rec.cfg.algo.recurrent, rec.cfg.train.mirror, rec.cfg.learner_frames) == ("sac", 25, False, 1)
+    assert (rec.algo, rec.cfg.algo.recurrent, rec.cfg.train.mirror, rec.cfg.learner_frames) == ("sac", 25, True, 1)
     assert rec.name == "sac_alpha2_loss_recurrent" and rec.cfg.train.p_bar == [0.0, 0.2]
     assert not any(r.cfg.algo.recurrent for r in rows if r.variant != "recurrent")
     for algo in ("ddpg", "td3", "sac"):

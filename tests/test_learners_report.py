@@ -127,6 +127,10 @@ def test_rows_train_on_the_distributions_they_name():
 
 
 def test_learners_bad_values_are_one_line():
+    # a variant's errors against one base row and no other variant (each composed row costs Hydra a compose)
+    ONE_ROW = ["learners.algos=[ddpg]", "learners.distributions=[nominal]",
+               *(f"~learners.variants.{v}" for v in ("history4", "history16", "residual", "recurrent"))]
+
     def compose(ov):
         return compose_raw(*ov)
     with pytest.raises(ConfigError, match="learners.algos"):
@@ -144,7 +148,7 @@ def test_learners_bad_values_are_one_line():
                          ("{algos:[ddpg],distributions:[nominal]}", "h.overrides"),
                          ("{algos:[ddpg],distributions:[nominal],overrides:['algo.history=-2']}", "algo.history")):
         with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
-            learners.compose_rows(compose, [f"+learners.variants.h={variant}"])
+            learners.compose_rows(compose, [*ONE_ROW, f"+learners.variants.h={variant}"])
     with pytest.raises(ConfigError, match="learners.variants.h-1"):
         learners.compose_rows(compose, ["+learners.variants.h-1={algos:[ddpg],distributions:[nominal],overrides:[]}"])
     assert len(learners.compose_rows(compose, ["learners.variants=null"])[3]) == 12  # no variant rows

@@ -48,7 +48,7 @@ def _alone(cfgs, design, batches: int, restart: int | None = None) -> list[list]
     ("ddpg", ["algo.history=3", "train.alpha2=[1,3]", "train.p_bar=[0,0.3]"]),  # each member's frames its own
     ("ddpg", ["algo.residual=aqc", "train.alpha2=[1,3]", "train.p_bar=[0,0.3]"]),  # and its AQC prior's state
     # and its memory's state (algo.recurrent: the LSTMModule's, through the env's primer)
-    pytest.param("sac", ["algo.recurrent=5", "train.mirror=false", "train.alpha2=[1,3]", "train.p_bar=[0,0.3]"],
+    pytest.param("sac", ["algo.recurrent=5", "train.alpha2=[1,3]", "train.p_bar=[0,0.3]"],
                  marks=pytest.mark.slow),
     pytest.param("sac", ["train.alpha2=[1,3]", "train.p_bar=[0,0.3]", "channel=gilbert_elliott",
                          "train.observe_ack=true"], marks=pytest.mark.slow),
@@ -108,7 +108,7 @@ def _params(agent):
     ("td3", ["train.episode_len=40", "train.alpha2=[1,3]", "train.p_bar=[0,0.3]", "train.observe_ack=true"], 160),
     pytest.param("sac", ["train.episode_len=40", "train.alpha2=[1,3]", "train.observe_ack=true"], 80,
                  marks=pytest.mark.slow),
-    pytest.param("sac", ["train.episode_len=40", "algo.recurrent=5", "algo.seq_len=8", "train.mirror=false",
+    pytest.param("sac", ["train.episode_len=40", "algo.recurrent=5", "algo.seq_len=8",
                          "train.p_bar=[0,0.3]"], 80, marks=pytest.mark.slow)])
 def test_ensemble_members_follow_single_seed_training(tmp_path, algo, extra, updates):
     cfg, _ = compose_cfg(tmp_path, *SMALL, f"algo={algo}", *extra)

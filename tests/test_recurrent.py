@@ -25,7 +25,7 @@ from rl_vs_aqc.training.algorithms.base import obs_key
 from rl_vs_aqc.training.policy_cache import fingerprint_hash, training_fingerprint
 from rl_vs_aqc.training.stacked import named
 
-RECURRENT = ["scenario=rl", "algo=sac", "algo.recurrent=8", "train.mirror=false"]
+RECURRENT = ["scenario=rl", "algo=sac", "algo.recurrent=8"]
 
 
 def test_recurrent_is_in_the_key_only_when_set(tmp_path):
@@ -42,13 +42,13 @@ def test_recurrent_is_in_the_key_only_when_set(tmp_path):
 
 
 @pytest.mark.parametrize("overrides, key", [
-    (["algo=ddpg", "algo.recurrent=8", "train.mirror=false"], r"algo\.recurrent.*ddpg has no recurrent form"),
-    (["algo=sac", "algo.recurrent=-1", "train.mirror=false"], r"algo\.recurrent"),
-    (["algo=sac", "algo.recurrent=8", "algo.seq_len=1", "train.mirror=false"], r"algo\.seq_len"),
-    (["algo=sac", "algo.recurrent=8", "algo.burn_in=16", "train.mirror=false"], r"algo\.burn_in"),
-    (["algo=sac", "algo.recurrent=8", "algo.history=4", "train.mirror=false"], r"algo\.history"),
-    (["algo=sac", "algo.recurrent=8", "algo.residual=aqc", "train.mirror=false"], r"algo\.residual"),
-    (["algo=sac", "algo.recurrent=8", "train.episode_len=10", "train.mirror=false"], r"algo\.seq_len.*episode_len"),
+    (["algo=ddpg", "algo.recurrent=8"], r"algo\.recurrent.*ddpg has no recurrent form"),
+    (["algo=sac", "algo.recurrent=-1"], r"algo\.recurrent"),
+    (["algo=sac", "algo.recurrent=8", "algo.seq_len=1"], r"algo\.seq_len"),
+    (["algo=sac", "algo.recurrent=8", "algo.burn_in=16"], r"algo\.burn_in"),
+    (["algo=sac", "algo.recurrent=8", "algo.history=4"], r"algo\.history"),
+    (["algo=sac", "algo.recurrent=8", "algo.residual=aqc"], r"algo\.residual"),
+    (["algo=sac", "algo.recurrent=8", "train.episode_len=10"], r"algo\.seq_len.*episode_len"),
 ])
 def test_a_bad_recurrent_setting_names_the_key(overrides, key):
     with pytest.raises(ConfigError, match=key):
@@ -261,7 +261,9 @@ def test_the_buffer_holds_the_memorys_state_before_each_stored_step(tmp_path):
 
     from rl_vs_aqc.training.loop import Member, Progress, _collect, _collector
 
-    cfg, _ = compose_cfg(tmp_path, *RECURRENT, "train.n_envs=3", "train.episode_len=40", "train.p_bar=[0,0.3]")
+    # the collected half alone (the mirrored half: the next test)
+    cfg, _ = compose_cfg(tmp_path, *RECURRENT, "train.mirror=false", "train.n_envs=3", "train.episode_len=40",
+                         "train.p_bar=[0,0.3]")
     member = Member(cfg, _design(cfg), Progress())
     _, collector = _collector(cfg, _design(cfg), [member])
     _collect([member], next(iter(collector)))

@@ -10,9 +10,11 @@ import subprocess
 import sys
 
 import matplotlib.image as mpimg
+import matplotlib.pyplot as plt
 import pytest
 import torch
 from helpers import ROOT, TINY_TRAIN, compose_raw, load_script
+from matplotlib.text import Text
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from rl_vs_aqc.config import ConfigError, validate
@@ -121,6 +123,29 @@ def test_fig5_lines_are_the_trajectories():
               for ln in drawn}
     assert len(styles) == 6  # a colour per t_d × a style per x0
     assert [ln.get_xdata()[0] for ln in ax_x2.get_lines() if len(ln.get_xdata()) == 2][:2] == [10, 20]  # switches
+
+
+@pytest.mark.parametrize("algos, dists, extra", [
+    (["sac"], ["alpha2_loss"], ["sac+recurrent/alpha2_loss"]),  # one learner's rows: the narrowest figure
+    (["ddpg", "sac"], ["nominal", "alpha2", "alpha2_loss", "alpha2_loss_ack"], ["sac+history4/alpha2_loss"])])
+def test_the_learners_maps_keep_every_label_inside_the_figure(algos, dists, extra):
+    """learners.png's title, panel titles and axis labels are drawn inside the figure however many
+    columns it has (a one-column figure once cut its title and its α2 labels off)."""
+    alphas, p_bars = [float(a) for a in range(1, 21)], [0.0, 0.15, 0.3, 0.6]
+    keys = [f"{a}/{d}" for a in algos for d in dists] + extra + ["aqc", "ac"]
+    panels = {k: {(k, a, p): stats.Cell(k, a, p, 10, 5, 30, 15, 0.2, 0.8) for a in alphas for p in p_bars}
+              for k in keys}
+    fig = figures.robustness_maps(panels, algos, dists, extra)
+    renderer = fig.canvas.get_renderer()
+    fig.draw(renderer)
+    box = fig.bbox
+    texts = [t for t in fig.findobj(Text) if t.get_visible() and t.get_text()]
+    assert any("P(✓) over training seeds" in t.get_text() for t in texts) and len(texts) > 100
+    for t in texts:
+        e = t.get_window_extent(renderer)
+        assert box.x0 - 0.5 <= e.x0 and e.x1 <= box.x1 + 0.5 and box.y0 - 0.5 <= e.y0 and e.y1 <= box.y1 + 0.5, \
+            t.get_text()
+    plt.close(fig)
 
 
 def test_experiment_bad_values_are_one_line(capsys):

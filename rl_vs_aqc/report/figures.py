@@ -3,6 +3,8 @@ the records and trajectories of an evaluation. Each function returns the Figure.
 
 from __future__ import annotations
 
+import textwrap
+
 import matplotlib
 
 matplotlib.use("Agg")
@@ -158,8 +160,8 @@ def robustness_maps(panels: dict[str, dict[tuple, Cell]], algos: list[str], dist
     n_extra = -(-len(extra) // ncol)
     nrow = len(algos) + n_extra + (1 if base else 0)
     alphas, p_bars = _axes_of(next(iter(panels.values())))
-    fig, axes = plt.subplots(nrow, ncol, figsize=(2.3 * ncol + 1.2, (0.2 * len(alphas) + 1.0) * nrow),
-                             sharey=True, squeeze=False)
+    width, height = 2.3 * ncol + 1.2, (0.2 * len(alphas) + 1.0) * nrow
+    fig, axes = plt.subplots(nrow, ncol, figsize=(width, height), sharey=True, squeeze=False)
     im = None
     for i, a in enumerate(algos):
         for j, d in enumerate(distributions):
@@ -184,8 +186,13 @@ def robustness_maps(panels: dict[str, dict[tuple, Cell]], algos: list[str], dist
             axes[-1, j].axis("off")
     for row in axes:
         row[0].set_ylabel("α2")
-    fig.suptitle("P(✓) over training seeds × channel seeds: each learner by its training distribution; "
-                 "AQC and AC", fontsize=9)
-    fig.subplots_adjust(top=0.95, bottom=0.04, left=0.07, right=0.86, hspace=0.3, wspace=0.25)
+    # the title wrapped to the figure's width, the margins in inches: a one-column figure (one
+    # learner's rows) keeps its title and α2 labels inside it
+    title = textwrap.fill("P(✓) over training seeds × channel seeds: each learner by its training "
+                          "distribution; AQC and AC", width=int(14 * width))
+    lines = title.count("\n") + 1
+    fig.suptitle(title, fontsize=9, y=1 - 0.08 / height)
+    fig.subplots_adjust(top=1 - (0.5 + 0.16 * lines) / height, bottom=0.5 / height, left=0.55 / width,
+                        right=1 - 0.3 / width, hspace=0.3, wspace=0.25)
     fig.colorbar(im, ax=axes.ravel().tolist(), label="P(stable for every t_d and x0)", shrink=0.6)
     return fig

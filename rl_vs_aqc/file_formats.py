@@ -125,19 +125,27 @@ def load_tensordict(path: Path) -> Any:
                                  f"it ({type(e).__name__})") from None
 
 
-# the pickle opcodes that import, call or build an object: a pickle without them makes plain data only
-_OBJECT_OPCODES = frozenset({"GLOBAL", "STACK_GLOBAL", "REDUCE", "BUILD", "INST", "OBJ", "NEWOBJ", "NEWOBJ_EX",
-                             "EXT1", "EXT2", "EXT4", "PERSID", "BINPERSID"})
+# the pickle opcodes that build plain data (numbers, strings, bytes, None, booleans, tuples, lists,
+# dicts, sets) and move it on the stack or memo: every other opcode (GLOBAL, STACK_GLOBAL, REDUCE,
+# BUILD, INST, OBJ, NEWOBJ*, EXT*, PERSID*, or one a later protocol adds) imports, calls or builds an object
+_DATA_OPCODES = frozenset({
+    "PROTO", "FRAME", "STOP", "MARK", "POP", "POP_MARK", "DUP", "GET", "BINGET", "LONG_BINGET", "PUT",
+    "BINPUT", "LONG_BINPUT", "MEMOIZE", "NONE", "NEWTRUE", "NEWFALSE", "INT", "BININT", "BININT1",
+    "BININT2", "LONG", "LONG1", "LONG4", "FLOAT", "BINFLOAT", "STRING", "BINSTRING", "SHORT_BINSTRING",
+    "UNICODE", "SHORT_BINUNICODE", "BINUNICODE", "BINUNICODE8", "BINBYTES", "SHORT_BINBYTES",
+    "BINBYTES8", "BYTEARRAY8", "EMPTY_TUPLE", "TUPLE", "TUPLE1", "TUPLE2", "TUPLE3", "EMPTY_LIST",
+    "APPEND", "APPENDS", "LIST", "EMPTY_DICT", "DICT", "SETITEM", "SETITEMS", "EMPTY_SET", "ADDITEMS",
+    "FROZENSET"})
 ARCHIVE_DATA = (".json", ".memmap")  # what a training checkpoint's members are, besides plain-data pickles
 
 
 def plain_data_pickle(data: bytes) -> bool:
-    """Whether a pickle builds dicts, lists, tuples, strings and numbers only (none of
-    :data:`_OBJECT_OPCODES`), read by ``pickletools`` opcode by opcode: nothing is unpickled."""
+    """Whether a pickle builds plain data only (each opcode one of :data:`_DATA_OPCODES`), read by
+    ``pickletools`` opcode by opcode: nothing is unpickled."""
     import pickletools
 
     try:
-        return all(op.name not in _OBJECT_OPCODES for op, _, _ in pickletools.genops(data))
+        return all(op.name in _DATA_OPCODES for op, _, _ in pickletools.genops(data))
     except Exception:  # noqa: BLE001 (a malformed pickle is not plain data, whatever genops raises)
         return False
 

@@ -4,6 +4,7 @@ payload that would write a marker file when unpickled is refused in one line, ha
 
 import json
 import os
+import pickle
 import subprocess
 import sys
 import zipfile
@@ -12,6 +13,8 @@ import numpy as np
 import pytest
 import torch
 from helpers import ROOT
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from tensordict import TensorDict
 
 from rl_vs_aqc.file_formats import UntrustedFileError, load_tensordict, read_trajectories, save_tensordict
@@ -272,4 +275,46 @@ def test_plain_data_pickles_are_told_from_object_pickles_without_unpickling(tmp_
         assert plain_data_pickle(pickle.dumps([1, 2.5, "x", None, True, (3,), {"k": []}], protocol=proto))
         assert not plain_data_pickle(pickle.dumps(Payload(tmp_path / "m"), protocol=proto))
         assert not plain_data_pickle(pickle.dumps(complex(1, 2), protocol=proto))  # a class, called
+    shared = ["memoized"]  # written once, then fetched from the memo (BINGET)
+    for proto in (4, 5):  # sets, bytes and bytearrays are plain data from protocol 4 on
+        assert plain_data_pickle(pickle.dumps([{1, 2}, frozenset({3}), b"xy", 2**100, -2**70, "é" * 300,
+                                               1.5, shared, shared, (), (1,), (1, 2, 3, 4)], protocol=proto))
+    assert plain_data_pickle(pickle.dumps(bytearray(b"z"), protocol=5))
     assert not plain_data_pickle(b"not a pickle") and not (tmp_path / "m").exists()
+
+
+_SCALARS = st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False) | st.text(max_size=8)
+
+
+def _plain(with_bytes_and_sets: bool):
+    """Plain data: what the opcode reading must accept (bytes and sets only from protocol 4 on: below
+    it pickle writes them as calls of ``_codecs.encode`` and ``builtins.set``)."""
+    leaves = _SCALARS | st.binary(max_size=8) if with_bytes_and_sets else _SCALARS
+    keys = st.integers() | st.text(max_size=4)
+    def nest(inner):
+        more = [st.lists(inner, max_size=4), st.tuples(inner, inner), st.dictionaries(keys, inner, max_size=4)]
+        if with_bytes_and_sets:
+            more += [st.sets(keys, max_size=4), st.frozensets(keys, max_size=4)]
+        return st.one_of(*more)
+    return st.recursive(leaves, nest, max_leaves=12)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.data(), st.integers(0, pickle.HIGHEST_PROTOCOL))
+def test_plain_data_is_accepted_and_any_object_inside_it_refused(data, proto):
+    """A second method against the opcode list: whatever plain data pickle writes at a protocol is
+    accepted (and unpickles to itself), and the same data with one object put anywhere inside it (an
+    instance of a class, a class, a function: each pickled by importing a name) is refused."""
+    import collections
+    import datetime
+    import fractions
+
+    from rl_vs_aqc.file_formats import plain_data_pickle
+
+    value = data.draw(_plain(proto >= 4))
+    blob = pickle.dumps(value, protocol=proto)
+    assert plain_data_pickle(blob) and pickle.loads(blob) == value
+    thing = data.draw(st.sampled_from([complex(1, 2), datetime.date(2026, 12, 24), fractions.Fraction(1, 3),
+                                       collections.OrderedDict(a=1), range(3), int, os.getcwd]))
+    holder = data.draw(st.sampled_from([lambda v: [v, thing], lambda v: (thing, v), lambda v: {"k": thing, "v": v}]))
+    assert not plain_data_pickle(pickle.dumps(holder(value), protocol=proto))

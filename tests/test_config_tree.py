@@ -23,6 +23,13 @@ def test_the_tree_has_the_groups_and_options_the_docs_name():
 
 @pytest.mark.parametrize(("group", "option"), OPTIONS, ids=[f"{g}={o}" for g, o in OPTIONS])
 def test_every_group_option_composes_and_validates(group, option):
+    recipe = OmegaConf.load(CONF / group / f"{option}.yaml")
+    if group == "algo" and "defaults" in recipe:  # a tuned recipe: its learner alone, its train values with it
+        cfg = validate(compose_raw("scenario=rl", f"algo={option}"))
+        assert cfg.algo.name == option and cfg.controllers == (option,)
+        assert {k: getattr(cfg.train, k) for k in recipe.train} == OmegaConf.to_container(recipe.train)
+        assert {k: getattr(cfg.algo, k) for k in recipe.algo} == OmegaConf.to_container(recipe.algo)
+        return
     cfg = validate(compose_raw(f"{group}={option}"))
     if group == "algo":
         assert cfg.algo == load_algo(option) and cfg.algo.name == option

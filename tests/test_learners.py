@@ -23,7 +23,9 @@ from rl_vs_aqc.plant import second_order
 from rl_vs_aqc.training.loop import buffer_keys, learner, mirrored, train
 from rl_vs_aqc.training.policy_cache import fingerprint_hash, get_policy, training_fingerprint
 
-ALGOS = list(learner_names())
+# the learners with their own module (a tuned recipe, conf/algo/<name>_tuned.yaml, is one of them with
+# other values: tests/test_config_tree.py composes it)
+ALGOS = [n for n in learner_names() if "_target_" in yaml.safe_load((ROOT / "conf" / "algo" / f"{n}.yaml").read_text())]
 DIST = ["train.alpha2=[1,5]", "train.p_bar=[0,0.3]", "train.observe_ack=true"]
 
 

@@ -303,8 +303,8 @@ def _plain(with_bytes_and_sets: bool):
 @given(st.data(), st.integers(0, pickle.HIGHEST_PROTOCOL))
 def test_plain_data_is_accepted_and_any_object_inside_it_refused(data, proto):
     """A second method against the opcode list: whatever plain data pickle writes at a protocol is
-    accepted (and unpickles to itself), and the same data with one object put anywhere inside it (an
-    instance of a class, a class, a function: each pickled by importing a name) is refused."""
+    accepted (and unpickles to itself), and the same data held with one object in a list, a tuple or a
+    dict (an instance of a class, a class, a function: each pickled by importing a name) is refused."""
     import collections
     import datetime
     import fractions

@@ -23,9 +23,10 @@ from rl_vs_aqc.plant import second_order
 from rl_vs_aqc.training.loop import buffer_keys, learner, mirrored, train
 from rl_vs_aqc.training.policy_cache import fingerprint_hash, get_policy, training_fingerprint
 
-# the learners with their own module (a tuned recipe, conf/algo/<name>_tuned.yaml, is one of them with
-# other values: tests/test_config_tree.py composes it)
-ALGOS = [n for n in learner_names() if "_target_" in yaml.safe_load((ROOT / "conf" / "algo" / f"{n}.yaml").read_text())]
+# the learners with their own module: a tuned recipe (conf/algo/<name>_tuned.yaml) is one of them with
+# other values, told by its `defaults` as load_algo tells it (tests/test_config_tree.py composes it)
+ALGOS = [n for n in learner_names()
+         if "defaults" not in yaml.safe_load((ROOT / "conf" / "algo" / f"{n}.yaml").read_text())]
 DIST = ["train.alpha2=[1,5]", "train.p_bar=[0,0.3]", "train.observe_ack=true"]
 
 

@@ -141,6 +141,8 @@ def test_the_learners_maps_keep_every_label_inside_the_figure(algos, dists, extr
     box = fig.bbox
     texts = [t for t in fig.findobj(Text) if t.get_visible() and t.get_text()]
     assert any("P(✓) over training seeds" in t.get_text() for t in texts) and len(texts) > 100
+    algo, variant = extra[0].split("/")[0].split("+")  # a variant's panel is named as its table row
+    assert f"{algo.upper()} ({variant})\n{extra[0].split('/')[1]}" in [ax.get_title() for ax in fig.axes]
     for t in texts:
         e = t.get_window_extent(renderer)
         assert box.x0 - 0.5 <= e.x0 and e.x1 <= box.x1 + 0.5 and box.y0 - 0.5 <= e.y0 and e.y1 <= box.y1 + 0.5, \

@@ -175,8 +175,9 @@ def robustness_maps(panels: dict[str, dict[tuple, Cell]], algos: list[str], dist
     for k in range(n_extra * ncol):
         ax = axes[len(algos) + k // ncol, k % ncol]
         if k < len(extra):
-            algo, dist = extra[k].split("/")
-            im = _map_panel(ax, panels[extra[k]], extra[k], alphas, p_bars, f"{algo.upper()}\n{dist}")
+            row, dist = extra[k].split("/")
+            algo, _, variant = row.partition("+")  # the tables' name of the row: "SAC (history4)"
+            im = _map_panel(ax, panels[extra[k]], extra[k], alphas, p_bars, f"{algo.upper()} ({variant})\n{dist}")
         else:
             ax.axis("off")
     for j in range(ncol):

@@ -20,7 +20,7 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 from rl_vs_aqc.config import ConfigError, validate
 from rl_vs_aqc.file_formats import read_records
 from rl_vs_aqc.pipeline import run
-from rl_vs_aqc.report import figures, stats
+from rl_vs_aqc.report import figures, learners, stats
 from rl_vs_aqc.run.evaluate import evaluate
 
 # a small grid every experiment accepts (t_d, horizon and seeds reduced)
@@ -125,24 +125,29 @@ def test_fig5_lines_are_the_trajectories():
     assert [ln.get_xdata()[0] for ln in ax_x2.get_lines() if len(ln.get_xdata()) == 2][:2] == [10, 20]  # switches
 
 
-@pytest.mark.parametrize("algos, dists, extra", [
-    (["sac"], ["alpha2_loss"], ["sac+recurrent/alpha2_loss"]),  # one learner's rows: the narrowest figure
-    (["ddpg", "sac"], ["nominal", "alpha2", "alpha2_loss", "alpha2_loss_ack"], ["sac+history4/alpha2_loss"])])
-def test_the_learners_maps_keep_every_label_inside_the_figure(algos, dists, extra):
+@pytest.mark.parametrize("algos, dists, variant, title", [
+    (["sac"], ["alpha2_loss"], "recurrent", "SAC (recurrent)\nalpha2_loss"),  # one learner's rows: the narrowest
+    (["ddpg", "sac"], ["nominal", "alpha2", "alpha2_loss", "alpha2_loss_ack"], "history4",
+     "SAC (history4)\nalpha2_loss")])
+def test_the_learners_maps_keep_every_label_inside_the_figure(algos, dists, variant, title):
     """learners.png's title, panel titles and axis labels are drawn inside the figure however many
-    columns it has (a one-column figure once cut its title and its α2 labels off)."""
+    columns it has (a one-column figure once cut its title and its α2 labels off); a variant's panel
+    is named as its table row (it once read "SAC+HISTORY4", a tuned learner's "DDPG_TUNED+TUNED")."""
+    spec = learners.validate_spec({**compose_raw("experiment=learners")["learners"], "algos": algos,
+                                   "distributions": dists,
+                                   "variants": {variant: {"algos": ["sac"], "distributions": ["alpha2_loss"],
+                                                          "overrides": ["algo.history=4"]}}})
     alphas, p_bars = [float(a) for a in range(1, 21)], [0.0, 0.15, 0.3, 0.6]
-    keys = [f"{a}/{d}" for a in algos for d in dists] + extra + ["aqc", "ac"]
+    keys = [f"{a}/{d}" for a in algos for d in dists] + list(spec.variant_panels()) + ["aqc", "ac"]
     panels = {k: {(k, a, p): stats.Cell(k, a, p, 10, 5, 30, 15, 0.2, 0.8) for a in alphas for p in p_bars}
               for k in keys}
-    fig = figures.robustness_maps(panels, algos, dists, extra)
+    fig = figures.robustness_maps(panels, algos, dists, spec.variant_panels())
+    assert title in [ax.get_title() for ax in fig.axes]
     renderer = fig.canvas.get_renderer()
     fig.draw(renderer)
     box = fig.bbox
     texts = [t for t in fig.findobj(Text) if t.get_visible() and t.get_text()]
     assert any("P(✓) over training seeds" in t.get_text() for t in texts) and len(texts) > 100
-    algo, variant = extra[0].split("/")[0].split("+")  # a variant's panel is named as its table row
-    assert f"{algo.upper()} ({variant})\n{extra[0].split('/')[1]}" in [ax.get_title() for ax in fig.axes]
     for t in texts:
         e = t.get_window_extent(renderer)
         assert box.x0 - 0.5 <= e.x0 and e.x1 <= box.x1 + 0.5 and box.y0 - 0.5 <= e.y0 and e.y1 <= box.y1 + 0.5, \

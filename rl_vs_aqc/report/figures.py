@@ -149,13 +149,14 @@ def robustness(grid: dict[tuple, Cell], controllers: tuple[str, ...] = ("ddpg", 
 
 
 def robustness_maps(panels: dict[str, dict[tuple, Cell]], algos: list[str], distributions: list[str],
-                    extra: list[str] = ()) -> Figure:
+                    extra_titles: dict[str, str] | None = None) -> Figure:
     """``learners.png``: a P(✓) map over α2 × p̄ per learner (row) and training distribution (column),
-    over training seeds × channel seeds; the ``extra`` panels (the variants' rows) after them, a row
-    of as many as there are columns; AQC's and AC's in the last row. ``panels`` maps
-    ``"<algo>/<distribution>"`` (and ``"aqc"``, ``"ac"``) to its cells, keyed by that name."""
+    over training seeds × channel seeds; the extra panels (the variants' rows, ``extra_titles``: name →
+    title) after them, a row of as many as there are columns; AQC's and AC's in the last row. ``panels``
+    maps ``"<algo>/<distribution>"`` (and ``"aqc"``, ``"ac"``) to its cells, keyed by that name."""
     base = [c for c in ("aqc", "ac") if c in panels]
-    extra = [k for k in extra if k in panels]
+    extra_titles = extra_titles or {}
+    extra = [k for k in extra_titles if k in panels]
     ncol = max(len(distributions), len(base), 1)
     n_extra = -(-len(extra) // ncol)
     nrow = len(algos) + n_extra + (1 if base else 0)
@@ -175,9 +176,7 @@ def robustness_maps(panels: dict[str, dict[tuple, Cell]], algos: list[str], dist
     for k in range(n_extra * ncol):
         ax = axes[len(algos) + k // ncol, k % ncol]
         if k < len(extra):
-            row, dist = extra[k].split("/")
-            algo, _, variant = row.partition("+")  # the tables' name of the row: "SAC (history4)"
-            im = _map_panel(ax, panels[extra[k]], extra[k], alphas, p_bars, f"{algo.upper()} ({variant})\n{dist}")
+            im = _map_panel(ax, panels[extra[k]], extra[k], alphas, p_bars, extra_titles[extra[k]])
         else:
             ax.axis("off")
     for j in range(ncol):

@@ -72,9 +72,10 @@ class LearnersSpec:
         keys = [(a, d, "") for a in self.algos for d in self.distributions]
         return keys + [(a, d, v) for v, f in self.variants.items() for a in f.algos for d in f.distributions]
 
-    def variant_panels(self) -> list[str]:
-        """The figure's panels after the algorithms × distributions grid: each variant's rows."""
-        return [panel(a, d, v) for a, d, v in self.row_keys() if v]
+    def variant_panels(self) -> dict[str, str]:
+        """The figure's panels after the algorithms × distributions grid, each variant's row: its name
+        (:func:`panel`) → its title, the tables' learner over its distribution."""
+        return {panel(a, d, v): f"{row_label(a, v)}\n{d}" for a, d, v in self.row_keys() if v}
 
 
 def row_name(algo: str, distribution: str, variant: str = "") -> str:
@@ -363,9 +364,9 @@ def _ratio(d: dict | None) -> str:
     return f"{d['median']:.2f} [{d['low']:.2f}, {d['high']:.2f}]"
 
 
-def row_label(r: dict) -> str:
+def row_label(algo: str, variant: str = "") -> str:
     """A table row's learner: ``SAC``, or ``SAC (history4)`` for a variant's row."""
-    return r["algo"].upper() + (f" ({r['variant']})" if r.get("variant") else "")
+    return algo.upper() + (f" ({variant})" if variant else "")
 
 
 def markdown(rows: list[dict], loss_levels: list[float], spec: LearnersSpec, meta: dict) -> str:
@@ -377,7 +378,8 @@ def markdown(rows: list[dict], loss_levels: list[float], spec: LearnersSpec, met
     for r in rows:
         wall = (f"{r['wall_iqm']:.0f} s [{r['wall_iqm_low']:.0f}, {r['wall_iqm_high']:.0f}]"
                 if "wall_iqm" in r else "— (no training)")
-        head.append(f"| {row_label(r)} | {r['distribution']} | {r['nominal_ok']}/{r['seeds']} | "
+        learner = row_label(r["algo"], r.get("variant", ""))
+        head.append(f"| {learner} | {r['distribution']} | {r['nominal_ok']}/{r['seeds']} | "
                     f"{r['edge_median']:g} [{r['edge_min']:g}, {r['edge_max']:g}] | "
                     f"{r['edge_iqm']:.1f} [{r['edge_iqm_low']:.1f}, {r['edge_iqm_high']:.1f}] | "
                     + " | ".join(_ci(r[f"p{p:g}"]) for p in loss_levels)

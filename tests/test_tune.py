@@ -1,9 +1,12 @@
 """``experiment=tune`` (issue #25, a tuned recipe): the validation objective by hand, its grid disjoint
 from every test grid (refused when it is not), the learner's own search keys, the tuned recipe's yaml."""
 
+import datetime
 import json
+import math
 import subprocess
 import sys
+from types import SimpleNamespace
 
 import optuna
 import pytest
@@ -72,6 +75,21 @@ def test_a_continued_study_seeds_its_sampler_past_the_trials_it_holds(tmp_path):
         cfg = compose("config", overrides=["experiment=tune", "algo=td3", f"hydra.sweep.dir={tmp_path}"],
                       return_hydra_config=True)
     assert cfg.hydra.sweeper.sampler.seed == 6  # what the sweep's TPE gets: the study holds 6 trials
+
+
+def test_a_studys_cost_counts_its_completed_trials_minutes():
+    """Minutes from Optuna's start and completion times, completed trials only (a failed trial, or
+    one cut off while running, counted apart and not timed)."""
+    start = datetime.datetime(2026, 12, 24, 18, 0)
+    trials = []
+    for minutes, state in [(4, "COMPLETE"), (10, "COMPLETE"), (30, "FAIL"), (7, "COMPLETE"), (None, "RUNNING")]:
+        end = start + datetime.timedelta(minutes=minutes) if minutes else None
+        trials.append(SimpleNamespace(state=optuna.trial.TrialState[state], datetime_start=start,
+                                      datetime_complete=end))
+    cost = tune.study_cost(trials)
+    assert cost == {"completed": 3, "not_completed": 2, "hours": 21 / 60, "median_min": 7.0, "min_min": 4.0,
+                    "max_min": 10.0}
+    assert math.isnan(tune.study_cost([])["median_min"])
 
 
 @pytest.mark.slow  # make test stays under 4 minutes; .ci/run runs the slow tests after it
@@ -155,5 +173,6 @@ def test_a_sweep_scores_its_trials_resumes_its_study_and_writes_the_best(tmp_pat
     p = subprocess.run([sys.executable, "-m", "rl_vs_aqc.report.tune", str(sweep), "--name", "ddpg", "--out", str(out)],
                        cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stderr
+    assert "the study: 4 trials completed" in p.stdout and p.stdout.rstrip().endswith("0 not")
     body = yaml.safe_load((out / "ddpg_tuned.yaml").read_text())
     assert body["train"]["lr_actor"] == study.best_trial.params["train.lr_actor"]

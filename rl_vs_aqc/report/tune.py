@@ -10,13 +10,15 @@ maximizes, and where its validation grid may not reach.
   ``conf/algo/<name>.yaml``: its exploration) to the sweep's shared ones (Optuna's
   ``custom_search_space``).
 - ``python -m rl_vs_aqc.report.tune SWEEP_DIR`` writes the study's best trial as
-  ``conf/algo/<name>_tuned.yaml``: the learner's settings and its tuned training values.
+  ``conf/algo/<name>_tuned.yaml``: the learner's settings and its tuned training values; it prints
+  what the study's trials cost (:func:`study_cost`).
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import statistics
 import sys
 from pathlib import Path
 
@@ -24,6 +26,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from rl_vs_aqc.config import CONF, ConfigError, RunConfig
+from rl_vs_aqc.file_formats import write_text
 from rl_vs_aqc.random_streams import stream_keys
 from rl_vs_aqc.report import stats
 
@@ -79,6 +82,19 @@ def learner_search_space(cfg: DictConfig, trial) -> None:
         trial._suggest(name, dist)
 
 
+def study_cost(trials) -> dict:
+    """What a study's trials cost, from Optuna's own times: how many completed and how many did not
+    (failed, pruned, or cut off while running), and the completed ones' minutes (total, median, range)."""
+    import optuna
+
+    done = [t for t in trials if t.state == optuna.trial.TrialState.COMPLETE]
+    minutes = sorted((t.datetime_complete - t.datetime_start).total_seconds() / 60 for t in done
+                     if t.datetime_start and t.datetime_complete)
+    return {"completed": len(done), "not_completed": len(trials) - len(done),
+            "hours": sum(minutes) / 60, "median_min": statistics.median(minutes) if minutes else math.nan,
+            "min_min": minutes[0] if minutes else math.nan, "max_min": minutes[-1] if minutes else math.nan}
+
+
 def tuned_yaml(name: str, best: dict, value: float, trials: int, sweep: str) -> str:
     """``conf/algo/<name>_tuned.yaml``: learner ``name``'s settings (its own yaml, as the defaults)
     with the best trial's ``algo.*`` values, and its ``train.*`` values for every run that selects it."""
@@ -119,8 +135,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     best = study.best_trial
     path = args.out / f"{name}_tuned.yaml"
-    path.write_text(tuned_yaml(name, best.params, best.value, len(done), str(args.sweep)))
-    print(f"{path}: trial {best.number} of {len(done)}, validation P(✓) {best.value:.3f}")
+    write_text(path, tuned_yaml(name, best.params, best.value, len(done), str(args.sweep)))
+    cost = study_cost(study.trials)
+    print(f"{path}: trial {best.number} of {len(done)}, validation P(✓) {best.value:.3f}\n"
+          f"the study: {cost['completed']} trials completed ({cost['hours']:.1f} h of trials, "
+          f"{cost['min_min']:.1f} to {cost['max_min']:.1f} min each, median {cost['median_min']:.1f}), "
+          f"{cost['not_completed']} not")
     return 0
 
 

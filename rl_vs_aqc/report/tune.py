@@ -137,7 +137,7 @@ def main(argv: list[str] | None = None) -> int:
     path = args.out / f"{name}_tuned.yaml"
     write_text(path, tuned_yaml(name, best.params, best.value, len(done), str(args.sweep)))
     cost = study_cost(study.trials)
-    print(f"{path}: trial {best.number} of {len(done)}, validation P(✓) {best.value:.3f}\n"
+    print(f"{path}: trial {best.number}, the best of {len(done)} completed, validation P(✓) {best.value:.3f}\n"
           f"the study: {cost['completed']} trials completed ({cost['hours']:.1f} h of trials, "
           f"{cost['min_min']:.1f} to {cost['max_min']:.1f} min each, median {cost['median_min']:.1f}), "
           f"{cost['not_completed']} not")

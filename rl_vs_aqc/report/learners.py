@@ -84,7 +84,8 @@ def row_name(algo: str, distribution: str, variant: str = "") -> str:
 
 
 def panel(algo: str, distribution: str, variant: str = "") -> str:
-    """A row's name in the figure, the answer and the tables: ``<algo>[+<variant>]/<distribution>``."""
+    """A row's key in the figure's panels, the answer and the tables' data: ``<algo>[+<variant>]/<distribution>``
+    (its printed name is :func:`row_label`'s)."""
     return f"{algo}{'+' + variant if variant else ''}/{distribution}"
 
 

@@ -129,15 +129,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {db} not found: run python train.py -m experiment=tune algo={name} first", file=sys.stderr)
         return 2
     study = optuna.load_study(study_name=f"tune_{name}", storage=f"sqlite:///{db}")
-    done = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
-    if not done:
+    cost = study_cost(study.trials)
+    if not cost["completed"]:
         print(f"error: no completed trial in {db}", file=sys.stderr)
         return 2
     best = study.best_trial
     path = args.out / f"{name}_tuned.yaml"
-    write_text(path, tuned_yaml(name, best.params, best.value, len(done), str(args.sweep)))
-    cost = study_cost(study.trials)
-    print(f"{path}: trial {best.number}, the best of {len(done)} completed, validation P(✓) {best.value:.3f}\n"
+    write_text(path, tuned_yaml(name, best.params, best.value, cost["completed"], str(args.sweep)))
+    print(f"{path}: trial {best.number}, the best of {cost['completed']} completed, validation P(✓) {best.value:.3f}\n"
           f"the study: {cost['completed']} trials completed ({cost['hours']:.1f} h of trials, "
           f"{cost['min_min']:.1f} to {cost['max_min']:.1f} min each, median {cost['median_min']:.1f}), "
           f"{cost['not_completed']} not")
